@@ -1,0 +1,350 @@
+"""Barrett puck CAN protocol codec: pure functions on (arbitration_id, data) frames.
+
+Section numbers (§) refer to /work/shared/reference/barrett-wam-can.md. Nothing here does I/O; the
+optional python-can helpers at the bottom only convert between ``can.Message`` and :class:`Frame`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, NamedTuple, Optional, Sequence
+
+# §1.2 ID layout
+GROUP_FLAG = 0x400
+FROM_MASK = 0x3E0
+TO_MASK = 0x01F
+NODE_ID_WIDTH = 5
+MAX_STD_ID = 0x7FF
+
+# §1.3 node IDs
+HOST_ID = 0
+MIN_NODE_ID = 1
+MAX_NODE_ID = 31
+SAFETY_ID = 10
+WAM_PUCK_IDS = tuple(range(1, 8))
+
+# §1.4 groups (libbarrett meaning)
+GROUP_ALL = 0            # whole bus except the safety puck
+GROUP_LOWER_WAM = 1      # packed torques, pucks 1-4
+GROUP_UPPER_WAM = 2      # packed torques, pucks 5-7
+GROUP_POSITION = 3       # feedback: packed position replies
+GROUP_WAM = 4            # pucks 1-7 (position requests, MODE sets)
+GROUP_HAND = 5
+GROUP_PROPERTY = 6       # feedback: property replies
+GROUP_SECONDARY = 7      # feedback: secondary-encoder replies
+#: groups that only pucks send to; a host frame addressed to one is a protocol error (§1.4)
+FEEDBACK_GROUPS = frozenset({GROUP_POSITION, GROUP_PROPERTY, GROUP_SECONDARY, 8, 9, 10, 11, 12})
+
+SET_FLAG = 0x80          # §2.1 byte 0 bit 7: set (or reply) versus get
+PROP_MASK = 0x7F
+
+# §4 / §5 packed formats
+POSITION_BITS = 22
+POSITION_MIN = -(1 << (POSITION_BITS - 1))
+POSITION_MAX = (1 << (POSITION_BITS - 1)) - 1
+TORQUE_BITS = 14
+MAX_PUCK_TORQUE = 8191   # §5: libbarrett clamps to +-8191 and never sends -8192
+TORQUE_FIELD_MIN = -(1 << (TORQUE_BITS - 1))
+
+
+class Frame(NamedTuple):
+    """One standard CAN data frame."""
+
+    arbitration_id: int
+    data: bytes
+
+
+@dataclass(frozen=True)
+class CanId:
+    """Decoded 11-bit ID (§1.2)."""
+
+    group: bool
+    src: int
+    dst: int  # node ID, or the group number when ``group`` is set
+
+
+class ProtocolError(ValueError):
+    """A frame that does not decode as the protocol says."""
+
+
+# --------------------------------------------------------------------------- IDs (§1.2, §1.5)
+
+def make_id(src: int, dst: int, group: bool = False) -> int:
+    """Compose an ID: ``(group ? 0x400 : 0) | src << 5 | dst``."""
+    if not 0 <= src <= MAX_NODE_ID or not 0 <= dst <= MAX_NODE_ID:
+        raise ValueError(f"node/group number out of 0..31: src={src} dst={dst}")
+    return (GROUP_FLAG if group else 0) | (src << NODE_ID_WIDTH) | dst
+
+
+def parse_id(arbitration_id: int) -> CanId:
+    if not 0 <= arbitration_id <= MAX_STD_ID:
+        raise ProtocolError(f"not an 11-bit ID: {arbitration_id:#x}")
+    return CanId(bool(arbitration_id & GROUP_FLAG), (arbitration_id & FROM_MASK) >> NODE_ID_WIDTH,
+                 arbitration_id & TO_MASK)
+
+
+def host_to_node(node: int) -> int:
+    return make_id(HOST_ID, node)
+
+
+def host_to_group(group: int) -> int:
+    return make_id(HOST_ID, group, group=True)
+
+
+def property_reply_id(node: int) -> int:
+    """§1.5: property replies go from the node to group 6."""
+    return make_id(node, GROUP_PROPERTY, group=True)
+
+
+def position_reply_id(node: int) -> int:
+    """§1.5: packed position replies go from the puck to group 3."""
+    return make_id(node, GROUP_POSITION, group=True)
+
+
+# --------------------------------------------------------------------------- properties (§2.1)
+
+def _check_prop(prop: int) -> None:
+    if not 0 <= prop <= PROP_MASK:
+        raise ValueError(f"property number out of 0..127: {prop}")
+
+
+def get_request(dst: int, prop: int, group: bool = False) -> Frame:
+    """DLC 1 ``[prop]`` to a node or a group."""
+    _check_prop(prop)
+    return Frame(make_id(HOST_ID, dst, group), bytes([prop]))
+
+
+def encode_property_value(prop: int, value: int, dlc: int = 6) -> bytes:
+    """``[prop|0x80, 0x00, value LE]``: DLC 4 carries 16 bits, DLC 6 carries 32 bits (§2.1)."""
+    _check_prop(prop)
+    if dlc == 4:
+        lo, hi = -(1 << 15), (1 << 16) - 1
+    elif dlc == 6:
+        lo, hi = -(1 << 31), (1 << 32) - 1
+    else:
+        raise ValueError(f"a property set/reply has DLC 4 or 6, not {dlc}")
+    if not lo <= value <= hi:
+        raise ValueError(f"value {value} does not fit DLC {dlc}")
+    width = dlc - 2
+    return bytes([prop | SET_FLAG, 0]) + (value & ((1 << (8 * width)) - 1)).to_bytes(width, "little")
+
+
+def set_request(dst: int, prop: int, value: int, group: bool = False, dlc: int = 6) -> Frame:
+    """A set; libbarrett always sends DLC 6 (§2.1), so that is the default."""
+    return Frame(make_id(HOST_ID, dst, group), encode_property_value(prop, value, dlc))
+
+
+def property_reply(src: int, prop: int, value: int, dlc: int = 4) -> Frame:
+    """A puck's answer to a get: shaped like a set, sent to group 6 (§2.1)."""
+    return Frame(property_reply_id(src), encode_property_value(prop, value, dlc))
+
+
+def decode_property_value(data: bytes) -> tuple[int, int]:
+    """Decode a set or a reply into ``(prop, value)``.
+
+    The width comes from the DLC, not from a table (§2.1 advice); the value is sign-extended from
+    bit 7 of the last byte received (§2.1 "Sign of a value").
+    """
+    if len(data) not in (4, 6):
+        raise ProtocolError(f"property set/reply needs DLC 4 or 6, got {len(data)}")
+    if not data[0] & SET_FLAG:
+        raise ProtocolError("property set/reply needs bit 7 of byte 0 set")
+    if data[1] != 0:
+        raise ProtocolError(f"byte 1 of a property set/reply must be 0, got {data[1]:#04x}")
+    return data[0] & PROP_MASK, int.from_bytes(data[2:], "little", signed=True)
+
+
+# --------------------------------------------------------------------------- positions (§4)
+
+def encode_22bit(counts: int, header: int = 0x80) -> bytes:
+    """Three bytes of a packed 22-bit count; ``header`` fills bits 7-6 of byte 0.
+
+    §4 advice: the fake sends bit 7 = 1, bit 6 = 0, which every known parser accepts. Counts outside
+    the 22-bit range wrap, as a 22-bit field must (⚠ what a real puck does there is not known).
+    """
+    if header & 0x3F:
+        raise ValueError("header may only use bits 7-6")
+    raw = counts & 0x3FFFFF
+    return bytes([header | (raw >> 16), (raw >> 8) & 0xFF, raw & 0xFF])
+
+
+def decode_22bit(b: bytes) -> int:
+    """Bits 7-6 of byte 0 are ignored (libbarrett masks them); bit 21 is the sign (§4)."""
+    raw = ((b[0] & 0x3F) << 16) | (b[1] << 8) | b[2]
+    return raw - (1 << 22) if raw & (1 << 21) else raw
+
+
+def encode_position(counts: int, secondary: Optional[int] = None, header: int = 0x80) -> bytes:
+    """DLC 3 (motor encoder) or DLC 6 (motor + joint encoder) payload (§4)."""
+    out = encode_22bit(counts, header)
+    if secondary is not None:
+        out += encode_22bit(secondary, header)
+    return out
+
+
+def decode_position(data: bytes) -> tuple[int, Optional[int]]:
+    """``(motor_counts, secondary_counts or None)`` from a DLC 3 or DLC 6 reply (§4)."""
+    if len(data) == 3:
+        return decode_22bit(data), None
+    if len(data) == 6:
+        return decode_22bit(data[:3]), decode_22bit(data[3:])
+    raise ProtocolError(f"packed position reply needs DLC 3 or 6, got {len(data)}")
+
+
+def position_request(p_prop: int, group: int = GROUP_WAM) -> Frame:
+    """One DLC-1 get of P to the whole WAM (§4: group 4, ``0x404 [0x30]`` on modern firmware)."""
+    return get_request(group, p_prop, group=True)
+
+
+def position_reply(src: int, counts: int, secondary: Optional[int] = None, header: int = 0x80) -> Frame:
+    return Frame(position_reply_id(src), encode_position(counts, secondary, header))
+
+
+# --------------------------------------------------------------------------- torques (§5)
+
+def clamp_torque(value: float) -> int:
+    """Clamp to +-8191 then floor, as libbarrett does (§5 "Saturation")."""
+    import math
+
+    if value != value:  # NaN never reaches the bus
+        raise ValueError("NaN torque")
+    return int(math.floor(max(-MAX_PUCK_TORQUE, min(MAX_PUCK_TORQUE, value))))
+
+
+def encode_packed_torques(values: Sequence[int], t_prop: int) -> bytes:
+    """``[T|0x80]`` + four 14-bit two's-complement values packed MSB-first into 7 bytes (§5)."""
+    if len(values) != 4:
+        raise ValueError("a packed torque frame holds exactly 4 values")
+    field = 0
+    for v in values:
+        v = int(v)
+        if not -MAX_PUCK_TORQUE <= v <= MAX_PUCK_TORQUE:
+            raise ValueError(f"torque {v} outside +-{MAX_PUCK_TORQUE}: clamp first")
+        field = (field << TORQUE_BITS) | (v & 0x3FFF)
+    _check_prop(t_prop)
+    return bytes([t_prop | SET_FLAG]) + field.to_bytes(7, "big")
+
+
+def decode_packed_torques(data: bytes) -> tuple[int, tuple[int, int, int, int]]:
+    """``(t_prop, (v1, v2, v3, v4))``; accepts the full 14-bit range including -8192."""
+    if len(data) != 8:
+        raise ProtocolError(f"packed torque frame needs DLC 8, got {len(data)}")
+    if not data[0] & SET_FLAG:
+        raise ProtocolError("packed torque header needs bit 7 set")
+    field = int.from_bytes(data[1:], "big")
+    vals = []
+    for slot in range(4):
+        raw = (field >> (TORQUE_BITS * (3 - slot))) & 0x3FFF
+        vals.append(raw - (1 << TORQUE_BITS) if raw & (1 << (TORQUE_BITS - 1)) else raw)
+    return data[0] & PROP_MASK, (vals[0], vals[1], vals[2], vals[3])
+
+
+def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Sequence[int]] = None,
+                  lower_group: int = GROUP_LOWER_WAM, upper_group: int = GROUP_UPPER_WAM) -> list[Frame]:
+    """The two packed frames for pucks 1-7 (§5): pucks 1-4 to group 1, pucks 5-7 to group 2.
+
+    ``pidx[i]`` is puck i+1's slot (1-4); by default pucks 1-4 use slots 1-4 and 5-7 use 1-3.
+    Unused slots are 0.
+    """
+    if len(puck_torques) != 7:
+        raise ValueError("need 7 puck torques")
+    if pidx is None:
+        pidx = (1, 2, 3, 4, 1, 2, 3)
+    lower, upper = [0, 0, 0, 0], [0, 0, 0, 0]
+    for i, (v, slot) in enumerate(zip(puck_torques, pidx)):
+        if not 1 <= slot <= 4:
+            raise ValueError(f"PIDX of puck {i + 1} is {slot}, not 1..4")
+        target = lower if i < 4 else upper
+        target[slot - 1] = int(v)
+    return [Frame(host_to_group(lower_group), encode_packed_torques(lower, t_prop)),
+            Frame(host_to_group(upper_group), encode_packed_torques(upper, t_prop))]
+
+
+# --------------------------------------------------------------------------- validation
+
+@dataclass(frozen=True)
+class HostFrameRules:
+    """What a host frame may look like beyond the bare byte rules.
+
+    ``t_prop``: the torque property number the pucks use (header must be ``0x80|t_prop``);
+    ``torque_groups``: groups that take packed torques; ``torque_limit``: largest |slot| allowed
+    (e.g. the safety TL2 or the MT of the pucks); ``None`` skips a check.
+    """
+
+    t_prop: Optional[int] = None
+    torque_groups: frozenset = frozenset({GROUP_LOWER_WAM, GROUP_UPPER_WAM})
+    torque_limit: Optional[int] = MAX_PUCK_TORQUE
+
+
+def validate_host_frame(arbitration_id: int, data: bytes, rules: HostFrameRules = HostFrameRules(),
+                        is_extended: bool = False, is_remote: bool = False) -> Optional[str]:
+    """Return why a frame the host sent breaks the protocol, or None when it is valid.
+
+    Valid host frames (§2.1, §4, §5): a get (DLC 1, bit 7 clear), a set (DLC 4/6, bit 7 set, byte 1
+    = 0), or a packed torque (DLC 8 to a torque group, header 0x80|T, slots within limits). The
+    sender must be the host (0); the receiver a node 1..31 or a non-feedback group.
+    """
+    if is_extended:
+        return "extended (29-bit) ID: the WAM uses 11-bit IDs only (§1.1)"
+    if is_remote:
+        return "remote frame: the protocol has none"
+    try:
+        cid = parse_id(arbitration_id)
+    except ProtocolError as e:
+        return str(e)
+    if cid.src != HOST_ID:
+        return f"sender field is {cid.src}, the host is 0 (§1.2)"
+    if cid.group and cid.dst in FEEDBACK_GROUPS:
+        return f"host frame to feedback group {cid.dst} (§1.4)"
+    if not cid.group and cid.dst == HOST_ID:
+        return "host frame addressed to node 0 (the host itself)"
+    n = len(data)
+    if n == 0:
+        return "empty frame (DLC 0)"
+    if n == 1:
+        return None if not data[0] & SET_FLAG else "DLC 1 frame with bit 7 set: a set needs a value"
+    if n in (4, 6):
+        if not data[0] & SET_FLAG:
+            return f"DLC {n} frame without the set bit (§2.1)"
+        if data[1] != 0:
+            return f"set with byte 1 = {data[1]:#04x}, must be 0 (§2.1)"
+        return None
+    if n == 8:
+        if not (cid.group and cid.dst in rules.torque_groups):
+            return f"DLC 8 frame to {'group' if cid.group else 'node'} {cid.dst}: only packed torques to groups 1/2 (§5)"
+        if rules.t_prop is not None and data[0] != (rules.t_prop | SET_FLAG):
+            return f"packed torque header {data[0]:#04x}, expected {rules.t_prop | SET_FLAG:#04x} (§5)"
+        try:
+            _, vals = decode_packed_torques(data)
+        except ProtocolError as e:
+            return str(e)
+        if any(v == TORQUE_FIELD_MIN for v in vals):
+            return "packed torque slot = -8192: libbarrett never sends it (§5)"
+        if rules.torque_limit is not None and any(abs(v) > rules.torque_limit for v in vals):
+            return f"packed torque {vals} exceeds the limit {rules.torque_limit}"
+        return None
+    return f"DLC {n}: no host message has that length (§2.1, §5)"
+
+
+# --------------------------------------------------------------------------- python-can helpers
+
+def to_message(frame: Frame):
+    """Frame -> ``can.Message`` (standard ID, data frame)."""
+    import can
+
+    return can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
+
+
+def from_message(msg) -> Frame:
+    return Frame(int(msg.arbitration_id), bytes(msg.data))
+
+
+def frame_bits(dlc: int, worst_case: bool = False) -> int:
+    """Bits on the wire of a standard data frame: 47 + 8·DLC, plus stuff bits in the worst case (§9)."""
+    bits = 47 + 8 * dlc
+    return bits + (33 + 8 * dlc) // 4 if worst_case else bits
+
+
+def describe(frames: Iterable[Frame]) -> str:
+    """Readable ``ID#DATA`` lines, candump style, for logs and failing tests."""
+    return "\n".join(f"{f.arbitration_id:03X}#{f.data.hex().upper()}" for f in frames)
