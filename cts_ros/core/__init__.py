@@ -1,0 +1,1 @@
+"""Pure math: kinematics, distances, CTS, strategy, trajectories, baselines, scenarios. No ROS, no CAN."""

@@ -1,0 +1,130 @@
+"""Section IV: weighted generalized inverses, task and self motion, indicators, sigma and w1'.
+
+Conventions (documented choices):
+- eq. (10) exactly as printed: G2 = N2^-1 J^T (J N2^-1 J^T)^-1 with N2 = diag(w). Then I - G2 J is the projector
+  onto null(J) along range(N2^-1 J^T); it is symmetric only for N2 = I (the paper calls Y symmetric, which holds
+  for plain gradient projection). For r = 1 this convention is the one eq. (13) and (16) are consistent with.
+- The weight that carries the parameter is ``weight_joint`` (0-based; the paper's w1 is joint 0, its footnote
+  allows any other); all other weights stay 1.
+- The sign of Gamma_s is never taken from Fig. 2's rule alone: w1 is chosen on the side of w1' that the computed
+  Gamma_s says gives the requested sign, and the sign is checked (cts-paper.md note 2).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def weighted_pinv(J: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """G = N^-1 J^T (J N^-1 J^T)^-1 with N = diag(w) (eq. 10); w = None gives the Moore-Penrose inverse."""
+    if w is None:
+        return J.T @ np.linalg.inv(J @ J.T)
+    Ninv = 1.0 / np.asarray(w, dtype=float)
+    JN = J * Ninv  # J N^-1
+    return JN.T @ np.linalg.inv(JN @ J.T)
+
+
+def self_motion_matrix(J: np.ndarray, k: float, w: np.ndarray | None = None) -> np.ndarray:
+    """Y = k (I - G2 J), eq. (12)."""
+    n = J.shape[1]
+    return k * (np.eye(n) - weighted_pinv(J, w) @ J)
+
+
+def null_vector(J: np.ndarray) -> np.ndarray:
+    """Unit basis vector z of null(J) for redundancy 1 (sign fixed so that its largest entry is positive)."""
+    _, _, Vt = np.linalg.svd(J)
+    z = Vt[-1]
+    return z if z[np.argmax(np.abs(z))] > 0 else -z
+
+
+def sigma(J: np.ndarray) -> np.ndarray:
+    """sigma_i of eq. (13) with N2 = I: column i of Y is sigma_i times column 1 (redundancy 1 only)."""
+    Y = self_motion_matrix(J, 1.0)
+    return Y[0] / Y[0, 0]
+
+
+def w1_prime(J: np.ndarray, grad_h: np.ndarray, joint: int = 0) -> float:
+    """w1' solving eq. (16): sum_i w_i sigma_i dH_i = 0 with all w_i = 1 except w_joint (redundancy 1).
+
+    Returns nan when w_joint has no influence (sigma_joint * dH_joint = 0)."""
+    s = sigma_about(J, joint)
+    g = np.asarray(grad_h, dtype=float)
+    denom = s[joint] * g[joint]
+    rest = float(s @ g - denom)
+    if abs(denom) < 1e-300:
+        return float("nan")
+    return -rest / denom
+
+
+def sigma_about(J: np.ndarray, joint: int) -> np.ndarray:
+    """sigma relative to column ``joint`` (sigma_joint = 1); ``sigma`` is the joint = 0 case."""
+    Y = self_motion_matrix(J, 1.0)
+    return Y[joint] / Y[joint, joint]
+
+
+@dataclass
+class WeightChoice:
+    w1: float  # the chosen weight (nan if the requested sign is unreachable)
+    w1_prime: float
+    gamma_s: float  # Gamma_s obtained with w1 (computed, not assumed)
+    ok: bool  # the computed Gamma_s has the requested sign
+
+
+def weights_vector(n: int, w1: float, joint: int = 0) -> np.ndarray:
+    w = np.ones(n)
+    w[joint] = w1
+    return w
+
+
+def gamma_s_of(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: float, w1: float,
+               joint: int = 0) -> float:
+    w = weights_vector(J.shape[1], w1, joint)
+    return float(grad_hstar @ (self_motion_matrix(J, k, w) @ grad_h))
+
+
+def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: float, sign: int,
+              factor: float = 4.0, joint: int = 0, grid: np.ndarray | None = None,
+              prefer_identity: bool = True) -> WeightChoice:
+    """Choose w1 > 0 so that Gamma_s = grad H* . Y(w1) grad H has the requested sign (+1: behaviour 1,
+    -1: behaviour 2).
+
+    Redundancy 1 (the paper): Gamma_s(w1) = k (grad H*. z) z_j g_j (w1 - w1') / (w1 z_j^2 + Q), so its sign
+    flips exactly at w1'. w1 = w1' * factor or w1' / factor, on the side where the computed Gamma_s has the
+    requested sign. If w1' <= 0 only one side exists among positive weights: w1 = factor there, or nothing.
+    With ``prefer_identity`` and sign +1, w1 = 1 (plain gradient projection, N2 = I) is taken whenever its
+    computed Gamma_s is positive: behaviour (1) is what gradient projection intends.
+
+    Redundancy > 1 (no rule in the paper; our generalization): the same single weight, chosen on a log grid of
+    w1 in [1e-4, 1e4] as the value with the requested sign and the largest |Gamma_s|; w1' is reported as the
+    sign change nearest 1 (nan if none).
+    """
+    if sign not in (1, -1):
+        raise ValueError("sign must be +1 or -1")
+    n = J.shape[1]
+    r = n - J.shape[0]
+    if prefer_identity and sign == 1:
+        gs1 = gamma_s_of(J, grad_h, grad_hstar, k, 1.0, joint)
+        if gs1 > 0:
+            wp = w1_prime(J, grad_h, joint) if r == 1 else float("nan")
+            return WeightChoice(1.0, wp, gs1, True)
+    if r == 1:
+        wp = w1_prime(J, grad_h, joint)
+        if not np.isfinite(wp):
+            return WeightChoice(float("nan"), wp, 0.0, False)
+        candidates = [wp * factor, wp / factor] if wp > 0 else [max(factor, 1.0)]
+        for w1 in candidates:
+            gs = gamma_s_of(J, grad_h, grad_hstar, k, w1, joint)
+            if np.sign(gs) == sign:
+                return WeightChoice(float(w1), wp, gs, True)
+        return WeightChoice(float("nan"), wp, 0.0, False)
+    grid = np.logspace(-4, 4, 81) if grid is None else grid
+    gs = np.array([gamma_s_of(J, grad_h, grad_hstar, k, w, joint) for w in grid])
+    change = np.nonzero(np.sign(gs[:-1]) != np.sign(gs[1:]))[0]
+    wp = float(np.sqrt(grid[change] * grid[change + 1])[np.argmin(np.abs(np.log(grid[change])))]) \
+        if len(change) else float("nan")
+    good = np.nonzero(np.sign(gs) == sign)[0]
+    if len(good) == 0:
+        return WeightChoice(float("nan"), wp, 0.0, False)
+    best = good[np.argmax(np.abs(gs[good]))]
+    return WeightChoice(float(grid[best]), wp, float(gs[best]), True)

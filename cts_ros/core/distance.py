@@ -1,0 +1,327 @@
+"""Section III distances: d_i per link, H* = min d_i, H = sum beta_i d_i, and their gradients.
+
+Everything for one control step is computed from one pass of kinematics (``DistanceField.evaluate``):
+joint Jacobians once, geometry placements, all link-obstacle distances through pinocchio's GeometryModel (coal
+underneath), then the analytic gradients from coal's nearest points and the joint Jacobians.
+
+Documented choices (see README, "Ambiguities"):
+- ``beta_gradient='full'`` differentiates the weights beta_i(q) too, as eq. (6) read literally does (and as the
+  finite difference does); ``'frozen'`` treats beta_i as constants.
+- A point obstacle is a coal sphere of radius 0.
+- Collision means H* <= margin, checked swept between two configurations by conservative advancement
+  (``DistanceField.swept_collision``), so a link cannot pass through a point or a thin pole between samples.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .model import Robot
+
+SHAPES = ("point", "sphere", "cylinder", "box")
+
+
+def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
+    return pin.rpy.rpyToMatrix(np.asarray(rpy, dtype=float))
+
+
+def quat_to_matrix(xyzw: Sequence[float]) -> np.ndarray:
+    x, y, z, w = (float(v) for v in xyzw)
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise ValueError("quaternion is not finite or has zero norm")
+    return pin.Quaternion(w / norm, x / norm, y / norm, z / norm).toRotationMatrix()
+
+
+@dataclass
+class Obstacle:
+    """An obstacle shape with a pose in the base frame. Sizes in the robot's length unit.
+
+    point: no size; sphere: radius; cylinder (capped, flat ends, axis = local z): radius, length;
+    box: size = (x, y, z) full side lengths.
+    """
+
+    shape: str
+    position: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    radius: float = 0.0
+    length: float = 0.0
+    size: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.shape not in SHAPES:
+            raise ValueError(f"unknown obstacle shape '{self.shape}' (one of {', '.join(SHAPES)})")
+        self.position = np.asarray(self.position, dtype=float).reshape(3)
+        self.rotation = np.asarray(self.rotation, dtype=float).reshape(3, 3)
+        if not (np.all(np.isfinite(self.position)) and np.all(np.isfinite(self.rotation))):
+            raise ValueError("obstacle pose is not finite")
+        if self.shape == "sphere" and not self.radius > 0:
+            raise ValueError("a sphere needs radius > 0")
+        if self.shape == "cylinder" and not (self.radius > 0 and self.length > 0):
+            raise ValueError("a cylinder needs radius > 0 and length > 0")
+        if self.shape == "box" and not all(s > 0 for s in self.size):
+            raise ValueError("a box needs size = [x, y, z] > 0")
+
+    @property
+    def placement(self) -> pin.SE3:
+        return pin.SE3(self.rotation, self.position)
+
+    def geometry(self) -> coal.CollisionGeometry:
+        if self.shape == "point":
+            return coal.Sphere(0.0)
+        if self.shape == "sphere":
+            return coal.Sphere(self.radius)
+        if self.shape == "cylinder":
+            return coal.Cylinder(self.radius, self.length)
+        return coal.Box(*self.size)
+
+    def shape_dict(self) -> dict:
+        d = {"shape": self.shape}
+        if self.shape in ("sphere", "cylinder"):
+            d["radius"] = self.radius
+        if self.shape == "cylinder":
+            d["length"] = self.length
+        if self.shape == "box":
+            d["size"] = list(self.size)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Obstacle":
+        """{shape, position, rpy | quaternion (x y z w), radius, length, size}. For a cylinder, ``bottom``
+        (the centre of its lower face) may replace ``position``; the axis is then the rotated z axis."""
+        d = dict(d)
+        unknown = set(d) - {"shape", "position", "bottom", "rpy", "quaternion", "radius", "length", "size", "name"}
+        if unknown:
+            raise ValueError(f"unknown obstacle keys: {sorted(unknown)}")
+        shape = d.get("shape")
+        if "quaternion" in d:
+            R = quat_to_matrix(d["quaternion"])
+        else:
+            R = rpy_to_matrix(d.get("rpy", [0.0, 0.0, 0.0]))
+        radius = float(d.get("radius", 0.0))
+        length = float(d.get("length", 0.0))
+        if "bottom" in d:
+            if shape != "cylinder":
+                raise ValueError("'bottom' is only for cylinders")
+            pos = np.asarray(d["bottom"], dtype=float) + R[:, 2] * length / 2
+        elif "position" in d:
+            pos = np.asarray(d["position"], dtype=float)
+        else:
+            raise ValueError("an obstacle needs a position")
+        if pos.shape != (3,):
+            raise ValueError("obstacle position must have 3 numbers")
+        size = tuple(float(s) for s in d.get("size", (0.0, 0.0, 0.0)))
+        if len(size) != 3:
+            raise ValueError("box size must have 3 numbers")
+        return cls(shape, pos, R, radius, length, size)  # type: ignore[arg-type]
+
+
+@dataclass
+class DistanceState:
+    """All Section III quantities at one configuration."""
+
+    q: np.ndarray
+    d: np.ndarray  # per link, min over its geometries and all obstacles
+    hstar: float
+    nearest_link: int  # 0-based
+    h: float
+    grad_h: np.ndarray | None
+    grad_hstar: np.ndarray | None
+    J: np.ndarray | None  # task Jacobian at q (from the same kinematics pass)
+    tip: pin.SE3 | None
+    p_link: np.ndarray  # (n_links, 3) nearest point on each link
+    p_obs: np.ndarray  # (n_links, 3) nearest point on the obstacle for that link
+
+
+def weights(d: np.ndarray, delta: float) -> np.ndarray:
+    """beta_i = delta ** (d_i - d_min), eq. (5)."""
+    return np.power(delta, d - d.min())
+
+
+class DistanceField:
+    """Link-obstacle distances of one robot against a set of obstacles."""
+
+    def __init__(self, robot: Robot, obstacles: Iterable[Obstacle] = (), delta: float = 0.5,
+                 beta_gradient: str = "full", margin: float = 0.0) -> None:
+        if not 0.0 < delta < 1.0:
+            raise ValueError(f"delta must be in (0, 1), got {delta}")
+        if beta_gradient not in ("full", "frozen"):
+            raise ValueError("beta_gradient must be 'full' or 'frozen'")
+        self.robot = robot
+        self.delta = float(delta)
+        self.log_delta = float(np.log(delta))
+        self.beta_gradient = beta_gradient
+        self.margin = float(margin)
+        self.n_links = robot.n
+        self.obstacles: list[Obstacle] = []
+        self.set_obstacles(list(obstacles))
+
+    # --- obstacles ------------------------------------------------------------------------------------
+    def set_obstacles(self, obstacles: list[Obstacle]) -> None:
+        """Rebuild the geometry model: robot link geometries + obstacles (fixed to the world)."""
+        gm = pin.GeometryModel()
+        for g in self.robot.geom_model.geometryObjects:
+            gm.addGeometryObject(g.copy())
+        n_robot = len(self.robot.geom_model.geometryObjects)
+        for k, obs in enumerate(obstacles):
+            gm.addGeometryObject(pin.GeometryObject(f"obstacle_{k}", 0, obs.placement, obs.geometry()))
+        pair_link, pair_obs = [], []
+        for gi in range(n_robot):
+            for k in range(len(obstacles)):
+                gm.addCollisionPair(pin.CollisionPair(gi, n_robot + k))
+                pair_link.append(int(self.robot.link_of_geom[gi]))
+                pair_obs.append(k)
+        self.geom_model = gm
+        self.geom_data = pin.GeometryData(gm)
+        self.pair_link = np.array(pair_link, dtype=int)
+        self.pair_obs = np.array(pair_obs, dtype=int)
+        self.obstacles = list(obstacles)
+        self.n_robot_geoms = n_robot
+
+    def set_obstacle_poses(self, positions: np.ndarray, rotations: np.ndarray | None = None) -> None:
+        """Move the existing obstacles (shapes unchanged), e.g. from a PoseArray."""
+        positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+        if len(positions) != len(self.obstacles):
+            raise ValueError(f"{len(positions)} poses for {len(self.obstacles)} obstacles")
+        for k, obs in enumerate(self.obstacles):
+            obs.position = positions[k].copy()
+            if rotations is not None:
+                obs.rotation = np.asarray(rotations[k], dtype=float)
+            self.geom_model.geometryObjects[self.n_robot_geoms + k].placement = obs.placement
+
+    # --- evaluation -----------------------------------------------------------------------------------
+    def _distances(self, q: np.ndarray, with_jacobians: bool):
+        r = self.robot
+        model, data = r.model, r.data
+        if with_jacobians:
+            pin.computeJointJacobians(model, data, q)  # includes forward kinematics
+        else:
+            pin.forwardKinematics(model, data, q)
+        pin.updateGeometryPlacements(model, data, self.geom_model, self.geom_data)
+        pin.computeDistances(self.geom_model, self.geom_data)
+        n = self.n_links
+        d = np.full(n, np.inf)
+        best = np.full(n, -1, dtype=int)
+        results = self.geom_data.distanceResults
+        for k in range(len(self.pair_link)):
+            dist = results[k].min_distance
+            link = self.pair_link[k]
+            if dist < d[link]:
+                d[link] = dist
+                best[link] = k
+        return d, best
+
+    def hstar(self, q: np.ndarray) -> float:
+        """H*(q) only (no gradients): for swept checks and audits."""
+        if not self.obstacles:
+            return np.inf
+        d, _ = self._distances(q, with_jacobians=False)
+        return float(d.min())
+
+    def h_value(self, q: np.ndarray) -> float:
+        d, _ = self._distances(q, with_jacobians=False)
+        return float(np.sum(weights(d, self.delta) * d))
+
+    def evaluate(self, q: np.ndarray, gradient: str = "analytic", fd_step: float = 1e-6) -> DistanceState:
+        """Distances, H, H*, their gradients ('analytic', 'fd' (eq. 6) or 'none') and the task Jacobian."""
+        r = self.robot
+        q = np.asarray(q, dtype=float)
+        n = self.n_links
+        if not self.obstacles:
+            J = r.task_jacobian(q)
+            tip = r.data.oMf[r.tip_id].copy()
+            z = np.zeros(r.n)
+            return DistanceState(q, np.full(n, np.inf), np.inf, -1, np.inf, z, z.copy(), J, tip,
+                                 np.zeros((n, 3)), np.zeros((n, 3)))
+        d, best = self._distances(q, with_jacobians=True)
+        pin.updateFramePlacement(r.model, r.data, r.tip_id)
+        J = pin.getFrameJacobian(r.model, r.data, r.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        J = J if r.task == "pose" else (J[:3] if r.task == "position" else J[[0, 1, 5]])
+        tip = r.data.oMf[r.tip_id].copy()
+        results = self.geom_data.distanceResults
+        p_link = np.zeros((n, 3))
+        p_obs = np.zeros((n, 3))
+        for i in range(n):
+            if best[i] >= 0:
+                res = results[int(best[i])]
+                p_link[i] = res.getNearestPoint1()
+                p_obs[i] = res.getNearestPoint2()
+        i_star = int(np.argmin(d))
+        hstar = float(d[i_star])
+        beta = weights(d, self.delta)
+        h = float(np.sum(beta * d))
+        grad_h = grad_hstar = None
+        if gradient == "analytic":
+            dd = np.zeros((n, r.n))  # dd[i] = d d_i / dq
+            for i in range(n):
+                k = best[i]
+                if k < 0:
+                    continue
+                res = results[int(k)]
+                diff = p_link[i] - p_obs[i]
+                norm = np.linalg.norm(diff)
+                # unit vector from the obstacle to the link; coal's normal points from link (o1) to obstacle
+                nrm = diff / norm if norm > 1e-9 else -np.asarray(res.normal)
+                if d[i] < 0:  # penetration: nearest points swap roles, the normal is the reliable direction
+                    nrm = -np.asarray(res.normal)
+                joint = self.geom_model.geometryObjects[self.geom_model.collisionPairs[int(k)].first].parentJoint
+                Jj = pin.getJointJacobian(r.model, r.data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+                lever = p_link[i] - r.data.oMi[joint].translation
+                # velocity of the material point p: v + w x lever; d_i changes by nrm . that
+                dd[i] = nrm @ Jj[:3] + np.cross(lever, nrm) @ Jj[3:]
+            grad_hstar = dd[i_star].copy()
+            if self.beta_gradient == "full":
+                coef = beta * (1.0 + self.log_delta * d)
+                grad_h = coef @ dd - self.log_delta * float(np.sum(beta * d)) * dd[i_star]
+            else:
+                grad_h = beta @ dd
+        elif gradient == "fd":
+            grad_h, grad_hstar = self.fd_gradients(q, h, hstar, fd_step)
+            # fd_gradients ran more kinematics: restore this configuration's data for callers
+            self._distances(q, with_jacobians=True)
+            pin.updateFramePlacement(r.model, r.data, r.tip_id)
+        elif gradient != "none":
+            raise ValueError(f"unknown gradient '{gradient}' (analytic, fd, none)")
+        return DistanceState(q, d, hstar, i_star, h, grad_h, grad_hstar, J, tip, p_link, p_obs)
+
+    def fd_gradients(self, q: np.ndarray, h: float, hstar: float, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (6): forward differences of H and H* with a constant step per joint."""
+        grad_h = np.zeros(self.robot.n)
+        grad_hstar = np.zeros(self.robot.n)
+        for j in range(self.robot.n):
+            qp = q.copy()
+            qp[j] += step
+            d, _ = self._distances(qp, with_jacobians=False)
+            grad_h[j] = (np.sum(weights(d, self.delta) * d) - h) / step
+            grad_hstar[j] = (d.min() - hstar) / step
+        return grad_h, grad_hstar
+
+    # --- swept collision --------------------------------------------------------------------------------
+    def swept_collision(self, q0: np.ndarray, q1: np.ndarray, hstar0: float | None = None,
+                        tol: float = 1e-6, max_iter: int = 500) -> tuple[bool, float, float]:
+        """Is H* <= margin anywhere on the straight joint-space segment q0 -> q1?
+
+        Conservative advancement: any arm point moves at most L = sum_j reach_j |dq_j| over the segment, so
+        from a configuration with clearance c above the margin we may advance c / L of it without contact.
+        Returns (collision, s, H* at s) with s in [0, 1] the first parameter found in contact (1 if none).
+        """
+        if not self.obstacles:
+            return False, 1.0, np.inf
+        dq = np.asarray(q1, dtype=float) - q0
+        L = float(self.robot.reach @ np.abs(dq))
+        c = self.hstar(q0) if hstar0 is None else hstar0
+        s = 0.0
+        for _ in range(max_iter):
+            if c <= self.margin + tol:
+                return True, s, c
+            if L * (1.0 - s) < c - self.margin:
+                return False, 1.0, c if s == 0.0 else self.hstar(q1)
+            s = min(1.0, s + (c - self.margin) / L)
+            c = self.hstar(q0 + s * dq)
+            if s >= 1.0:
+                return (c <= self.margin + tol), 1.0, c
+        return True, s, c  # could not certify clearance: treat as contact

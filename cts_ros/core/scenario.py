@@ -1,0 +1,172 @@
+"""Scenarios: YAML files describing a robot, a start, a straight-line task, obstacles and the CTS knobs.
+
+Bundled: config/scenarios/{planar_point,wam_one_pole,wam_two_poles}.yaml (the paper's Section VI set-ups).
+A WAM start configuration is found by IK from ``start.ik_seed`` (the paper gives only the end-effector pose);
+the seed is part of the scenario, so the start is reproducible and documented.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from .distance import DistanceField, Obstacle, rpy_to_matrix
+from .model import Robot, load_robot, share_dir
+from .strategy import CTSParams, Planner
+from .trajectory import LineTrajectory
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used, with a one-line reason."""
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in (share_dir() / "config" / "scenarios").glob("*.yaml"))
+
+
+def resolve(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml"):
+        if not p.is_file():
+            raise ScenarioError(f"no such scenario file: {p}")
+        return p
+    bundled = share_dir() / "config" / "scenarios" / f"{name_or_path}.yaml"
+    if bundled.is_file():
+        return bundled
+    raise ScenarioError(f"unknown scenario '{name_or_path}' (bundled: {', '.join(scenario_names())}; "
+                        "or give a .yaml path)")
+
+
+def ik(robot: Robot, target, seed: np.ndarray, iters: int = 2000, tol: float = 1e-10) -> np.ndarray:
+    """Damped least-squares IK for the robot's task, within joint limits, from ``seed``."""
+    q = np.clip(np.asarray(seed, dtype=float), robot.lower, robot.upper)
+    from .trajectory import task_error
+
+    for _ in range(iters):
+        tip = robot.tip_pose(q)
+        actual = tip if robot.task == "pose" else robot.task_vector(tip)
+        e = task_error(robot.task, target, actual)
+        if float(e @ e) < tol:
+            return q
+        J = robot.task_jacobian(q)
+        dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(J.shape[0]), e)
+        q = np.clip(q + dq, robot.lower, robot.upper)
+    raise ScenarioError("IK did not reach the start pose from the given seed")
+
+
+@dataclass
+class Scenario:
+    name: str
+    robot: Robot
+    obstacles: list[Obstacle]
+    params: CTSParams
+    q0: np.ndarray
+    start: object  # SE3 or task vector
+    goal: object
+    steps: int
+    tolerance: tuple[float, float]
+    angle_path: str = "as_given"
+    description: str = ""
+
+    def trajectory(self, steps: int | None = None) -> LineTrajectory:
+        return LineTrajectory(self.robot.task, self.start, self.goal, steps or self.steps, self.angle_path)
+
+    def planner(self, method: str | None = None, **overrides) -> Planner:
+        params = CTSParams(**{f.name: getattr(self.params, f.name) for f in fields(CTSParams)})
+        if method:
+            params.method = method
+        for k, v in overrides.items():
+            setattr(params, k, v)
+        field_ = DistanceField(self.robot, [Obstacle(o.shape, o.position.copy(), o.rotation.copy(), o.radius,
+                                                     o.length, o.size) for o in self.obstacles],
+                               params.delta, params.beta_gradient, params.collision_margin)
+        return Planner(self.robot, field_, params, self.trajectory())
+
+
+def _pose(d: dict, what: str) -> pin.SE3:
+    if "position" not in d:
+        raise ScenarioError(f"{what} needs a position")
+    pos = np.asarray(d["position"], dtype=float)
+    if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+        raise ScenarioError(f"{what}.position must be 3 finite numbers")
+    return pin.SE3(rpy_to_matrix(d.get("rpy", [0.0, 0.0, 0.0])), pos)
+
+
+def _task_point(robot: Robot, d, what: str):
+    if robot.task == "pose":
+        if not isinstance(d, dict):
+            raise ScenarioError(f"{what} must be a mapping with position and rpy")
+        return _pose(d, what)
+    v = np.asarray(d.get("task") if isinstance(d, dict) else d, dtype=float)
+    if v.shape != (robot.m,) or not np.all(np.isfinite(v)):
+        raise ScenarioError(f"{what} must be {robot.m} finite numbers for a {robot.task} task")
+    return v
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """Load and check a scenario; every problem becomes a one-line ScenarioError."""
+    path = resolve(name_or_path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise ScenarioError(f"{path}: a scenario must be a YAML mapping")
+    try:
+        return _build(doc, path)
+    except ScenarioError:
+        raise
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ScenarioError(f"{path.name}: {exc}") from None
+
+
+def _build(doc: dict, path: Path) -> Scenario:
+    known = {"name", "description", "robot", "tip_frame", "task", "steps", "start", "goal", "obstacles", "cts",
+             "tolerance", "angle_path"}
+    unknown = set(doc) - known
+    if unknown:
+        raise ScenarioError(f"{path.name}: unknown keys {sorted(unknown)}")
+    robot = load_robot(str(doc.get("robot", "")), tip_frame=doc.get("tip_frame"), task=doc.get("task"))
+    steps = int(doc.get("steps", 0))
+    if steps < 1:
+        raise ScenarioError(f"{path.name}: steps must be >= 1")
+    cts = dict(doc.get("cts") or {})
+    names = {f.name for f in fields(CTSParams)}
+    bad = set(cts) - names
+    if bad:
+        raise ScenarioError(f"{path.name}: unknown cts keys {sorted(bad)}")
+    params = CTSParams(**cts)
+    try:
+        params.validate()
+    except ValueError as exc:
+        raise ScenarioError(f"{path.name}: {exc}") from None
+    obstacles = [Obstacle.from_dict(o) for o in (doc.get("obstacles") or [])]
+    start_doc = doc.get("start")
+    if start_doc is None:
+        raise ScenarioError(f"{path.name}: needs a start")
+    if isinstance(start_doc, dict) and "q" in start_doc:
+        q0 = np.asarray(start_doc["q"], dtype=float)
+        if q0.shape != (robot.n,):
+            raise ScenarioError(f"{path.name}: start.q must have {robot.n} joint values")
+        tip = robot.tip_pose(q0)
+        start = tip if robot.task == "pose" else robot.task_vector(tip)
+        if robot.task == "planar" and "task" in start_doc:  # keep the paper's unwrapped angle (3*pi/2)
+            given = np.asarray(start_doc["task"], dtype=float)
+            if not np.allclose(np.cos(given[2]), np.cos(start[2])) or np.linalg.norm(given[:2] - start[:2]) > 1e-6:
+                raise ScenarioError(f"{path.name}: start.task does not match start.q")
+            start = given
+    else:
+        start = _task_point(robot, start_doc, "start")
+        seed = np.asarray((start_doc or {}).get("ik_seed", np.zeros(robot.n)), dtype=float)
+        q0 = ik(robot, start, seed)
+    goal = _task_point(robot, doc.get("goal"), "goal")
+    tol = doc.get("tolerance") or {}
+    tolerance = (float(tol.get("position", 1e-2)), float(tol.get("orientation", 1e-2)))
+    if not all(math.isfinite(t) and t > 0 for t in tolerance):
+        raise ScenarioError(f"{path.name}: tolerances must be > 0")
+    return Scenario(str(doc.get("name", path.stem)), robot, obstacles, params, q0, start, goal, steps, tolerance,
+                    str(doc.get("angle_path", "as_given")), str(doc.get("description", "")))

@@ -1,0 +1,421 @@
+"""Section V: the control strategy (Algorithm 1) and self-motion generation (Algorithm 2), plus the baselines,
+all on one code path selected by ``method``.
+
+Methods
+- ``cts``: q_dot = G1 x_dot + Y(w1) grad H, self motion only while H* < H_th and Gamma_h < 0, w1 chosen by
+  Algorithm 1 (behaviour (1) first, behaviour (2) if the look-ahead of Algorithm 2 collides).
+- ``gradient_projection``: N2 = I, q_dot = J+ x_dot + k (I - J+ J) grad H, always on.
+- ``gradient_projection_threshold``: the same, on only while H* < H_th.
+- ``obstacle_priority``: below H_th, moving away from the nearest obstacle (rate obstacle_gain (H_th - H*)) is
+  the primary task and the end-effector task runs in its null space; above H_th, task motion only.
+
+Steps are the paper's time steps: velocities are per step, k is per step, and a step lasts ``dt`` seconds only
+for the joint velocity limits.
+
+Documented choices for the paper's ambiguities (numbers refer to cts-paper.md's notes):
+- (4) ``self_motion_stop``: 'threshold' (as printed: the self motion runs while H* <= H_th and Gamma_h < 0) or
+  'gamma_h' (runs until Gamma_h >= 0 whatever H*). Default 'threshold'.
+- (5) Delta = ``lookahead_steps``.
+- (7) A self-motion period executes the steps u = t .. t+tau; the loop then continues at t+tau+1, the first step
+  after the period, which is evaluated afresh (no step is skipped).
+- "no collision-free solution" is a ``Decision``/``RunResult`` value, never an exception.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .cts import WeightChoice, choose_w1, weighted_pinv, weights_vector, self_motion_matrix
+from .distance import DistanceField, DistanceState
+from .model import Robot
+from .trajectory import LineTrajectory, error_norms, task_error
+
+METHODS = ("cts", "gradient_projection", "gradient_projection_threshold", "obstacle_priority")
+
+
+@dataclass
+class CTSParams:
+    method: str = "cts"
+    k: float = 0.01
+    h_threshold: float = 0.1
+    delta: float = 0.5
+    beta_gradient: str = "full"
+    lookahead_steps: int = 500  # Delta
+    collision_margin: float = 0.0
+    gradient: str = "analytic"  # or 'fd' (eq. 6)
+    fd_step: float = 1e-6
+    w1_factor: float = 4.0
+    weight_joint: int = 0
+    self_motion_stop: str = "threshold"  # or 'gamma_h'
+    drift_gain: float = 0.0  # closed-loop task correction per step; 0 = the paper's open loop
+    obstacle_gain: float = 0.05  # obstacle_priority only
+    dt: float = 0.002  # seconds per step, for velocity limits
+    velocity_limit_scale: float = 1.0
+    lookahead: str = "paper"  # or 'trajectory' (extension for note 9, see Planner.decide)
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method '{self.method}' (one of {', '.join(METHODS)})")
+        checks = [
+            (self.k > 0, "k must be > 0"),
+            (self.h_threshold > 0, "h_threshold must be > 0"),
+            (0 < self.delta < 1, "delta must be in (0, 1)"),
+            (self.beta_gradient in ("full", "frozen"), "beta_gradient must be 'full' or 'frozen'"),
+            (int(self.lookahead_steps) >= 1, "lookahead_steps must be >= 1"),
+            (self.collision_margin >= 0, "collision_margin must be >= 0"),
+            (self.gradient in ("analytic", "fd"), "gradient must be 'analytic' or 'fd'"),
+            (self.fd_step > 0, "fd_step must be > 0"),
+            (self.w1_factor > 1, "w1_factor must be > 1"),
+            (self.self_motion_stop in ("threshold", "gamma_h"), "self_motion_stop must be 'threshold' or 'gamma_h'"),
+            (0 <= self.drift_gain <= 1, "drift_gain must be in [0, 1]"),
+            (self.obstacle_gain >= 0, "obstacle_gain must be >= 0"),
+            (self.dt > 0, "dt must be > 0"),
+            (self.velocity_limit_scale > 0, "velocity_limit_scale must be > 0"),
+            (self.lookahead in ("paper", "trajectory"), "lookahead must be 'paper' or 'trajectory'"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ValueError(msg)
+        for name in ("k", "h_threshold", "delta", "collision_margin", "fd_step", "w1_factor", "drift_gain",
+                     "obstacle_gain", "dt"):
+            if not math.isfinite(float(getattr(self, name))):
+                raise ValueError(f"{name} must be finite")
+
+
+@dataclass
+class Motion:
+    """One step's joint motion and its indicators."""
+
+    dq: np.ndarray
+    dq_h: np.ndarray
+    dq_s: np.ndarray
+    gamma_h: float
+    gamma_s: float
+    limited: bool  # velocity scaling or a joint position limit changed the step
+
+
+@dataclass
+class Rollout:
+    """Algorithm 2's result: collisionFlag, tau and the rolled-out states."""
+
+    collision: bool
+    q: list[np.ndarray]  # configurations after each executed step
+    states: list[DistanceState]
+    motions: list[Motion]
+    reason: str  # why it stopped: 'gamma_h>=0', 'hstar>=h_th', 'delta', 'end', 'collision'
+
+    @property
+    def tau(self) -> int:
+        return len(self.q)
+
+
+@dataclass
+class Decision:
+    behavior: int  # 1, 2, or 0 for no solution
+    choice: WeightChoice | None
+    rollout: Rollout | None
+    tried: list[tuple[int, WeightChoice, bool]] = field(default_factory=list)  # (behaviour, choice, collided)
+
+    @property
+    def no_solution(self) -> bool:
+        return self.behavior == 0
+
+
+class Planner:
+    """CTS and baselines for one robot, obstacle set and task trajectory. Not thread-safe."""
+
+    def __init__(self, robot: Robot, field_: DistanceField, params: CTSParams,
+                 trajectory: LineTrajectory) -> None:
+        params.validate()
+        self.robot = robot
+        self.field = field_
+        self.p = params
+        self.traj = trajectory
+        self.step_limit = robot.velocity_limit * params.dt * params.velocity_limit_scale
+        self.lower, self.upper = robot.lower, robot.upper
+        self.behaviors: tuple[int, ...] = (1, 2)
+
+    # --- one step -------------------------------------------------------------------------------------
+    def evaluate(self, q: np.ndarray) -> DistanceState:
+        return self.field.evaluate(q, self.p.gradient, self.p.fd_step)
+
+    def task_velocity(self, st: DistanceState, t: int) -> np.ndarray:
+        xdot = self.traj.velocity(t)
+        if self.p.drift_gain > 0:
+            actual = st.tip if self.robot.task == "pose" else self.robot.task_vector(st.tip)
+            xdot = xdot + self.p.drift_gain * task_error(self.robot.task, self.traj.reference(t), actual)
+        return xdot
+
+    def motion(self, st: DistanceState, t: int, w1: float | None = None, self_motion: bool = False) -> Motion:
+        """The step's joint motion: task motion, plus self motion Y(w1) grad H when ``self_motion`` (w1 = None
+        is plain gradient projection, N2 = I). ``obstacle_priority`` ignores w1."""
+        J = st.J
+        xdot = self.task_velocity(st, t)
+        G1 = weighted_pinv(J)
+        dq_h = G1 @ xdot
+        dq_s = np.zeros_like(dq_h)
+        if self.p.method == "obstacle_priority" and self_motion:
+            dq = self._obstacle_priority(st, J, G1, xdot)
+            dq_s = dq - dq_h
+        elif self_motion:
+            w = None if w1 is None else weights_vector(J.shape[1], w1, self.p.weight_joint)
+            dq_s = self_motion_matrix(J, self.p.k, w) @ st.grad_h
+        dq = dq_h + dq_s
+        gh = float(st.grad_hstar @ dq_h) if st.grad_hstar is not None else 0.0
+        gs = float(st.grad_hstar @ dq_s) if st.grad_hstar is not None else 0.0
+        dq, limited = self.limit(st.q, dq)
+        return Motion(dq, dq_h, dq_s, gh, gs, limited)
+
+    def _obstacle_priority(self, st: DistanceState, J, G1, xdot) -> np.ndarray:
+        Jo = st.grad_hstar.reshape(1, -1)
+        norm2 = float(st.grad_hstar @ st.grad_hstar)
+        if norm2 < 1e-18:
+            return G1 @ xdot
+        Jo_pinv = Jo.T / norm2
+        xo = self.p.obstacle_gain * max(0.0, self.p.h_threshold - st.hstar)
+        Po = np.eye(J.shape[1]) - Jo_pinv @ Jo
+        JP = J @ Po
+        return (Jo_pinv[:, 0] * xo) + Po @ (np.linalg.pinv(JP, rcond=1e-8) @ (xdot - J @ Jo_pinv[:, 0] * xo))
+
+    def limit(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits."""
+        limited = False
+        ratio = float(np.max(np.abs(dq) / self.step_limit))
+        if ratio > 1.0:
+            dq = dq / ratio
+            limited = True
+        q_next = np.clip(q + dq, self.lower, self.upper)
+        if np.any(q_next != q + dq):
+            limited = True
+            dq = q_next - q
+        return dq, limited
+
+    def self_motion_wanted(self, st: DistanceState, gamma_h: float) -> bool:
+        """Algorithm 1, line 3 (and the baselines' switches)."""
+        m = self.p.method
+        if m == "gradient_projection":
+            return True
+        below = st.hstar < self.p.h_threshold
+        if m in ("gradient_projection_threshold", "obstacle_priority"):
+            return below
+        return below and gamma_h < 0
+
+    # --- Algorithm 2 -----------------------------------------------------------------------------------
+    def rollout(self, q: np.ndarray, t: int, w1: float, st: DistanceState | None = None,
+                max_steps: int | None = None) -> Rollout:
+        """GenerateSelfMotion: roll out q_dot_h + q_dot_s(w1) from step t for up to Delta steps, checking swept
+        collision, until Gamma_h >= 0 (or H* >= H_th with self_motion_stop='threshold') or the task ends."""
+        st = self.evaluate(q) if st is None else st
+        limit = self.p.lookahead_steps if max_steps is None else max_steps
+        out = Rollout(False, [], [], [], "delta")
+        u = t
+        while out.tau < limit:
+            if u >= self.traj.steps:
+                out.reason = "end"
+                break
+            mo = self.motion(st, u, w1, self_motion=True)
+            q_next = st.q + mo.dq
+            hit, _, _ = self.field.swept_collision(st.q, q_next, st.hstar)
+            if hit:
+                out.collision, out.reason = True, "collision"
+                break
+            st = self.evaluate(q_next)
+            out.q.append(q_next)
+            out.states.append(st)
+            out.motions.append(mo)
+            u += 1
+            gamma_h = float(st.grad_hstar @ (weighted_pinv(st.J) @ self.task_velocity(st, u)))
+            if gamma_h >= 0:
+                out.reason = "gamma_h>=0"
+                break
+            if self.p.self_motion_stop == "threshold" and st.hstar >= self.p.h_threshold:
+                out.reason = "hstar>=h_th"
+                break
+        return out
+
+    # --- Algorithm 1, lines 4-16 -----------------------------------------------------------------------
+    def decide(self, q: np.ndarray, t: int, st: DistanceState | None = None) -> Decision:
+        """Algorithm 1, lines 4-16: behaviour (1), and behaviour (2) if (1)'s rollout collides.
+
+        Extension ``lookahead='trajectory'`` (note 9: a rollout can pass and still lead into a dead end): a
+        collision-free rollout is accepted only if, from where it ends, the greedy strategy (behaviour (1) only,
+        paper look-ahead) also finishes the task without collision or "no solution". If neither behaviour passes
+        that deeper test, the first collision-free one by the paper's test is taken, as the paper would.
+        """
+        st = self.evaluate(q) if st is None else st
+        dec = Decision(0, None, None)
+        fallback: Decision | None = None
+        for behavior, sign in ((1, +1), (2, -1)):
+            if behavior not in self.behaviors:
+                continue
+            choice = choose_w1(st.J, st.grad_h, st.grad_hstar, self.p.k, sign, self.p.w1_factor,
+                               self.p.weight_joint)
+            if not choice.ok:
+                dec.tried.append((behavior, choice, True))
+                continue
+            ro = self.rollout(q, t, choice.w1, st)
+            dec.tried.append((behavior, choice, ro.collision))
+            if ro.collision:
+                continue
+            if self.p.lookahead == "trajectory" and not self._tail_clear(ro, t):
+                fallback = fallback or Decision(behavior, choice, ro, list(dec.tried))
+                continue
+            dec.behavior, dec.choice, dec.rollout = behavior, choice, ro
+            return dec
+        if fallback is not None:
+            fallback.tried = dec.tried
+            return fallback
+        return dec
+
+    def _tail_clear(self, ro: Rollout, t: int) -> bool:
+        nested = Planner(self.robot, self.field, CTSParams(**{**self.p.__dict__, "lookahead": "paper"}), self.traj)
+        nested.behaviors = (1,)
+        res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1])
+        return not (res.collision or res.no_solution)
+
+
+@dataclass
+class RunResult:
+    method: str
+    steps: int
+    q: np.ndarray  # (T+1, n)
+    d: np.ndarray  # (T+1, n_links)
+    hstar: np.ndarray
+    gamma_h: np.ndarray  # (T,) per executed step
+    gamma_s: np.ndarray
+    w1: np.ndarray  # nan where no self motion
+    w1_prime: np.ndarray
+    nearest: np.ndarray  # (T+1,) 0-based
+    position_error: np.ndarray
+    orientation_error: np.ndarray
+    self_motion: list[dict]
+    collision: bool
+    collision_step: int | None
+    no_solution: bool
+    no_solution_step: int | None
+    task_completed: bool
+    limited_steps: int
+    success: bool
+    tolerance: tuple[float, float]
+
+    def summary(self) -> dict:
+        periods = []
+        link = self.nearest
+        start = 0
+        for i in range(1, len(link) + 1):
+            if i == len(link) or link[i] != link[start]:
+                periods.append({"start": int(start), "end": int(i - 1), "link": int(link[start]) + 1})
+                start = i
+        return {
+            "method": self.method,
+            "success": bool(self.success),
+            "collision": bool(self.collision),
+            "collision_step": self.collision_step,
+            "task_completed": bool(self.task_completed),
+            "no_solution": bool(self.no_solution),
+            "no_solution_step": self.no_solution_step,
+            "steps": int(len(self.gamma_h)),
+            "planned_steps": int(self.steps),
+            "min_clearance": float(np.min(self.hstar)),
+            "max_position_error": float(np.max(self.position_error)),
+            "max_orientation_error": float(np.max(self.orientation_error)),
+            "final_position_error": float(self.position_error[-1]),
+            "limited_steps": int(self.limited_steps),
+            "self_motion": self.self_motion,
+            "nearest_link": periods,
+        }
+
+
+def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2, 1e-2),
+        progress: Callable[[int], None] | None = None, t0: int = 0,
+        st0: DistanceState | None = None) -> RunResult:
+    """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0.
+
+    Every executed step is checked for swept collision by the same conservative-advancement test (the rollouts
+    of CTS already were; baselines are checked here). The run stops at a collision or at "no solution".
+    """
+    p, robot, traj = planner.p, planner.robot, planner.traj
+    N = traj.steps
+    q = np.asarray(q0, dtype=float).copy()
+    if np.any(q < robot.lower - 1e-9) or np.any(q > robot.upper + 1e-9):
+        raise ValueError("start configuration is outside the joint limits")
+    st = planner.evaluate(q) if st0 is None else st0
+    qs, ds, hs, near = [q.copy()], [st.d.copy()], [st.hstar], [st.nearest_link]
+    gh, gs, w1s, w1ps = [], [], [], []
+    pos_err, ori_err = [], []
+    periods: list[dict] = []
+    collision = no_solution = False
+    collision_step = no_solution_step = None
+    limited = 0
+
+    def record_error(state: DistanceState, t: int) -> None:
+        actual = state.tip if robot.task == "pose" else robot.task_vector(state.tip)
+        e_p, e_o = error_norms(robot.task, traj.reference(t), actual)
+        pos_err.append(e_p)
+        ori_err.append(e_o)
+
+    record_error(st, t0)
+
+    def commit(state: DistanceState, mo: Motion, w1: float, w1p: float) -> None:
+        nonlocal limited
+        qs.append(state.q.copy())
+        ds.append(state.d.copy())
+        hs.append(state.hstar)
+        near.append(state.nearest_link)
+        gh.append(mo.gamma_h)
+        gs.append(mo.gamma_s)
+        w1s.append(w1)
+        w1ps.append(w1p)
+        limited += int(mo.limited)
+        record_error(state, t0 + len(qs) - 1)
+
+    t = t0
+    while t < N:
+        if progress:
+            progress(t)
+        if p.method == "cts":
+            dq_h = weighted_pinv(st.J) @ planner.task_velocity(st, t)
+            gamma_h = float(st.grad_hstar @ dq_h)
+            if planner.self_motion_wanted(st, gamma_h):
+                dec = planner.decide(st.q, t, st)
+                if dec.no_solution:
+                    no_solution, no_solution_step = True, t
+                    break
+                ro = dec.rollout
+                for s_next, mo in zip(ro.states, ro.motions):
+                    commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
+                periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
+                                "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
+                st = ro.states[-1]
+                t += ro.tau
+                continue
+            mo = planner.motion(st, t, self_motion=False)
+            w1, w1p = math.nan, math.nan
+        else:
+            on = planner.self_motion_wanted(st, 0.0)
+            mo = planner.motion(st, t, None, self_motion=on)
+            w1, w1p = (1.0 if on and p.method != "obstacle_priority" else math.nan), math.nan
+            if on:
+                if periods and periods[-1]["end"] == t - 1:
+                    periods[-1]["end"] = t
+                else:
+                    periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
+                                    "w1": w1, "w1_prime": math.nan})
+        q_next = st.q + mo.dq
+        hit, _, _ = planner.field.swept_collision(st.q, q_next, st.hstar)
+        st = planner.evaluate(q_next)
+        commit(st, mo, w1, w1p)
+        t += 1
+        if hit:
+            collision, collision_step = True, t - 1
+            break
+    T = len(gh)
+    task_completed = (not collision) and (not no_solution) and t0 + T >= N
+    pe, oe = np.array(pos_err), np.array(ori_err)
+    success = task_completed and pe.max() <= tolerance[0] and oe.max() <= tolerance[1]
+    return RunResult(p.method, N, np.array(qs), np.array(ds), np.array(hs), np.array(gh), np.array(gs),
+                     np.array(w1s), np.array(w1ps), np.array(near), pe, oe, periods, collision, collision_step,
+                     no_solution, no_solution_step, task_completed, limited, success, tolerance)

@@ -1,0 +1,147 @@
+"""cts_sim: run a scenario offline with CTS or a baseline, print a summary, write metrics and plots.
+
+    cts_sim SCENARIO [--method cts|gradient_projection|obstacle_priority] [--out DIR] [--json] [--set KEY=VALUE]
+
+Exit codes: 0 the task succeeded, 1 it did not (collision, no solution, task not completed), 2 bad usage or input.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+from .core.scenario import ScenarioError, load_scenario, scenario_names
+from .core.strategy import METHODS, CTSParams, RunResult, run
+
+
+def _clean(obj):
+    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def parse_overrides(items: list[str]) -> dict:
+    types = {f.name: f.type for f in fields(CTSParams)}
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ScenarioError(f"--set needs KEY=VALUE, got '{item}'")
+        key, value = item.split("=", 1)
+        if key not in types or key == "method":
+            raise ScenarioError(f"--set: unknown parameter '{key}' (one of {', '.join(sorted(set(types) - {'method'}))})")
+        default = getattr(CTSParams(), key)
+        try:
+            out[key] = type(default)(value) if not isinstance(default, bool) else value.lower() in ("1", "true")
+        except ValueError:
+            raise ScenarioError(f"--set {key}: '{value}' is not a {type(default).__name__}") from None
+    return out
+
+
+def metrics(scenario_name: str, res: RunResult, params: CTSParams) -> dict:
+    s = res.summary()
+    s["scenario"] = scenario_name
+    s["self_motion"] = [{"start": p["start"], "end": p["end"], "behavior": p["behavior"], "w1": p["w1"],
+                         "w1_prime": p["w1_prime"]} for p in s["self_motion"]]
+    s["params"] = {f.name: getattr(params, f.name) for f in fields(CTSParams)}
+    return _clean(s)
+
+
+def write_outputs(out: Path, sc, res: RunResult, m: dict) -> list[Path]:
+    from . import plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    title = f"{sc.name} — {res.method}"
+    files = [out / "distances.png", out / "indicators.png", out / "joints.png", out / "snapshots.png"]
+    plots.plot_distances(files[0], res.d, sc.params.h_threshold, res.self_motion, title)
+    plots.plot_indicators(files[1], res.gamma_h, res.gamma_s, res.self_motion, title)
+    plots.plot_joints(files[2], res.q, sc.robot.joint_names, title)
+    plots.plot_snapshots(files[3], sc.robot, res.q, sc.obstacles, plots.tip_path(sc.robot, res.q[::10]), title)
+    np.savez_compressed(out / "run.npz", q=res.q, d=res.d, hstar=res.hstar, gamma_h=res.gamma_h,
+                        gamma_s=res.gamma_s, w1=res.w1)
+    return files
+
+
+def human_summary(m: dict) -> str:
+    verdict = "SUCCESS" if m["success"] else "FAILED"
+    why = []
+    if m["collision"]:
+        why.append(f"collision at step {m['collision_step']}")
+    if m["no_solution"]:
+        why.append(f"no collision-free solution that satisfies both obstacle avoidance and task motion "
+                   f"(step {m['no_solution_step']})")
+    if not m["task_completed"] and not why:
+        why.append("task not completed")
+    if m["task_completed"] and not m["success"]:
+        why.append("task error above tolerance")
+    lines = [f"{m['scenario']} [{m['method']}]: {verdict}" + (f" — {'; '.join(why)}" if why else ""),
+             f"  steps {m['steps']}/{m['planned_steps']}, min clearance {m['min_clearance']:.4f}, "
+             f"max task error {m['max_position_error']:.2e} (position), {m['max_orientation_error']:.2e} (orientation)"]
+    sm = m["self_motion"]
+    if sm:
+        b = [p["behavior"] for p in sm]
+        lines.append(f"  self motion: {len(sm)} period(s), behaviour (1) x{b.count(1)}, (2) x{b.count(2)}; first: "
+                     + ", ".join(f"[{p['start']}-{p['end']}] b{p['behavior']} w1={p['w1'] if p['w1'] is not None else float('nan'):.3g}"
+                                 for p in sm[:4]) + (" ..." if len(sm) > 4 else ""))
+    else:
+        lines.append("  self motion: none")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="cts_sim", description="Run a CTS scenario offline.")
+    ap.add_argument("scenario", help=f"bundled name or YAML path (bundled: {', '.join(scenario_names())})")
+    ap.add_argument("--method", default="cts", choices=METHODS)
+    ap.add_argument("--out", type=Path, help="directory for metrics.json and PNG plots")
+    ap.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a CTS parameter, e.g. --set lookahead=paper --set k=0.02")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        sc = load_scenario(args.scenario)
+        planner = sc.planner(args.method, **parse_overrides(args.set))
+        planner.p.validate()
+    except (ScenarioError, ValueError) as exc:
+        print(f"cts_sim: error: {exc}", file=sys.stderr)
+        return 2
+    bar = None
+    if not args.no_progress and sc.steps >= 1000:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sc.steps, desc=f"{sc.name} [{args.method}]", unit="step", file=sys.stderr, leave=False)
+
+    def progress(t: int) -> None:
+        if bar is not None:
+            bar.n = t
+            bar.refresh() if t % 200 == 0 else None
+
+    res = run(planner, sc.q0, sc.tolerance, progress)
+    if bar is not None:
+        bar.close()
+    m = metrics(sc.name, res, planner.p)
+    if args.out:
+        write_outputs(args.out, sc, res, m)
+    if args.json:
+        print(json.dumps({k: v for k, v in m.items() if k != "params"}))
+    else:
+        print(human_summary(m))
+        if args.out:
+            print(f"  wrote {args.out}/metrics.json and plots")
+    return 0 if m["success"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

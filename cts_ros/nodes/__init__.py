@@ -1,0 +1,1 @@
+"""Thin rclpy adapters around cts_ros.core and cts_ros.wam."""

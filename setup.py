@@ -1,0 +1,34 @@
+"""ament_python package cts_ros: executables go to lib/cts_ros (setup.cfg), data to share/cts_ros."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "cts_ros"
+
+# Console scripts; each resolves as `ros2 run cts_ros <name>` (tested in test/test_package.py).
+ENTRY_POINTS = [
+    "cts_sim = cts_ros.cts_sim:main",
+    "cts_bench = cts_ros.cts_bench:main",
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/urdf", glob("urdf/*.urdf")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="cts_ros maintainers",
+    maintainer_email="maintainers@cts-ros.org",
+    description="CTS obstacle-avoiding redundancy resolution and a Barrett WAM CAN driver",
+    license="BSD-3-Clause",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": ENTRY_POINTS},
+)

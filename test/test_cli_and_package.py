@@ -1,0 +1,99 @@
+"""cts_sim's command-line contract, and the package as ROS 2 sees it (colcon, `ros2 run` resolution)."""
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, VENV_BIN, installed_env, resolve_executable
+
+
+def cts_sim(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "cts_ros.cts_sim", *args], cwd=ROOT, capture_output=True,
+                          text=True, env=env, timeout=600)
+
+
+def test_json_is_exactly_one_object_with_contract_fields(tmp_path):
+    r = cts_sim("planar_point", "--json", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)  # the whole of stdout is one JSON object
+    for key in ("scenario", "method", "success", "collision", "task_completed", "no_solution", "steps",
+                "min_clearance", "max_position_error", "max_orientation_error", "self_motion", "nearest_link"):
+        assert key in m
+    assert m["scenario"] == "planar_point" and m["method"] == "cts" and m["success"] is True
+    for p in m["self_motion"]:
+        assert set(p) == {"start", "end", "behavior", "w1", "w1_prime"} and 0 <= p["start"] <= p["end"] < 500
+    links = m["nearest_link"]
+    assert links[0]["start"] == 0 and all(1 <= p["link"] <= 4 for p in links)
+    assert all(b["start"] == a["end"] + 1 for a, b in zip(links, links[1:]))  # contiguous, 0-based steps
+    for name in ("metrics.json", "distances.png", "indicators.png", "joints.png", "snapshots.png"):
+        assert (tmp_path / name).stat().st_size > 1000 or name == "metrics.json"
+    assert json.loads((tmp_path / "metrics.json").read_text())["success"] is True
+
+
+def test_failed_task_exits_1():
+    r = cts_sim("planar_point", "--method", "gradient_projection", "--json")
+    assert r.returncode == 1
+    assert json.loads(r.stdout)["collision"] is True
+
+
+@pytest.mark.parametrize("args, message", [
+    (["no_such_scenario"], "unknown scenario"),
+    (["planar_point", "--set", "k=-1"], "k must be > 0"),
+    (["planar_point", "--set", "bogus=1"], "unknown parameter"),
+])
+def test_bad_input_is_one_line_exit_2(args, message):
+    r = cts_sim(*args)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and message in lines[0]
+
+
+def test_bad_yaml_file_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("robot: planar4\nsteps: [unclosed\n")
+    r = cts_sim(str(bad))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text("robot: planar4\nsteps: 10\nstart: {q: [0, 0]}\ngoal: [1, 1, 0]\n")
+    r = cts_sim(str(wrong))
+    assert r.returncode == 2 and "start.q must have 4" in r.stderr
+
+
+def test_bad_usage_exits_2():
+    assert cts_sim("planar_point", "--method", "magic").returncode == 2
+
+
+def console_scripts() -> list[str]:
+    text = (ROOT / "setup.py").read_text()
+    block = text[text.index("ENTRY_POINTS = ["):text.index("]", text.index("ENTRY_POINTS = ["))]
+    return re.findall(r'"(\w+) = ', block)
+
+
+def test_colcon_sees_an_ament_python_package(installed):
+    out = subprocess.run([str(VENV_BIN / "colcon"), "list", "--base-paths", str(ROOT)], capture_output=True,
+                         text=True, check=True).stdout
+    assert re.search(r"^cts_ros\s+\S+\s+\(ros\.ament_python\)$", out, re.M), out
+    share = installed / "cts_ros" / "share" / "cts_ros"
+    for f in ("package.xml", "urdf/wam7.urdf", "urdf/planar4.urdf", "config/scenarios/wam_one_pole.yaml"):
+        assert (share / f).is_file(), f
+
+
+@pytest.mark.parametrize("exe", console_scripts())
+def test_every_executable_resolves_like_ros2_run(installed, exe):
+    env = installed_env()
+    path = resolve_executable("cts_ros", exe, env)
+    assert path == installed / "cts_ros" / "lib" / "cts_ros" / exe
+    r = subprocess.run([str(path), "--help"], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "usage" in (r.stdout + r.stderr).lower()
+
+
+def test_installed_cts_sim_uses_installed_data(installed, tmp_path):
+    env = installed_env()
+    r = subprocess.run([str(resolve_executable("cts_ros", "cts_sim", env)), "planar_point", "--json"], env=env,
+                       capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert r.returncode == 0 and json.loads(r.stdout)["success"] is True

@@ -1,0 +1,125 @@
+"""Section III: distances against hand-computed cases, analytic against finite-difference gradients, swept
+collision."""
+import numpy as np
+import pytest
+
+from cts_ros.core.distance import DistanceField, Obstacle, weights
+from cts_ros.core.model import load_robot
+
+PLANAR_R = 0.01  # link radius in urdf/planar4.urdf
+
+
+@pytest.fixture(scope="module")
+def planar():
+    return load_robot("planar4")
+
+
+@pytest.fixture(scope="module")
+def wam():
+    return load_robot("wam7")
+
+
+def test_point_distance_planar_hand_computed(planar):
+    # q = 0: all links on the x axis, link i spans x in [2(i-1), 2i]. A point at (3, 1) is 1 above link 2.
+    f = DistanceField(planar, [Obstacle("point", [3.0, 1.0, 0.0])], delta=0.5)
+    st = f.evaluate(np.zeros(4))
+    expected = [np.hypot(1, 1), 1.0, np.hypot(1, 1), np.hypot(3, 1)]  # link 1 ends at (2,0), link 3 starts at (4,0)
+    assert np.allclose(st.d, np.array(expected) - PLANAR_R, atol=1e-6)
+    assert st.nearest_link == 1 and st.hstar == pytest.approx(1.0 - PLANAR_R, abs=1e-6)
+
+
+def test_h_is_weighted_sum(planar):
+    f = DistanceField(planar, [Obstacle("point", [3.0, 1.0, 0.0])], delta=0.3)
+    st = f.evaluate(np.array([0.1, 0.4, -0.3, 0.9]))
+    beta = 0.3 ** (st.d - st.d.min())
+    assert st.h == pytest.approx(float(beta @ st.d))
+    assert np.allclose(weights(st.d, 0.3), beta)
+    assert beta[st.nearest_link] == pytest.approx(1.0)
+
+
+def test_shapes_hand_computed(wam):
+    q = np.zeros(7)  # arm straight up along z from the shoulder at (0, 0, 0.346)
+    # upper arm capsule: radius 0.05 around the z axis, z in [0.446, 0.896]
+    cases = [
+        (Obstacle("sphere", [0.3, 0.0, 0.55], radius=0.05), 0.3 - 0.05 - 0.05),
+        (Obstacle("cylinder", [0.0, 0.4, 0.55], radius=0.02, length=0.1), 0.4 - 0.02 - 0.05),
+        (Obstacle("box", [-0.35, 0.0, 0.55], size=(0.1, 0.1, 0.1)), 0.35 - 0.05 - 0.05),
+    ]
+    for obs, expect in cases:
+        f = DistanceField(wam, [obs], delta=0.5)
+        st = f.evaluate(q)
+        assert st.d[2] == pytest.approx(expect, abs=1e-6), obs.shape
+
+
+@pytest.mark.parametrize("beta_gradient", ["full", "frozen"])
+def test_analytic_gradient_matches_finite_difference(wam, beta_gradient):
+    # a tilted pole: a vertical one is parallel to the J1 column and then the nearest pair is not unique
+    obstacles = [Obstacle.from_dict({"shape": "cylinder", "radius": 0.01, "length": 0.7, "bottom": [0.35, 0, 0],
+                                     "rpy": [0.3, 0.2, 0.0]}),
+                 Obstacle("sphere", [0.2, -0.3, 0.5], radius=0.05)]
+    f = DistanceField(wam, obstacles, delta=0.01, beta_gradient=beta_gradient)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(30):
+        q = rng.uniform(wam.lower * 0.7, wam.upper * 0.7)
+        st = f.evaluate(q, "analytic")
+        if not np.all(np.isfinite(st.d)) or st.hstar < 0.02:
+            continue
+        # central differences as the reference (eq. 6's forward difference is tested below); the step is large
+        # enough that coal's GJK tolerance (~1e-8 m) does not dominate the difference quotient
+        h = 1e-4
+        num_h, num_s = np.zeros(7), np.zeros(7)
+        for j in range(7):
+            e = np.zeros(7)
+            e[j] = h
+            sp, sm = f.evaluate(q + e, "none"), f.evaluate(q - e, "none")
+            if sp.nearest_link != st.nearest_link or sm.nearest_link != st.nearest_link:
+                break  # nearest pair not unique here
+            num_h[j] = (sp.h - sm.h) / (2 * h)
+            num_s[j] = (sp.hstar - sm.hstar) / (2 * h)
+        else:
+            assert np.allclose(st.grad_hstar, num_s, atol=2e-3, rtol=1e-2)
+            if beta_gradient == "full":
+                assert np.allclose(st.grad_h, num_h, atol=5e-3, rtol=1e-2)
+            checked += 1
+    assert checked >= 10
+
+
+def test_eq6_forward_difference_close_to_analytic(planar):
+    f = DistanceField(planar, [Obstacle("point", [3.0, 1.0, 0.0])], delta=0.1)
+    q = np.array([0.2, 1.2, 1.3, 1.4])
+    a = f.evaluate(q, "analytic")
+    d = f.evaluate(q, "fd", fd_step=1e-7)
+    assert np.allclose(a.grad_hstar, d.grad_hstar, atol=1e-5)
+    assert np.allclose(a.grad_h, d.grad_h, atol=1e-4)
+    assert np.allclose(a.J, d.J)  # the Jacobian still belongs to q after the extra evaluations
+
+
+def test_swept_check_catches_pass_through_point(planar):
+    # Link 1 sweeps across a point obstacle between two samples that are both clear.
+    f = DistanceField(planar, [Obstacle("point", [1.0, 0.0, 0.0])], delta=0.5)
+    q0 = np.array([-0.3, 0, 0, 0])
+    q1 = np.array([0.3, 0, 0, 0])
+    assert f.hstar(q0) > 0.2 and f.hstar(q1) > 0.2  # both end points are clear
+    hit, s, _ = f.swept_collision(q0, q1)
+    assert hit and 0.3 < s < 0.7
+    # and a motion that stays clear is certified clear
+    hit, _, _ = f.swept_collision(np.array([0.3, 0, 0, 0]), np.array([0.6, 0, 0, 0]))
+    assert not hit
+
+
+def test_margin_counts_as_collision(planar):
+    f = DistanceField(planar, [Obstacle("point", [3.0, 0.05, 0.0])], delta=0.5, margin=0.1)
+    hit, s, c = f.swept_collision(np.zeros(4), np.zeros(4) + 1e-6)
+    assert hit and s == 0.0
+
+
+def test_bad_obstacles_are_rejected():
+    with pytest.raises(ValueError, match="shape"):
+        Obstacle("cone", [0, 0, 0])
+    with pytest.raises(ValueError, match="finite"):
+        Obstacle("point", [np.nan, 0, 0])
+    with pytest.raises(ValueError, match="radius"):
+        Obstacle("sphere", [0, 0, 0], radius=-1)
+    with pytest.raises(ValueError):
+        Obstacle.from_dict({"shape": "box", "position": [0, 0, 0], "size": [1, 1]})

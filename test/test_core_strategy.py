@@ -1,0 +1,118 @@
+"""Section V: Algorithms 1 and 2 on constructed cases, and the bundled scenarios as measured.
+
+The scenario expectations are what we measured (see README, "Results"); where they differ from the paper's
+claims the README says so. They are not tuned to pass.
+"""
+import numpy as np
+import pytest
+
+from cts_ros.core.distance import Obstacle
+from cts_ros.core.scenario import load_scenario
+from cts_ros.core.strategy import run
+from cts_ros.core.cts import weighted_pinv
+
+
+@pytest.fixture(scope="module")
+def planar():
+    return load_scenario("planar_point")
+
+
+def first_trigger(planner, q0):
+    """Advance with task motion only until Algorithm 1's line 3 fires; return (t, state)."""
+    st = planner.evaluate(q0)
+    for t in range(planner.traj.steps):
+        mo = planner.motion(st, t)
+        if planner.self_motion_wanted(st, mo.gamma_h):
+            return t, st
+        st = planner.evaluate(st.q + mo.dq)
+    raise AssertionError("never triggered")
+
+
+def test_algorithm2_behaviour1_collides_then_behaviour2(planar):
+    pl = planar.planner("cts")
+    t, st = first_trigger(pl, planar.q0)
+    assert st.hstar < pl.p.h_threshold
+    dec = pl.decide(st.q, t, st)
+    b1 = dec.tried[0]
+    assert b1[0] == 1 and b1[1].ok and b1[1].gamma_s > 0 and b1[2] is True  # behaviour (1) collides
+    # check that claim independently: roll behaviour (1) out and sweep every step
+    ro = pl.rollout(st.q, t, b1[1].w1, st)
+    assert ro.collision and ro.reason == "collision"
+    assert dec.behavior == 2 and dec.choice.gamma_s < 0 and not dec.rollout.collision
+    assert dec.rollout.tau >= 1
+    # every rolled-out step keeps the task: J dq_s = 0
+    for s, mo in zip([st] + dec.rollout.states[:-1], dec.rollout.motions):
+        assert np.linalg.norm(s.J @ mo.dq_s) < 1e-10
+
+
+def test_no_solution_is_a_result_not_an_exception(planar):
+    sc = planar
+    pl = sc.planner("cts")
+    # a sphere straddling the end-effector's straight path: no self motion can keep the task and avoid it
+    pl.field.set_obstacles([Obstacle("sphere", [2.5, 2.5, 0.0], radius=0.3)])
+    res = run(pl, sc.q0, sc.tolerance)
+    assert res.no_solution and not res.success and not res.collision
+    assert res.no_solution_step is not None and res.no_solution_step < sc.steps
+    assert res.summary()["no_solution"] is True
+
+
+def test_self_motion_only_below_threshold_with_negative_gamma_h(planar):
+    pl = planar.planner("cts")
+    res = run(pl, planar.q0, planar.tolerance)
+    for p in res.self_motion:
+        s = p["start"]
+        assert res.hstar[s] < pl.p.h_threshold
+        J = pl.evaluate(res.q[s]).J
+        assert res.gamma_h[s] < 0
+
+
+def test_planar_point_as_measured(planar):
+    cts = run(planar.planner("cts"), planar.q0, planar.tolerance)
+    assert cts.success and not cts.collision and cts.hstar.min() > 0
+    assert any(p["behavior"] == 2 for p in cts.self_motion)  # the paper's behaviour (2) is what solves it
+    gp = run(planar.planner("gradient_projection"), planar.q0, planar.tolerance)
+    assert gp.collision and not gp.success  # the paper: methods that only increase the distance fail here
+    op = run(planar.planner("obstacle_priority"), planar.q0, planar.tolerance)
+    assert not op.collision and not op.success and op.position_error.max() > 1.0  # avoids, loses the task
+
+
+@pytest.fixture(scope="module")
+def one_pole():
+    return load_scenario("wam_one_pole")
+
+
+def test_wam_one_pole_as_measured(one_pole):
+    sc = one_pole
+    cts = run(sc.planner("cts"), sc.q0, sc.tolerance)
+    assert cts.success and cts.hstar.min() > 0
+    assert [p["behavior"] for p in cts.self_motion] == [2]  # one behaviour (2) period, over the pole
+    # the paper's own look-ahead (note 9) ends in "no solution" here
+    paper = run(sc.planner("cts", lookahead="paper"), sc.q0, sc.tolerance)
+    assert paper.no_solution and not paper.collision
+    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
+    assert gp.collision
+    op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
+    assert not op.success and not op.collision and op.position_error.max() > 0.1
+
+
+def test_wam_two_poles_as_measured():
+    sc = load_scenario("wam_two_poles")
+    cts = run(sc.planner("cts"), sc.q0, sc.tolerance)
+    assert cts.success and cts.hstar.min() > 0 and len(cts.self_motion) >= 2
+    # differs from the paper (which reports a local minimum for plain gradient projection): here GP succeeds
+    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
+    assert gp.success
+
+
+def test_joint_limits_hold_and_infeasible_task_is_reported(one_pole):
+    sc = one_pole
+    pl = sc.planner("cts")
+    pl.field.set_obstacles([])  # only the limits matter here
+    pl.traj = type(pl.traj)("pose", pl.traj.start, type(pl.traj.goal)(pl.traj.goal.rotation, np.array([1.6, 0, 0.5])),
+                            2000)
+    res = run(pl, sc.q0, sc.tolerance)
+    assert not res.success
+    assert res.limited_steps > 0
+    assert np.all(res.q >= sc.robot.lower - 1e-12) and np.all(res.q <= sc.robot.upper + 1e-12)
+    steps = np.abs(np.diff(res.q, axis=0))
+    assert np.all(steps <= pl.step_limit + 1e-12)

@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# Run the whole test suite: host tiers (core, CLI, package, WAM codec/sim, nodes over DDS).
+# Every DDS process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and its own ROS_DOMAIN_ID (test/conftest.py).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+.venv/bin/colcon build --base-paths . --build-base build --install-base install >/dev/null
+# test/vcan needs a real SocketCAN bus: it runs inside the VM stage (tools/vcan_vm.sh), not here
+.venv/bin/python -m pytest -q -ra test --ignore=test/vcan "$@"
