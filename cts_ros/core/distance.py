@@ -181,6 +181,12 @@ class DistanceField:
         self.pair_obs = np.array(pair_obs, dtype=int)
         self.obstacles = list(obstacles)
         self.n_robot_geoms = n_robot
+        # _support[i, k] = 1 if joint k moves link i (link i hangs on joint i+1)
+        model = self.robot.model
+        self._support = np.zeros((self.n_links, self.robot.n))
+        for i in range(self.n_links):
+            for j in model.supports[i + 1][1:]:
+                self._support[i, model.joints[j].idx_v] = 1.0
 
     def set_obstacle_poses(self, positions: np.ndarray, rotations: np.ndarray | None = None) -> None:
         """Move the existing obstacles (shapes unchanged), e.g. from a PoseArray."""
@@ -256,23 +262,7 @@ class DistanceField:
         h = float(np.sum(beta * d))
         grad_h = grad_hstar = None
         if gradient == "analytic":
-            dd = np.zeros((n, r.n))  # dd[i] = d d_i / dq
-            for i in range(n):
-                k = best[i]
-                if k < 0:
-                    continue
-                res = results[int(k)]
-                diff = p_link[i] - p_obs[i]
-                norm = np.linalg.norm(diff)
-                # unit vector from the obstacle to the link; coal's normal points from link (o1) to obstacle
-                nrm = diff / norm if norm > 1e-9 else -np.asarray(res.normal)
-                if d[i] < 0:  # penetration: nearest points swap roles, the normal is the reliable direction
-                    nrm = -np.asarray(res.normal)
-                joint = self.geom_model.geometryObjects[self.geom_model.collisionPairs[int(k)].first].parentJoint
-                Jj = pin.getJointJacobian(r.model, r.data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-                lever = p_link[i] - r.data.oMi[joint].translation
-                # velocity of the material point p: v + w x lever; d_i changes by nrm . that
-                dd[i] = nrm @ Jj[:3] + np.cross(lever, nrm) @ Jj[3:]
+            dd = self._distance_jacobian(d, best, p_link, p_obs)
             grad_hstar = dd[i_star].copy()
             if self.beta_gradient == "full":
                 coef = beta * (1.0 + self.log_delta * d)
@@ -287,6 +277,29 @@ class DistanceField:
         elif gradient != "none":
             raise ValueError(f"unknown gradient '{gradient}' (analytic, fd, none)")
         return DistanceState(q, d, hstar, i_star, h, grad_h, grad_hstar, J, tip, p_link, p_obs)
+
+    def _distance_jacobian(self, d: np.ndarray, best: np.ndarray, p_link: np.ndarray,
+                           p_obs: np.ndarray) -> np.ndarray:
+        """dd[i] = d d_i / dq from the nearest points: the link's material point p moves with
+        v_o + w x p (world-frame joint Jacobian data.J), and d_i changes by n . that, n the unit vector from the
+        obstacle to the link. One matrix product for all links; joints outside a link's support are masked."""
+        r = self.robot
+        results = self.geom_data.distanceResults
+        nrm = p_link - p_obs
+        norm = np.linalg.norm(nrm, axis=1)
+        for i in np.nonzero((norm < 1e-9) | (d < 0))[0]:
+            # touching or penetrating: the nearest points are unreliable, coal's normal (link -> obstacle) is not
+            if best[i] >= 0:
+                nrm[i] = -np.asarray(results[int(best[i])].normal)
+                norm[i] = 1.0
+        nrm /= np.where(norm > 0, norm, 1.0)[:, None]
+        Jw = r.data.J  # 6 x n, world frame
+        pxn = np.stack([p_link[:, 1] * nrm[:, 2] - p_link[:, 2] * nrm[:, 1],
+                        p_link[:, 2] * nrm[:, 0] - p_link[:, 0] * nrm[:, 2],
+                        p_link[:, 0] * nrm[:, 1] - p_link[:, 1] * nrm[:, 0]], axis=1)
+        dd = (nrm @ Jw[:3] + pxn @ Jw[3:]) * self._support
+        dd[best < 0] = 0.0
+        return dd
 
     def fd_gradients(self, q: np.ndarray, h: float, hstar: float, step: float) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6): forward differences of H and H* with a constant step per joint."""
