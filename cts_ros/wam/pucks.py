@@ -419,8 +419,9 @@ class SimWam:
             if dev.stat == STAT_RESET and self.params.monitor_answers == "manual" and name not in ("STAT", "VERS"):
                 return []
             if name is None:
-                self._violate(frame, f"get of property {prop}, which node {dev.node_id} "
-                                     f"({table.puck_type.value}, VERS {dev.vers}) does not have")
+                if not cid.group:   # a group get can reach a puck that reset on its own: not the host's fault
+                    self._violate(frame, f"get of property {prop}, which node {dev.node_id} "
+                                         f"({table.puck_type.value}, VERS {dev.vers}) does not have")
                 return []
             if isinstance(dev, SimPuck) and name == "P":
                 return [(self.t, self._position_reply(dev))]

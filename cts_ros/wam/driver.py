@@ -1,0 +1,749 @@
+"""The WAM driver core: start-up over the puck protocol and the PC-side joint control loop. No ROS.
+
+One :class:`WamDriver` owns a python-can bus. :meth:`WamDriver.configure` finds, wakes and reads the pucks
+(libbarrett's sequence, §3.2 of /work/shared/reference/barrett-wam-can.md); :meth:`WamDriver.tick` runs one
+control cycle (§9): request positions on group 4, collect the replies by a deadline, estimate velocity,
+PID + gravity, and send the two packed torque frames. A tick can also be split into
+:meth:`begin_tick` / :meth:`end_tick` so that tests can step the driver and the simulated arm in lockstep.
+
+Safety rules (issue 4): the driver never activates the arm (only the pendant does); commands are checked
+before use; a fault zeroes the torque, idles the pucks and stays latched until :meth:`stop`/:meth:`start`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from . import arm
+from . import protocol as pr
+from .properties import PuckType, PropertyTable, STAT_READY, STAT_RESET, effective_type, table_for
+
+log = logging.getLogger(__name__)
+
+SAFETY_MODE_NAMES = {0: "ESTOP", 1: "IDLE", 2: "ACTIVE"}
+MODE_IDLE, MODE_TORQUE = 0, 2
+
+
+class ConfigureError(RuntimeError):
+    """Start-up failed; the message says why (missing puck, wrong firmware, wrong groups ...)."""
+
+
+def _arr(x, n=arm.DOF) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.size == 1:
+        a = np.full(n, float(a[0]))
+    if a.size != n:
+        raise ValueError(f"expected {n} values, got {a.size}")
+    return a
+
+
+@dataclass
+class DriverConfig:
+    rate_hz: float = arm.DEFAULT_RATE_HZ
+    kp: Sequence[float] = tuple(arm.KP)
+    ki: Sequence[float] = tuple(arm.KI)
+    kd: Sequence[float] = tuple(arm.KD)
+    control_signal_limit: Sequence[float] = tuple(arm.CONTROL_SIGNAL_LIMIT)
+    integrator_limit: Sequence[float] = (5.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0)
+    # total joint torque (PID + gravity) limit. ➗ libbarrett's control_signal_limit plus the largest gravity
+    # torque of the wam7w model over the joint box, rounded up.
+    torque_limits: Sequence[float] = (25.0, 50.0, 22.0, 21.0, 6.0, 6.0, 5.0)
+    # rad/s: the reference never moves faster. Chosen (not from a source) to keep the elbow and wrist under the
+    # safety module's default VL2 of 1 m/s (§7.1) in most poses.
+    velocity_limits: Sequence[float] = (0.5, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0)
+    velocity_fault_factor: float = 2.0      # measured speed above factor × limit is a fault
+    joint_lower: Sequence[float] = tuple(arm.JOINT_LOWER)
+    joint_upper: Sequence[float] = tuple(arm.JOINT_UPPER)
+    command_timeout: float = 0.3            # as Barrett's wam_node
+    max_joint_step: float = 0.25            # rad, |command - current target|
+    gravity_compensation: bool = True
+    listen_only: bool = False
+    n56: float = arm.N56_LIBBARRETT
+    velocity_filter_omega: float = 180.0    # rad/s (LB wam7w.conf)
+    puck_ids: Sequence[int] = tuple(range(1, 8))
+    safety_id: int = pr.SAFETY_ID
+    position_group: int = pr.GROUP_WAM
+    lower_group: int = pr.GROUP_LOWER_WAM
+    upper_group: int = pr.GROUP_UPPER_WAM
+    fix_groups: bool = False                # rewrite GRPB/GRPC/PIDX instead of refusing (§1.4 advice)
+    reply_deadline: float = 0.5             # fraction of the period to wait for position replies
+    max_missed_ticks: int = 5
+    status_poll_ticks: int = 25             # alternately safety MODE and puck 1 MODE
+    reply_timeout: float = 0.05
+    retries: int = 3
+    wake_spacing: float = 0.010             # §3.2 step 4
+    wake_wait: float = 1.0
+    safety_spacing: float = 0.011           # ≥ 10 ms between configuration messages to ID 10
+    define_home_if_unzeroed: bool = False   # §3.2 step 8: only with the arm in its home pose
+    home: Sequence[float] = tuple(arm.HOME)
+    ifault_on_define: int = 5
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def validate(self) -> None:
+        if not 1.0 <= self.rate_hz <= 1000.0:
+            raise ValueError(f"rate_hz {self.rate_hz} outside 1..1000 (the bus limits the loop to about 1 kHz, §9)")
+        for name in ("kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits",
+                     "velocity_limits", "joint_lower", "joint_upper", "home"):
+            a = _arr(getattr(self, name))
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} has non-finite values")
+        if np.any(_arr(self.torque_limits) <= 0) or np.any(_arr(self.velocity_limits) <= 0):
+            raise ValueError("torque_limits and velocity_limits must be positive")
+        if np.any(_arr(self.joint_lower) >= _arr(self.joint_upper)):
+            raise ValueError("joint_lower must be below joint_upper")
+        if len(self.puck_ids) != arm.DOF:
+            raise ValueError("the WAM driver needs 7 pucks")
+
+
+@dataclass
+class PuckInfo:
+    node_id: int
+    vers: int = -1
+    role: int = -1
+    stat: int = -1
+    table: Optional[PropertyTable] = None
+    cts: int = arm.DEFAULT_CTS
+    ipnm: int = arm.DEFAULT_IPNM
+    mt: int = pr.MAX_PUCK_TORQUE
+    pidx: int = 0
+    groups: tuple = ()
+    counts: Optional[int] = None
+    missed: int = 0           # consecutive ticks without a reply
+    missed_total: int = 0
+    corrupt: int = 0
+
+
+@dataclass
+class TickResult:
+    fresh: bool                       # all 7 positions arrived this tick and the driver is healthy
+    q: np.ndarray
+    v: np.ndarray
+    effort: np.ndarray                # joint torque actually sent (from the clamped puck units)
+    sent_torque: bool
+    compute_time: float = 0.0         # CPU time of this tick's own work [s]
+
+
+class WamDriver:
+    """Pure driver core over a python-can bus. Thread-safe for set_command/hold against tick."""
+
+    def __init__(self, bus, config: Optional[DriverConfig] = None, model=None,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+        self.bus = bus
+        self.cfg = config or DriverConfig()
+        self.cfg.validate()
+        # per-joint parameters as arrays once, not on every tick
+        self._c = {k: _arr(getattr(self.cfg, k)) for k in (
+            "kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits", "velocity_limits",
+            "joint_lower", "joint_upper")}
+        self.clock = clock
+        self.sleep = sleep
+        self.model = model
+        self._pin = None
+        self._pdata = None
+        if model is not None:
+            import pinocchio as pin
+
+            self._pin = pin
+            self._pdata = model.createData()
+        self.pucks = {i: PuckInfo(i) for i in self.cfg.puck_ids}
+        self.safety = PuckInfo(self.cfg.safety_id)
+        self.tr: Optional[arm.Transmission] = None
+        self.lock = threading.RLock()
+        self.configured = False
+        self.running = False
+        self.fault: Optional[str] = None
+        self.bus_state = "closed"
+        self.safety_mode: Optional[int] = None
+        self.safety_zero: Optional[int] = None
+        self.puck_mode: Optional[int] = None
+        self.tl2: Optional[int] = None
+        self.vl2: Optional[int] = None
+        self.p_prop = 48
+        self.t_prop = 42
+        self._reset_state()
+        self.rejected = 0
+        self.last_reject: Optional[str] = None
+        self.ticks = 0
+        self.frames_sent = 0
+        self.bits_sent = 0
+        self.frames_received = 0
+        self.unexpected = 0
+        self.tick_times: list = []   # CPU seconds per tick (thread time), for diagnostics and the benchmark
+        self._cpu = 0.0
+
+    # ------------------------------------------------------------------ bus helpers
+
+    def _send(self, frame: pr.Frame) -> None:
+        import can
+
+        try:
+            self.bus.send(pr.to_message(frame), timeout=0.01)
+        except (can.CanError, OSError) as e:
+            self.bus_state = f"send error: {e}"
+            raise
+        self.frames_sent += 1
+        self.bits_sent += pr.frame_bits(len(frame.data))
+
+    def _drain(self) -> None:
+        while self.bus.recv(timeout=0.0) is not None:
+            pass
+
+    def _read(self, node: PuckInfo, prop_name: str, table: Optional[PropertyTable] = None) -> Optional[int]:
+        """Get one property, waiting for the reply on the node's group-6 ID; None when it never answers."""
+        table = table or node.table or table_for(PuckType.UNKNOWN)
+        prop = table.number(prop_name)
+        want = pr.property_reply_id(node.node_id)
+        for _ in range(self.cfg.retries):
+            self._send(pr.get_request(node.node_id, prop))
+            deadline = self.clock() + self.cfg.reply_timeout
+            while True:
+                remaining = deadline - self.clock()
+                if remaining <= 0:
+                    break
+                msg = self.bus.recv(timeout=remaining)
+                if msg is None:
+                    break
+                if msg.arbitration_id != want or msg.is_extended_id:
+                    continue
+                try:
+                    got, value = pr.decode_property_value(bytes(msg.data))
+                except pr.ProtocolError:
+                    continue
+                if got == prop:
+                    return value
+        return None
+
+    def _need(self, node: PuckInfo, prop_name: str) -> int:
+        v = self._read(node, prop_name)
+        if v is None:
+            raise ConfigureError(f"node {node.node_id} did not answer {prop_name}")
+        return v
+
+    def _set(self, node_id: int, prop: int, value: int, group: bool = False) -> None:
+        self._send(pr.set_request(node_id, prop, value, group=group))
+
+    # ------------------------------------------------------------------ start-up (§3.2)
+
+    def configure(self) -> None:
+        """Find pucks 1-7 and the safety module, wake them, read their tables and constants."""
+        try:
+            self._configure()
+        except ConfigureError:
+            self.configured = False
+            raise
+        except Exception as e:  # noqa: BLE001 - a bus error during start-up is a failed configure
+            self.configured = False
+            raise ConfigureError(f"bus error during configure: {e}") from e
+
+    def _configure(self) -> None:
+        cfg = self.cfg
+        self.bus_state = "ok"
+        self._drain()
+        nodes = [*self.pucks.values(), self.safety]
+        unknown = table_for(PuckType.UNKNOWN)
+        # 1. enumerate: STAT, ROLE, VERS from the common table
+        for n in nodes:
+            stat = self._read(n, "STAT", unknown)
+            if stat is None:
+                what = "safety module" if n is self.safety else "puck"
+                raise ConfigureError(f"{what} {n.node_id} is missing or silent (no reply to STAT)")
+            n.stat = stat
+            n.role = self._need_t(n, "ROLE", unknown)
+            n.vers = self._need_t(n, "VERS", unknown)
+        # 2. wake every node still in monitor firmware, 10 ms apart, then wait and check STAT = 2
+        sleeping = [n for n in nodes if n.stat == STAT_RESET]
+        if sleeping:
+            mon = table_for(PuckType.MONITOR)
+            for n in sleeping:
+                self._set(n.node_id, mon.number("STAT"), STAT_READY)
+                self.sleep(cfg.wake_spacing)
+            self.sleep(cfg.wake_wait)
+            self._drain()   # pucks may send start-up frames (§7.4)
+            for n in sleeping:
+                stat = self._read(n, "STAT", unknown)
+                if stat != STAT_READY:
+                    raise ConfigureError(f"node {n.node_id} did not wake: STAT = {stat} after {cfg.wake_wait} s")
+                n.stat = stat
+                n.vers = self._need_t(n, "VERS", unknown)
+                n.role = self._need_t(n, "ROLE", unknown)
+        for n in nodes:
+            if n.stat != STAT_READY:
+                raise ConfigureError(f"node {n.node_id} reports STAT {n.stat} (1 = error)")
+            try:
+                ptype = effective_type(n.stat, n.role)
+            except ValueError as e:
+                raise ConfigureError(f"node {n.node_id}: {e}") from e
+            want = PuckType.SAFETY if n is self.safety else PuckType.MOTOR
+            if ptype is not want:
+                raise ConfigureError(f"node {n.node_id} has ROLE {n.role:#x} ({ptype.value}), expected {want.value}")
+            n.table = table_for(ptype, n.vers)
+        # 3. all WAM pucks must agree on P and T (§3.2 step 5)
+        p_nums = {p.table.get("P") for p in self.pucks.values()}
+        t_nums = {p.table.get("T") for p in self.pucks.values()}
+        if len(p_nums) != 1 or len(t_nums) != 1 or None in p_nums or None in t_nums:
+            raise ConfigureError(f"pucks disagree on the numbers of P/T ({p_nums}/{t_nums}): mixed firmware")
+        self.p_prop, self.t_prop = p_nums.pop(), t_nums.pop()
+        # 4. per-puck constants
+        for p in self.pucks.values():
+            p.cts = self._need(p, "CTS")
+            p.ipnm = self._need(p, "IPNM")
+            p.mt = self._need(p, "MT")
+            p.pidx = self._need(p, "PIDX")
+            p.groups = (self._need(p, "GRPA"), self._need(p, "GRPB"), self._need(p, "GRPC"))
+            if p.cts <= 0 or p.ipnm <= 0:
+                raise ConfigureError(f"puck {p.node_id} reports CTS {p.cts} / IPNM {p.ipnm}")
+        poles = self._need(self.pucks[cfg.puck_ids[-1]], "POLES")
+        if poles == 8:
+            raise ConfigureError("puck 7 has 8 poles: a Gimbals handle (wam7g), not the 7-DOF wrist")
+        self._check_groups()
+        # 5. safety module state
+        s = self.safety
+        self.safety_mode = self._need(s, "MODE")
+        self.safety_zero = self._need(s, "ZERO")
+        self.tl2 = self._need(s, "TL2")
+        self.vl2 = self._need(s, "VL2")
+        # 6. idle the WAM (§3.2 step 6); a listener leaves the arm's state alone
+        if not cfg.listen_only:
+            self._set(cfg.position_group, self.pucks[1].table.number("MODE"), MODE_IDLE, group=True)
+        # 7. transforms
+        ipnm = np.array([p.ipnm for p in self.pucks.values()], dtype=float)
+        cts = np.array([p.cts for p in self.pucks.values()], dtype=float)
+        lim = np.array([min(abs(p.mt), pr.MAX_PUCK_TORQUE, max(0, self.tl2 - 1)) for p in self.pucks.values()], float)
+        self.tr = arm.Transmission(cts=cts, ipnm=ipnm, n56=cfg.n56, puck_limit=lim)
+        # 8. zeroing
+        if self.safety_zero != 1:
+            if not cfg.define_home_if_unzeroed or cfg.listen_only:
+                raise ConfigureError("the arm is not zeroed (safety ZERO != 1): put it in the home pose and "
+                                     "configure with define_home_if_unzeroed, or zero it with libbarrett")
+            self._define_home()
+        self._drain()
+        # one position read so that the first tick has a measured pose
+        self.configured = True
+        self._initial_read()
+
+    def _need_t(self, n: PuckInfo, name: str, table: PropertyTable) -> int:
+        v = self._read(n, name, table)
+        if v is None:
+            raise ConfigureError(f"node {n.node_id} did not answer {name}")
+        return v
+
+    def _check_groups(self) -> None:
+        cfg = self.cfg
+        problems = []
+        for p in self.pucks.values():
+            torque_group = cfg.lower_group if p.node_id <= 4 else cfg.upper_group
+            if cfg.position_group not in p.groups or torque_group not in p.groups:
+                problems.append(f"puck {p.node_id} groups {p.groups} lack {cfg.position_group}/{torque_group}")
+            if not 1 <= p.pidx <= 4:
+                problems.append(f"puck {p.node_id} PIDX {p.pidx}")
+        for members in ([1, 2, 3, 4], [5, 6, 7]):
+            slots = [self.pucks[i].pidx for i in members]
+            if len(set(slots)) != len(slots):
+                problems.append(f"pucks {members} share PIDX slots {slots}")
+        if not problems:
+            return
+        if not cfg.fix_groups or cfg.listen_only:
+            raise ConfigureError("puck groups do not match the driver's (§1.4): " + "; ".join(problems))
+        for p in self.pucks.values():   # OWD's layout: A/B/C = 0/1|2/4, PIDX 1-4 / 1-3
+            t = p.table
+            lower = p.node_id <= 4
+            self._set(p.node_id, t.number("GRPB"), cfg.lower_group if lower else cfg.upper_group)
+            self._set(p.node_id, t.number("GRPC"), cfg.position_group)
+            self._set(p.node_id, t.number("PIDX"), p.node_id if lower else p.node_id - 4)
+        self.sleep(0.01)
+        for p in self.pucks.values():
+            p.pidx = self._need(p, "PIDX")
+            p.groups = (self._need(p, "GRPA"), self._need(p, "GRPB"), self._need(p, "GRPC"))
+
+    def _define_home(self) -> None:
+        """libbarrett's definePosition (§3.2 step 8): IFAULT, P = home counts per puck, then ZERO = 1."""
+        s = self.safety
+        self._set(s.node_id, s.table.number("IFAULT"), self.cfg.ifault_on_define)
+        self.sleep(self.cfg.safety_spacing)
+        counts = self.tr.joint_to_counts(_arr(self.cfg.home))
+        for p, c in zip(self.pucks.values(), counts):
+            self._set(p.node_id, p.table.number("P"), int(c))
+        self._set(s.node_id, s.table.number("ZERO"), 1)
+        self.sleep(self.cfg.safety_spacing)
+        self.safety_zero = self._read(s, "ZERO")
+
+    def _initial_read(self) -> None:
+        now = self.clock()
+        self.begin_tick(now, poll=False)
+        deadline = now + self.cfg.reply_timeout
+        while not self._all_in() and self.clock() < deadline:
+            self.collect(self.clock() + min(0.005, max(0.0, deadline - self.clock())))
+        if not self._all_in():
+            missing = [i for i, p in self.pucks.items() if i not in self._got]
+            raise ConfigureError(f"pucks {missing} did not answer the position request")
+        self._update_measurement(now, first=True)
+
+    # ------------------------------------------------------------------ loop state
+
+    def _reset_state(self) -> None:
+        self.q = np.zeros(arm.DOF)
+        self.v = np.zeros(arm.DOF)
+        self.target = None
+        self.ref = None
+        self.integral = np.zeros(arm.DOF)
+        self.e_prev = np.zeros(arm.DOF)
+        self.last_cmd_time: Optional[float] = None
+        self.watchdog_tripped = False
+        self.last_now: Optional[float] = None
+        self.effort = np.zeros(arm.DOF)
+        self.last_units = np.zeros(arm.DOF, dtype=int)
+        self._got: dict[int, int] = {}
+        self.active = False
+
+    def start(self, now: Optional[float] = None) -> None:
+        """Begin control (lifecycle activate): hold where the arm is; a latched fault is cleared here only."""
+        if not self.configured:
+            raise RuntimeError("configure() first")
+        with self.lock:
+            q, v = self.q.copy(), self.v.copy()
+            self._reset_state()
+            self.q, self.v = q, v
+            self.target = q.copy()
+            self.ref = q.copy()
+            self.fault = None
+            for p in self.pucks.values():
+                p.missed = 0
+            self.running = True
+            self.ticks = 0
+
+    def stop(self) -> None:
+        """End control (lifecycle deactivate): zero torque and idle the pucks."""
+        with self.lock:
+            was = self.running
+            self.running = False
+            if was and not self.cfg.listen_only and self.fault is None:
+                self._safe_off()
+
+    def _safe_off(self) -> None:
+        try:
+            self._send_torques(np.zeros(arm.DOF, dtype=int))
+            self._set(self.cfg.position_group, self.pucks[1].table.number("MODE"), MODE_IDLE, group=True)
+        except Exception as e:  # noqa: BLE001 - the bus may be the thing that failed
+            log.error("could not idle the WAM: %s", e)
+
+    def _trip(self, reason: str) -> None:
+        """Latch a fault: zero torque, pucks idle, no fresh joint states until stop()/start()."""
+        if self.fault is not None:
+            return
+        self.fault = reason
+        log.error("WAM driver fault: %s", reason)
+        if not self.cfg.listen_only:
+            self._safe_off()
+        self.effort = np.zeros(arm.DOF)
+
+    # ------------------------------------------------------------------ commands
+
+    def set_command(self, positions: Sequence[float], now: Optional[float] = None) -> tuple[bool, str]:
+        """Accept a 7-joint position target, or say why not (the driver keeps holding)."""
+        now = self.clock() if now is None else now
+        cfg = self.cfg
+        if cfg.listen_only:
+            return self._reject("listen_only: the driver sends no torque, commands are ignored")
+        try:
+            cmd = np.asarray(positions, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            return self._reject("not a list of numbers")
+        if cmd.size != arm.DOF:
+            return self._reject(f"expected 7 positions, got {cmd.size}")
+        if not np.all(np.isfinite(cmd)):
+            return self._reject("NaN or infinite position")
+        lo, hi = _arr(cfg.joint_lower), _arr(cfg.joint_upper)
+        bad = np.nonzero((cmd < lo) | (cmd > hi))[0]
+        if bad.size:
+            j = int(bad[0])
+            return self._reject(f"joint {j + 1} command {cmd[j]:.3f} outside [{lo[j]:.2f}, {hi[j]:.2f}]")
+        with self.lock:
+            if self.target is None or not self.running:
+                return self._reject("driver not running")
+            if self.fault is not None:
+                return self._reject(f"driver faulted: {self.fault}")
+            if not self.active:
+                return self._reject("arm not active: Shift+Activate on the pendant first")
+            step = np.abs(cmd - self.target)
+            if np.max(step) > cfg.max_joint_step:
+                j = int(np.argmax(step))
+                return self._reject(f"joint {j + 1} jumps {step[j]:.3f} rad > max_joint_step {cfg.max_joint_step}")
+            self.target = cmd
+            self.last_cmd_time = now
+            self.watchdog_tripped = False
+        return True, "ok"
+
+    def _reject(self, why: str) -> tuple[bool, str]:
+        self.rejected += 1
+        self.last_reject = why
+        return False, why
+
+    def hold(self) -> str:
+        """Hold the current measured position (service ~/hold)."""
+        with self.lock:
+            if not self.running:
+                return "not running"
+            self.target = self.q.copy()
+            self.ref = self.q.copy()
+            self.last_cmd_time = None
+            return f"holding at {np.round(self.q, 4).tolist()}"
+
+    # ------------------------------------------------------------------ the cycle
+
+    def tick(self, now: Optional[float] = None) -> TickResult:
+        """One full cycle in real time: request, wait for the replies up to the deadline, control, send."""
+        now = self.clock() if now is None else now
+        self.begin_tick(now)
+        deadline = now + self.cfg.reply_deadline * self.cfg.period
+        self.collect(deadline)
+        return self.end_tick(now)
+
+    def begin_tick(self, now: float, poll: bool = True) -> None:
+        """Send the position request (and, every few ticks, one status read)."""
+        c0 = time.thread_time()
+        self._cpu = 0.0
+        self._got = {}
+        try:
+            self._begin(poll)
+        finally:
+            self._cpu += time.thread_time() - c0
+
+    def _begin(self, poll: bool) -> None:
+        if self.fault is not None and poll:
+            # after a fault only the safety module's state is still read, for the diagnostics
+            if self.ticks % max(1, self.cfg.status_poll_ticks) == 0:
+                self._try_send(pr.get_request(self.safety.node_id, self.safety.table.number("MODE")))
+            self.ticks += 1
+            return
+        if not self._try_send(pr.position_request(self.p_prop, self.cfg.position_group)):
+            return
+        if poll and self.cfg.status_poll_ticks > 0 and self.ticks % self.cfg.status_poll_ticks == 0:
+            k = self.ticks // self.cfg.status_poll_ticks
+            node = self.safety if k % 2 == 0 else self.pucks[1]
+            self._try_send(pr.get_request(node.node_id, node.table.number("MODE")))
+        self.ticks += 1
+
+    def _try_send(self, frame: pr.Frame) -> bool:
+        try:
+            self._send(frame)
+            return True
+        except Exception as e:  # noqa: BLE001
+            self._trip(f"CAN send error: {e}")
+            return False
+
+    def _all_in(self) -> bool:
+        return len(self._got) == len(self.pucks)
+
+    def collect(self, deadline: Optional[float] = None) -> None:
+        """Read frames until every position reply is in or the deadline passes; None: take what is queued."""
+        c0 = time.thread_time()    # CPU time only: a blocking recv costs nothing here
+        try:
+            self._collect_loop(deadline)
+        finally:
+            self._cpu = getattr(self, "_cpu", 0.0) + time.thread_time() - c0
+
+    def _collect_loop(self, deadline: Optional[float]) -> None:
+        while True:
+            remaining = 0.0 if deadline is None else deadline - self.clock()
+            if self._all_in():
+                remaining = 0.0        # keep draining what is already queued, never wait
+            msg = self.bus.recv(timeout=max(0.0, remaining))
+            if msg is None:
+                break
+            self._on_frame(msg)
+
+    def _on_frame(self, msg) -> None:
+        self.frames_received += 1
+        if msg.is_error_frame:
+            self.bus_state = "error frame seen"
+            return
+        if msg.is_extended_id:
+            self.unexpected += 1
+            return
+        try:
+            cid = pr.parse_id(msg.arbitration_id)
+        except pr.ProtocolError:
+            self.unexpected += 1
+            return
+        data = bytes(msg.data)
+        if cid.group and cid.dst == pr.GROUP_POSITION and cid.src in self.pucks:
+            p = self.pucks[cid.src]
+            try:
+                counts, _ = pr.decode_position(data)
+            except pr.ProtocolError:
+                p.corrupt += 1
+                return
+            # btclient drops readings that jump more than 1/4 motor revolution in one cycle (§4)
+            if p.counts is not None and abs(counts - p.counts) > p.cts / 4 and self.configured and self.last_now:
+                p.corrupt += 1
+                return
+            self._got[cid.src] = counts
+        elif cid.group and cid.dst == pr.GROUP_PROPERTY:
+            try:
+                prop, value = pr.decode_property_value(data)
+            except pr.ProtocolError:
+                self.unexpected += 1
+                return
+            if cid.src == self.safety.node_id and self.safety.table and prop == self.safety.table.get("MODE"):
+                self.safety_mode = value
+            elif cid.src == self.cfg.puck_ids[0] and self.pucks[cid.src].table and \
+                    prop == self.pucks[cid.src].table.get("MODE"):
+                self.puck_mode = value
+        else:
+            self.unexpected += 1
+
+    def _update_measurement(self, now: float, first: bool = False) -> bool:
+        """Fold this tick's replies into q and v; returns True when every puck answered."""
+        complete = self._all_in()
+        for i, p in self.pucks.items():
+            if i in self._got:
+                p.counts = self._got[i]
+                p.missed = 0
+            else:
+                p.missed += 1
+                p.missed_total += 1
+        if any(p.counts is None for p in self.pucks.values()):
+            return False
+        q = self.tr.counts_to_joint([p.counts for p in self.pucks.values()])
+        if first or self.last_now is None:
+            self.v = np.zeros(arm.DOF)
+        else:
+            dt = now - self.last_now
+            if dt > 0:
+                raw = (q - self.q) / dt
+                # first-order low-pass on the finite difference (libbarrett: ω_p = 180 rad/s)
+                alpha = 1.0 - math.exp(-self.cfg.velocity_filter_omega * dt)
+                self.v = self.v + alpha * (raw - self.v)
+        self.q = q
+        self.last_now = now
+        return complete
+
+    def end_tick(self, now: float) -> TickResult:
+        """Use the replies collected so far: estimate, check, control, send."""
+        c0 = time.thread_time()
+        r = self._end(now)
+        cpu = getattr(self, "_cpu", 0.0) + time.thread_time() - c0
+        self._cpu = 0.0
+        r.compute_time = cpu
+        self.tick_times.append(cpu)
+        if len(self.tick_times) > 5000:
+            del self.tick_times[:2500]
+        return r
+
+    def _end(self, now: float) -> TickResult:
+        cfg = self.cfg
+        with self.lock:
+            if self.fault is not None or not self.running:
+                if self.fault is None:
+                    self._update_measurement(now)
+                return self._result(False, False)
+            complete = self._update_measurement(now)
+            worst = max(self.pucks.values(), key=lambda p: p.missed)
+            if worst.missed >= cfg.max_missed_ticks:
+                why = f"puck {worst.node_id} missed {worst.missed} consecutive position replies"
+                if all(p.missed > 0 for p in self.pucks.values()):
+                    why += " (all pucks silent: E-stop or power loss?)"
+                self._trip(why)
+                return self._result(False, False)
+            vlim = self._c['velocity_limits'] * cfg.velocity_fault_factor
+            fast = np.nonzero(np.abs(self.v) > vlim)[0]
+            if fast.size:
+                j = int(fast[0])
+                self._trip(f"joint {j + 1} velocity {self.v[j]:.2f} rad/s over {vlim[j]:.2f}")
+                return self._result(False, False)
+            if cfg.listen_only:
+                return self._result(complete, False)
+            units = self._control(now)
+            try:
+                self._send_torques(units)
+            except Exception as e:  # noqa: BLE001
+                self._trip(f"CAN send error: {e}")
+                return self._result(False, False)
+            return self._result(complete, True)
+
+    def _control(self, now: float) -> np.ndarray:
+        cfg = self.cfg
+        ts = cfg.period
+        self.active = self.safety_mode == 2 and self.puck_mode in (None, MODE_TORQUE)
+        if not self.active:
+            # pucks ignore torque in IDLE: follow the arm so that activation starts from where it is
+            self.target = self.q.copy()
+            self.ref = self.q.copy()
+            self.integral[:] = 0.0
+            self.e_prev[:] = 0.0
+        elif self.last_cmd_time is not None and not self.watchdog_tripped and \
+                now - self.last_cmd_time > cfg.command_timeout:
+            # watchdog: hold the last *measured* position, never the stale command
+            self.watchdog_tripped = True
+            self.target = self.q.copy()
+            self.ref = self.q.copy()
+            log.warning("no joint command for %.2f s: holding the measured position", cfg.command_timeout)
+        # the reference moves to the target no faster than the velocity limits
+        step = self._c['velocity_limits'] * ts
+        self.ref = self.ref + np.clip(self.target - self.ref, -step, step)
+        e = self.ref - self.q
+        # libbarrett PID (§8.5): integral += ki·Ts·e(k-1); u = kp·e + integral + kd·(e - e(k-1))/Ts
+        self.integral = np.clip(self.integral + self._c['ki'] * ts * self.e_prev,
+                                -self._c['integrator_limit'], self._c['integrator_limit'])
+        u = self._c['kp'] * e + self.integral + self._c['kd'] * (e - self.e_prev) / ts
+        self.e_prev = e
+        csl = self._c['control_signal_limit']
+        tau = np.clip(u, -csl, csl)
+        if cfg.gravity_compensation and self._pin is not None:
+            tau = tau + self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q)
+        tl = self._c['torque_limits']
+        tau = np.clip(tau, -tl, tl)
+        units = self.tr.joint_torque_to_puck(tau)
+        self.effort = self.tr.puck_to_joint_torque(units)
+        return units
+
+    def _send_torques(self, units: np.ndarray) -> None:
+        pidx = [p.pidx for p in self.pucks.values()]
+        for f in pr.torque_frames([int(u) for u in units], self.t_prop, pidx, self.cfg.lower_group,
+                                  self.cfg.upper_group):
+            self._send(f)
+        self.last_units = np.asarray(units, dtype=int)
+
+    def _result(self, fresh: bool, sent: bool) -> TickResult:
+        return TickResult(fresh and self.fault is None, self.q.copy(), self.v.copy(), self.effort.copy(), sent)
+
+    # ------------------------------------------------------------------ diagnostics
+
+    def diagnostics(self) -> dict:
+        """Plain-data status for /diagnostics: bus, safety module, per puck, cycle time, missed replies."""
+        tt = np.array(self.tick_times[-1000:]) if self.tick_times else np.zeros(1)
+        state = "FAULT" if self.fault else ("LISTEN_ONLY" if self.cfg.listen_only and self.running else
+                                             ("RUNNING" if self.running else ("CONFIGURED" if self.configured else "UNCONFIGURED")))
+        return {
+            "state": state,
+            "fault": self.fault or "",
+            "bus": self.bus_state,
+            "safety_mode": SAFETY_MODE_NAMES.get(self.safety_mode, str(self.safety_mode)),
+            "safety_zero": self.safety_zero,
+            "arm_active": bool(self.active),
+            "puck1_mode": self.puck_mode,
+            "watchdog_hold": self.watchdog_tripped,
+            "rejected_commands": self.rejected,
+            "last_rejection": self.last_reject or "",
+            "missed_replies": int(sum(p.missed_total for p in self.pucks.values())),
+            "corrupt_replies": int(sum(p.corrupt for p in self.pucks.values())),
+            "unexpected_frames": self.unexpected,
+            "cycle_time_median_us": float(np.median(tt) * 1e6),
+            "cycle_time_p99_us": float(np.percentile(tt, 99) * 1e6),
+            "ticks": self.ticks,
+            "frames_sent": self.frames_sent,
+            "pucks": [{"id": p.node_id, "vers": p.vers, "role": p.role, "stat": p.stat, "cts": p.cts,
+                       "ipnm": p.ipnm, "mt": p.mt, "pidx": p.pidx, "groups": list(p.groups),
+                       "missed_now": p.missed, "missed_total": p.missed_total, "corrupt": p.corrupt}
+                      for p in self.pucks.values()],
+        }

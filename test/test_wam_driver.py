@@ -1,0 +1,471 @@
+"""The WAM driver core against in-process simulated pucks on a python-can ``virtual`` bus.
+
+Configuration runs against the fake in its own thread (real time, as on a real bus); the control tests then
+step driver and fake in lockstep on the simulated clock, so results do not depend on this machine's load.
+Every test ends by checking the fake's violation log: the driver never sent an invalid or out-of-limit frame.
+Sections (§) refer to /work/shared/reference/barrett-wam-can.md.
+"""
+
+import threading
+import time
+import uuid
+
+import can
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cts_ros.wam import arm, protocol as pr
+from cts_ros.wam import pucks as pk
+from cts_ros.wam.driver import ConfigureError, DriverConfig, WamDriver
+
+URDF = "/work/main/urdf/wam7.urdf"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return pin.buildModelFromUrdf(URDF)
+
+
+class Rig:
+    def __init__(self, model, cfg=None, configure=True, **sim_kw):
+        chan = f"wam-drv-{uuid.uuid4().hex}"
+        self.sim = pk.SimWam(model, **sim_kw)
+        self.fake = pk.FakeWam(can.Bus(interface="virtual", channel=chan), self.sim)
+        self.cfg = cfg or DriverConfig(wake_wait=0.4)
+        self.bus = can.Bus(interface="virtual", channel=chan)
+        self.drv = WamDriver(self.bus, self.cfg, model=model)
+        self.t = 0.0
+        if configure:
+            self.configure()
+
+    def configure(self):
+        self.fake.start()
+        try:
+            self.drv.configure()
+        finally:
+            self.fake.stop()
+        self.t = self.sim.t
+
+    def start(self, activate=True):
+        self.drv.start(self.t)
+        self.run(5)
+        if activate:
+            assert self.sim.activate()
+            self.run(self.cfg.status_poll_ticks * 2 + 1)   # the driver sees ACTIVE at its next status reads
+            assert self.drv.active
+
+    def tick(self):
+        d, f = self.drv, self.fake
+        d.begin_tick(self.t)
+        f.poll(self.t)
+        d.collect(None)
+        r = d.end_tick(self.t)
+        f.poll(self.t)
+        self.t += self.cfg.period
+        return r
+
+    def run(self, n, command=None):
+        out = []
+        for k in range(n):
+            if command is not None:
+                ok, why = self.drv.set_command(command(self.t) if callable(command) else command, self.t)
+                assert ok, why
+            out.append(self.tick())
+        return out
+
+    def torque_frames(self):
+        return [(t, f) for t, f in self.sim.received if len(f.data) == 8]
+
+    def check_bus_clean(self):
+        assert self.sim.violations == [], "\n".join(map(str, self.sim.violations[:10]))
+        # every packed torque within the pucks' MT and below the safety module's TL2 (§3.2, §7.1)
+        mt = [p.props["MT"] for p in self.sim.pucks.values()]
+        for _, f in self.torque_frames():
+            _, vals = pr.decode_packed_torques(f.data)
+            group = pr.parse_id(f.arbitration_id).dst
+            lims = mt[:4] if group == 1 else mt[4:] + [0]
+            assert all(abs(v) <= min(l, arm.TL2_DEFAULT - 1) for v, l in zip(vals, lims)), (f, vals)
+
+    def close(self):
+        self.fake.stop()
+        self.bus.shutdown()
+        self.fake.bus.shutdown()
+
+
+@pytest.fixture
+def rig(model):
+    r = Rig(model)
+    yield r
+    r.check_bus_clean()
+    r.close()
+
+
+# --------------------------------------------------------------------------- start-up
+
+def test_startup_wakes_and_reads_pucks(rig):
+    d, sim = rig.drv, rig.sim
+    # §3.2: every puck woken (STAT 2), read as motor firmware VERS 175 with P = 48, T = 42
+    assert all(p.stat == 2 for p in sim.pucks.values())
+    assert (d.p_prop, d.t_prop) == (48, 42)
+    assert [p.ipnm for p in d.pucks.values()] == arm.TYPICAL_IPNM.tolist()
+    assert [p.cts for p in d.pucks.values()] == [4096] * 7
+    assert [p.pidx for p in d.pucks.values()] == [1, 2, 3, 4, 1, 2, 3]
+    assert d.safety_mode == pk.SAFETY_IDLE and d.safety_zero == 1 and d.tl2 == arm.TL2_DEFAULT
+    # the measured pose is the simulated one (one count of quantisation)
+    assert np.allclose(d.q, sim.q, atol=2e-4)
+    # §3.2 step 6: group 4 set to IDLE
+    assert any(f == pr.set_request(4, 8, 0, group=True) for _, f in sim.received)
+    diag = d.diagnostics()
+    assert diag["state"] == "CONFIGURED" and diag["safety_mode"] == "IDLE"
+    # each puck woken once (§3.2 step 4)
+    wakes = [t for t, f in sim.received if len(f.data) == 6 and f.data[0] == 0x85 and f.data[2] == 2]
+    assert len(wakes) == 7
+
+
+def test_configure_fails_on_silent_puck(model):
+    r = Rig(model, configure=False, faults=pk.FaultInjection(silent={3}))
+    try:
+        with pytest.raises(ConfigureError, match="puck 3 is missing or silent"):
+            r.configure()
+        assert not r.drv.configured
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
+def test_configure_fails_without_safety_module(model):
+    r = Rig(model, configure=False)
+    try:
+        r.sim.safety.stat = 0
+        r.sim.safety.boot_done_at = 1e9      # never boots: behaves as a dead module
+        with pytest.raises(ConfigureError, match="safety module 10"):
+            r.configure()
+    finally:
+        r.close()
+
+
+def test_configure_refuses_wrong_groups_then_fixes_them(model):
+    specs = pk.default_pucks()
+    specs[5].grpb = 1          # puck 6 in the lower torque group
+    r = Rig(model, configure=False, pucks=specs)
+    try:
+        with pytest.raises(ConfigureError, match="puck 6 groups"):
+            r.configure()
+        r.drv.cfg.fix_groups = True
+        r.configure()
+        assert r.sim.pucks[6].props["GRPB"] == 2
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
+def test_configure_refuses_mixed_firmware(model):
+    specs = pk.default_pucks()
+    specs[2].vers = 55          # §2.3: P = 26, T = 9 on this old firmware
+    r = Rig(model, configure=False, pucks=specs)
+    try:
+        with pytest.raises(ConfigureError, match="disagree"):
+            r.configure()
+    finally:
+        r.close()
+
+
+def test_old_firmware_uses_its_table(model):
+    # all pucks and the safety module on VERS 55: the driver must use the old numbers (§2.3, §2.4)
+    r = Rig(model, pucks=pk.default_pucks(vers=55), safety=pk.SafetySpec(vers=55))
+    try:
+        assert (r.drv.p_prop, r.drv.t_prop) == (26, 9)
+        r.start()
+        r.run(50)
+        assert r.torque_frames() and all(f.data[0] == 0x89 for _, f in r.torque_frames())
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
+def test_unzeroed_arm(model):
+    r = Rig(model, configure=False, safety=pk.SafetySpec(zero=0))
+    try:
+        with pytest.raises(ConfigureError, match="not zeroed"):
+            r.configure()
+        r.drv.cfg.define_home_if_unzeroed = True
+        r.configure()
+        # §3.2 step 8: P defined as the home pose in counts, then ZERO = 1
+        assert r.sim.safety.props["ZERO"] == 1
+        home = arm.Transmission().joint_to_counts(arm.HOME)
+        assert np.abs(r.sim.counts() - home).max() <= 60   # the arm drifted a little on its stops since
+        r.check_bus_clean()                                # includes the 10 ms spacing to ID 10
+    finally:
+        r.close()
+
+
+# --------------------------------------------------------------------------- listen only
+
+def test_listen_only_never_sends_torque(model):
+    r = Rig(model, cfg=DriverConfig(wake_wait=0.4, listen_only=True))
+    try:
+        n_before = len(r.sim.received)
+        r.start(activate=False)
+        r.sim.activate()
+        res = r.run(200)
+        assert all(x.fresh for x in res)
+        assert np.allclose(res[-1].q, r.sim.q, atol=2e-4)
+        sent = [f for _, f in list(r.sim.received)[n_before:]]
+        assert not [f for f in sent if len(f.data) == 8]            # no torque frame, ever
+        assert not [f for f in sent if len(f.data) in (4, 6)]       # no set at all
+        assert not any(f == pr.set_request(4, 8, 0, group=True) for _, f in r.sim.received)
+        ok, why = r.drv.set_command(r.drv.q, r.t)
+        assert not ok and "listen_only" in why
+        assert r.drv.diagnostics()["state"] == "LISTEN_ONLY"
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
+# --------------------------------------------------------------------------- closed loop
+
+def test_idle_arm_gets_no_motion(rig):
+    rig.start(activate=False)
+    ok, why = rig.drv.set_command(np.clip(rig.drv.q, arm.JOINT_LOWER, arm.JOINT_UPPER), rig.t)
+    assert not ok and "not active" in why
+    res = rig.run(100)
+    assert all(x.fresh for x in res) and not rig.drv.active
+    # the torque frames keep the heartbeat and carry gravity compensation, but the idle pucks ignore them
+    assert rig.torque_frames() and np.all(rig.sim.motor_torque() == 0)
+
+
+def test_holds_against_gravity(rig):
+    rig.start()
+    q0 = rig.drv.q.copy()
+    res = rig.run(500)
+    assert all(x.fresh for x in res)
+    assert np.max(np.abs(rig.sim.q - q0)) < 0.01
+    assert abs(res[-1].effort[1]) > 5.0      # J2 carries gravity at home
+
+
+def test_step_tracking(rig):
+    rig.start()
+    start = rig.drv.q.copy()
+    target = start + np.array([0.2, 0.2, 0.2, -0.2, 0.2, 0.2, 0.2])
+    target = np.clip(target, arm.JOINT_LOWER + 0.01, arm.JOINT_UPPER - 0.01)
+    res = rig.run(1000, command=target)          # 2 s
+    err = np.abs(res[-1].q - target)
+    assert np.max(err) < 0.01, err
+    q = np.array([x.q for x in res])
+    # no joint overshoots its step by more than 30 %
+    over = np.max((q - start) / np.where(target == start, 1, target - start), axis=0)
+    assert np.all(over < 1.3), over
+    # half way there after 0.5 s on every joint (the reference ramps at the velocity limits)
+    frac = (q[250] - start) / (target - start)
+    assert np.all(frac > 0.5), frac
+
+
+def _ramp_to(rig, goal, steps):
+    start = np.clip(rig.drv.q, arm.JOINT_LOWER, arm.JOINT_UPPER)   # home rests just past the J4 stop value
+    for k in range(1, steps + 1):
+        s = k / steps
+        s = s * s * (3 - 2 * s)
+        ok, why = rig.drv.set_command(start + s * (goal - start), rig.t)
+        assert ok, why
+        rig.tick()
+
+
+def test_smooth_trajectory_tracking(rig):
+    rig.start()
+    mid = np.array([0.3, -1.2, 0.3, 1.8, 0.3, 0.4, 0.3])
+    _ramp_to(rig, mid, 2500)
+    amp = np.array([0.25, 0.25, 0.3, 0.3, 0.4, 0.4, 0.5])
+    f = 0.25                                  # peak speeds 0.39-0.79 rad/s: inside the velocity limits
+    t0 = rig.t
+
+    def traj(t):
+        return mid + amp * np.sin(2 * np.pi * f * (t - t0))
+
+    errs = []
+    for _ in range(2000):                     # 4 s, one full period
+        cmd = traj(rig.t)
+        ok, why = rig.drv.set_command(cmd, rig.t)
+        assert ok, why
+        r = rig.tick()
+        assert r.fresh
+        errs.append(r.q - cmd)
+    e = np.array(errs[250:])                  # after the start-up transient of the sine
+    rms = np.sqrt(np.mean(e ** 2, axis=0))
+    assert np.max(np.abs(e)) < 0.05, np.max(np.abs(e), axis=0)
+    assert np.all(rms < 0.02), rms
+    assert rig.sim.safety.mode == pk.SAFETY_ACTIVE
+
+
+# --------------------------------------------------------------------------- safety behaviour
+
+def test_watchdog_holds_measured_position_not_stale_command(model):
+    r = Rig(model, cfg=DriverConfig(wake_wait=0.4, command_timeout=0.1))
+    try:
+        r.start()
+        start = np.clip(r.drv.q, arm.JOINT_LOWER, arm.JOINT_UPPER)
+        target = start + np.array([0.2, 0, 0, 0, 0, 0, 0])
+        ok, why = r.drv.set_command(target, r.t)
+        assert ok, why
+        r.run(60)                                  # 120 ms: the watchdog trips mid-move (ref ramps at 0.5 rad/s)
+        assert r.drv.watchdog_tripped
+        held = r.drv.target.copy()
+        assert 0.01 < held[0] - start[0] < 0.15    # the measured position at the trip, not the command
+        r.run(500)
+        assert abs(r.drv.q[0] - held[0]) < 0.02 and abs(r.drv.q[0] - target[0]) > 0.04
+        assert r.drv.diagnostics()["watchdog_hold"]
+        # a new command ends the hold
+        ok, _ = r.drv.set_command(target, r.t)
+        assert ok and not r.drv.watchdog_tripped
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
+def test_rejected_commands_keep_holding(rig):
+    rig.start()
+    q = rig.drv.q.copy()
+    ok_q = np.clip(q, arm.JOINT_LOWER, arm.JOINT_UPPER)
+    bad = {
+        "NaN": np.where(np.arange(7) == 2, np.nan, ok_q),
+        "expected 7": ok_q[:6],
+        "outside": ok_q + np.array([0, 0, 0, 0, 0, 0, 3.5]),
+        "max_joint_step": ok_q + np.array([0.3, 0, 0, 0, 0, 0, 0]),
+    }
+    for why, cmd in bad.items():
+        ok, reason = rig.drv.set_command(cmd, rig.t)
+        assert not ok and why in reason, reason
+        rig.run(10)
+    assert rig.drv.rejected == 4
+    assert np.max(np.abs(rig.drv.target - q)) < 1e-3
+    rig.run(200)
+    assert np.max(np.abs(rig.sim.q - q)) < 0.01
+    assert rig.drv.fault is None
+
+
+def test_silent_puck_faults_to_safe_state(rig):
+    rig.start()
+    rig.run(50)
+    rig.sim.faults.silent = {5}
+    res = rig.run(rig.cfg.max_missed_ticks + 5)
+    d = rig.drv
+    assert d.fault and "puck 5" in d.fault
+    assert not res[-1].fresh
+    # zero torque and idle pucks were sent, then nothing more
+    last = [f for _, f in rig.torque_frames()][-2:]
+    assert all(pr.decode_packed_torques(f.data)[1] == (0, 0, 0, 0) for f in last)
+    assert all(p.props["MODE"] == 0 for p in rig.sim.pucks.values())
+    n = len(rig.torque_frames())
+    rig.sim.faults.silent = set()
+    rig.run(100)
+    assert len(rig.torque_frames()) == n and d.fault     # latched: no recovery by itself
+    assert d.diagnostics()["state"] == "FAULT"
+    ok, why = d.set_command(np.clip(d.q, arm.JOINT_LOWER, arm.JOINT_UPPER), rig.t)
+    assert not ok and "fault" in why
+    # explicit deactivate/activate clears it; the pucks stay idle until the pendant re-activates
+    d.stop()
+    d.start(rig.t)
+    rig.run(60)
+    assert d.fault is None and not d.active
+    rig.sim.idle()
+    assert rig.sim.activate()
+    rig.run(60)
+    assert d.active
+
+
+def test_dropped_and_corrupt_replies_are_tolerated(model):
+    r = Rig(model, faults=pk.FaultInjection(drop_fraction=0.05, seed=7))
+    try:
+        r.start()
+        r.sim.faults.corrupt_next = 3
+        res = r.run(500)
+        d = r.drv.diagnostics()
+        assert r.drv.fault is None
+        assert d["missed_replies"] > 50 and d["corrupt_replies"] == 3
+        assert 0.5 < np.mean([x.fresh for x in res]) < 0.9
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
+def test_puck_reset_faults(rig):
+    rig.start()
+    rig.run(20)
+    rig.sim.reset_puck(2)
+    rig.run(rig.cfg.max_missed_ticks + 2)
+    assert rig.drv.fault and "puck 2" in rig.drv.fault
+
+
+def test_estop_faults_and_reports_safety_state(rig):
+    rig.start()
+    rig.run(20)
+    rig.sim.estop()
+    rig.run(rig.cfg.max_missed_ticks + 2 * rig.cfg.status_poll_ticks + 2)
+    d = rig.drv.diagnostics()
+    assert d["state"] == "FAULT" and "all pucks silent" in d["fault"]
+    assert d["safety_mode"] == "ESTOP"
+
+
+def test_overvelocity_is_caught(rig):
+    # someone spins the wrist by hand (the safety module does not watch wrist motion, §7.1): the driver's
+    # joint-velocity check faults and idles the pucks
+    rig.start()
+    rig.run(20)
+    rig.sim.v[6] = 8.0
+    rig.run(5)
+    assert rig.drv.fault and "joint 7 velocity" in rig.drv.fault
+    assert all(p.props["MODE"] == 0 for p in rig.sim.pucks.values())
+    assert rig.sim.safety.mode == pk.SAFETY_ACTIVE    # the safety module saw nothing wrong
+
+
+def test_torque_saturation_on_the_bus(model):
+    # gains far too high for a small step: the PID output saturates; what is sent stays within the limits
+    cfg = DriverConfig(wake_wait=0.4, kp=tuple(arm.KP * [10, 1, 1, 1, 1, 1, 1]))
+    r = Rig(model, cfg=cfg)
+    try:
+        r.start()
+        target = np.clip(r.drv.q, arm.JOINT_LOWER, arm.JOINT_UPPER) + np.array([0.1, 0, 0, 0, 0, 0, 0])
+        assert r.drv.set_command(target, r.t)[0]
+        peak = np.max([np.abs(x.effort) for x in r.run(100)], axis=0)
+        lim = np.array(cfg.torque_limits)
+        assert r.drv.fault is None
+        # the sent effort is read back from the floored puck units: within a rounding step of the limits
+        assert np.all(peak <= lim + 0.05)
+        assert peak[0] > 0.9 * lim[0], peak       # J1: 10 × kp saturates at control_signal_limit = 25 N·m
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
+# --------------------------------------------------------------------------- real time
+
+def test_realtime_threads(model):
+    """Driver loop and fake each in their own thread on wall-clock time (no timing asserted)."""
+    r = Rig(model)
+    try:
+        r.fake.start()
+        r.drv.start()
+        stop = threading.Event()
+        results = []
+
+        def loop():
+            period = r.cfg.period
+            nxt = time.monotonic()
+            while not stop.is_set():
+                results.append(r.drv.tick())
+                nxt += period
+                time.sleep(max(0.0, nxt - time.monotonic()))
+
+        th = threading.Thread(target=loop, daemon=True)
+        th.start()
+        time.sleep(0.3)
+        r.sim.activate()
+        time.sleep(0.7)
+        stop.set()
+        th.join(2.0)
+        r.fake.stop()
+        assert sum(x.fresh for x in results) > 50
+        assert r.sim.position_requests > 50
+        r.check_bus_clean()
+    finally:
+        r.close()
