@@ -89,7 +89,7 @@ def test_sign_rule_gives_requested_gamma_s(wam, sign):
         assert ch.w1 > 0
         recomputed = gs @ (cts.self_motion_matrix(J, 0.01, cts.weights_vector(7, ch.w1)) @ g)
         assert np.sign(recomputed) == sign  # the sign we claim is the sign we get
-        assert recomputed == pytest.approx(ch.gamma_s)
+        assert recomputed == pytest.approx(ch.gamma_s, rel=1e-4)  # closed form vs. matrix, random (ill-conditioned) J
     assert hits > 100
 
 
@@ -125,3 +125,15 @@ def test_redundancy_greater_than_one_position_task():
                 assert np.linalg.norm(J @ qs) < 1e-12
                 assert np.sign(gs @ qs) == sign
     assert ok > 50
+
+
+def test_closed_form_self_motion_equals_matrix_form(wam):
+    for _ in range(20):
+        J = random_J(wam)
+        g = RNG.normal(size=7)
+        z = cts.null_vector(J)
+        assert np.linalg.norm(J @ z) < 1e-10 and abs(np.linalg.norm(z) - 1) < 1e-12
+        for w in (None, cts.weights_vector(7, 0.3), cts.weights_vector(7, 5.0)):
+            assert np.allclose(cts.self_motion(J, 0.01, g, w), cts.self_motion_matrix(J, 0.01, w) @ g,
+                               atol=1e-9 * np.linalg.norm(g))
+        assert np.allclose(cts.task_motion(J, np.ones(6)), cts.weighted_pinv(J) @ np.ones(6))

@@ -31,11 +31,39 @@ def self_motion_matrix(J: np.ndarray, k: float, w: np.ndarray | None = None) -> 
     return k * (np.eye(n) - weighted_pinv(J, w) @ J)
 
 
+_MINORS: dict[int, np.ndarray] = {}
+
+
 def null_vector(J: np.ndarray) -> np.ndarray:
-    """Unit basis vector z of null(J) for redundancy 1 (sign fixed so that its largest entry is positive)."""
-    _, _, Vt = np.linalg.svd(J)
-    z = Vt[-1]
+    """Unit basis vector z of null(J) for redundancy 1 (sign fixed so that its largest entry is positive).
+
+    z_i = (-1)^i det(J without column i) (the generalized cross product): one batched determinant, several
+    times cheaper than an SVD, and exact for a full-row-rank J."""
+    m, n = J.shape
+    if n - m != 1:
+        raise ValueError("null_vector needs redundancy 1")
+    cols = _MINORS.get(n)
+    if cols is None:
+        cols = _MINORS[n] = np.array([np.r_[0:i, i + 1:n] for i in range(n)])
+    z = np.linalg.det(np.transpose(J[:, cols], (1, 0, 2))) * (1.0 - 2.0 * (np.arange(n) % 2))
+    z /= np.linalg.norm(z)
     return z if z[np.argmax(np.abs(z))] > 0 else -z
+
+
+def self_motion(J: np.ndarray, k: float, grad_h: np.ndarray, w: np.ndarray | None = None,
+                z: np.ndarray | None = None) -> np.ndarray:
+    """Y grad H. For redundancy 1, (I - G2 J) is the projector z (z^T N2) / (z^T N2 z) onto null(J) along
+    range(N2^-1 J^T), so Y grad H = k z (sum w_i z_i g_i) / (sum w_i z_i^2) without any inverse."""
+    if J.shape[1] - J.shape[0] != 1:
+        return self_motion_matrix(J, k, w) @ grad_h
+    z = null_vector(J) if z is None else z
+    wz = z if w is None else w * z
+    return k * z * (float(wz @ grad_h) / float(wz @ z))
+
+
+def task_motion(J: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+    """G1 x_dot with N1 = I: the least-norm solution J^T (J J^T)^-1 x_dot."""
+    return J.T @ np.linalg.solve(J @ J.T, xdot)
 
 
 def sigma(J: np.ndarray) -> np.ndarray:
@@ -103,21 +131,32 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
         raise ValueError("sign must be +1 or -1")
     n = J.shape[1]
     r = n - J.shape[0]
-    if prefer_identity and sign == 1:
-        gs1 = gamma_s_of(J, grad_h, grad_hstar, k, 1.0, joint)
-        if gs1 > 0:
-            wp = w1_prime(J, grad_h, joint) if r == 1 else float("nan")
-            return WeightChoice(1.0, wp, gs1, True)
     if r == 1:
-        wp = w1_prime(J, grad_h, joint)
+        # closed forms with the null vector z: Gamma_s(w1) = k (g*. z) (w1 z_j g_j + S) / (w1 z_j^2 + Q)
+        z = null_vector(J)
+        zg = z * grad_h
+        zz = z * z
+        S, Q = float(zg.sum() - zg[joint]), float(zz.sum() - zz[joint])
+        gz = k * float(grad_hstar @ z)
+
+        def gamma(w1: float) -> float:
+            return gz * (w1 * zg[joint] + S) / (w1 * zz[joint] + Q)
+
+        wp = -S / zg[joint] if abs(zg[joint]) > 1e-300 else float("nan")
+        if prefer_identity and sign == 1 and gamma(1.0) > 0:
+            return WeightChoice(1.0, wp, gamma(1.0), True)
         if not np.isfinite(wp):
             return WeightChoice(float("nan"), wp, 0.0, False)
         candidates = [wp * factor, wp / factor] if wp > 0 else [max(factor, 1.0)]
         for w1 in candidates:
-            gs = gamma_s_of(J, grad_h, grad_hstar, k, w1, joint)
+            gs = gamma(w1)
             if np.sign(gs) == sign:
                 return WeightChoice(float(w1), wp, gs, True)
         return WeightChoice(float("nan"), wp, 0.0, False)
+    if prefer_identity and sign == 1:
+        gs1 = gamma_s_of(J, grad_h, grad_hstar, k, 1.0, joint)
+        if gs1 > 0:
+            return WeightChoice(1.0, float("nan"), gs1, True)
     grid = np.logspace(-4, 4, 81) if grid is None else grid
     gs = np.array([gamma_s_of(J, grad_h, grad_hstar, k, w, joint) for w in grid])
     change = np.nonzero(np.sign(gs[:-1]) != np.sign(gs[1:]))[0]

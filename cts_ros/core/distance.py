@@ -181,6 +181,12 @@ class DistanceField:
         self.pair_obs = np.array(pair_obs, dtype=int)
         self.obstacles = list(obstacles)
         self.n_robot_geoms = n_robot
+        # _pair_table[i] lists the pair indices of link i, padded with len(pairs) (which indexes an inf)
+        per_link = [np.nonzero(self.pair_link == i)[0] for i in range(self.n_links)]
+        width = max(1, max(len(p) for p in per_link))
+        self._pair_table = np.full((self.n_links, width), len(pair_link), dtype=int)
+        for i, p in enumerate(per_link):
+            self._pair_table[i, :len(p)] = p
         # _support[i, k] = 1 if joint k moves link i (link i hangs on joint i+1)
         model = self.robot.model
         self._support = np.zeros((self.n_links, self.robot.n))
@@ -209,16 +215,12 @@ class DistanceField:
             pin.forwardKinematics(model, data, q)
         pin.updateGeometryPlacements(model, data, self.geom_model, self.geom_data)
         pin.computeDistances(self.geom_model, self.geom_data)
-        n = self.n_links
-        d = np.full(n, np.inf)
-        best = np.full(n, -1, dtype=int)
-        results = self.geom_data.distanceResults
-        for k in range(len(self.pair_link)):
-            dist = results[k].min_distance
-            link = self.pair_link[k]
-            if dist < d[link]:
-                d[link] = dist
-                best[link] = k
+        dist = np.array([res.min_distance for res in self.geom_data.distanceResults] + [np.inf])
+        D = dist[self._pair_table]  # (links, pairs per link), padded with the inf at the end
+        local = D.argmin(axis=1)
+        rows = np.arange(self.n_links)
+        d = D[rows, local]
+        best = np.where(np.isfinite(d), self._pair_table[rows, local], -1)
         return d, best
 
     def hstar(self, q: np.ndarray) -> float:

@@ -28,7 +28,8 @@ from typing import Callable
 
 import numpy as np
 
-from .cts import WeightChoice, choose_w1, weighted_pinv, weights_vector, self_motion_matrix
+from .cts import WeightChoice, choose_w1, task_motion, weighted_pinv, weights_vector
+from .cts import self_motion as null_space_motion
 from .distance import DistanceField, DistanceState
 from .model import Robot
 from .trajectory import LineTrajectory, error_norms, task_error
@@ -135,6 +136,7 @@ class Planner:
         self.p = params
         self.traj = trajectory
         self.step_limit = robot.velocity_limit * params.dt * params.velocity_limit_scale
+        self._inv_step_limit = 1.0 / self.step_limit
         self.lower, self.upper = robot.lower, robot.upper
         self.behaviors: tuple[int, ...] = (1, 2)
 
@@ -154,20 +156,23 @@ class Planner:
         is plain gradient projection, N2 = I). ``obstacle_priority`` ignores w1."""
         J = st.J
         xdot = self.task_velocity(st, t)
-        G1 = weighted_pinv(J)
-        dq_h = G1 @ xdot
+        dq_h = task_motion(J, xdot)
         dq_s = np.zeros_like(dq_h)
         if self.p.method == "obstacle_priority" and self_motion:
-            dq = self._obstacle_priority(st, J, G1, xdot)
+            dq = self._obstacle_priority(st, J, weighted_pinv(J), xdot)
             dq_s = dq - dq_h
         elif self_motion:
             w = None if w1 is None else weights_vector(J.shape[1], w1, self.p.weight_joint)
-            dq_s = self_motion_matrix(J, self.p.k, w) @ st.grad_h
+            dq_s = null_space_motion(J, self.p.k, st.grad_h, w)
         dq = dq_h + dq_s
         gh = float(st.grad_hstar @ dq_h) if st.grad_hstar is not None else 0.0
         gs = float(st.grad_hstar @ dq_s) if st.grad_hstar is not None else 0.0
         dq, limited = self.limit(st.q, dq)
         return Motion(dq, dq_h, dq_s, gh, gs, limited)
+
+    def gamma_h(self, st: DistanceState, t: int) -> float:
+        """Gamma_h = grad H* . G1 x_dot at step t (eq. 8)."""
+        return float(st.grad_hstar @ task_motion(st.J, self.task_velocity(st, t)))
 
     def _obstacle_priority(self, st: DistanceState, J, G1, xdot) -> np.ndarray:
         Jo = st.grad_hstar.reshape(1, -1)
@@ -183,14 +188,14 @@ class Planner:
     def limit(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, bool]:
         """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits."""
         limited = False
-        ratio = float(np.max(np.abs(dq) / self.step_limit))
+        ratio = float(np.max(np.abs(dq) * self._inv_step_limit))
         if ratio > 1.0:
             dq = dq / ratio
             limited = True
-        q_next = np.clip(q + dq, self.lower, self.upper)
-        if np.any(q_next != q + dq):
+        q_next = q + dq
+        if np.any(q_next < self.lower) or np.any(q_next > self.upper):
             limited = True
-            dq = q_next - q
+            dq = np.clip(q_next, self.lower, self.upper) - q
         return dq, limited
 
     def self_motion_wanted(self, st: DistanceState, gamma_h: float) -> bool:
@@ -227,8 +232,7 @@ class Planner:
             out.states.append(st)
             out.motions.append(mo)
             u += 1
-            gamma_h = float(st.grad_hstar @ (weighted_pinv(st.J) @ self.task_velocity(st, u)))
-            if gamma_h >= 0:
+            if self.gamma_h(st, u) >= 0:
                 out.reason = "gamma_h>=0"
                 break
             if self.p.self_motion_stop == "threshold" and st.hstar >= self.p.h_threshold:
@@ -377,9 +381,7 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
         if progress:
             progress(t)
         if p.method == "cts":
-            dq_h = weighted_pinv(st.J) @ planner.task_velocity(st, t)
-            gamma_h = float(st.grad_hstar @ dq_h)
-            if planner.self_motion_wanted(st, gamma_h):
+            if planner.self_motion_wanted(st, planner.gamma_h(st, t)):
                 dec = planner.decide(st.q, t, st)
                 if dec.no_solution:
                     no_solution, no_solution_step = True, t
