@@ -1,0 +1,41 @@
+# Parameters of the `controller` node (ros2 params format):
+#   ros2 run cts_ros controller --ros-args --params-file config/controller.yaml
+# `/**` applies them whatever the node is renamed to. A bad value stops the node at start-up with a one-line
+# reason. Steps: one control tick is one step of the paper (dt = 1 / rate_hz); k, h_threshold and the task
+# velocities are per step. A goal's line gets N = ceil(max(distance / task_speed, angle / task_angular_speed)
+# * rate_hz) steps, so the paper's WAM task (0.6 m in 6000 steps at 500 Hz) is task_speed 0.05.
+/**:
+  ros__parameters:
+    robot: wam7                 # wam7, planar4, or a URDF path (then tip_frame is required)
+    base_frame: wam_base        # goals (and obstacle poses with a frame_id) must be in this frame: no tf here
+    tip_frame: wam_tool
+    joint_names: [wam_j1, wam_j2, wam_j3, wam_j4, wam_j5, wam_j6, wam_j7]   # what wam_driver publishes
+    rate_hz: 500.0              # control ticks per second = steps per second
+    method: cts                 # cts, gradient_projection, gradient_projection_threshold, obstacle_priority
+
+    # CTS knobs (per step, as in the paper; see cts_ros/core/strategy.py CTSParams)
+    k: 0.01
+    h_threshold: 0.1            # m
+    delta: 0.001                # beta_i = delta ** (d_i - d_min)
+    lookahead_steps: 1000       # Delta, Algorithm 2's bound
+    collision_margin: 0.0       # m: H* <= margin counts as a collision
+    gradient: analytic          # or fd (eq. 6)
+    self_motion_stop: gamma_h   # or threshold (as printed in Algorithm 2)
+    lookahead: trajectory       # or paper (extension for note 9, see Planner.decide)
+    w1_factor: 4.0
+
+    # obstacles: one YAML mapping per index of the `obstacles` PoseArray; a pose is the shape's centre and
+    # frame (cylinder axis = local z). An entry may carry an initial pose (position/rpy or quaternion, or a
+    # cylinder's bottom), used until the first message; without one, goals wait for the first message.
+    obstacle_shapes: ["{shape: cylinder, radius: 0.01, length: 0.7}"]
+    obstacle_tolerance: 0.0001  # m / rad: smaller pose changes are noise and keep the current plan
+
+    task_speed: 0.05            # m/s along the straight line
+    task_angular_speed: 0.5     # rad/s
+    max_joint_velocity: 1.0     # rad/s per joint; no command step exceeds max_joint_velocity / rate_hz
+    state_timeout: 0.1          # s: older joint_states -> fault, hold until fresh states return
+    goal_position_tolerance: 0.01      # m, for `goal_reached` in diagnostics
+    goal_orientation_tolerance: 0.02   # rad
+    start_task: ""              # a scenario name or YAML: run its task when the first joint state arrives
+    diagnostics_rate_hz: 10.0   # >= 5
+    markers_rate_hz: 5.0        # 0 disables ~/markers

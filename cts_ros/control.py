@@ -1,0 +1,925 @@
+"""Pure logic of the ``controller`` node (no rclpy here, so all of it is unit tested without DDS).
+
+- ``ControllerConfig.from_params``: parameter values -> a checked configuration, or a one-line ``ConfigError``.
+- ``parse_joint_state`` / ``parse_obstacles`` / ``parse_goal``: message contents -> arrays, or ``InputError``
+  with the reason.
+- ``safe_command``: the last guard before anything is published (finite, joint limits, step <= max step).
+- ``plan_step``: one step of Algorithm 1, shared by the control loop and the decision worker, so both compute
+  bit-identical trajectories and the worker's anticipated decisions apply exactly at the loop's trigger steps.
+- ``DecisionWorker``: a thread with its own Robot/DistanceField/Planner (pinocchio Data is not thread-safe) that
+  runs ahead of the loop along the known task trajectory and computes Algorithm 1's decisions (Algorithm 2
+  rollouts) before the loop reaches their trigger steps.
+- ``ControlCore``: the state machine run once per control tick.
+
+Steps and time: one control tick is one step of the paper, dt = 1 / rate_hz; k, H_th and the task velocities
+are per step as in the paper. A goal's straight line from the current tip pose gets
+N = ceil(max(distance / task_speed, angle / task_angular_speed) * rate_hz) steps (at least 1), so task_speed
+(m/s) and task_angular_speed (rad/s) set its duration independently of the rate. The paper's WAM task (0.6 m in
+6000 steps at 500 Hz) is task_speed = 0.05.
+
+The loop integrates the *commanded* position (the usual resolved-rate scheme for position-controlled arms): the
+first command is the measured position; measured states are then used for freshness (``state_timeout``) and to
+report the tracking error, not fed back into the integration, so a late or jittery state cannot make the
+command jump.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from .core.cts import weighted_pinv
+from .core.distance import SHAPES, DistanceField, DistanceState, Obstacle, quat_to_matrix
+from .core.model import Robot, load_robot
+from .core.strategy import METHODS, CTSParams, Decision, Motion, Planner
+from .core.trajectory import LineTrajectory, error_norms
+
+STATES = ("waiting_for_state", "idle", "tracking", "self_motion", "done", "no_solution", "fault")
+
+# Node-level parameters (name -> default). The CTS knobs are added from CTSParams below (except dt, which is
+# 1 / rate_hz). None means "the robot's default".
+NODE_DEFAULTS: dict[str, Any] = {
+    "robot": "wam7",
+    "task": None,  # 'pose' | 'position' | 'planar'; None: the robot's default
+    "base_frame": None,
+    "tip_frame": None,
+    "joint_names": None,
+    "rate_hz": 500.0,
+    "obstacle_shapes": None,  # list of YAML mappings, one per PoseArray index
+    "task_speed": 0.05,  # m/s along the line
+    "task_angular_speed": 0.5,  # rad/s about the geodesic axis
+    "max_joint_velocity": 1.0,  # rad/s, every joint; the planner uses min(this, URDF limit)
+    "state_timeout": 0.1,  # s
+    "start_task": "",  # scenario name or YAML path
+    "obstacle_tolerance": 1e-4,  # m / rad: smaller pose changes are noise, not a new obstacle set
+    "goal_position_tolerance": 0.01,  # m, reported as goal_reached in diagnostics
+    "goal_orientation_tolerance": 0.02,  # rad
+    "diagnostics_rate_hz": 10.0,
+    "markers_rate_hz": 5.0,
+}
+CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
+PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
+POSITION_LIMIT = 1e3  # m: poses farther than this are garbage, not obstacles or goals
+
+
+class ConfigError(ValueError):
+    """A bad parameter value; the message is one line naming the parameter."""
+
+
+class InputError(ValueError):
+    """A rejected message; the message is the reason."""
+
+
+def _float(name: str, v: Any, lo: float | None = None, lo_open: bool = True) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{name} must be a number (got {v!r})")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} must be finite (got {v})")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(f"{name} must be {'>' if lo_open else '>='} {lo:g} (got {v:g})")
+    return v
+
+
+def _str(name: str, v: Any) -> str:
+    if not isinstance(v, str):
+        raise ConfigError(f"{name} must be a string (got {v!r})")
+    return v
+
+
+def parse_shape(text: Any, index: int) -> dict:
+    """One ``obstacle_shapes`` entry: a YAML/JSON mapping such as ``{shape: cylinder, radius: 0.01, length: 0.7}``.
+    It may carry an initial pose (position/rpy/quaternion/bottom) used until the first ``obstacles`` message."""
+    where = f"obstacle_shapes[{index}]"
+    if isinstance(text, str):
+        try:
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{where}: not YAML ({str(exc).splitlines()[0]})") from None
+    else:
+        d = text
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: must be a mapping like {{shape: sphere, radius: 0.05}} (got {text!r})")
+    if d.get("shape") not in SHAPES:
+        raise ConfigError(f"{where}: shape must be one of {', '.join(SHAPES)} (got {d.get('shape')!r})")
+    probe = dict(d)
+    has_pose = any(k in probe for k in ("position", "bottom"))
+    if not has_pose:
+        probe["position"] = [0.0, 0.0, 0.0]
+    try:
+        Obstacle.from_dict(probe)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    d["_has_pose"] = has_pose
+    return d
+
+
+@dataclass
+class ControllerConfig:
+    robot: str
+    task: str | None
+    base_frame: str
+    tip_frame: str
+    joint_names: list[str]
+    rate_hz: float
+    shapes: list[dict]
+    task_speed: float
+    task_angular_speed: float
+    max_joint_velocity: float
+    state_timeout: float
+    start_task: str
+    obstacle_tolerance: float
+    goal_tolerance: tuple[float, float]
+    diagnostics_rate_hz: float
+    markers_rate_hz: float
+    params: CTSParams
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def max_step(self) -> float:
+        return self.max_joint_velocity / self.rate_hz
+
+    @classmethod
+    def from_params(cls, values: dict[str, Any], robot: Robot | None = None) -> tuple["ControllerConfig", Robot]:
+        """Check every parameter; ``values`` maps names to raw values (None or missing = default). Returns the
+        configuration and the loaded robot (loading it is part of checking ``robot``/``tip_frame``/``task``)."""
+        unknown = set(values) - set(PARAM_NAMES)
+        if unknown:
+            raise ConfigError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        v = {**NODE_DEFAULTS, **{k: getattr(CTSParams(), k) for k in CTS_KNOBS}}
+        v.update({k: x for k, x in values.items() if x is not None})
+        robot_name = _str("robot", v["robot"])
+        task = None if v["task"] in (None, "") else _str("task", v["task"])
+        tip = None if v["tip_frame"] in (None, "") else _str("tip_frame", v["tip_frame"])
+        if robot is None:
+            try:
+                robot = load_robot(robot_name, tip_frame=tip, task=task)
+            except (ValueError, OSError, RuntimeError) as exc:
+                raise ConfigError(f"robot: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        base = robot.base_frame if v["base_frame"] in (None, "") else _str("base_frame", v["base_frame"])
+        names = v["joint_names"]
+        if names in (None, [], ()):
+            names = robot.joint_names
+        if not isinstance(names, (list, tuple)) or not all(isinstance(s, str) and s for s in names):
+            raise ConfigError(f"joint_names must be a list of non-empty strings (got {names!r})")
+        names = list(names)
+        if len(names) != robot.n:
+            raise ConfigError(f"joint_names has {len(names)} names, robot '{robot.name}' has {robot.n} joints")
+        if len(set(names)) != len(names):
+            raise ConfigError("joint_names has duplicates")
+        rate = _float("rate_hz", v["rate_hz"], 0.0)
+        if rate > 5000:
+            raise ConfigError(f"rate_hz must be <= 5000 (got {rate:g})")
+        raw_shapes = v["obstacle_shapes"] or []
+        if isinstance(raw_shapes, str):
+            raw_shapes = [raw_shapes]
+        if not isinstance(raw_shapes, (list, tuple)):
+            raise ConfigError("obstacle_shapes must be a list of YAML mappings")
+        shapes = [parse_shape(s, i) for i, s in enumerate(raw_shapes)]
+        method = _str("method", v["method"])
+        if method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)} (got '{method}')")
+        knobs: dict[str, Any] = {}
+        for f in fields(CTSParams):
+            if f.name == "dt":
+                continue
+            default = getattr(CTSParams(), f.name)
+            x = v[f.name]
+            if isinstance(default, str):
+                knobs[f.name] = _str(f.name, x)
+            elif isinstance(default, bool):
+                if not isinstance(x, bool):
+                    raise ConfigError(f"{f.name} must be true or false (got {x!r})")
+                knobs[f.name] = x
+            elif isinstance(default, int):
+                if isinstance(x, bool) or not isinstance(x, (int, float)) or float(x) != int(x):
+                    raise ConfigError(f"{f.name} must be an integer (got {x!r})")
+                knobs[f.name] = int(x)
+            else:
+                knobs[f.name] = _float(f.name, x)
+        params = CTSParams(**{**knobs, "dt": 1.0 / rate})
+        try:
+            params.validate()
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if params.weight_joint >= robot.n:
+            raise ConfigError(f"weight_joint must be < {robot.n}")
+        start_task = _str("start_task", v["start_task"] or "")
+        cfg = cls(
+            robot=robot_name, task=task, base_frame=base, tip_frame=robot.tip_frame, joint_names=names,
+            rate_hz=rate, shapes=shapes,
+            task_speed=_float("task_speed", v["task_speed"], 0.0),
+            task_angular_speed=_float("task_angular_speed", v["task_angular_speed"], 0.0),
+            max_joint_velocity=_float("max_joint_velocity", v["max_joint_velocity"], 0.0),
+            state_timeout=_float("state_timeout", v["state_timeout"], 0.0),
+            start_task=start_task,
+            obstacle_tolerance=_float("obstacle_tolerance", v["obstacle_tolerance"], 0.0, lo_open=False),
+            goal_tolerance=(_float("goal_position_tolerance", v["goal_position_tolerance"], 0.0),
+                            _float("goal_orientation_tolerance", v["goal_orientation_tolerance"], 0.0)),
+            diagnostics_rate_hz=_float("diagnostics_rate_hz", v["diagnostics_rate_hz"], 0.0),
+            markers_rate_hz=_float("markers_rate_hz", v["markers_rate_hz"], 0.0, lo_open=False),
+            params=params,
+        )
+        if cfg.diagnostics_rate_hz < 5.0:
+            raise ConfigError(f"diagnostics_rate_hz must be >= 5 (got {cfg.diagnostics_rate_hz:g})")
+        return cfg, robot
+
+    def initial_obstacles(self) -> list[Obstacle] | None:
+        """The obstacle set before any ``obstacles`` message: from the shapes' own poses if all have one, [] if
+        there are no shapes, else None (poses unknown: goals are refused until a message arrives)."""
+        if not self.shapes:
+            return []
+        if not all(s["_has_pose"] for s in self.shapes):
+            return None
+        return [Obstacle.from_dict({k: x for k, x in s.items() if k != "_has_pose"}) for s in self.shapes]
+
+    def shape_obstacles(self) -> list[Obstacle]:
+        """One Obstacle per shape at the origin (poses come from messages)."""
+        out = []
+        for s in self.shapes:
+            d = {k: x for k, x in s.items() if k not in ("_has_pose", "position", "bottom", "rpy", "quaternion")}
+            out.append(Obstacle.from_dict({**d, "position": [0.0, 0.0, 0.0]}))
+        return out
+
+
+# --- input validation --------------------------------------------------------------------------------------
+def parse_joint_state(names: Sequence[str], positions: Sequence[float], joint_names: Sequence[str],
+                      index_cache: dict | None = None) -> np.ndarray:
+    """Positions in ``joint_names`` order; extra joints are ignored. Raises InputError on wrong lengths, missing
+    (unknown) names or non-finite values of our joints."""
+    names = list(names)
+    if len(positions) != len(names):
+        raise InputError(f"{len(names)} names but {len(positions)} positions")
+    key = tuple(names)
+    idx = index_cache.get(key) if index_cache is not None else None
+    if idx is None:
+        lookup = {n: i for i, n in enumerate(names)}
+        missing = [j for j in joint_names if j not in lookup]
+        if missing:
+            raise InputError(f"joint names {names[:8]} do not include {missing[:8]}")
+        idx = np.array([lookup[j] for j in joint_names], dtype=int)
+        if index_cache is not None and len(index_cache) < 16:
+            index_cache[key] = idx
+    q = np.asarray(positions, dtype=float)[idx]
+    if not np.all(np.isfinite(q)):
+        raise InputError("non-finite joint position")
+    return q
+
+
+def parse_obstacles(poses: Sequence[tuple[Sequence[float], Sequence[float]]], count: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (k,3), rotations (k,3,3)) from (position xyz, quaternion xyzw) pairs. Raises InputError."""
+    if len(poses) != count:
+        raise InputError(f"{len(poses)} poses but {count} obstacle_shapes")
+    pos = np.zeros((count, 3))
+    rot = np.zeros((count, 3, 3))
+    for i, (p, qxyzw) in enumerate(poses):
+        p = np.asarray(p, dtype=float)
+        if not np.all(np.isfinite(p)) or np.any(np.abs(p) > POSITION_LIMIT):
+            raise InputError(f"pose {i}: position is not finite or absurdly far")
+        try:
+            rot[i] = quat_to_matrix(qxyzw)
+        except ValueError as exc:
+            raise InputError(f"pose {i}: {exc}") from None
+        pos[i] = p
+    return pos, rot
+
+
+def parse_goal(frame_id: str, base_frame: str, position: Sequence[float], xyzw: Sequence[float]) -> pin.SE3:
+    """The goal pose in the base frame. Raises InputError (tf is not available: no frame is transformed)."""
+    if frame_id != base_frame:
+        raise InputError(f"goal frame '{frame_id}' is not the base frame '{base_frame}' (frames are not transformed)")
+    p = np.asarray(position, dtype=float)
+    if not np.all(np.isfinite(p)) or not np.all(np.isfinite(np.asarray(xyzw, dtype=float))):
+        raise InputError("goal pose is not finite")
+    if np.any(np.abs(p) > POSITION_LIMIT):
+        raise InputError("goal position is absurdly far")
+    try:
+        R = quat_to_matrix(xyzw)
+    except ValueError as exc:
+        raise InputError(f"goal orientation: {exc}") from None
+    return pin.SE3(R, p)
+
+
+def task_point(robot: Robot, pose: pin.SE3):
+    return pose if robot.task == "pose" else robot.task_vector(pose)
+
+
+def steps_for(robot: Robot, start, goal, cfg: ControllerConfig) -> int:
+    """N = ceil(max(distance / task_speed, angle / task_angular_speed) * rate_hz), at least 1."""
+    if robot.task == "pose":
+        dist = float(np.linalg.norm(goal.translation - start.translation))
+        angle = float(np.linalg.norm(pin.log3(start.rotation.T @ goal.rotation)))
+    else:
+        d = np.asarray(goal, dtype=float) - np.asarray(start, dtype=float)
+        if robot.task == "planar":
+            dist = float(np.linalg.norm(d[:2]))
+            angle = abs((d[2] + np.pi) % (2 * np.pi) - np.pi)
+        else:
+            dist, angle = float(np.linalg.norm(d)), 0.0
+    seconds = max(dist / cfg.task_speed, angle / cfg.task_angular_speed)
+    return max(1, int(math.ceil(seconds * cfg.rate_hz - 1e-9)))
+
+
+def reachable(robot: Robot, goal: pin.SE3, seed: np.ndarray, iters: int = 300) -> np.ndarray:
+    """IK for the goal from ``seed`` within joint limits (damped least squares); InputError if out of reach."""
+    from .core.scenario import ScenarioError, ik
+
+    try:
+        return ik(robot, task_point(robot, goal), seed, iters=iters, tol=1e-8)
+    except ScenarioError:
+        raise InputError("goal is out of reach (IK within joint limits did not converge)") from None
+
+
+# --- the command safety filter -----------------------------------------------------------------------------
+def safe_command(q_prev: np.ndarray, q_des: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 max_step: float) -> tuple[np.ndarray, bool]:
+    """The command actually sent after ``q_prev`` (itself safe): ``q_prev`` if ``q_des`` is not finite or has
+    the wrong size, else q_des with each joint's step clipped to +-max_step and then clipped to the limits.
+    Returns (command, modified). Invariants: finite, within [lower, upper], |step| <= max_step."""
+    q_des = np.asarray(q_des, dtype=float)
+    if q_des.shape != q_prev.shape or not np.all(np.isfinite(q_des)):
+        return q_prev.copy(), True
+    q = np.clip(q_prev + np.clip(q_des - q_prev, -max_step, max_step), lower, upper)
+    return q, bool(np.any(q != q_des))
+
+
+# --- Algorithm 1, one step ---------------------------------------------------------------------------------
+@dataclass
+class Period:
+    """A self-motion period being executed: steps start..end (inclusive) with weight w1 (Algorithm 1 l. 17-20)."""
+
+    behavior: int
+    w1: float
+    w1_prime: float
+    start: int
+    end: int
+    version: int  # obstacle set it was verified against
+
+
+@dataclass
+class StepOutcome:
+    kind: str  # 'move' | 'decide' (Algorithm 1 line 3 holds: a decision is needed) | 'done' | 'collision'
+    q_next: np.ndarray | None = None
+    motion: Motion | None = None
+    gamma_h: float = math.nan
+    self_motion: bool = False
+
+
+def make_planner(robot: Robot, field_: DistanceField, params: CTSParams, traj: LineTrajectory,
+                 max_step: float) -> Planner:
+    pl = Planner(robot, field_, params, traj)
+    # The planner's own velocity scaling (which keeps the direction) stays inside the node's max step, so the
+    # safety filter never has to clip a planned step (clipping per joint would change the direction).
+    pl.step_limit = np.minimum(pl.step_limit, 0.999 * max_step)
+    return pl
+
+
+def plan_step(pl: Planner, st: DistanceState, t: int, period: Period | None, max_step: float) -> StepOutcome:
+    """Algorithm 1 at step t from state ``st``; mirrors core.strategy.run. Used by loop and worker alike."""
+    if t >= pl.traj.steps:
+        return StepOutcome("done")
+    p = pl.p
+    if p.method == "cts":
+        if period is not None and period.start <= t <= period.end:
+            mo = pl.motion(st, t, period.w1, self_motion=True)
+            sm = True
+            gamma_h = mo.gamma_h
+        else:
+            dq_h = weighted_pinv(st.J) @ pl.task_velocity(st, t)
+            gamma_h = float(st.grad_hstar @ dq_h) if st.grad_hstar is not None else 0.0
+            if pl.self_motion_wanted(st, gamma_h):
+                return StepOutcome("decide", gamma_h=gamma_h)
+            mo = pl.motion(st, t, self_motion=False)
+            sm = False
+    else:
+        sm = pl.self_motion_wanted(st, 0.0)
+        mo = pl.motion(st, t, None, self_motion=sm)
+        gamma_h = mo.gamma_h
+    q_next, _ = safe_command(st.q, st.q + mo.dq, pl.lower, pl.upper, max_step)
+    hit, _, _ = pl.field.swept_collision(st.q, q_next, st.hstar)
+    if hit:
+        return StepOutcome("collision", None, mo, gamma_h, sm)
+    return StepOutcome("move", q_next, mo, gamma_h, sm)
+
+
+# --- the decision worker -----------------------------------------------------------------------------------
+@dataclass
+class Job:
+    task_id: int
+    version: int
+    obstacles: list[Obstacle]
+    traj: LineTrajectory
+    t: int
+    q: np.ndarray
+    period: Period | None = None  # the loop's active period at (t, q)
+    recheck: bool = False  # re-verify ``period`` against this (newer) obstacle set first
+
+
+@dataclass
+class DecisionResult:
+    task_id: int
+    version: int
+    t: int
+    q: np.ndarray
+    behavior: int  # 1, 2, or 0 = no collision-free solution
+    w1: float
+    w1_prime: float
+    tau: int
+    reason: str
+    latency_ticks: int  # control ticks from the start of the computation to its result
+    ready_tick: int
+    rechecked: bool = False
+
+    def period(self) -> Period:
+        return Period(self.behavior, self.w1, self.w1_prime, self.t, self.t + self.tau - 1, self.version)
+
+
+def copy_obstacles(obstacles: Sequence[Obstacle]) -> list[Obstacle]:
+    return [Obstacle(o.shape, o.position.copy(), o.rotation.copy(), o.radius, o.length, o.size) for o in obstacles]
+
+
+class DecisionWorker:
+    """Runs Algorithm 1 ahead of the control loop in a thread, with its own robot model, and publishes the
+    decisions (w1, tau, behaviour) keyed by (task, obstacle version, step). Deterministic: from the same (t, q,
+    obstacles) it computes exactly the steps the loop will execute, so a decision found at step t* is the one
+    the loop needs when it arrives at t*. A new job (new task, new obstacles, a mismatch) replaces the old one;
+    a running Algorithm 2 rollout cannot be interrupted, its result is then dropped."""
+
+    def __init__(self, robot_factory: Callable[[], Robot], params: CTSParams, max_step: float,
+                 tick: Callable[[], int], delta: float, beta_gradient: str, margin: float) -> None:
+        self._robot = robot_factory()
+        self._params = params
+        self._max_step = max_step
+        self._tick = tick
+        self._field = DistanceField(self._robot, [], delta, beta_gradient, margin)
+        self._cv = threading.Condition()
+        self._job: Job | None = None
+        self._gen = 0
+        self._stop = False
+        self.results: dict[tuple[int, int, int], DecisionResult] = {}
+        self.frontier: tuple[int, int, int] = (-1, -1, -1)  # (task_id, version, step simulated up to)
+        self.busy_deciding = False
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._run, name="cts-decision-worker", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._gen += 1
+            self._cv.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+
+    def post(self, job: Job) -> None:
+        with self._cv:
+            self._job = job
+            self._gen += 1
+            # results of older tasks/versions, or from this step on (a different predicted path), are void
+            self.results = {k: r for k, r in self.results.items()
+                            if (k[0], k[1]) == (job.task_id, job.version) and k[2] < job.t}
+            self.frontier = (job.task_id, job.version, job.t)
+            self._cv.notify()
+
+    def cancel(self) -> None:
+        with self._cv:
+            self._job = None
+            self._gen += 1
+            self.results = {}
+            self.frontier = (-1, -1, -1)
+
+    def get(self, task_id: int, version: int, t: int) -> DecisionResult | None:
+        return self.results.get((task_id, version, t))
+
+    def _publish(self, gen: int, res: DecisionResult) -> bool:
+        with self._cv:
+            if gen != self._gen:
+                return False
+            self.results[(res.task_id, res.version, res.t)] = res
+            return True
+
+    def _set_frontier(self, gen: int, job: Job, t: int) -> bool:
+        with self._cv:
+            if gen != self._gen:
+                return False
+            self.frontier = (job.task_id, job.version, t)
+            return True
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._job is None and not self._stop:
+                    self._cv.wait()
+                if self._stop:
+                    return
+                job, gen = self._job, self._gen
+                self._job = None
+            try:
+                self._anticipate(job, gen)
+            except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
+                self.error = f"{type(exc).__name__}: {exc}"
+
+    def _result(self, job: Job, t: int, q: np.ndarray, dec: Decision, t0: int, rechecked: bool) -> DecisionResult:
+        ch = dec.choice
+        return DecisionResult(job.task_id, job.version, t, q.copy(), dec.behavior,
+                              ch.w1 if ch else math.nan, ch.w1_prime if ch else math.nan,
+                              dec.rollout.tau if dec.rollout else 0,
+                              dec.rollout.reason if dec.rollout else "no collision-free self motion",
+                              self._tick() - t0, self._tick(), rechecked)
+
+    def _anticipate(self, job: Job, gen: int) -> None:
+        self._field.set_obstacles(copy_obstacles(job.obstacles))
+        pl = make_planner(self._robot, self._field, self._params, job.traj, self._max_step)
+        t, q, period = job.t, job.q.copy(), job.period
+        if job.recheck and period is not None:
+            # the active self motion was verified against an older obstacle set: roll it out again (Algorithm 2
+            # with the same w1); if it now collides, decide afresh (behaviour 1, then 2) at this step
+            t0 = self._tick()
+            self.busy_deciding = True
+            st = pl.evaluate(q)
+            ro = pl.rollout(q, t, period.w1, st)
+            if ro.collision:
+                dec = pl.decide(q, t, st)
+            else:
+                from .core.cts import WeightChoice
+
+                dec = Decision(period.behavior, WeightChoice(period.w1, period.w1_prime, 0.0, True), ro)
+            self.busy_deciding = False
+            res = self._result(job, t, q, dec, t0, True)
+            if not self._publish(gen, res) or res.behavior == 0:
+                return
+            q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
+        while t < pl.traj.steps:
+            if not self._set_frontier(gen, job, t):
+                return
+            st = pl.evaluate(q)
+            out = plan_step(pl, st, t, period, self._max_step)
+            if out.kind == "decide":
+                t0 = self._tick()
+                self.busy_deciding = True
+                dec = pl.decide(q, t, st)
+                self.busy_deciding = False
+                res = self._result(job, t, q, dec, t0, False)
+                if not self._publish(gen, res) or res.behavior == 0:
+                    return
+                # the loop will execute the rollout's steps exactly: continue after the period
+                q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
+                continue
+            if out.kind != "move":
+                return
+            q = out.q_next
+            t += 1
+            if period is not None and t > period.end:
+                period = None
+        self._set_frontier(gen, job, t)
+
+
+# --- the per-tick state machine ----------------------------------------------------------------------------
+@dataclass
+class TaskSpec:
+    """A task given as a target in task coordinates, optionally with its own step count and start (a
+    scenario's task, for ``start_task``); a plain SE3 goal gets N from the speeds and starts at the tip."""
+
+    target: Any
+    steps: int | None = None
+    start: Any = None
+    angle_path: str | None = None
+
+
+def scenario_task(robot: Robot, scenario, q: np.ndarray) -> TaskSpec:
+    """``start_task``: the scenario's own task (its start, steps and angle path) when the arm is at its start
+    configuration, else a line from the current tip to the scenario's goal at the configured speeds."""
+    if np.max(np.abs(np.asarray(q) - scenario.q0)) <= 1e-3:
+        return TaskSpec(scenario.goal, scenario.steps, scenario.start, scenario.angle_path)
+    return TaskSpec(scenario.goal)
+
+
+@dataclass
+class Status:
+    """What diagnostics and markers show; written by the loop, read by the node's timers."""
+
+    state: str = "waiting_for_state"
+    reason: str = ""
+    hstar: float = math.nan
+    gamma_h: float = math.nan
+    gamma_s: float = math.nan
+    w1: float = math.nan
+    w1_prime: float = math.nan
+    behavior: int = 0
+    nearest_link: int = 0  # 1-based as in the paper; 0 = none
+    step: int = 0
+    steps: int = 0
+    position_error: float = math.nan
+    orientation_error: float = math.nan
+    goal_reached: bool = False
+    self_motion_periods: int = 0
+    decisions: int = 0
+    rechecks: int = 0
+    decision_latency_ticks: int = -1  # last
+    decision_latency_max_ticks: int = -1
+    decision_lead_ticks: int = 0  # last: ticks between the result being ready and the loop using it (>= 0)
+    decision_wait_ticks: int = 0  # total ticks the loop held waiting for a decision
+    commands_filtered: int = 0
+    rejected_joint_states: int = 0
+    rejected_obstacles: int = 0
+    rejected_goals: int = 0
+    goal_rejection: str = ""
+    obstacle_version: int = 0
+    tracking_error: float = math.nan  # max |q_measured - q_commanded|
+    state_age: float = math.nan  # s, age of the newest joint state at the last command
+    st: DistanceState | None = None
+    traj: LineTrajectory | None = None
+    obstacles: list[Obstacle] = field(default_factory=list)
+
+
+class ControlCore:
+    """Everything the control loop does per tick, independent of ROS. Inputs arrive from other threads through
+    the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the loop thread only and returns the command to
+    publish (None: publish nothing, no valid joint state yet)."""
+
+    def __init__(self, cfg: ControllerConfig, robot: Robot, robot_factory: Callable[[], Robot],
+                 start_goal: Any = None) -> None:
+        self.cfg = cfg
+        self.robot = robot
+        p = cfg.params
+        self.field = DistanceField(robot, [], p.delta, p.beta_gradient, p.collision_margin)
+        self.lower, self.upper = robot.lower, robot.upper
+        self.max_step = cfg.max_step
+        self.status = Status()
+        self.ticks = 0
+        self._lock = threading.Lock()
+        # inputs (guarded by _lock)
+        self._q_meas: np.ndarray | None = None
+        self._rx_time = -math.inf
+        self._stamp = math.nan
+        self._pending_obstacles: tuple[np.ndarray, np.ndarray] | None = None
+        self._pending_goal: Any = None
+        self._stop_request = False
+        # loop state
+        self.q_cmd: np.ndarray | None = None
+        init = cfg.initial_obstacles()
+        self.obstacles_known = init is not None
+        self.field.set_obstacles(init if init is not None else cfg.shape_obstacles())
+        self.version = 0
+        self.task_id = 0
+        self.traj: LineTrajectory | None = None
+        self.goal = None
+        self.planner: Planner | None = None
+        self.t = 0
+        self.period: Period | None = None
+        self.mode = "idle"
+        self.fault = False
+        self._requested: tuple | None = None  # (task_id, version, t) of the job posted for a decision at t
+        self._recheck_pending = False
+        self._idle_every = max(1, int(cfg.rate_hz / 10))
+        self._dirty = True
+        self.status.obstacles = copy_obstacles(self.field.obstacles)
+        self._start_goal = start_goal
+        self.worker = DecisionWorker(robot_factory, p, self.max_step, lambda: self.ticks, p.delta,
+                                     p.beta_gradient, p.collision_margin)
+
+    # --- inputs (any thread) ---------------------------------------------------------------------------
+    def on_joint_state(self, q: np.ndarray, rx_time: float, stamp: float) -> None:
+        with self._lock:
+            self._q_meas, self._rx_time, self._stamp = q, rx_time, stamp
+
+    def on_obstacles(self, positions: np.ndarray, rotations: np.ndarray) -> None:
+        with self._lock:
+            self._pending_obstacles = (positions, rotations)
+
+    def on_goal(self, goal) -> None:
+        with self._lock:
+            self._pending_goal = goal
+
+    def request_stop(self) -> None:
+        with self._lock:
+            self._stop_request = True
+            self._pending_goal = None
+
+    def snapshot_command(self) -> np.ndarray | None:
+        q = self.q_cmd
+        return None if q is None else q.copy()
+
+    def can_accept_goal(self) -> str | None:
+        """Why a goal cannot be accepted now, or None."""
+        if self.q_cmd is None:
+            return "no valid joint state has arrived yet"
+        if self.fault:
+            return "joint states are stale (fault)"
+        if not self.obstacles_known and self._pending_obstacles is None:
+            return "no obstacles message yet (obstacle_shapes have no initial poses)"
+        return None
+
+    # --- one control tick (loop thread) ----------------------------------------------------------------
+    def tick(self, now: float, wall: float | None = None) -> np.ndarray | None:
+        """``now``: monotonic seconds (freshness, compared with ``rx_time``); ``wall``: the clock of the
+        states' header stamps (for the reported state age)."""
+        self.ticks += 1
+        with self._lock:
+            q_meas, rx, stamp = self._q_meas, self._rx_time, self._stamp
+            obstacles, self._pending_obstacles = self._pending_obstacles, None
+            goal, self._pending_goal = self._pending_goal, None
+            stop, self._stop_request = self._stop_request, False
+        s = self.status
+        fresh = q_meas is not None and now - rx <= self.cfg.state_timeout
+        if self.q_cmd is None:
+            if not fresh:
+                s.state = "waiting_for_state"
+                return None
+            q0 = np.clip(q_meas, self.lower, self.upper)
+            if np.max(np.abs(q0 - q_meas)) > 1e-6:
+                s.state, s.reason = "waiting_for_state", "measured position is outside the joint limits"
+                return None
+            self.q_cmd = q0.copy()  # the first command is the measured position
+            self.mode = "idle"
+            self.worker.start()
+        if self._start_goal is not None and self.obstacles_known and goal is None:
+            # start_task: a callable of the first measured position
+            goal, self._start_goal = self._start_goal(self.q_cmd), None
+        s.state_age = (wall - stamp) if (wall is not None and math.isfinite(stamp) and stamp > 0) else now - rx
+        if q_meas is not None:
+            s.tracking_error = float(np.max(np.abs(q_meas - self.q_cmd)))
+        self.fault = not fresh
+        if obstacles is not None:
+            self._apply_obstacles(*obstacles)
+        if stop:
+            self._cancel("stopped")
+        if goal is not None:
+            self._start_task(goal)
+        if self.fault:
+            s.state, s.reason = "fault", f"joint_states older than state_timeout ({self.cfg.state_timeout:g} s)"
+            return self.q_cmd  # hold; the task (if any) is paused and resumes when fresh states return
+        q_next = self.q_cmd
+        if self.mode not in ("tracking", "self_motion") and (self.ticks % self._idle_every == 0 or self._dirty):
+            # holding: distances for diagnostics and markers only, at ~10 Hz
+            self._dirty = False
+            st = self.field.evaluate(self.q_cmd, "none")
+            s.st, s.hstar = st, st.hstar
+            s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
+        if self.mode in ("tracking", "self_motion"):
+            try:
+                q_next = self._step()
+            except Exception as exc:  # noqa: BLE001 - never crash the loop: hold and say why
+                self._finish("no_solution", f"internal error: {type(exc).__name__}: {exc}")
+                q_next = self.q_cmd
+        cmd, modified = safe_command(self.q_cmd, q_next, self.lower, self.upper, self.max_step)
+        s.commands_filtered += int(modified and q_next is not self.q_cmd)
+        self.q_cmd = cmd
+        s.state = self.mode
+        return cmd
+
+    # --- helpers ---------------------------------------------------------------------------------------
+    def _apply_obstacles(self, positions: np.ndarray, rotations: np.ndarray) -> None:
+        obs = self.field.obstacles
+        if self.obstacles_known and len(obs) == len(positions):
+            dp = max((float(np.max(np.abs(o.position - positions[i]))) for i, o in enumerate(obs)), default=0.0)
+            dr = max((float(np.max(np.abs(o.rotation - rotations[i]))) for i, o in enumerate(obs)), default=0.0)
+            if max(dp, dr) <= self.cfg.obstacle_tolerance:
+                return  # noise: keep the set (and every decision made against it)
+        self.field.set_obstacle_poses(positions, rotations)
+        self.obstacles_known = True
+        self.version += 1
+        self._dirty = True
+        self.status.obstacle_version = self.version
+        self.status.obstacles = copy_obstacles(self.field.obstacles)
+        if self.mode in ("tracking", "self_motion"):
+            # anticipations made against the old set are void; an active self motion is checked again
+            recheck = self.period is not None and self.period.start <= self.t <= self.period.end
+            self._post(recheck=recheck)
+
+    def _post(self, recheck: bool = False) -> None:
+        self.worker.post(Job(self.task_id, self.version, copy_obstacles(self.field.obstacles), self.traj,
+                             self.t, self.q_cmd.copy(), self.period if recheck else None, recheck))
+        self._requested = (self.task_id, self.version, self.t) if recheck else None
+        self._recheck_pending = recheck
+        if recheck:
+            self.period = None  # paused until the recheck returns as a decision at this step
+
+    def _start_task(self, goal) -> None:
+        r = self.robot
+        start = task_point(r, r.tip_pose(self.q_cmd))
+        angle_path = "shortest" if r.task == "planar" else "as_given"
+        if isinstance(goal, TaskSpec):
+            target = goal.target
+            n = goal.steps or steps_for(r, start, target, self.cfg)
+            if goal.start is not None:
+                start = goal.start
+            angle_path = goal.angle_path or angle_path
+        else:
+            target = task_point(r, goal)
+            n = steps_for(r, start, target, self.cfg)
+        self.traj = LineTrajectory(r.task, start, target, n, angle_path)
+        self.goal = target
+        self.planner = make_planner(r, self.field, self.cfg.params, self.traj, self.max_step)
+        self.task_id += 1
+        self.t = 0
+        self.period = None
+        self.mode = "tracking"
+        s = self.status
+        s.steps, s.step, s.reason, s.goal_reached = n, 0, "", False
+        s.position_error = s.orientation_error = math.nan
+        s.traj = self.traj
+        self._post()
+
+    def _cancel(self, reason: str) -> None:
+        self.worker.cancel()
+        self.traj = self.planner = None
+        self.period = None
+        self.mode = "idle"
+        self.status.reason = reason
+
+    def _finish(self, mode: str, reason: str) -> None:
+        self.worker.cancel()
+        self.period = None
+        self.mode = mode
+        self.status.reason = reason
+
+    def _step(self) -> np.ndarray:
+        pl, s, q = self.planner, self.status, self.q_cmd
+        st = pl.evaluate(q)
+        s.st = st
+        s.hstar = st.hstar
+        s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
+        if self.worker.error:
+            self._finish("no_solution", f"decision worker failed: {self.worker.error}")
+            return q
+        if self.period is not None and self.t > self.period.end:
+            self.period = None
+        out = plan_step(pl, st, self.t, self.period, self.max_step)
+        if self._recheck_pending and out.kind != "decide":
+            # with the new obstacles no self motion is wanted here: the recheck is moot, re-anticipate from here
+            self._post()
+        if out.kind == "decide":
+            res = self._decision()
+            if res is None:
+                return q  # hold this step until the decision is ready
+            if res.behavior == 0:
+                self._finish("no_solution", "no collision-free self motion (Algorithm 1 line 12)")
+                return q
+            self.period = res.period()
+            s.self_motion_periods += 1
+            s.w1, s.w1_prime, s.behavior = res.w1, res.w1_prime, res.behavior
+            out = plan_step(pl, st, self.t, self.period, self.max_step)
+        if out.kind == "done":
+            self._done(st)
+            return q
+        if out.kind == "collision":
+            self._finish("no_solution", "the next step would collide: holding")
+            return q
+        mo = out.motion
+        s.gamma_h, s.gamma_s = mo.gamma_h, mo.gamma_s
+        if not out.self_motion:
+            s.w1 = s.w1_prime = math.nan
+            s.behavior = 0
+        self.mode = "self_motion" if out.self_motion else "tracking"
+        self.t += 1
+        s.step = self.t
+        if self.t >= pl.traj.steps:
+            self._done(None, out.q_next)
+        return out.q_next
+
+    def _done(self, st: DistanceState | None, q: np.ndarray | None = None) -> None:
+        r = self.robot
+        tip = st.tip if st is not None else r.tip_pose(q)
+        e_p, e_o = error_norms(r.task, self.goal, task_point(r, tip))
+        s = self.status
+        s.position_error, s.orientation_error = e_p, e_o
+        s.goal_reached = e_p <= self.cfg.goal_tolerance[0] and e_o <= self.cfg.goal_tolerance[1]
+        s.step = self.t
+        self._finish("done", "goal reached" if s.goal_reached else "trajectory finished outside the goal tolerance")
+
+    def _decision(self) -> DecisionResult | None:
+        """The decision for (t, q_cmd): the anticipated one if ready, else ask for it and hold (never block)."""
+        s, w = self.status, self.worker
+        key = (self.task_id, self.version, self.t)
+        fr = w.frontier  # read before the result: the worker publishes a result before moving its frontier
+        res = w.get(*key)
+        if res is not None and np.max(np.abs(res.q - self.q_cmd)) <= 1e-7:
+            s.decisions += 1
+            s.rechecks += int(res.rechecked)
+            s.decision_latency_ticks = res.latency_ticks
+            s.decision_latency_max_ticks = max(s.decision_latency_max_ticks, res.latency_ticks)
+            s.decision_lead_ticks = self.ticks - res.ready_tick
+            self._requested = None
+            self._recheck_pending = False
+            return res
+        s.decision_wait_ticks += 1
+        on_track = fr[:2] == key[:2] and fr[2] <= self.t and res is None
+        if not on_track and self._requested != key:
+            # the worker's anticipation did not predict this state (or predicted no decision here): ask for
+            # exactly this step
+            self._post()
+            self._requested = key
+        return None

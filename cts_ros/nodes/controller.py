@@ -1,0 +1,373 @@
+"""``controller``: CTS at a fixed rate over ROS 2 topics (``ros2 run cts_ros controller``).
+
+Topics (relative names, so they follow the node's namespace and remappings):
+  sub  joint_states    sensor_msgs/JointState         matched by joint name; extra joints ignored
+  sub  obstacles       geometry_msgs/PoseArray        obstacle poses in the base frame, by index of obstacle_shapes
+  sub  goal_pose       geometry_msgs/PoseStamped      starts a straight-line task from the current tip pose
+  pub  joint_commands  std_msgs/Float64MultiArray     joint positions in joint_names order, one per control tick
+  pub  /diagnostics    diagnostic_msgs/DiagnosticArray  state and key values, at diagnostics_rate_hz (>= 5 Hz)
+  pub  ~/markers       visualization_msgs/MarkerArray obstacles, nearest-point segments, the task path
+  srv  ~/stop          std_srvs/Trigger               cancel the task and hold the current pose
+
+Threads: the executor (subscriptions, goal checks, timers, the service), the control loop (its own thread with
+absolute deadlines: a tick never waits for a callback), and the decision worker (Algorithm 2 rollouts, ahead of
+the loop). The math is in cts_ros.core; the per-tick logic in cts_ros.control.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, PoseArray, PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Float64MultiArray
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..control import (PARAM_NAMES, ConfigError, ControlCore, ControllerConfig, InputError, parse_goal,
+                       parse_joint_state, parse_obstacles, reachable, scenario_task)
+from ..core.model import load_robot
+
+LEVELS = {"waiting_for_state": DiagnosticStatus.WARN, "idle": DiagnosticStatus.OK,
+          "tracking": DiagnosticStatus.OK, "self_motion": DiagnosticStatus.OK, "done": DiagnosticStatus.OK,
+          "no_solution": DiagnosticStatus.ERROR, "fault": DiagnosticStatus.ERROR}
+IGNORED_OVERRIDES = ("use_sim_time", "qos_overrides", "start_type_description_service")
+
+
+def _fmt(x) -> str:
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, float):
+        return "nan" if math.isnan(x) else f"{x:.6g}"
+    return str(x)
+
+
+class LoopStats:
+    """Tick timing of the control loop: periods between tick starts, lateness, compute time."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.ticks = 0
+        self.overruns = 0
+        self.sum = 0.0
+        self.count = 0
+        self.max = 0.0
+        self.compute_max = 0.0
+        self.total_max = 0.0
+
+    def add(self, period: float, compute: float) -> None:
+        with self.lock:
+            self.sum += period
+            self.count += 1
+            self.max = max(self.max, period)
+            self.total_max = max(self.total_max, period)
+            self.compute_max = max(self.compute_max, compute)
+
+    def window(self) -> tuple[float, float, float]:
+        """(mean, max, compute max) since the last call, in seconds."""
+        with self.lock:
+            mean = self.sum / self.count if self.count else math.nan
+            out = (mean, self.max if self.count else math.nan, self.compute_max)
+            self.sum, self.count, self.max, self.compute_max = 0.0, 0, 0.0, 0.0
+        return out
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        dyn = ParameterDescriptor(dynamic_typing=True)
+        for name in PARAM_NAMES:
+            self.declare_parameter(name, None, dyn)
+        overrides = set(getattr(self, "_parameter_overrides", {}) or {})
+        unknown = sorted(n for n in overrides - set(PARAM_NAMES) if not n.startswith(IGNORED_OVERRIDES))
+        if unknown:
+            raise ConfigError(f"unknown parameter(s): {', '.join(unknown)}")
+        values = {n: self.get_parameter(n).value for n in PARAM_NAMES}
+        start_goal = None
+        scenario = None
+        if values.get("start_task"):
+            from ..core.scenario import ScenarioError, load_scenario
+
+            try:
+                scenario = load_scenario(str(values["start_task"]))
+            except ScenarioError as exc:
+                raise ConfigError(f"start_task: {exc}") from None
+            if values.get("robot") not in (None, scenario.robot.name):
+                raise ConfigError(f"start_task: scenario robot '{scenario.robot.name}' is not robot "
+                                  f"'{values.get('robot')}'")
+            values["robot"] = scenario.robot.name
+            # a demo runs the scenario as specified: its CTS knobs and its obstacles (shapes and initial poses;
+            # `obstacles` messages may then move them)
+            for k, x in scenario.params.__dict__.items():
+                if k != "dt" and k in values:
+                    values[k] = x
+            values["obstacle_shapes"] = [
+                {**o.shape_dict(), "position": o.position.tolist(), "quaternion": _quat_xyzw(o.rotation)}
+                for o in scenario.obstacles]
+        cfg, robot = ControllerConfig.from_params(values)
+        if scenario is not None:
+            start_goal = lambda q: scenario_task(robot, scenario, q)  # noqa: E731
+        self.cfg = cfg
+        self.robot = robot
+        make_robot = lambda: load_robot(cfg.robot, tip_frame=cfg.tip_frame, task=cfg.task)  # noqa: E731
+        self.goal_robot = make_robot()  # the goal checker's own model (pinocchio Data is per thread)
+        self.core = ControlCore(cfg, robot, make_robot, start_goal)
+        self.stats = LoopStats()
+        self._index_cache: dict = {}
+
+        sensors = MutuallyExclusiveCallbackGroup()
+        goals = MutuallyExclusiveCallbackGroup()
+        others = MutuallyExclusiveCallbackGroup()
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # best effort matches both reliable and best-effort state publishers
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, qos_profile_sensor_data,
+                                 callback_group=sensors)
+        self.create_subscription(PoseArray, "obstacles", self._on_obstacles, reliable, callback_group=sensors)
+        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, reliable, callback_group=goals)
+        # deep history: a reader that falls behind for a moment still sees every command
+        self.cmd_pub = self.create_publisher(Float64MultiArray, "joint_commands",
+                                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+        self.marker_pub = self.create_publisher(MarkerArray, "~/markers", reliable)
+        self.create_service(Trigger, "~/stop", self._on_stop, callback_group=others)
+        self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics, callback_group=others)
+        if cfg.markers_rate_hz > 0:
+            self.create_timer(1.0 / cfg.markers_rate_hz, self._publish_markers, callback_group=others)
+        self._running = False
+        self._loop_thread = threading.Thread(target=self._loop, name="cts-control-loop", daemon=True)
+        self.get_logger().info(
+            f"robot {robot.name} ({robot.n} joints, task {robot.task}), {cfg.rate_hz:g} Hz, method "
+            f"{cfg.params.method}, {len(cfg.shapes)} obstacle shape(s), max step {cfg.max_step:.3g} rad")
+
+    # --- the control loop ------------------------------------------------------------------------------
+    def start_loop(self) -> None:
+        self._running = True
+        self._loop_thread.start()
+
+    def stop_loop(self) -> None:
+        self._running = False
+        if self._loop_thread.is_alive():
+            self._loop_thread.join(timeout=2.0)
+        self.core.worker.stop()
+
+    def _loop(self) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        msg = Float64MultiArray()
+        deadline = time.monotonic() + period
+        last = None
+        while self._running and rclpy.ok(context=self.context):
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            start = time.monotonic()
+            late = start - deadline
+            if late > period:  # missed at least one slot: count it, skip the missed slots (no burst)
+                self.stats.overruns += 1
+                deadline += math.floor(late / period) * period
+            deadline += period
+            try:
+                cmd = self.core.tick(start, time.time())
+            except Exception as exc:  # noqa: BLE001 - the core already holds on errors; this is the last net
+                self.get_logger().error(f"control tick failed: {exc}", throttle_duration_sec=1.0)
+                cmd = self.core.snapshot_command()
+            if cmd is not None:
+                msg.data = cmd.tolist()
+                try:
+                    self.cmd_pub.publish(msg)
+                except Exception:  # noqa: BLE001 - the context is shutting down
+                    if not rclpy.ok(context=self.context):
+                        break
+                    raise
+            end = time.monotonic()
+            if last is not None:
+                self.stats.add(start - last, end - start)
+            self.stats.ticks += 1
+            last = start
+
+    # --- inputs ----------------------------------------------------------------------------------------
+    def _on_joint_state(self, msg: JointState) -> None:
+        rx = time.monotonic()
+        try:
+            q = parse_joint_state(msg.name, msg.position, self.cfg.joint_names, self._index_cache)
+        except InputError as exc:
+            self.core.status.rejected_joint_states += 1
+            self.get_logger().warning(f"joint_states ignored: {exc}", throttle_duration_sec=2.0)
+            return
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.core.on_joint_state(q, rx, stamp)
+
+    def _on_obstacles(self, msg: PoseArray) -> None:
+        try:
+            if msg.header.frame_id not in ("", self.cfg.base_frame):
+                raise InputError(f"frame '{msg.header.frame_id}' is not the base frame '{self.cfg.base_frame}'")
+            poses = [((p.position.x, p.position.y, p.position.z),
+                      (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)) for p in msg.poses]
+            pos, rot = parse_obstacles(poses, len(self.cfg.shapes))
+        except InputError as exc:
+            self.core.status.rejected_obstacles += 1
+            self.get_logger().warning(f"obstacles rejected, keeping the previous set: {exc}",
+                                      throttle_duration_sec=2.0)
+            return
+        self.core.on_obstacles(pos, rot)
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        s = self.core.status
+        try:
+            why = self.core.can_accept_goal()
+            if why:
+                raise InputError(why)
+            p, o = msg.pose.position, msg.pose.orientation
+            goal = parse_goal(msg.header.frame_id, self.cfg.base_frame, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+            reachable(self.goal_robot, goal, self.core.snapshot_command())
+        except InputError as exc:
+            s.rejected_goals += 1
+            s.goal_rejection = str(exc)
+            self.get_logger().warning(f"goal rejected: {exc}", throttle_duration_sec=0.5)
+            return
+        s.goal_rejection = ""
+        self.get_logger().info(f"goal accepted: {np.round(goal.translation, 4).tolist()}")
+        self.core.on_goal(goal)
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        had_task = self.core.mode in ("tracking", "self_motion")
+        self.core.request_stop()
+        response.success = True
+        response.message = "task cancelled: holding the current pose" if had_task else "no task: holding"
+        return response
+
+    # --- outputs ---------------------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        s = self.core.status
+        mean, mx, cmax = self.stats.window()
+        kv = {
+            "state": s.state, "reason": s.reason, "hstar": s.hstar, "gamma_h": s.gamma_h, "gamma_s": s.gamma_s,
+            "w1": s.w1, "w1_prime": s.w1_prime, "behavior": s.behavior, "nearest_link": s.nearest_link,
+            "task_step": s.step, "task_steps": s.steps,
+            "task_progress": (s.step / s.steps) if s.steps else 0.0,
+            "position_error": s.position_error, "orientation_error": s.orientation_error,
+            "goal_reached": s.goal_reached, "self_motion_periods": s.self_motion_periods,
+            "decisions": s.decisions, "rechecks": s.rechecks,
+            "decision_latency_ticks": s.decision_latency_ticks,
+            "decision_latency_max_ticks": s.decision_latency_max_ticks,
+            "decision_lead_ticks": s.decision_lead_ticks, "decision_wait_ticks": s.decision_wait_ticks,
+            "loop_period_mean_ms": mean * 1e3, "loop_period_max_ms": mx * 1e3, "loop_compute_max_ms": cmax * 1e3,
+            "overruns": self.stats.overruns, "ticks": self.stats.ticks, "rate_hz": self.cfg.rate_hz,
+            "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error,
+            "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
+            "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
+            "goal_rejection": s.goal_rejection, "obstacle_version": s.obstacle_version,
+            "method": self.cfg.params.method,
+        }
+        st = DiagnosticStatus(level=LEVELS.get(s.state, DiagnosticStatus.WARN), name="cts_ros: controller",
+                              message=s.state + (f": {s.reason}" if s.reason else ""),
+                              hardware_id=self.robot.name,
+                              values=[KeyValue(key=k, value=_fmt(v)) for k, v in kv.items()])
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.diag_pub.publish(arr)
+
+    def _publish_markers(self) -> None:
+        s = self.core.status
+        stamp = self.get_clock().now().to_msg()
+        frame = self.cfg.base_frame
+        out = MarkerArray()
+
+        def marker(ns: str, mid: int, mtype: int) -> Marker:
+            m = Marker()
+            m.header.frame_id, m.header.stamp = frame, stamp
+            m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
+            m.pose.orientation.w = 1.0
+            return m
+
+        for i, o in enumerate(s.obstacles):
+            kind = {"point": Marker.SPHERE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER,
+                    "box": Marker.CUBE}[o.shape]
+            m = marker("obstacles", i, kind)
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in o.position)
+            qx, qy, qz, qw = _quat_xyzw(o.rotation)
+            m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = qx, qy, qz, qw
+            if o.shape == "cylinder":
+                m.scale.x = m.scale.y = 2 * o.radius
+                m.scale.z = o.length
+            elif o.shape == "box":
+                m.scale.x, m.scale.y, m.scale.z = (float(x) for x in o.size)
+            else:
+                m.scale.x = m.scale.y = m.scale.z = 2 * o.radius if o.shape == "sphere" else 0.02
+            m.color = ColorRGBA(r=0.6, g=0.6, b=0.6, a=0.8)
+            out.markers.append(m)
+        st = s.st
+        seg = marker("clearance", 0, Marker.LINE_LIST)
+        seg.scale.x = 0.004
+        if st is not None and math.isfinite(st.hstar):
+            h_th = self.cfg.params.h_threshold
+            for i in range(len(st.d)):
+                if not math.isfinite(st.d[i]):
+                    continue
+                c = float(np.clip(st.d[i] / h_th, 0.0, 1.0))  # red at contact, green at H_th and beyond
+                col = ColorRGBA(r=1.0 - c, g=c, b=0.0, a=1.0)
+                for p in (st.p_link[i], st.p_obs[i]):
+                    seg.points.append(Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
+                    seg.colors.append(col)
+        if not seg.points:
+            seg.action = Marker.DELETE
+        out.markers.append(seg)
+        path = marker("task_path", 0, Marker.LINE_STRIP)
+        path.scale.x = 0.003
+        path.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=1.0)
+        if s.traj is not None:
+            pts = s.traj.positions(50)
+            for p in pts:
+                z = float(p[2]) if len(p) > 2 and s.traj.task != "planar" else 0.0
+                path.points.append(Point(x=float(p[0]), y=float(p[1]), z=z))
+        else:
+            path.action = Marker.DELETE
+        out.markers.append(path)
+        self.marker_pub.publish(out)
+
+
+def _quat_xyzw(R: np.ndarray) -> list[float]:
+    import pinocchio as pin
+
+    q = pin.Quaternion(np.asarray(R, dtype=float))
+    return [float(q.x), float(q.y), float(q.z), float(q.w)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    # the loop thread shares the GIL with the executor and the decision worker: switch often so that a tick
+    # waits for the GIL for well under a period (default 5 ms)
+    sys.setswitchinterval(2e-4)
+    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        node = ControllerNode()
+    except ConfigError as exc:
+        print(f"controller: bad parameter: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    executor = MultiThreadedExecutor(num_threads=3)
+    executor.add_node(node)
+    node.start_loop()
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop_loop()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
