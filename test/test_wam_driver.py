@@ -469,3 +469,172 @@ def test_realtime_threads(model):
         r.check_bus_clean()
     finally:
         r.close()
+
+
+# --------------------------------------------------------------------------- fake_wam as a program
+
+def test_fake_wam_main_with_driver_core(model, tmp_path):
+    """fake_wam's main() (python-can only) on a virtual channel, driven by the driver core in real time."""
+    import json
+
+    from cts_ros.nodes import fake_wam
+
+    chan = f"wam-fake-main-{uuid.uuid4().hex}"
+    rep = tmp_path / "report.json"
+    th = threading.Thread(target=fake_wam.main, args=([
+        "--interface", "virtual", "--channel", chan, "--duration", "3.0", "--activate-after", "1.2",
+        "--boot-time", "0.1", "--report", str(rep)],), daemon=True)
+    th.start()
+    time.sleep(0.5)      # model load
+    bus = can.Bus(interface="virtual", channel=chan)
+    drv = WamDriver(bus, DriverConfig(wake_wait=0.3), model=model)
+    try:
+        drv.configure()
+        drv.start()
+        t_end = time.monotonic() + 1.2
+        nxt = time.monotonic()
+        while time.monotonic() < t_end:
+            drv.tick()
+            nxt += drv.cfg.period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+        drv.stop()
+    finally:
+        th.join(5.0)
+        bus.shutdown()
+    summary = json.loads(rep.read_text())
+    assert summary["violations"] == []
+    assert summary["position_requests"] > 50 and summary["torque_frames"] > 100
+    # per cycle: one DLC-1 request to 0x404, packed torques on 0x401/0x402 with DLC 8 (§9)
+    ids = summary["frames_by_id_dlc"]
+    assert ids["404/1"] == summary["position_requests"]
+    assert ids["401/8"] == ids["402/8"] == summary["torque_frames"] // 2
+
+
+# --------------------------------------------------------------------------- the ROS node
+
+def _ros_env(offset):
+    import os
+
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(100 + (os.getpid() * 13 + offset) % 100)
+    env["PYTHONPATH"] = "/work/main" + (":" + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class NodeProcess:
+    def __init__(self, params, offset):
+        import subprocess
+        import sys
+
+        self.env = _ros_env(offset)
+        args = [sys.executable, "-m", "cts_ros.nodes.wam_driver", "--ros-args"]
+        for k, v in params.items():
+            args += ["-p", f"{k}:={v}"]
+        self.proc = subprocess.Popen(args, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def stop(self):
+        import signal
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except Exception:  # noqa: BLE001
+                self.proc.kill()
+                self.proc.wait(5)
+        return self.proc.stdout.read()
+
+
+def _probe(env, body):
+    """Run ``body(node, spin)`` in a child process with its own rclpy and the test's DDS domain."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent('''
+        import json, sys, time
+        import rclpy
+        from rclpy.node import Node
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        from std_srvs.srv import Trigger
+        from diagnostic_msgs.msg import DiagnosticArray
+        rclpy.init()
+        node = Node("wam_probe")
+        js, diag = [], []
+        node.create_subscription(JointState, "joint_states", js.append, 50)
+        node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+        pub = node.create_publisher(Float64MultiArray, "joint_commands", 10)
+        def spin(sec):
+            t = time.time()
+            while time.time() - t < sec:
+                rclpy.spin_once(node, timeout_sec=0.02)
+        out = {}
+    ''') + textwrap.dedent(body) + '\nprint("RESULT " + json.dumps(out))\n'
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    line = [x for x in r.stdout.splitlines() if x.startswith("RESULT ")]
+    assert line, r.stdout + r.stderr
+    import json
+
+    return json.loads(line[-1][7:])
+
+
+def test_node_simulated_closed_loop():
+    node = NodeProcess({"simulate": "true", "wake_wait": "0.3", "sim_activate_delay": "0.3"}, offset=1)
+    try:
+        out = _probe(node.env, '''
+            t0 = time.time()
+            while time.time() - t0 < 40 and not js:
+                spin(0.1)
+            spin(1.0)
+            out["names"] = list(js[-1].name)
+            q0 = list(js[-1].position)
+            out["q0"] = q0
+            # ramp J1 by +0.2 rad over 1 s, at 100 Hz
+            for k in range(1, 101):
+                cmd = list(q0); cmd[1] = max(cmd[1], -2.0); cmd[3] = min(cmd[3], 3.1); cmd[0] = q0[0] + 0.2 * k / 100
+                pub.publish(Float64MultiArray(data=cmd))
+                spin(0.01)
+            for k in range(100):
+                pub.publish(Float64MultiArray(data=cmd))
+                spin(0.01)
+            out["q_end"] = list(js[-1].position)
+            out["effort"] = list(js[-1].effort)
+            pub.publish(Float64MultiArray(data=[float("nan")] * 7))
+            spin(0.2)
+            cli = node.create_client(Trigger, "/wam_driver/hold")
+            cli.wait_for_service(timeout_sec=5)
+            fut = cli.call_async(Trigger.Request())
+            t = time.time()
+            while not fut.done() and time.time() - t < 5:
+                spin(0.05)
+            out["hold"] = [fut.result().success, fut.result().message] if fut.done() else None
+            spin(1.0)
+            st = {s.name: [int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level), s.message,
+                           {kv.key: kv.value for kv in s.values}] for s in diag[-1].status}
+            out["diag"] = st
+        ''')
+    finally:
+        log = node.stop()
+    assert out["names"] == [f"wam_j{i}" for i in range(1, 8)], log
+    assert abs(out["q_end"][0] - out["q0"][0] - 0.2) < 0.02, (out, log)
+    assert abs(out["effort"][1]) > 5.0                         # gravity on J2
+    assert out["hold"][0] and "holding" in out["hold"][1]
+    drv = out["diag"]["wam_driver: driver"]
+    assert drv[1] == "RUNNING" and drv[2]["rejected_commands"] != "0"
+    assert out["diag"]["wam_driver: safety module"][1] == "ACTIVE"
+    assert "puck 7" in " ".join(out["diag"])
+    assert "rejected" in log
+
+
+def test_node_configure_fails_with_reason_without_bus():
+    # socketcan on a channel that does not exist: configure fails, the process says why and exits non-zero
+    node = NodeProcess({"can_interface": "socketcan", "can_channel": "nosuchcan9"}, offset=2)
+    try:
+        node.proc.wait(60)
+    finally:
+        log = node.stop()
+    assert node.proc.returncode == 1
+    assert "configure failed" in log

@@ -1,0 +1,161 @@
+"""``fake_wam``: a simulated Barrett WAM on a CAN bus (``ros2 run cts_ros fake_wam``). python-can only, no ROS.
+
+Seven motor pucks and the safety module answer as the puck protocol says (cts_ros.wam.pucks); the arm moves by
+pinocchio ABA on the wam7 model plus joint friction. Typical use, on a SocketCAN bus:
+
+    fake_wam --interface socketcan --channel vcan0 --activate-after 2.0
+
+The pendant: ``--activate-after S`` presses Shift+Activate S seconds after start (negative: never); at run time
+SIGUSR1 = Shift+Activate, SIGUSR2 = Shift+Idle, or, with ``--stdin``, the lines ``activate``, ``idle``,
+``estop``, ``reset N``, ``silent N``, ``quit``. Fault injection: ``--drop``, ``--delay``, ``--silent``.
+Every received frame that breaks the protocol is logged; ``--report FILE`` writes a JSON summary (violations,
+frame counts by ID and size, safety state) at exit. Never uses python-can's UDP multicast.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from typing import Optional
+
+from ..wam import pucks as pk
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="fake_wam", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--interface", default="socketcan", choices=["socketcan", "virtual"])
+    ap.add_argument("--channel", default="vcan0")
+    ap.add_argument("--robot", default="wam7", help="robot name or URDF path for the dynamics")
+    ap.add_argument("--vers", type=int, default=175, help="motor puck firmware VERS")
+    ap.add_argument("--safety-vers", type=int, default=200)
+    ap.add_argument("--joint-encoders", action="store_true", help="J1-J4 report 6-byte positions")
+    ap.add_argument("--activate-after", type=float, default=-1.0, help="simulated Shift+Activate after S s")
+    ap.add_argument("--heartbeat-timeout", type=float, default=0.100)
+    ap.add_argument("--velocity-escalation", type=float, default=0.5)
+    ap.add_argument("--boot-time", type=float, default=0.3)
+    ap.add_argument("--unzeroed", action="store_true", help="safety ZERO = 0 at start")
+    ap.add_argument("--drop", type=float, default=0.0, help="fraction of puck replies lost")
+    ap.add_argument("--delay", type=float, default=0.0, help="extra reply latency [s]")
+    ap.add_argument("--silent", type=int, nargs="*", default=[], help="puck IDs that never answer")
+    ap.add_argument("--duration", type=float, default=0.0, help="exit after S s (0: run until signalled)")
+    ap.add_argument("--report", default="", help="write a JSON summary here at exit")
+    ap.add_argument("--stdin", action="store_true", help="read pendant/fault commands from stdin")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap
+
+
+def report(fake: pk.FakeWam) -> dict:
+    sim = fake.sim
+    with sim.lock:
+        frames = list(sim.received)
+        by_id = Counter(f"{f.arbitration_id:03X}/{len(f.data)}" for _, f in frames)
+        return {
+            "violations": [str(v) for v in sim.violations],
+            "frames_received": len(frames),
+            "frames_by_id_dlc": dict(by_id),
+            "position_requests": sim.position_requests,
+            "torque_frames": sim.torque_frames,
+            "frames_sent": fake.sent,
+            "safety_mode": pk.SAFETY_MODE_NAMES[sim.safety.mode],
+            "pen": pk.decode_pen(sim.safety.pen()),
+            "estops": sim.estop_count,
+            "q": sim.q.tolist(),
+            "puck_modes": [p.props["MODE"] for p in sim.pucks.values()],
+        }
+
+
+def _command(fake: pk.FakeWam, line: str, stop: threading.Event, log: logging.Logger) -> None:
+    words = line.split()
+    if not words:
+        return
+    sim = fake.sim
+    cmd = words[0].lower()
+    if cmd == "activate":
+        log.info("Shift+Activate: %s", "ok" if sim.activate() else "refused")
+    elif cmd == "idle":
+        sim.idle()
+        log.info("Shift+Idle")
+    elif cmd == "estop":
+        sim.estop()
+        log.info("E-STOP")
+    elif cmd == "reset" and len(words) == 2:
+        sim.reset_puck(int(words[1]))
+    elif cmd == "silent":
+        sim.faults.silent = {int(w) for w in words[1:]}
+    elif cmd in ("quit", "exit"):
+        stop.set()
+    else:
+        log.warning("unknown command %r", line)
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="[fake_wam] %(levelname)s %(message)s")
+    log = logging.getLogger("fake_wam")
+    from ..core.model import load_robot
+
+    model = load_robot(args.robot).model
+    sim = pk.SimWam(model, pucks=pk.default_pucks(vers=args.vers, joint_encoders=args.joint_encoders),
+                    safety=pk.SafetySpec(vers=args.safety_vers, heartbeat_timeout=args.heartbeat_timeout,
+                                         velocity_escalation=args.velocity_escalation,
+                                         zero=0 if args.unzeroed else 1),
+                    params=pk.SimParams(boot_time=args.boot_time),
+                    faults=pk.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent)))
+    try:
+        bus = pk.open_bus(args.interface, args.channel)
+    except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
+        print(f"fake_wam: cannot open {args.interface}:{args.channel}: {e}", file=sys.stderr, flush=True)
+        return 2
+    fake = pk.FakeWam(bus, sim)
+    stop = threading.Event()
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        signal.signal(signal.SIGUSR1, lambda *_: log.info("Shift+Activate: %s", "ok" if sim.activate() else "refused"))
+        signal.signal(signal.SIGUSR2, lambda *_: sim.idle())
+    if args.stdin:
+        def reader():
+            for line in sys.stdin:
+                _command(fake, line, stop, log)
+            # stdin closed: keep running until signalled
+        threading.Thread(target=reader, daemon=True).start()
+    fake.start()
+    log.info("simulating a WAM on %s:%s (pucks VERS %d, safety VERS %d)", args.interface, args.channel,
+             args.vers, args.safety_vers)
+    print("fake_wam: ready", flush=True)
+    t0 = time.monotonic()
+    activated = args.activate_after < 0
+    n_viol = 0
+    try:
+        while not stop.is_set():
+            stop.wait(0.05)
+            el = time.monotonic() - t0
+            if not activated and el >= args.activate_after:
+                activated = True
+                log.info("simulated pendant: Shift+Activate %s", "ok" if sim.activate() else "refused")
+            if len(sim.violations) > n_viol:
+                for v in sim.violations[n_viol:]:
+                    log.warning("protocol violation: %s", v)
+                n_viol = len(sim.violations)
+            if args.duration > 0 and el >= args.duration:
+                break
+    finally:
+        fake.stop()
+        summary = report(fake)
+        if args.report:
+            with open(args.report, "w") as fh:
+                json.dump(summary, fh, indent=1)
+        bus.shutdown()
+        log.info("stopped: %d frames received, %d violations", summary["frames_received"], len(summary["violations"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
