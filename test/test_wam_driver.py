@@ -373,6 +373,26 @@ def test_silent_puck_faults_to_safe_state(rig):
     assert d.active
 
 
+def test_bus_off_faults(rig):
+    rig.start()
+    rig.run(20)
+    # SocketCAN reports bus-off as an error frame with class 0x40 in its ID
+    rig.fake.bus.send(can.Message(is_error_frame=True, arbitration_id=0x40, is_extended_id=False))
+    rig.run(2)
+    assert rig.drv.fault == "CAN bus-off"
+    assert rig.drv.diagnostics()["bus"] == "bus-off"
+    assert all(p.props["MODE"] == 0 for p in rig.sim.pucks.values())
+
+
+def test_send_error_faults(rig):
+    rig.start()
+    rig.run(20)
+    rig.bus.shutdown()            # the interface goes away under the driver
+    rig.run(2)
+    assert rig.drv.fault and "CAN" in rig.drv.fault and "error" in rig.drv.fault
+    assert not rig.tick().fresh
+
+
 def test_dropped_and_corrupt_replies_are_tolerated(model):
     r = Rig(model, faults=pk.FaultInjection(drop_fraction=0.05, seed=7))
     try:

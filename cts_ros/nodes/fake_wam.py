@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--heartbeat-timeout", type=float, default=0.100)
     ap.add_argument("--velocity-escalation", type=float, default=0.5)
     ap.add_argument("--boot-time", type=float, default=0.3)
+    ap.add_argument("--sim-dt", type=float, default=0.0005, help="dynamics step [s]; larger on slow hosts")
     ap.add_argument("--unzeroed", action="store_true", help="safety ZERO = 0 at start")
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of puck replies lost")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply latency [s]")
@@ -105,7 +106,7 @@ def main(argv: Optional[list[str]] = None) -> int:
                     safety=pk.SafetySpec(vers=args.safety_vers, heartbeat_timeout=args.heartbeat_timeout,
                                          velocity_escalation=args.velocity_escalation,
                                          zero=0 if args.unzeroed else 1),
-                    params=pk.SimParams(boot_time=args.boot_time),
+                    params=pk.SimParams(boot_time=args.boot_time, sim_dt=args.sim_dt),
                     faults=pk.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent)))
     try:
         bus = pk.open_bus(args.interface, args.channel)

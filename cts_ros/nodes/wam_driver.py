@@ -121,7 +121,8 @@ class WamDriverNode(LifecycleNode):
             model = load_robot(str(self.p("robot"))).model
         try:
             self._open_bus(model)
-            self.core = WamDriver(self.bus, cfg, model=model)
+            pump = self.sim_runner.pump if self.sim_runner is not None else None
+            self.core = WamDriver(self.bus, cfg, model=model, after_send=pump)
             self.core.configure()
         except (ConfigureError, ValueError, OSError) as e:
             self.get_logger().error(f"configure failed: {e}")
@@ -147,8 +148,9 @@ class WamDriverNode(LifecycleNode):
             # the embedded default where no CAN bus exists: same codec, an in-process virtual bus
             interface = "virtual"
             channel = f"wam_sim_{os.getpid()}_{channel}"
+            # the pucks answer inside the driver's own sends (FakeWam.pump): no second thread, no GIL hand-over
             self.sim_runner = FakeWam(open_bus(interface, channel), SimWam(model))
-            self.sim_runner.start()
+            self.sim_runner.attach_clock()
         self.bus = open_bus(interface, channel)
 
     def _close_bus(self) -> None:

@@ -137,8 +137,10 @@ class WamDriver:
     """Pure driver core over a python-can bus. Thread-safe for set_command/hold against tick."""
 
     def __init__(self, bus, config: Optional[DriverConfig] = None, model=None,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+                 after_send: Optional[Callable[[], None]] = None):
         self.bus = bus
+        self.after_send = after_send   # e.g. an in-process simulation's pump (simulate: true)
         self.cfg = config or DriverConfig()
         self.cfg.validate()
         # per-joint parameters as arrays once, not on every tick
@@ -193,6 +195,8 @@ class WamDriver:
             raise
         self.frames_sent += 1
         self.bits_sent += pr.frame_bits(len(frame.data))
+        if self.after_send is not None:
+            self.after_send()
 
     def _drain(self) -> None:
         while self.bus.recv(timeout=0.0) is not None:
@@ -557,7 +561,13 @@ class WamDriver:
             remaining = 0.0 if deadline is None else deadline - self.clock()
             if self._all_in():
                 remaining = 0.0        # keep draining what is already queued, never wait
-            msg = self.bus.recv(timeout=max(0.0, remaining))
+            try:
+                msg = self.bus.recv(timeout=max(0.0, remaining))
+            except Exception as e:  # noqa: BLE001 - python-can's CanError family, OSError
+                self.bus_state = f"receive error: {e}"
+                if self.running:
+                    self._trip(f"CAN receive error: {e}")
+                break
             if msg is None:
                 break
             self._on_frame(msg)
@@ -565,7 +575,13 @@ class WamDriver:
     def _on_frame(self, msg) -> None:
         self.frames_received += 1
         if msg.is_error_frame:
-            self.bus_state = "error frame seen"
+            # SocketCAN error class in the ID: 0x40 = CAN_ERR_BUSOFF
+            if msg.arbitration_id & 0x40:
+                self.bus_state = "bus-off"
+                if self.running:
+                    self._trip("CAN bus-off")
+            else:
+                self.bus_state = f"error frame (class {msg.arbitration_id:#x})"
             return
         if msg.is_extended_id:
             self.unexpected += 1

@@ -570,6 +570,14 @@ class SimWam:
             if t > self.t:   # keep the clock exact; the remainder is integrated on the next call
                 self._timers(t)
 
+    def skip_to(self, t: float) -> None:
+        """Jump the clock to t without integrating (the arm freezes): used when a slow host falls behind."""
+        with self.lock:
+            if t > self.t:
+                self._timers(t)
+                self.t = t
+                self._last_points = None
+
     def _timers(self, now: Optional[float] = None) -> None:
         now = self.t if now is None else now
         for dev in [*self.pucks.values(), self.safety]:
@@ -677,8 +685,9 @@ class FakeWam:
     which maps wall-clock time onto the simulation clock.
     """
 
-    def __init__(self, bus, sim: SimWam):
+    def __init__(self, bus, sim: SimWam, max_catchup: float = 0.05):
         self.bus = bus
+        self.max_catchup = max_catchup   # threaded use: never integrate more than this much backlog at once
         self.sim = sim
         self._pending: list[tuple[float, pr.Frame]] = []
         self._thread: Optional[threading.Thread] = None
@@ -715,6 +724,22 @@ class FakeWam:
                 self.send_errors += 1
                 log.warning("fake_wam send failed: %s", e)
 
+    # ------------------------------------------------------------------ pumped by the host's own thread
+
+    def attach_clock(self) -> None:
+        """Map the wall clock onto the simulation clock from now on, without a thread (see :meth:`pump`)."""
+        self._clock_base = (time.monotonic(), self.sim.t)
+
+    def pump(self) -> None:
+        """Answer whatever is on the bus now, at wall-clock time: called by the host right after each send,
+        so that an in-process simulation answers at once and shares no GIL hand-over with another thread."""
+        if self._clock_base is None:
+            self.attach_clock()
+        now = self.now()
+        if now - self.sim.t > self.max_catchup:
+            self.sim.skip_to(now - self.max_catchup)
+        self.poll(now)
+
     # ------------------------------------------------------------------ threaded
 
     def now(self) -> float:
@@ -738,7 +763,10 @@ class FakeWam:
             if self._pending:
                 wait = max(0.0, min(wait, self._pending[0][0] - self.now()))
             try:
-                self.poll(self.now(), timeout=wait)
+                now = self.now()
+                if now - self.sim.t > self.max_catchup:
+                    self.sim.skip_to(now - self.max_catchup)
+                self.poll(now, timeout=wait)
             except Exception:  # noqa: BLE001
                 if self._stop.is_set():
                     break
