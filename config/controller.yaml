@@ -39,3 +39,5 @@
     start_task: ""              # a scenario name or YAML: run its task when the first joint state arrives
     diagnostics_rate_hz: 10.0   # >= 5
     markers_rate_hz: 5.0        # 0 disables ~/markers
+    loop_priority: 50           # 1..99: SCHED_FIFO for the control loop thread (needs CAP_SYS_NICE; else a
+                                # warning and normal scheduling); 0: normal scheduling

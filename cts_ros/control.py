@@ -62,9 +62,11 @@ NODE_DEFAULTS: dict[str, Any] = {
     "goal_orientation_tolerance": 0.02,  # rad
     "diagnostics_rate_hz": 10.0,
     "markers_rate_hz": 5.0,
+    "loop_priority": 50,  # 1..99: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE, else a warning); 0: off
 }
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
 PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
+WORKER_NICE = 10
 POSITION_LIMIT = 1e3  # m: poses farther than this are garbage, not obstacles or goals
 
 
@@ -85,6 +87,12 @@ def _float(name: str, v: Any, lo: float | None = None, lo_open: bool = True) -> 
     if lo is not None and (v <= lo if lo_open else v < lo):
         raise ConfigError(f"{name} must be {'>' if lo_open else '>='} {lo:g} (got {v:g})")
     return v
+
+
+def _int_range(name: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or float(v) != int(v) or not lo <= int(v) <= hi:
+        raise ConfigError(f"{name} must be an integer in [{lo}, {hi}] (got {v!r})")
+    return int(v)
 
 
 def _str(name: str, v: Any) -> str:
@@ -138,6 +146,7 @@ class ControllerConfig:
     goal_tolerance: tuple[float, float]
     diagnostics_rate_hz: float
     markers_rate_hz: float
+    loop_priority: int
     params: CTSParams
 
     @property
@@ -227,6 +236,7 @@ class ControllerConfig:
                             _float("goal_orientation_tolerance", v["goal_orientation_tolerance"], 0.0)),
             diagnostics_rate_hz=_float("diagnostics_rate_hz", v["diagnostics_rate_hz"], 0.0),
             markers_rate_hz=_float("markers_rate_hz", v["markers_rate_hz"], 0.0, lo_open=False),
+            loop_priority=_int_range("loop_priority", v["loop_priority"], 0, 99),
             params=params,
         )
         if cfg.diagnostics_rate_hz < 5.0:
@@ -327,7 +337,7 @@ def steps_for(robot: Robot, start, goal, cfg: ControllerConfig) -> int:
         else:
             dist, angle = float(np.linalg.norm(d)), 0.0
     seconds = max(dist / cfg.task_speed, angle / cfg.task_angular_speed)
-    return max(1, int(math.ceil(seconds * cfg.rate_hz - 1e-9)))
+    return max(1, int(math.ceil(seconds * cfg.rate_hz - 1e-6)))  # a rounding error is not one more step
 
 
 def reachable(robot: Robot, goal: pin.SE3, seed: np.ndarray, iters: int = 300) -> np.ndarray:
@@ -518,6 +528,12 @@ class DecisionWorker:
             return True
 
     def _run(self) -> None:
+        try:  # on a loaded machine the control loop (and DDS) must win the CPU over look-ahead rollouts
+            import os
+
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
+        except (AttributeError, OSError):
+            pass
         while True:
             with self._cv:
                 while self._job is None and not self._stop:
@@ -751,6 +767,8 @@ class ControlCore:
         s.state_age = (wall - stamp) if (wall is not None and math.isfinite(stamp) and stamp > 0) else now - rx
         if q_meas is not None:
             s.tracking_error = float(np.max(np.abs(q_meas - self.q_cmd)))
+        if self.fault and fresh:
+            s.reason = ""  # fresh states are back: the paused task (if any) resumes
         self.fault = not fresh
         if obstacles is not None:
             self._apply_obstacles(*obstacles)

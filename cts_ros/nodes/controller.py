@@ -16,6 +16,7 @@ the loop). The math is in cts_ros.core; the per-tick logic in cts_ros.control.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -25,8 +26,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -41,6 +41,7 @@ from ..core.model import load_robot
 LEVELS = {"waiting_for_state": DiagnosticStatus.WARN, "idle": DiagnosticStatus.OK,
           "tracking": DiagnosticStatus.OK, "self_motion": DiagnosticStatus.OK, "done": DiagnosticStatus.OK,
           "no_solution": DiagnosticStatus.ERROR, "fault": DiagnosticStatus.ERROR}
+CATCH_UP = 4  # ticks: a loop later than this resyncs instead of catching up
 IGNORED_OVERRIDES = ("use_sim_time", "qos_overrides", "start_type_description_service")
 
 
@@ -59,6 +60,7 @@ class LoopStats:
         self.lock = threading.Lock()
         self.ticks = 0
         self.overruns = 0
+        self.skipped = 0
         self.sum = 0.0
         self.count = 0
         self.max = 0.0
@@ -125,26 +127,26 @@ class ControllerNode(Node):
         self.stats = LoopStats()
         self._index_cache: dict = {}
 
-        sensors = MutuallyExclusiveCallbackGroup()
-        goals = MutuallyExclusiveCallbackGroup()
-        others = MutuallyExclusiveCallbackGroup()
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # best effort matches both reliable and best-effort state publishers
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, qos_profile_sensor_data,
-                                 callback_group=sensors)
-        self.create_subscription(PoseArray, "obstacles", self._on_obstacles, reliable, callback_group=sensors)
-        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, reliable, callback_group=goals)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, qos_profile_sensor_data)
+        self.create_subscription(PoseArray, "obstacles", self._on_obstacles, reliable)
+        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, reliable)
         # deep history: a reader that falls behind for a moment still sees every command
         self.cmd_pub = self.create_publisher(Float64MultiArray, "joint_commands",
                                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "~/markers", reliable)
-        self.create_service(Trigger, "~/stop", self._on_stop, callback_group=others)
-        self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics, callback_group=others)
+        self.create_service(Trigger, "~/stop", self._on_stop)
+        self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics)
         if cfg.markers_rate_hz > 0:
-            self.create_timer(1.0 / cfg.markers_rate_hz, self._publish_markers, callback_group=others)
+            self.create_timer(1.0 / cfg.markers_rate_hz, self._publish_markers)
         self._running = False
         self._loop_thread = threading.Thread(target=self._loop, name="cts-control-loop", daemon=True)
+        # goal checks (IK, tens of ms for an unreachable goal) run off the executor, so state callbacks keep up
+        self._goal_cv = threading.Condition()
+        self._goal_msg: PoseStamped | None = None
+        self._goal_thread = threading.Thread(target=self._goal_checker, name="cts-goal-check", daemon=True)
         self.get_logger().info(
             f"robot {robot.name} ({robot.n} joints, task {robot.task}), {cfg.rate_hz:g} Hz, method "
             f"{cfg.params.method}, {len(cfg.shapes)} obstacle shape(s), max step {cfg.max_step:.3g} rad")
@@ -153,14 +155,22 @@ class ControllerNode(Node):
     def start_loop(self) -> None:
         self._running = True
         self._loop_thread.start()
+        self._goal_thread.start()
 
     def stop_loop(self) -> None:
         self._running = False
+        with self._goal_cv:
+            self._goal_cv.notify()
         if self._loop_thread.is_alive():
             self._loop_thread.join(timeout=2.0)
         self.core.worker.stop()
 
     def _loop(self) -> None:
+        if self.cfg.loop_priority > 0:
+            try:  # Linux: pid 0 is the calling thread
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.cfg.loop_priority))
+            except (AttributeError, OSError) as exc:
+                self.get_logger().warning(f"loop_priority {self.cfg.loop_priority} not applied: {exc}")
         period = 1.0 / self.cfg.rate_hz
         msg = Float64MultiArray()
         deadline = time.monotonic() + period
@@ -171,9 +181,14 @@ class ControllerNode(Node):
                 time.sleep(delay)
             start = time.monotonic()
             late = start - deadline
-            if late > period:  # missed at least one slot: count it, skip the missed slots (no burst)
+            if late > period:  # later than one period: an overrun
                 self.stats.overruns += 1
+            if late > CATCH_UP * period:
+                # far behind (a stall): resync and drop the missed slots rather than send a burst of steps
+                self.stats.skipped += int(late / period)
                 deadline += math.floor(late / period) * period
+            # else: the next ticks follow at once until the schedule is met again, so the command rate (and
+            # the task's duration) holds through short delays; every message is still one step <= max_step
             deadline += period
             try:
                 cmd = self.core.tick(start, time.time())
@@ -221,6 +236,27 @@ class ControllerNode(Node):
         self.core.on_obstacles(pos, rot)
 
     def _on_goal(self, msg: PoseStamped) -> None:
+        with self._goal_cv:
+            if self._goal_msg is not None:  # superseded before it was checked
+                self.core.status.rejected_goals += 1
+                self.core.status.goal_rejection = "superseded by a newer goal"
+            self._goal_msg = msg
+            self._goal_cv.notify()
+
+    def _goal_checker(self) -> None:
+        while self._running:
+            with self._goal_cv:
+                while self._goal_msg is None and self._running:
+                    self._goal_cv.wait(timeout=0.5)
+                msg, self._goal_msg = self._goal_msg, None
+            if msg is not None:
+                try:
+                    self._check_goal(msg)
+                except Exception as exc:  # noqa: BLE001 - a goal must never take the node down
+                    self.core.status.rejected_goals += 1
+                    self.core.status.goal_rejection = f"goal check failed: {exc}"
+
+    def _check_goal(self, msg: PoseStamped) -> None:
         s = self.core.status
         try:
             why = self.core.can_accept_goal()
@@ -261,7 +297,7 @@ class ControllerNode(Node):
             "decision_latency_max_ticks": s.decision_latency_max_ticks,
             "decision_lead_ticks": s.decision_lead_ticks, "decision_wait_ticks": s.decision_wait_ticks,
             "loop_period_mean_ms": mean * 1e3, "loop_period_max_ms": mx * 1e3, "loop_compute_max_ms": cmax * 1e3,
-            "overruns": self.stats.overruns, "ticks": self.stats.ticks, "rate_hz": self.cfg.rate_hz,
+            "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks, "rate_hz": self.cfg.rate_hz,
             "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error,
             "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
             "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
@@ -354,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"controller: bad parameter: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    executor = MultiThreadedExecutor(num_threads=3)
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     node.start_loop()
     try:

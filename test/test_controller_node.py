@@ -1,0 +1,519 @@
+"""Topic-level tests of the `controller` node: real processes over DDS, no mocks.
+
+The installed `controller` and `ideal_arm` executables run as separate processes, resolved exactly as
+`ros2 run cts_ros <exe>` resolves them (conftest.resolve_executable); this test process is the third DDS
+participant (a probe node publishing obstacles, goals and garbage, recording commands, states and diagnostics).
+Every test gets its own ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+
+CTS_ROS_TEST_INSTALL=/path/to/install runs the tests against another colcon install base (e.g. a scratch
+workspace with work in progress) instead of this repo's install/.
+
+Timeouts are generous for start-up and for Algorithm 2 decisions on a loaded 2-core machine; no test asserts a
+wall-clock duration except the issue's "command rate within 10 % of rate_hz over 5 s".
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as hs
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+import conftest
+from cts_ros.core.distance import DistanceField
+from cts_ros.core.model import load_robot
+from cts_ros.core.scenario import load_scenario
+from cts_ros.core.trajectory import error_norms
+
+INSTALL_ENV = "CTS_ROS_TEST_INSTALL"
+START_TIMEOUT = 90.0  # s: process start-up and DDS discovery on a loaded machine
+TASK_TIMEOUT = 400.0  # s: a 12 s task plus Algorithm 2 decisions that may take long on a loaded machine
+WAM = [f"wam_j{i}" for i in range(1, 8)]
+RATE = 500.0
+MAX_VEL = 1.0
+
+
+# --- environment and processes -------------------------------------------------------------------------
+def node_env(request) -> dict:
+    alt = os.environ.get(INSTALL_ENV)
+    if not alt:
+        request.getfixturevalue("installed")
+        return conftest.ros_env()
+    prefix = Path(alt) / "cts_ros"
+    site = next((prefix / "lib").glob("python3*/site-packages"))
+    env = dict(os.environ)
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join(filter(None, [str(prefix), env.get("AMENT_PREFIX_PATH", "")]))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(site), env.get("PYTHONPATH", "")]))
+    env["PATH"] = os.pathsep.join([str(conftest.VENV_BIN), env.get("PATH", "")])
+    env["ROS_DOMAIN_ID"] = str(conftest.new_domain_id())
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def share_dir(env: dict) -> Path:
+    return Path(env["AMENT_PREFIX_PATH"].split(os.pathsep)[0]) / "share" / "cts_ros"
+
+
+class Proc:
+    """One installed executable as its own process, output to a log file."""
+
+    def __init__(self, env: dict, exe: str, ros_args: list[str], log: Path) -> None:
+        path = conftest.resolve_executable("cts_ros", exe, env)
+        assert path.is_file(), f"{path} missing: is `{exe}` an entry point in setup.py and the package built?"
+        self.log_path = log
+        self._log = open(log, "w")
+        self.p = subprocess.Popen([str(path), "--ros-args", *ros_args], env=env, stdout=self._log,
+                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            self.p.send_signal(sig)
+
+    def stop(self) -> str:
+        if self.alive():
+            self.p.send_signal(signal.SIGCONT)
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(timeout=10)
+        self._log.close()
+        return self.log_path.read_text()
+
+
+def write_params(path: Path, **params) -> Path:
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
+    return path
+
+
+class Probe:
+    """The test's own DDS participant, spun in a thread."""
+
+    def __init__(self, env: dict) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node("probe", context=self.ctx)
+        deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+        rel = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.lock = threading.Lock()
+        self.cmds: list[tuple[float, np.ndarray]] = []
+        self.states: list[tuple[float, list[str], np.ndarray]] = []
+        self.diags: list[tuple[float, str, dict]] = []
+        n = self.node
+        n.create_subscription(Float64MultiArray, "joint_commands", self._on_cmd, deep)
+        n.create_subscription(JointState, "joint_states", self._on_state, deep)
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QoSProfile(depth=100))
+        self.obstacles = n.create_publisher(PoseArray, "obstacles", rel)
+        self.goal = n.create_publisher(PoseStamped, "goal_pose", rel)
+        self.garbage_states = n.create_publisher(JointState, "joint_states", rel)
+        self.stop_client = n.create_client(Trigger, "/controller/stop")
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(n)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while self.ctx.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down
+                return
+
+    def _on_cmd(self, msg) -> None:
+        with self.lock:
+            self.cmds.append((time.monotonic(), np.array(msg.data, dtype=float)))
+
+    def _on_state(self, msg) -> None:
+        with self.lock:
+            self.states.append((time.monotonic(), list(msg.name), np.array(msg.position, dtype=float)))
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == "cts_ros: controller":
+                with self.lock:
+                    self.diags.append((time.monotonic(), st.message, {kv.key: kv.value for kv in st.values}))
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+        self.thread.join(timeout=5)
+
+    # --- helpers ----------------------------------------------------------------------------------------
+    def diag(self) -> dict:
+        with self.lock:
+            return dict(self.diags[-1][2]) if self.diags else {}
+
+    def wait(self, pred, timeout: float, what: str, proc: Proc | None = None) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return
+            if proc is not None and not proc.alive():
+                raise AssertionError(f"process died while waiting for {what}:\n{proc.stop()[-3000:]}")
+            time.sleep(0.05)
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}; last diagnostics: {self.diag()}")
+
+    def wait_state(self, states: tuple[str, ...], timeout: float, proc: Proc | None = None) -> dict:
+        self.wait(lambda: self.diag().get("state") in states, timeout, f"state in {states}", proc)
+        return self.diag()
+
+    def wait_fresh_diag(self, timeout: float = 10.0) -> dict:
+        """A diagnostics message published after this call (so it reflects what was sent before)."""
+        with self.lock:
+            n = len(self.diags)
+        self.wait(lambda: len(self.diags) >= n + 2, timeout, "fresh diagnostics")
+        return self.diag()
+
+    def send_obstacles(self, poses: list[tuple[tuple, tuple]], frame: str = "wam_base") -> None:
+        msg = PoseArray()
+        msg.header.frame_id = frame
+        for p, q in poses:
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in q)
+            msg.poses.append(pose)
+        self.obstacles.publish(msg)
+
+    def send_goal(self, p, q=(1.0, 0.0, 0.0, 0.0), frame: str = "wam_base") -> None:
+        msg = PoseStamped()
+        msg.header.frame_id = frame
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p)
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        self.goal.publish(msg)
+
+    def commands(self) -> np.ndarray:
+        with self.lock:
+            return np.array([c for _, c in self.cmds]) if self.cmds else np.zeros((0, 7))
+
+
+def assert_safe(cmds: np.ndarray, robot, max_step: float, first: np.ndarray | None = None) -> None:
+    """Every command finite, within the joint limits, no step above max_step; the first = the measured q."""
+    assert len(cmds), "no commands"
+    assert cmds.shape[1] == robot.n
+    assert np.all(np.isfinite(cmds)), "non-finite command"
+    assert np.all(cmds >= robot.lower - 1e-12) and np.all(cmds <= robot.upper + 1e-12), "joint limit violated"
+    steps = np.max(np.abs(np.diff(cmds, axis=0)), axis=1) if len(cmds) > 1 else np.zeros(1)
+    assert steps.max() <= max_step + 1e-9, f"step {steps.max():.3g} > {max_step:.3g} at {int(steps.argmax())}"
+    if first is not None:
+        assert np.allclose(cmds[0], first, atol=1e-12, rtol=0), f"first command {cmds[0]} != measured {first}"
+
+
+def quat_xyzw(R: np.ndarray) -> tuple:
+    import pinocchio as pin
+
+    q = pin.Quaternion(R)
+    return (q.x, q.y, q.z, q.w)
+
+
+# --- fixtures --------------------------------------------------------------------------------------------
+@pytest.fixture
+def ros(request, tmp_path, monkeypatch):
+    env = node_env(request)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", env["ROS_DOMAIN_ID"])
+    procs: list[Proc] = []
+    probe = Probe(env)
+
+    def start(exe: str, *ros_args: str) -> Proc:
+        p = Proc(env, exe, list(ros_args), tmp_path / f"{exe}_{len(procs)}.log")
+        procs.append(p)
+        return p
+
+    yield env, probe, start, tmp_path
+    probe.close()
+    for p in procs:
+        p.stop()
+
+
+@pytest.fixture(scope="module")
+def idle_pair(request, tmp_path_factory):
+    """A controller (one sphere obstacle) and an ideal arm, shared by the bad-input tests of this module."""
+    env = node_env(request)
+    tmp = tmp_path_factory.mktemp("idle_pair")
+    old = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")}
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    q0 = [0.0, 0.6, 0.0, 1.8, 0.0, 0.3, 0.0]
+    params = write_params(tmp / "c.yaml", rate_hz=RATE, max_joint_velocity=MAX_VEL, state_timeout=0.5,
+                          obstacle_shapes=["{shape: sphere, radius: 0.05}"], task_speed=0.2,
+                          lookahead="paper", lookahead_steps=200)
+    ctl = Proc(env, "controller", ["--params-file", str(params)], tmp / "controller.log")
+    arm = Proc(env, "ideal_arm", ["-p", "initial_positions:=" + str(q0)], tmp / "arm.log")
+    probe = Probe(env)
+    probe.wait(lambda: probe.diag().get("state") == "idle" and len(probe.cmds) > 0, START_TIMEOUT,
+               "controller idle with commands", ctl)
+    yield env, probe, ctl, arm, np.array(q0)
+    probe.close()
+    ctl.stop()
+    arm.stop()
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+# --- start-up --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("arg, word", [("rate_hz:=-5.0", "rate_hz"), ("method:=magic", "method"),
+                                       ("obstacle_shapes:=['{shape: blob}']", "obstacle_shapes")])
+def test_bad_parameter_stops_at_startup_with_one_line_reason(request, arg, word):
+    env = node_env(request)
+    exe = conftest.resolve_executable("cts_ros", "controller", env)
+    out = subprocess.run([str(exe), "--ros-args", "-p", arg], env=env, capture_output=True, text=True,
+                         timeout=START_TIMEOUT)
+    assert out.returncode == 2, out.stdout + out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if "bad parameter" in ln]
+    assert len(lines) == 1 and word in lines[0], out.stderr
+
+
+def test_no_command_before_a_valid_state_then_first_command_is_measured(ros):
+    env, probe, start, tmp = ros
+    cfg = share_dir(env) / "config" / "controller.yaml"
+    assert cfg.is_file()
+    ctl = start("controller", "--params-file", str(cfg))  # the shipped parameters, unchanged
+    probe.wait(lambda: probe.diag().get("state") == "waiting_for_state", START_TIMEOUT, "waiting_for_state", ctl)
+    garbage = [(WAM, [0.1] * 6 + [math.nan]), (WAM, [0.1] * 6), (WAM[:6] + ["nope"], [0.1] * 7),
+               (WAM, [0.1] * 6 + [math.inf])]
+    sent = 0
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        names, pos = garbage[sent % len(garbage)]
+        msg = JointState(name=names, position=[float(p) for p in pos])
+        msg.header.stamp = probe.node.get_clock().now().to_msg()
+        probe.garbage_states.publish(msg)
+        sent += 1
+        time.sleep(0.02)
+    d = probe.wait_fresh_diag()
+    assert d["state"] == "waiting_for_state"
+    assert int(d["rejected_joint_states"]) > 0
+    assert len(probe.cmds) == 0, "a command was published before a valid joint state"
+    q0 = [0.1, -0.4, 0.2, 1.5, -0.3, 0.2, 0.1]
+    start("ideal_arm", "-p", f"initial_positions:={q0}")
+    probe.wait(lambda: len(probe.cmds) > 20, START_TIMEOUT, "commands after the first valid state", ctl)
+    robot = load_robot("wam7")
+    assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=np.array(q0))
+    log = ctl.stop()
+    warnings = [ln for ln in log.splitlines() if "joint_states ignored" in ln]
+    assert 1 <= len(warnings) < sent / 4, f"{len(warnings)} warnings for {sent} bad messages (not throttled?)"
+
+
+def test_stale_joint_states_fault_then_recover(ros):
+    env, probe, start, tmp = ros
+    params = write_params(tmp / "c.yaml", rate_hz=RATE, state_timeout=0.2, obstacle_shapes=[])
+    ctl = start("controller", "--params-file", str(params))
+    arm = start("ideal_arm")
+    probe.wait_state(("idle",), START_TIMEOUT, ctl)
+    arm.signal(signal.SIGSTOP)  # the arm goes silent
+    probe.wait_state(("fault",), 30.0, ctl)
+    n = len(probe.cmds)
+    probe.wait(lambda: len(probe.cmds) > n + 50, 30.0, "held commands during the fault", ctl)
+    held = probe.commands()[n:]
+    assert np.all(held == held[0]), "commands moved during a fault"
+    assert "older than state_timeout" in probe.diag()["reason"]
+    arm.signal(signal.SIGCONT)
+    probe.wait_state(("idle",), 30.0, ctl)
+    assert_safe(probe.commands(), load_robot("wam7"), MAX_VEL / RATE)
+
+
+# --- the paper's WAM set-ups over topics -----------------------------------------------------------------
+@pytest.mark.parametrize("scenario", ["wam_one_pole", "wam_two_poles"])
+def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
+    env, probe, start, tmp = ros
+    sc = load_scenario(scenario)
+    # the line starts at the tip pose of the measured start configuration (IK'd by the scenario)
+    dist = float(np.linalg.norm(sc.goal.translation - sc.robot.tip_pose(sc.q0).translation))
+    knobs = {k: v for k, v in sc.params.__dict__.items() if k not in ("dt",)}
+    params = write_params(
+        tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=MAX_VEL, state_timeout=1.0,
+        obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
+        task_speed=dist * RATE / sc.steps,  # the scenario's step count: one tick per step
+        **knobs)
+    ctl = start("controller", "--params-file", str(params))
+    start("ideal_arm", "-p", f"start_scenario:={scenario}")
+    probe.wait_state(("idle",), START_TIMEOUT, ctl)
+    poses = [(tuple(o.position), quat_xyzw(o.rotation)) for o in sc.obstacles]
+    probe.send_obstacles(poses)
+    probe.wait(lambda: probe.diag().get("obstacle_version") == "1", 30.0, "obstacles applied", ctl)
+    probe.send_goal(sc.goal.translation, quat_xyzw(sc.goal.rotation))
+    probe.wait_state(("tracking", "self_motion"), 30.0, ctl)
+    d = probe.diag()
+    assert int(d["task_steps"]) == sc.steps
+    # keep streaming the same obstacle poses, as a tracker would: the plan must not be disturbed by repeats
+    end = time.monotonic() + TASK_TIMEOUT
+    while time.monotonic() < end and probe.diag().get("state") in ("tracking", "self_motion"):
+        probe.send_obstacles(poses)
+        time.sleep(0.1)
+        assert ctl.alive(), ctl.stop()[-3000:]
+    d = probe.wait_fresh_diag()
+    assert d["state"] == "done", f"task did not finish: {d}"
+    # end-effector at the goal, computed here from the joint states seen
+    robot = load_robot("wam7")
+    with probe.lock:
+        states = [(t, n, p) for t, n, p in probe.states if n == WAM]
+    q_last = states[-1][2]
+    e_p, e_o = error_norms("pose", sc.goal, robot.tip_pose(q_last))
+    assert e_p <= sc.tolerance[0] and e_o <= sc.tolerance[1], (e_p, e_o)
+    assert d["goal_reached"] == "true"
+    # clearance, computed here from every distinct joint state seen (and swept between them)
+    field = DistanceField(robot, sc.obstacles)
+    qs = np.array([p for _, _, p in states])
+    qs = qs[np.concatenate([[True], np.any(np.diff(qs, axis=0) != 0, axis=1)])]
+    hstars = np.array([field.hstar(q) for q in qs])
+    assert hstars.min() > 0.0, f"clearance {hstars.min():.4f}"
+    for a, b, h in zip(qs[:-1], qs[1:], hstars[:-1]):
+        hit, _, _ = field.swept_collision(a, b, h)
+        assert not hit
+    # self motion was engaged, as the diagnostics said
+    with probe.lock:
+        seen = {m.split(":")[0] for _, m, _ in probe.diags}
+        periods = max(int(v.get("self_motion_periods", 0)) for _, _, v in probe.diags)
+    assert "self_motion" in seen or periods > 0
+    assert periods >= 1
+    assert int(d["decision_latency_max_ticks"]) >= 0  # the decision latency is measured in ticks
+    assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=sc.q0)
+    assert np.isfinite(float(d["hstar"]))
+
+
+# --- bad input on a running controller (shared pair) --------------------------------------------------------
+def test_command_rate_within_10_percent_over_5_s(idle_pair):
+    env, probe, ctl, arm, q0 = idle_pair
+    with probe.lock:
+        n0 = len(probe.cmds)
+    t0 = time.monotonic()
+    time.sleep(5.0)
+    with probe.lock:
+        n1 = len(probe.cmds)
+    t1 = time.monotonic()
+    rate = (n1 - n0) / (t1 - t0)
+    assert abs(rate - RATE) <= 0.1 * RATE, f"{rate:.1f} commands/s for rate_hz {RATE:g}"
+
+
+def test_bad_obstacles_rejected_previous_set_kept(idle_pair):
+    env, probe, ctl, arm, q0 = idle_pair
+    good = [((0.8, 0.8, 0.3), (0.0, 0.0, 0.0, 1.0))]
+    probe.send_obstacles(good)
+    probe.wait(lambda: int(probe.diag().get("obstacle_version", 0)) >= 1, 30.0, "obstacles applied", ctl)
+    d0 = probe.wait_fresh_diag()
+    version, rejected = int(d0["obstacle_version"]), int(d0["rejected_obstacles"])
+    probe.send_obstacles([((math.nan, 0.8, 0.3), (0.0, 0.0, 0.0, 1.0))])
+    probe.send_obstacles(good * 2)  # count does not match obstacle_shapes
+    probe.send_obstacles([((0.3, 0.3, 0.3), (0.0, 0.0, 0.0, 0.0))])  # zero quaternion
+    probe.send_obstacles([((0.3, 0.3, 0.3), (0.0, 0.0, 0.0, 1.0))], frame="world")
+    probe.wait(lambda: int(probe.diag().get("rejected_obstacles", 0)) >= rejected + 4, 30.0, "4 rejections", ctl)
+    d = probe.wait_fresh_diag()
+    assert int(d["obstacle_version"]) == version, "a rejected obstacle message replaced the set"
+    assert d["state"] == "idle"
+    # a valid one is used again
+    probe.send_obstacles([((0.8, -0.8, 0.3), (0.0, 0.0, 0.0, 1.0))])
+    probe.wait(lambda: int(probe.diag().get("obstacle_version", 0)) == version + 1, 30.0, "new set", ctl)
+
+
+@pytest.mark.parametrize("goal, frame, word", [
+    ((math.nan, 0.0, 0.5), "wam_base", "finite"),
+    ((0.5, 0.0, 0.5), "world", "frame"),
+    ((3.0, 0.0, 0.5), "wam_base", "reach"),
+])
+def test_bad_goal_rejected_with_reason(idle_pair, goal, frame, word):
+    env, probe, ctl, arm, q0 = idle_pair
+    probe.wait_state(("idle", "done"), 60.0, ctl)
+    before = int(probe.diag()["rejected_goals"])
+    n = len(probe.cmds)
+    probe.send_goal(goal, frame=frame)
+    probe.wait(lambda: int(probe.diag().get("rejected_goals", 0)) > before, 60.0, "goal rejection", ctl)
+    d = probe.diag()
+    assert word in d["goal_rejection"], d["goal_rejection"]
+    assert d["state"] in ("idle", "done")
+    held = probe.commands()[n:]
+    assert np.all(held == held[0]), "the arm moved after a rejected goal"
+
+
+def test_stop_service_cancels_and_holds(idle_pair):
+    env, probe, ctl, arm, q0 = idle_pair
+    probe.wait_state(("idle", "done"), 60.0, ctl)
+    robot = load_robot("wam7")
+    tip = robot.tip_pose(probe.commands()[-1])
+    target = tip.translation + np.array([0.0, 0.0, -0.15])
+    probe.send_goal(target, quat_xyzw(tip.rotation))
+    probe.wait_state(("tracking", "self_motion"), 60.0, ctl)
+    assert probe.stop_client.wait_for_service(timeout_sec=30.0)
+    fut = probe.stop_client.call_async(Trigger.Request())
+    probe.wait(fut.done, 30.0, "stop response", ctl)
+    assert fut.result().success
+    probe.wait_state(("idle",), 30.0, ctl)
+    n = len(probe.cmds)
+    probe.wait(lambda: len(probe.cmds) > n + 100, 30.0, "commands after stop", ctl)
+    held = probe.commands()[n:]
+    assert np.all(held == held[0]), "the arm moved after ~/stop"
+    assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=q0)
+
+
+# --- property: random garbage on all three inputs ---------------------------------------------------------
+floats = hs.one_of(hs.floats(-2.0, 2.0), hs.just(math.nan), hs.just(math.inf), hs.just(-math.inf),
+                   hs.floats(allow_nan=True, allow_infinity=True))
+vec3 = hs.tuples(floats, floats, floats)
+quat = hs.one_of(hs.tuples(floats, floats, floats, floats), hs.just((0.0, 0.0, 0.0, 1.0)),
+                 hs.just((1.0, 0.0, 0.0, 0.0)))
+names = hs.one_of(hs.just(WAM), hs.lists(hs.sampled_from(WAM + ["x", "wam_j9", ""]), max_size=9),
+                  hs.permutations(WAM))
+state_msg = hs.tuples(hs.just("state"), names, hs.lists(floats, max_size=9))
+obstacle_msg = hs.tuples(hs.just("obstacles"), hs.lists(hs.tuples(vec3, quat), max_size=3),
+                         hs.sampled_from(["wam_base", "", "world"]))
+# goals near the arm's workspace are often reachable: they start tasks, which the garbage then disturbs
+goal_msg = hs.tuples(hs.just("goal"), hs.one_of(vec3, hs.tuples(hs.floats(-0.6, 0.6), hs.floats(-0.6, 0.6),
+                                                                  hs.floats(0.0, 0.9))),
+                     quat, hs.sampled_from(["wam_base", "wam_base", "", "world"]))
+garbage = hs.lists(hs.one_of(state_msg, obstacle_msg, goal_msg), min_size=1, max_size=6)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(batch=garbage)
+def test_random_garbage_never_produces_an_unsafe_command(idle_pair, batch):
+    env, probe, ctl, arm, q0 = idle_pair
+    for item in batch:
+        if item[0] == "state":
+            _, nm, pos = item
+            msg = JointState(name=list(nm), position=[float(p) for p in pos])
+            probe.garbage_states.publish(msg)
+        elif item[0] == "obstacles":
+            _, poses, frame = item
+            probe.send_obstacles(poses, frame=frame)
+        else:
+            _, p, q, frame = item
+            probe.send_goal(p, q, frame=frame)
+        time.sleep(0.01)
+    time.sleep(0.05)
+    assert ctl.alive(), ctl.stop()[-3000:]
+    assert_safe(probe.commands(), load_robot("wam7"), MAX_VEL / RATE, first=q0)
+
+
+def test_after_garbage_still_alive_and_publishing(idle_pair):
+    env, probe, ctl, arm, q0 = idle_pair
+    n = len(probe.cmds)
+    probe.wait(lambda: len(probe.cmds) > n + 100, 30.0, "commands", ctl)
+    d = probe.wait_fresh_diag()
+    assert d["state"] in ("idle", "tracking", "self_motion", "done", "no_solution")
+    assert_safe(probe.commands(), load_robot("wam7"), MAX_VEL / RATE, first=q0)

@@ -1,0 +1,291 @@
+"""Unit tests of the controller's pure logic (cts_ros.control): parameters, message validation, the command
+safety filter, and the per-tick state machine with its decision worker, driven with a simulated clock (no
+DDS here; the topic-level tests are in test_controller_node.py)."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hs
+
+from cts_ros.control import (ConfigError, ControlCore, ControllerConfig, InputError, TaskSpec, parse_goal,
+                             parse_joint_state, parse_obstacles, safe_command, steps_for)
+from cts_ros.core.model import load_robot
+from cts_ros.core.scenario import load_scenario
+from cts_ros.core.strategy import run
+
+WAM = [f"wam_j{i}" for i in range(1, 8)]
+_wam = load_robot("wam7")
+LOWER, UPPER = _wam.lower, _wam.upper
+
+
+@pytest.fixture(scope="module")
+def wam():
+    return load_robot("wam7")
+
+
+# --- parameters ----------------------------------------------------------------------------------------
+def test_defaults_are_valid(wam):
+    cfg, robot = ControllerConfig.from_params({}, wam)
+    assert cfg.joint_names == WAM and cfg.rate_hz == 500.0 and cfg.base_frame == "wam_base"
+    assert cfg.params.dt == pytest.approx(1 / 500) and cfg.max_step == pytest.approx(1.0 / 500)
+
+
+@pytest.mark.parametrize("values, word", [
+    ({"rate_hz": -5.0}, "rate_hz"),
+    ({"rate_hz": "fast"}, "rate_hz"),
+    ({"method": "magic"}, "method"),
+    ({"k": -0.1}, "k"),
+    ({"delta": 1.5}, "delta"),
+    ({"lookahead_steps": 1.5}, "lookahead_steps"),
+    ({"max_joint_velocity": 0.0}, "max_joint_velocity"),
+    ({"state_timeout": float("nan")}, "state_timeout"),
+    ({"joint_names": ["a", "b"]}, "joint_names"),
+    ({"obstacle_shapes": ["{shape: blob}"]}, "obstacle_shapes[0]"),
+    ({"obstacle_shapes": ["{shape: sphere, radius: -1}"]}, "obstacle_shapes[0]"),
+    ({"obstacle_shapes": ["[unclosed"]}, "obstacle_shapes[0]"),
+    ({"diagnostics_rate_hz": 1.0}, "diagnostics_rate_hz"),
+    ({"typo_param": 1}, "typo_param"),
+])
+def test_bad_parameter_gives_one_line_reason(wam, values, word):
+    with pytest.raises(ConfigError) as exc:
+        ControllerConfig.from_params(values, wam)
+    msg = str(exc.value)
+    assert word in msg and "\n" not in msg
+
+
+def test_bad_robot_is_a_config_error():
+    with pytest.raises(ConfigError, match="robot"):
+        ControllerConfig.from_params({"robot": "no_such_robot"})
+
+
+def test_integer_for_a_float_knob_is_accepted(wam):
+    cfg, _ = ControllerConfig.from_params({"rate_hz": 250, "k": 1}, wam)
+    assert cfg.rate_hz == 250.0 and cfg.params.k == 1.0
+
+
+def test_shapes_with_and_without_initial_poses(wam):
+    cfg, _ = ControllerConfig.from_params({"obstacle_shapes": ["{shape: sphere, radius: 0.1}"]}, wam)
+    assert cfg.initial_obstacles() is None  # poses unknown until a message
+    cfg, _ = ControllerConfig.from_params(
+        {"obstacle_shapes": ["{shape: cylinder, radius: 0.01, length: 0.7, bottom: [0.35, 0, 0]}"]}, wam)
+    (obs,) = cfg.initial_obstacles()
+    assert np.allclose(obs.position, [0.35, 0.0, 0.35])
+
+
+# --- message validation --------------------------------------------------------------------------------
+def test_joint_state_matched_by_name_extra_ignored():
+    names = ["gripper"] + WAM[::-1]
+    pos = [9.0] + list(range(7))[::-1]
+    assert np.allclose(parse_joint_state(names, pos, WAM), np.arange(7))
+
+
+@pytest.mark.parametrize("names, pos", [
+    (WAM, [0.0] * 6),  # wrong length
+    (WAM[:6] + ["other"], [0.0] * 7),  # unknown name, ours missing
+    (WAM, [0.0] * 6 + [math.nan]),
+    (WAM, [0.0] * 6 + [math.inf]),
+    ([], []),
+])
+def test_bad_joint_states_rejected(names, pos):
+    with pytest.raises(InputError):
+        parse_joint_state(names, pos, WAM)
+
+
+def test_obstacles_validation():
+    ok = [((0.3, 0.0, 0.35), (0.0, 0.0, 0.0, 1.0))]
+    pos, rot = parse_obstacles(ok, 1)
+    assert np.allclose(pos[0], [0.3, 0, 0.35]) and np.allclose(rot[0], np.eye(3))
+    with pytest.raises(InputError, match="2 poses but 1"):
+        parse_obstacles(ok * 2, 1)
+    with pytest.raises(InputError):
+        parse_obstacles([((math.nan, 0, 0), (0, 0, 0, 1))], 1)
+    with pytest.raises(InputError):
+        parse_obstacles([((0, 0, 0), (0, 0, 0, 0))], 1)  # zero quaternion
+
+
+def test_goal_validation():
+    g = parse_goal("wam_base", "wam_base", (0.5, -0.5, 0.5), (1.0, 0.0, 0.0, 0.0))
+    assert np.allclose(g.rotation, np.diag([1.0, -1.0, -1.0]))
+    with pytest.raises(InputError, match="frame"):
+        parse_goal("world", "wam_base", (0.5, 0, 0.5), (0, 0, 0, 1))
+    with pytest.raises(InputError, match="frame"):
+        parse_goal("", "wam_base", (0.5, 0, 0.5), (0, 0, 0, 1))
+    with pytest.raises(InputError, match="finite"):
+        parse_goal("wam_base", "wam_base", (math.nan, 0, 0.5), (0, 0, 0, 1))
+
+
+def test_steps_from_speeds(wam):
+    cfg, _ = ControllerConfig.from_params({"task_speed": 0.05, "task_angular_speed": 0.5}, wam)
+    R = pin.rpy.rpyToMatrix(np.array([math.pi, 0.0, 0.0]))
+    a, b = pin.SE3(R, np.array([0.5, 0.1, 0.5])), pin.SE3(R, np.array([0.5, -0.5, 0.5]))
+    assert steps_for(wam, a, b, cfg) == 6000  # the paper's WAM task: 0.6 m at 0.05 m/s, 500 Hz
+    turn = pin.SE3(R @ pin.exp3(np.array([0.0, 0.0, 1.0])), a.translation)
+    assert steps_for(wam, a, turn, cfg) == 1000  # 1 rad at 0.5 rad/s
+
+
+# --- the command safety filter -------------------------------------------------------------------------
+finite_or_not = hs.one_of(hs.floats(-10, 10), hs.just(math.nan), hs.just(math.inf), hs.just(-math.inf),
+                          hs.floats(-1e300, 1e300))
+
+
+@settings(max_examples=300, deadline=None)
+@given(q_prev=hs.lists(hs.floats(0.0, 1.0), min_size=7, max_size=7),
+       q_des=hs.lists(finite_or_not, min_size=7, max_size=7),
+       max_step=hs.floats(1e-6, 0.1))
+def test_safe_command_invariants(q_prev, q_des, max_step):
+    lo, hi = LOWER, UPPER
+    prev = np.clip(lo + np.asarray(q_prev) * (hi - lo), lo, hi)
+    q, _ = safe_command(prev, np.asarray(q_des), lo, hi, max_step)
+    assert np.all(np.isfinite(q))
+    assert np.all(q >= lo) and np.all(q <= hi)
+    assert np.max(np.abs(q - prev)) <= max_step + 1e-12  # + rounding of q_prev + step
+
+
+def test_safe_command_wrong_size_holds(wam):
+    prev = np.zeros(7)
+    q, modified = safe_command(prev, np.ones(3), wam.lower, wam.upper, 0.01)
+    assert modified and np.array_equal(q, prev)
+
+
+# --- the state machine, simulated clock ----------------------------------------------------------------
+def make_core(scenario: str, **overrides):
+    sc = load_scenario(scenario)
+    knobs = {k: v for k, v in sc.params.__dict__.items() if k != "dt"}
+    rate = 1.0 / sc.params.dt
+    shapes = [{**o.shape_dict(), "position": o.position.tolist()} for o in sc.obstacles]
+    values = {"robot": sc.robot.name, "rate_hz": rate, "obstacle_shapes": shapes,
+              "max_joint_velocity": float(np.min(sc.robot.velocity_limit)), **knobs, **overrides}
+    cfg, robot = ControllerConfig.from_params(values)
+    core = ControlCore(cfg, robot, lambda: load_robot(sc.robot.name))
+    return sc, core
+
+
+class Sim:
+    """An ideal arm on a simulated clock: the measured state is the last command."""
+
+    def __init__(self, core: ControlCore, q0: np.ndarray) -> None:
+        self.core, self.q, self.now, self.cmds = core, q0.copy(), 100.0, []
+
+    def tick(self, n: int = 1, fresh: bool = True) -> np.ndarray | None:
+        out = None
+        for _ in range(n):
+            self.now += self.core.cfg.dt
+            if fresh:
+                self.core.on_joint_state(self.q.copy(), self.now, self.now)
+            out = self.core.tick(self.now, self.now)
+            if out is not None:
+                self.q = out.copy()
+                self.cmds.append(out.copy())
+        return out
+
+    def run_until(self, modes: tuple[str, ...], max_ticks: int, real_seconds: float = 300.0) -> None:
+        t_end = time.monotonic() + real_seconds
+        for _ in range(max_ticks):
+            self.tick()
+            if self.core.mode in modes or time.monotonic() > t_end:
+                return
+
+
+def test_no_command_before_state_then_first_command_is_measured():
+    sc, core = make_core("planar_point")
+    sim = Sim(core, sc.q0)
+    try:
+        assert core.tick(1.0) is None and core.status.state == "waiting_for_state"
+        q_meas = sc.q0 + 0.01
+        core.on_joint_state(q_meas, 1.0, 1.0)
+        cmd = core.tick(1.001)
+        assert np.array_equal(cmd, q_meas)
+        # stale states: fault, holding; fresh again: the fault clears
+        held = core.tick(5.0)
+        assert core.status.state == "fault" and np.array_equal(held, q_meas)
+        core.on_joint_state(q_meas, 5.0, 5.0)
+        core.tick(5.001)
+        assert core.status.state == "idle"
+    finally:
+        core.worker.stop()
+        del sim
+
+
+def test_online_loop_reproduces_offline_algorithm_1():
+    """The loop with its worker executes exactly the offline Algorithm 1 run (core.strategy.run), step for
+    step, while never waiting inside a tick: until a decision is ready it holds and publishes the hold."""
+    sc, core = make_core("planar_point")
+    offline = run(sc.planner(), sc.q0)
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        slowest = 0.0
+        for _ in range(200000):
+            t0 = time.perf_counter()
+            sim.tick()
+            slowest = max(slowest, time.perf_counter() - t0)
+            if core.mode in ("done", "no_solution"):
+                break
+        cmds = np.array(sim.cmds)
+        moved = np.concatenate([[True], np.any(np.diff(cmds, axis=0) != 0, axis=1)])
+        executed = cmds[moved]  # drop the holds while waiting for decisions
+        n = len(offline.q)
+        assert len(executed) >= n - 1
+        assert np.max(np.abs(executed[:n] - offline.q[:len(executed[:n])])) < 1e-9
+        assert core.status.self_motion_periods == len(offline.self_motion)
+        expected = "done" if offline.task_completed else "no_solution"
+        assert core.mode == expected
+        assert core.status.decision_latency_max_ticks >= 1  # measured, in ticks
+        assert slowest < 0.25  # a tick never runs a rollout (a rollout here takes far longer)
+    finally:
+        core.worker.stop()
+
+
+def test_obstacle_moved_onto_the_path_stops_without_collision():
+    sc, core = make_core("planar_point", method="gradient_projection")
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.tick(50)
+        # put the point obstacle right on the arm's current link 2
+        st = core.field.evaluate(core.q_cmd, "none")
+        on_link = core.robot.model  # noqa: F841 - readability
+        target = st.p_link[1] + np.array([0.0, 0.0, 0.0])
+        core.on_obstacles(target.reshape(1, 3), np.eye(3).reshape(1, 3, 3))
+        sim.tick(20)
+        assert core.mode == "no_solution"
+        held = sim.cmds[-1]
+        sim.tick(10)
+        assert np.array_equal(sim.cmds[-1], held)
+    finally:
+        core.worker.stop()
+
+
+def test_obstacle_change_during_self_motion_is_rechecked():
+    sc, core = make_core("planar_point")
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.run_until(("self_motion", "done", "no_solution"), 100000)
+        assert core.mode == "self_motion"
+        v0 = core.version
+        o = core.field.obstacles[0]
+        core.on_obstacles((o.position + [0.0, 0.0, 1e-3]).reshape(1, 3), o.rotation.reshape(1, 3, 3))
+        sim.tick()
+        assert core.version == v0 + 1
+        for _ in range(100000):
+            sim.tick()
+            if core.status.rechecks or core.mode in ("done", "no_solution"):
+                break
+        assert core.status.rechecks >= 1 or core.mode != "self_motion"
+        # noise below obstacle_tolerance keeps the set (and the plan)
+        v1 = core.version
+        o = core.field.obstacles[0]
+        core.on_obstacles((o.position + 1e-6).reshape(1, 3), o.rotation.reshape(1, 3, 3))
+        sim.tick()
+        assert core.version == v1
+    finally:
+        core.worker.stop()
