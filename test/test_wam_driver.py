@@ -40,11 +40,13 @@ class Rig:
             self.configure()
 
     def configure(self):
-        self.fake.start()
+        # the fake answers inside the driver's sends (no thread): start-up does not depend on this machine's load
+        self.drv.after_send = self.fake.pump
         try:
             self.drv.configure()
         finally:
-            self.fake.stop()
+            self.drv.after_send = None
+            self.fake._clock_base = None
         self.t = self.sim.t
 
     def start(self, activate=True):
@@ -461,7 +463,7 @@ def test_torque_saturation_on_the_bus(model):
 
 def test_realtime_threads(model):
     """Driver loop and fake each in their own thread on wall-clock time (no timing asserted)."""
-    r = Rig(model)
+    r = Rig(model, cfg=DriverConfig(wake_wait=0.4, max_missed_ticks=100))   # tolerant: this machine may be busy
     try:
         r.fake.start()
         r.drv.start()
@@ -507,7 +509,7 @@ def test_fake_wam_main_with_driver_core(model, tmp_path):
     th.start()
     time.sleep(0.5)      # model load
     bus = can.Bus(interface="virtual", channel=chan)
-    drv = WamDriver(bus, DriverConfig(wake_wait=0.3), model=model)
+    drv = WamDriver(bus, DriverConfig(wake_wait=0.3, reply_timeout=0.5), model=model)
     try:
         drv.configure()
         drv.start()
@@ -602,7 +604,8 @@ def _probe(env, body):
 
 
 def test_node_simulated_closed_loop():
-    node = NodeProcess({"simulate": "true", "wake_wait": "0.3", "sim_activate_delay": "0.3"}, offset=1)
+    node = NodeProcess({"simulate": "true", "wake_wait": "0.3", "sim_activate_delay": "0.3",
+                        "sim_heartbeat_timeout": "2.0"}, offset=1)
     try:
         out = _probe(node.env, '''
             t0 = time.time()
@@ -639,7 +642,7 @@ def test_node_simulated_closed_loop():
     finally:
         log = node.stop()
     assert out["names"] == [f"wam_j{i}" for i in range(1, 8)], log
-    assert abs(out["q_end"][0] - out["q0"][0] - 0.2) < 0.02, (out, log)
+    assert abs(out["q_end"][0] - out["q0"][0] - 0.2) < 0.02, (out["q0"], out["q_end"], out["diag"], log[-3000:])
     assert abs(out["effort"][1]) > 5.0                         # gravity on J2
     assert out["hold"][0] and "holding" in out["hold"][1]
     drv = out["diag"]["wam_driver: driver"]

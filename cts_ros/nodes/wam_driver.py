@@ -58,6 +58,7 @@ DEFAULTS = {
     "simulate": False,
     "sim_auto_activate": True,
     "sim_activate_delay": 0.5,
+    "sim_heartbeat_timeout": 0.1,   # simulated safety module's heartbeat (§7.1); raise it on a loaded machine
     "autostart": True,
     "robot": "wam7",
     "n56": _D.n56,
@@ -143,13 +144,17 @@ class WamDriverNode(LifecycleNode):
 
         interface, channel = str(self.p("can_interface")), str(self.p("can_channel"))
         if self.p("simulate"):
-            from ..wam.pucks import FakeWam, SimWam
+            from ..wam.pucks import FakeWam, SafetySpec, SimWam
 
             # the embedded default where no CAN bus exists: same codec, an in-process virtual bus
             interface = "virtual"
             channel = f"wam_sim_{os.getpid()}_{channel}"
             # the pucks answer inside the driver's own sends (FakeWam.pump): no second thread, no GIL hand-over
-            self.sim_runner = FakeWam(open_bus(interface, channel), SimWam(model))
+            safety = SafetySpec(heartbeat_timeout=float(self.p("sim_heartbeat_timeout")))
+            # when this machine stalls the loop, the simulated arm waits (at most 2.5 periods are integrated at
+            # once) instead of running on the last torque: host load must not look like arm motion
+            self.sim_runner = FakeWam(open_bus(interface, channel), SimWam(model, safety=safety),
+                                      max_catchup=2.5 / float(self.p("rate_hz")))
             self.sim_runner.attach_clock()
         self.bus = open_bus(interface, channel)
 
