@@ -25,6 +25,7 @@ command jump.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -62,6 +63,7 @@ NODE_DEFAULTS: dict[str, Any] = {
     "goal_orientation_tolerance": 0.02,  # rad
     "diagnostics_rate_hz": 10.0,
     "markers_rate_hz": 5.0,
+    "decision_worker": "process",  # 'process' (own GIL) or 'thread' (same process)
     "loop_priority": 50,  # 1..99: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE, else a warning); 0: off
 }
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
@@ -147,6 +149,7 @@ class ControllerConfig:
     diagnostics_rate_hz: float
     markers_rate_hz: float
     loop_priority: int
+    decision_worker: str
     params: CTSParams
 
     @property
@@ -237,8 +240,11 @@ class ControllerConfig:
             diagnostics_rate_hz=_float("diagnostics_rate_hz", v["diagnostics_rate_hz"], 0.0),
             markers_rate_hz=_float("markers_rate_hz", v["markers_rate_hz"], 0.0, lo_open=False),
             loop_priority=_int_range("loop_priority", v["loop_priority"], 0, 99),
+            decision_worker=_str("decision_worker", v["decision_worker"]),
             params=params,
         )
+        if cfg.decision_worker not in ("process", "thread"):
+            raise ConfigError(f"decision_worker must be 'process' or 'thread' (got '{cfg.decision_worker}')")
         if cfg.diagnostics_rate_hz < 5.0:
             raise ConfigError(f"diagnostics_rate_hz must be >= 5 (got {cfg.diagnostics_rate_hz:g})")
         return cfg, robot
@@ -458,112 +464,45 @@ def copy_obstacles(obstacles: Sequence[Obstacle]) -> list[Obstacle]:
     return [Obstacle(o.shape, o.position.copy(), o.rotation.copy(), o.radius, o.length, o.size) for o in obstacles]
 
 
-class DecisionWorker:
-    """Runs Algorithm 1 ahead of the control loop in a thread, with its own robot model, and publishes the
-    decisions (w1, tau, behaviour) keyed by (task, obstacle version, step). Deterministic: from the same (t, q,
-    obstacles) it computes exactly the steps the loop will execute, so a decision found at step t* is the one
-    the loop needs when it arrives at t*. A new job (new task, new obstacles, a mismatch) replaces the old one;
-    a running Algorithm 2 rollout cannot be interrupted, its result is then dropped."""
+class Anticipator:
+    """Algorithm 1 run ahead of the control loop along the known trajectory, with its own robot model.
 
-    def __init__(self, robot_factory: Callable[[], Robot], params: CTSParams, max_step: float,
-                 tick: Callable[[], int], delta: float, beta_gradient: str, margin: float) -> None:
-        self._robot = robot_factory()
-        self._params = params
-        self._max_step = max_step
-        self._tick = tick
-        self._field = DistanceField(self._robot, [], delta, beta_gradient, margin)
-        self._cv = threading.Condition()
-        self._job: Job | None = None
-        self._gen = 0
-        self._stop = False
-        self.results: dict[tuple[int, int, int], DecisionResult] = {}
-        self.frontier: tuple[int, int, int] = (-1, -1, -1)  # (task_id, version, step simulated up to)
-        self.busy_deciding = False
-        self.error: str | None = None
-        self._thread = threading.Thread(target=self._run, name="cts-decision-worker", daemon=True)
+    Deterministic: from the same (t, q, period, obstacles) it computes exactly the steps the loop will execute
+    (``plan_step``), so a decision found at step t* is the one the loop needs when it arrives at t*. Results go
+    out through ``publish``; ``current(gen)`` says whether the job is still wanted (a new job, a cancel)."""
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        with self._cv:
-            self._stop = True
-            self._gen += 1
-            self._cv.notify()
-        if self._thread.is_alive():
-            self._thread.join(timeout=5.0)
-
-    def post(self, job: Job) -> None:
-        with self._cv:
-            self._job = job
-            self._gen += 1
-            # results of older tasks/versions, or from this step on (a different predicted path), are void
-            self.results = {k: r for k, r in self.results.items()
-                            if (k[0], k[1]) == (job.task_id, job.version) and k[2] < job.t}
-            self.frontier = (job.task_id, job.version, job.t)
-            self._cv.notify()
-
-    def cancel(self) -> None:
-        with self._cv:
-            self._job = None
-            self._gen += 1
-            self.results = {}
-            self.frontier = (-1, -1, -1)
-
-    def get(self, task_id: int, version: int, t: int) -> DecisionResult | None:
-        return self.results.get((task_id, version, t))
-
-    def _publish(self, gen: int, res: DecisionResult) -> bool:
-        with self._cv:
-            if gen != self._gen:
-                return False
-            self.results[(res.task_id, res.version, res.t)] = res
-            return True
-
-    def _set_frontier(self, gen: int, job: Job, t: int) -> bool:
-        with self._cv:
-            if gen != self._gen:
-                return False
-            self.frontier = (job.task_id, job.version, t)
-            return True
-
-    def _run(self) -> None:
-        try:  # on a loaded machine the control loop (and DDS) must win the CPU over look-ahead rollouts
-            import os
-
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
-        except (AttributeError, OSError):
-            pass
-        while True:
-            with self._cv:
-                while self._job is None and not self._stop:
-                    self._cv.wait()
-                if self._stop:
-                    return
-                job, gen = self._job, self._gen
-                self._job = None
-            try:
-                self._anticipate(job, gen)
-            except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
-                self.error = f"{type(exc).__name__}: {exc}"
+    def __init__(self, robot: Robot, params: CTSParams, max_step: float, tick: Callable[[], int],
+                 publish: Callable[[int, DecisionResult], bool], frontier: Callable[[int, Job, int], bool],
+                 current: Callable[[int], bool]) -> None:
+        self.robot, self.params, self.max_step = robot, params, max_step
+        self.tick, self.publish, self.frontier, self.current = tick, publish, frontier, current
+        self.field = DistanceField(robot, [], params.delta, params.beta_gradient, params.collision_margin)
 
     def _result(self, job: Job, t: int, q: np.ndarray, dec: Decision, t0: int, rechecked: bool) -> DecisionResult:
         ch = dec.choice
+        now = self.tick()
         return DecisionResult(job.task_id, job.version, t, q.copy(), dec.behavior,
                               ch.w1 if ch else math.nan, ch.w1_prime if ch else math.nan,
                               dec.rollout.tau if dec.rollout else 0,
                               dec.rollout.reason if dec.rollout else "no collision-free self motion",
-                              self._tick() - t0, self._tick(), rechecked)
+                              now - t0, now, rechecked)
 
-    def _anticipate(self, job: Job, gen: int) -> None:
-        self._field.set_obstacles(copy_obstacles(job.obstacles))
-        pl = make_planner(self._robot, self._field, self._params, job.traj, self._max_step)
+    def run(self, job: Job, gen: int) -> None:
+        try:
+            self._run(job, gen)
+        finally:
+            # however it ended: nothing more will come for this job, so a loop that arrives at a step needing a
+            # decision the anticipation did not predict asks for exactly that step instead of waiting
+            self.frontier(gen, job, JOB_OVER)
+
+    def _run(self, job: Job, gen: int) -> None:
+        self.field.set_obstacles(copy_obstacles(job.obstacles))
+        pl = make_planner(self.robot, self.field, self.params, job.traj, self.max_step)
         t, q, period = job.t, job.q.copy(), job.period
         if job.recheck and period is not None:
             # the active self motion was verified against an older obstacle set: roll it out again (Algorithm 2
             # with the same w1); if it now collides, decide afresh (behaviour 1, then 2) at this step
-            t0 = self._tick()
-            self.busy_deciding = True
+            t0 = self.tick()
             st = pl.evaluate(q)
             ro = pl.rollout(q, t, period.w1, st)
             if ro.collision:
@@ -572,23 +511,20 @@ class DecisionWorker:
                 from .core.cts import WeightChoice
 
                 dec = Decision(period.behavior, WeightChoice(period.w1, period.w1_prime, 0.0, True), ro)
-            self.busy_deciding = False
             res = self._result(job, t, q, dec, t0, True)
-            if not self._publish(gen, res) or res.behavior == 0:
+            if not self.publish(gen, res) or res.behavior == 0:
                 return
             q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
         while t < pl.traj.steps:
-            if not self._set_frontier(gen, job, t):
+            if not self.frontier(gen, job, t):
                 return
             st = pl.evaluate(q)
-            out = plan_step(pl, st, t, period, self._max_step)
+            out = plan_step(pl, st, t, period, self.max_step)
             if out.kind == "decide":
-                t0 = self._tick()
-                self.busy_deciding = True
+                t0 = self.tick()
                 dec = pl.decide(q, t, st)
-                self.busy_deciding = False
                 res = self._result(job, t, q, dec, t0, False)
-                if not self._publish(gen, res) or res.behavior == 0:
+                if not self.publish(gen, res) or res.behavior == 0:
                     return
                 # the loop will execute the rollout's steps exactly: continue after the period
                 q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
@@ -599,7 +535,232 @@ class DecisionWorker:
             t += 1
             if period is not None and t > period.end:
                 period = None
-        self._set_frontier(gen, job, t)
+
+
+class _WorkerBase:
+    """The loop's side of a decision worker: post jobs, read results keyed by (task, version, step)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._gen = 0
+        self.results: dict[tuple[int, int, int], DecisionResult] = {}
+        self.frontier: tuple[int, int, int] = (-1, -1, -1)  # (task_id, version, step simulated up to)
+        self.error: str | None = None
+
+    def get(self, task_id: int, version: int, t: int) -> DecisionResult | None:
+        return self.results.get((task_id, version, t))
+
+    def note_tick(self, ticks: int) -> None:
+        """The loop's tick counter, for latencies measured in ticks."""
+
+    def _new_job(self, job: Job | None) -> int:
+        with self._lock:
+            self._gen += 1
+            if job is None:
+                self.results, self.frontier = {}, (-1, -1, -1)
+            else:
+                # results of older tasks/versions, or from this step on (a different predicted path), are void
+                self.results = {k: r for k, r in self.results.items()
+                                if (k[0], k[1]) == (job.task_id, job.version) and k[2] < job.t}
+                self.frontier = (job.task_id, job.version, job.t)
+            return self._gen
+
+    def _accept(self, gen: int, res: DecisionResult | None = None, frontier: tuple | None = None) -> bool:
+        with self._lock:
+            if gen != self._gen:
+                return False
+            if res is not None:
+                self.results[(res.task_id, res.version, res.t)] = res
+            if frontier is not None:
+                self.frontier = frontier
+            return True
+
+
+class DecisionWorker(_WorkerBase):
+    """The anticipator in a thread of this process, with its own Robot/DistanceField/Planner (pinocchio Data is
+    not thread-safe). It shares the GIL with the loop: see ProcessDecisionWorker. A running Algorithm 2 rollout
+    cannot be interrupted; when a newer job supersedes it, its result is dropped."""
+
+    def __init__(self, robot_factory: Callable[[], Robot], params: CTSParams, max_step: float,
+                 tick: Callable[[], int]) -> None:
+        super().__init__()
+        self._engine = Anticipator(robot_factory(), params, max_step, tick,
+                                   lambda g, r: self._accept(g, res=r),
+                                   lambda g, j, t: self._accept(g, frontier=(j.task_id, j.version, t)),
+                                   lambda g: g == self._gen)
+        self._cv = threading.Condition()
+        self._job: tuple[int, Job] | None = None
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="cts-decision-worker", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify()
+        self._new_job(None)
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+
+    def post(self, job: Job) -> None:
+        gen = self._new_job(job)
+        with self._cv:
+            self._job = (gen, job)
+            self._cv.notify()
+
+    def cancel(self) -> None:
+        self._new_job(None)
+        with self._cv:
+            self._job = None
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._job is None and not self._stop:
+                    self._cv.wait()
+                if self._stop:
+                    return
+                (gen, job), self._job = self._job, None
+            try:
+                self._engine.run(job, gen)
+            except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
+                self.error = f"{type(exc).__name__}: {exc}"
+
+
+JOB_OVER = 2**62  # frontier value: the job's anticipation has ended
+FRONTIER_EVERY = 25  # steps between frontier reports from a worker process
+
+
+def _worker_process(conn, robot_args: tuple, params: CTSParams, max_step: float, ticks, gen_value) -> None:
+    """The child process of ProcessDecisionWorker: jobs in, results and frontiers out, through one pipe."""
+    try:
+        os.nice(WORKER_NICE)
+    except OSError:
+        pass
+    robot = load_robot(robot_args[0], tip_frame=robot_args[1], task=robot_args[2])
+    last_frontier = [0]
+
+    def publish(g: int, res: DecisionResult) -> bool:
+        if g != gen_value.value:
+            return False
+        conn.send(("result", g, res))
+        return True
+
+    def frontier(g: int, job: Job, t: int) -> bool:
+        if g != gen_value.value:
+            return False
+        if t - last_frontier[0] >= FRONTIER_EVERY or t < last_frontier[0] or t >= job.traj.steps:
+            last_frontier[0] = t
+            conn.send(("frontier", g, (job.task_id, job.version, t)))
+        return True
+
+    engine = Anticipator(robot, params, max_step, lambda: ticks.value, publish, frontier,
+                         lambda g: g == gen_value.value)
+    while True:
+        msg = conn.recv()
+        while conn.poll():  # only the newest job matters
+            msg = conn.recv()
+        if msg[0] == "stop":
+            return
+        _, g, job = msg
+        if g != gen_value.value:
+            continue
+        last_frontier[0] = job.t
+        try:
+            engine.run(job, g)
+        except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
+            conn.send(("error", g, f"{type(exc).__name__}: {exc}"))
+
+
+class ProcessDecisionWorker(_WorkerBase):
+    """The anticipator in a child process (spawned, no ROS in it): the same computation as DecisionWorker, but
+    Algorithm 2's long pure-Python rollouts never hold this process's GIL, so they cannot delay a control tick
+    or a joint-state callback. A superseded job stops at its next step (a shared generation counter)."""
+
+    def __init__(self, robot_args: tuple, params: CTSParams, max_step: float) -> None:
+        super().__init__()
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self._ticks = ctx.RawValue("q", 0)
+        self._gen_value = ctx.RawValue("q", 0)
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_worker_process, name="cts-decision-worker", daemon=True,
+                                 args=(child, robot_args, params, max_step, self._ticks, self._gen_value))
+        self._rx = threading.Thread(target=self._receive, name="cts-decision-rx", daemon=True)
+        # jobs go out from a thread of their own: a pipe write can block while the child is inside a long
+        # rollout, and the loop must never wait for that; only the newest job is sent
+        self._tx_cv = threading.Condition()
+        self._tx_job: tuple | None = None
+        self._tx = threading.Thread(target=self._send, name="cts-decision-tx", daemon=True)
+        self._started = False
+
+    def start(self) -> None:
+        self._proc.start()
+        self._rx.start()
+        self._tx.start()
+        self._started = True
+
+    def _send(self) -> None:
+        while True:
+            with self._tx_cv:
+                while self._tx_job is None:
+                    self._tx_cv.wait()
+                msg, self._tx_job = self._tx_job, None
+            try:
+                self._conn.send(msg)
+            except (OSError, ValueError):
+                return
+            if msg[0] == "stop":
+                return
+
+    def _queue(self, msg: tuple) -> None:
+        with self._tx_cv:
+            self._tx_job = msg
+            self._tx_cv.notify()
+
+    def note_tick(self, ticks: int) -> None:
+        self._ticks.value = ticks
+
+    def _set_gen(self, job: Job | None) -> int:
+        gen = self._new_job(job)
+        self._gen_value.value = gen
+        return gen
+
+    def post(self, job: Job) -> None:
+        gen = self._set_gen(job)
+        if self._started:
+            self._queue(("job", gen, job))
+
+    def cancel(self) -> None:
+        self._set_gen(None)
+
+    def stop(self) -> None:
+        self._set_gen(None)
+        if not self._started:
+            return
+        self._queue(("stop",))
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5.0)
+
+    def _receive(self) -> None:
+        while True:
+            try:
+                kind, gen, payload = self._conn.recv()
+            except (EOFError, OSError):
+                if self._gen_value.value >= 0 and self._proc.exitcode not in (0, None):
+                    self.error = f"decision worker process exited with code {self._proc.exitcode}"
+                return
+            if kind == "result":
+                self._accept(gen, res=payload)
+            elif kind == "frontier":
+                self._accept(gen, frontier=payload)
+            elif kind == "error" and self._accept(gen):
+                self.error = payload
 
 
 # --- the per-tick state machine ----------------------------------------------------------------------------
@@ -703,8 +864,11 @@ class ControlCore:
         self._dirty = True
         self.status.obstacles = copy_obstacles(self.field.obstacles)
         self._start_goal = start_goal
-        self.worker = DecisionWorker(robot_factory, p, self.max_step, lambda: self.ticks, p.delta,
-                                     p.beta_gradient, p.collision_margin)
+        if cfg.decision_worker == "process":
+            self.worker: _WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, self.max_step)
+        else:
+            self.worker = DecisionWorker(robot_factory, p, self.max_step, lambda: self.ticks)
+        self.worker.start()  # now, not in a tick: spawning a process takes a while
 
     # --- inputs (any thread) ---------------------------------------------------------------------------
     def on_joint_state(self, q: np.ndarray, rx_time: float, stamp: float) -> None:
@@ -743,6 +907,7 @@ class ControlCore:
         """``now``: monotonic seconds (freshness, compared with ``rx_time``); ``wall``: the clock of the
         states' header stamps (for the reported state age)."""
         self.ticks += 1
+        self.worker.note_tick(self.ticks)
         with self._lock:
             q_meas, rx, stamp = self._q_meas, self._rx_time, self._stamp
             obstacles, self._pending_obstacles = self._pending_obstacles, None
@@ -760,7 +925,6 @@ class ControlCore:
                 return None
             self.q_cmd = q0.copy()  # the first command is the measured position
             self.mode = "idle"
-            self.worker.start()
         if self._start_goal is not None and self.obstacles_known and goal is None:
             # start_task: a callable of the first measured position
             goal, self._start_goal = self._start_goal(self.q_cmd), None

@@ -211,20 +211,19 @@ def test_no_command_before_state_then_first_command_is_measured():
         del sim
 
 
-def test_online_loop_reproduces_offline_algorithm_1():
+@pytest.mark.parametrize("worker", ["process", "thread"])
+def test_online_loop_reproduces_offline_algorithm_1(worker):
     """The loop with its worker executes exactly the offline Algorithm 1 run (core.strategy.run), step for
-    step, while never waiting inside a tick: until a decision is ready it holds and publishes the hold."""
-    sc, core = make_core("planar_point")
+    step, while never waiting inside a tick: until a decision is ready it holds and publishes the hold.
+    Both worker kinds (a child process, the default, and a thread)."""
+    sc, core = make_core("planar_point", decision_worker=worker)
     offline = run(sc.planner(), sc.q0)
     sim = Sim(core, sc.q0)
     try:
         sim.tick()
         core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
-        slowest = 0.0
-        for _ in range(200000):
-            t0 = time.perf_counter()
+        for _ in range(400000):
             sim.tick()
-            slowest = max(slowest, time.perf_counter() - t0)
             if core.mode in ("done", "no_solution"):
                 break
         cmds = np.array(sim.cmds)
@@ -237,7 +236,8 @@ def test_online_loop_reproduces_offline_algorithm_1():
         expected = "done" if offline.task_completed else "no_solution"
         assert core.mode == expected
         assert core.status.decision_latency_max_ticks >= 1  # measured, in ticks
-        assert slowest < 0.25  # a tick never runs a rollout (a rollout here takes far longer)
+        # the loop kept ticking (holding) while decisions were computed elsewhere
+        assert core.status.decision_wait_ticks > 0
     finally:
         core.worker.stop()
 

@@ -66,6 +66,23 @@ class LoopStats:
         self.max = 0.0
         self.compute_max = 0.0
         self.total_max = 0.0
+        self.lat_sum = 0.0
+        self.lat_count = 0
+        self.lat_max = 0.0
+
+    def add_latency(self, latency: float) -> None:
+        with self.lock:
+            self.lat_sum += latency
+            self.lat_count += 1
+            self.lat_max = max(self.lat_max, latency)
+
+    def latency_window(self) -> tuple[float, float]:
+        """(mean, max) joint_state stamp -> command publish, since the last call, in seconds."""
+        with self.lock:
+            out = (self.lat_sum / self.lat_count if self.lat_count else math.nan,
+                   self.lat_max if self.lat_count else math.nan)
+            self.lat_sum, self.lat_count, self.lat_max = 0.0, 0, 0.0
+        return out
 
     def add(self, period: float, compute: float) -> None:
         with self.lock:
@@ -190,8 +207,9 @@ class ControllerNode(Node):
             # else: the next ticks follow at once until the schedule is met again, so the command rate (and
             # the task's duration) holds through short delays; every message is still one step <= max_step
             deadline += period
+            wall = time.time()
             try:
-                cmd = self.core.tick(start, time.time())
+                cmd = self.core.tick(start, wall)
             except Exception as exc:  # noqa: BLE001 - the core already holds on errors; this is the last net
                 self.get_logger().error(f"control tick failed: {exc}", throttle_duration_sec=1.0)
                 cmd = self.core.snapshot_command()
@@ -203,6 +221,10 @@ class ControllerNode(Node):
                     if not rclpy.ok(context=self.context):
                         break
                     raise
+                age = self.core.status.state_age
+                if math.isfinite(age):
+                    # joint_state stamp -> this command on the wire (age at the tick + the tick itself)
+                    self.stats.add_latency(age + time.time() - wall)
             end = time.monotonic()
             if last is not None:
                 self.stats.add(start - last, end - start)
@@ -285,6 +307,7 @@ class ControllerNode(Node):
     def _publish_diagnostics(self) -> None:
         s = self.core.status
         mean, mx, cmax = self.stats.window()
+        lat_mean, lat_max = self.stats.latency_window()
         kv = {
             "state": s.state, "reason": s.reason, "hstar": s.hstar, "gamma_h": s.gamma_h, "gamma_s": s.gamma_s,
             "w1": s.w1, "w1_prime": s.w1_prime, "behavior": s.behavior, "nearest_link": s.nearest_link,
@@ -299,6 +322,7 @@ class ControllerNode(Node):
             "loop_period_mean_ms": mean * 1e3, "loop_period_max_ms": mx * 1e3, "loop_compute_max_ms": cmax * 1e3,
             "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks, "rate_hz": self.cfg.rate_hz,
             "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error,
+            "state_to_command_mean_ms": lat_mean * 1e3, "state_to_command_max_ms": lat_max * 1e3,
             "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
             "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
             "goal_rejection": s.goal_rejection, "obstacle_version": s.obstacle_version,

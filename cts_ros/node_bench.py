@@ -1,0 +1,263 @@
+"""node_bench: the `controller` node against the `ideal_arm` test robot, timed (a script run by hand, not a test).
+
+    node_bench [--rates 500 1000] [--duration 30] [--scenario wam_one_pole | --no-task] [--loop-priority 50]
+               [--json]
+
+For each rate it starts both executables as their own processes (resolved like `ros2 run`, else with
+`python -m`), on a ROS_DOMAIN_ID of its own with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, keeps the controller busy
+with the scenario's task (obstacles + goal_pose, back and forth, so the decision worker runs too), and reports:
+- achieved command rate, seen by this process (a third DDS participant) over the whole window;
+- tick period p50/p99/max and the p99 period error |period - 1/rate|, from the commands' arrival times here
+  (includes DDS delivery jitter), and the loop's own period max from its diagnostics;
+- overruns: ticks that started later than one period (the loop's own count), and slots skipped by resyncs;
+- joint_state -> command latency: the state's header stamp to the command built from it being published
+  (the node's own measure, mean and max per diagnostics window);
+- Algorithm 2 decision latency in ticks and the ticks the loop held waiting for a decision.
+Target on a 2-core machine: 500 Hz with zero overruns and p99 period error <= 0.5 ms.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _executable(name: str, env: dict) -> list[str]:
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        path = Path(get_package_prefix("cts_ros")) / "lib" / "cts_ros" / name
+        if path.is_file():
+            return [str(path)]
+    except Exception:  # noqa: BLE001 - not installed: run the module
+        pass
+    return [sys.executable, "-m", f"cts_ros.nodes.{name}"]
+
+
+def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
+    import pinocchio as pin
+
+    q = pin.Quaternion(np.asarray(R, dtype=float))
+    return (q.x, q.y, q.z, q.w)
+
+
+def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority: int, domain: int,
+               log_dir: Path) -> dict:
+    import rclpy
+    import yaml
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+
+    from .core.scenario import load_scenario
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    params: dict = {"rate_hz": float(rate), "loop_priority": int(loop_priority), "state_timeout": 0.5}
+    sc = load_scenario(scenario) if scenario else None
+    if sc is not None:
+        knobs = {k: v for k, v in sc.params.__dict__.items() if k != "dt"}
+        dist = float(np.linalg.norm(sc.goal.translation - sc.robot.tip_pose(sc.q0).translation))
+        params.update(knobs, obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip()
+                                              for o in sc.obstacles],
+                      task_speed=dist / (sc.steps * sc.params.dt))  # the scenario's duration in seconds
+    else:
+        params["obstacle_shapes"] = []
+    pfile = log_dir / f"controller_{int(rate)}.yaml"
+    pfile.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
+    arm_args = ["-p", f"rate_hz:={float(rate)}"] + (["-p", f"start_scenario:={scenario}"] if sc else [])
+    logs = [open(log_dir / f"{n}_{int(rate)}.log", "w") for n in ("controller", "ideal_arm")]
+    procs = [subprocess.Popen(_executable("controller", env) + ["--ros-args", "--params-file", str(pfile)],
+                              env=env, stdout=logs[0], stderr=subprocess.STDOUT),
+             subprocess.Popen(_executable("ideal_arm", env) + ["--ros-args", *arm_args], env=env,
+                              stdout=logs[1], stderr=subprocess.STDOUT)]
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("node_bench", context=ctx)
+    arrivals: list[float] = []
+    diags: list[dict] = []
+    lock = threading.Lock()
+
+    def on_cmd(_msg) -> None:
+        t = time.monotonic()
+        with lock:
+            arrivals.append(t)
+
+    def on_diag(msg) -> None:
+        for st in msg.status:
+            if st.name == "cts_ros: controller":
+                with lock:
+                    diags.append({kv.key: kv.value for kv in st.values})
+
+    node.create_subscription(Float64MultiArray, "joint_commands", on_cmd,
+                             QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
+    obs_pub = node.create_publisher(PoseArray, "obstacles", 10)
+    goal_pub = node.create_publisher(PoseStamped, "goal_pose", 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    spin = threading.Thread(target=lambda: _spin(ex, ctx), daemon=True)
+    spin.start()
+
+    def last() -> dict:
+        with lock:
+            return dict(diags[-1]) if diags else {}
+
+    def send_goal(pose) -> None:
+        m = PoseStamped()
+        m.header.frame_id = "wam_base"
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in pose.translation)
+        o = m.pose.orientation
+        o.x, o.y, o.z, o.w = _quat(pose.rotation)
+        goal_pub.publish(m)
+
+    def send_obstacles() -> None:
+        m = PoseArray()
+        m.header.frame_id = "wam_base"
+        for o in sc.obstacles:
+            p = Pose()
+            p.position.x, p.position.y, p.position.z = (float(v) for v in o.position)
+            p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = _quat(o.rotation)
+            m.poses.append(p)
+        obs_pub.publish(m)
+
+    try:
+        end = time.monotonic() + 120.0
+        while time.monotonic() < end and not (last().get("state") == "idle" and arrivals):
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError(f"a process exited at start-up; see {log_dir}")
+            time.sleep(0.1)
+        if last().get("state") != "idle":
+            raise RuntimeError(f"controller not idle after 120 s; see {log_dir}")
+        targets = [sc.goal, sc.start] if sc else []
+        if sc:
+            send_obstacles()
+            time.sleep(0.5)
+            send_goal(targets[0])
+        time.sleep(1.0)  # let the task start
+        with lock:
+            i0, d0 = len(arrivals), len(diags)
+        t0 = time.monotonic()
+        goals = 1
+        while time.monotonic() - t0 < duration:
+            time.sleep(0.2)
+            if sc:
+                send_obstacles()  # a tracker repeats the same poses: the plan must not be disturbed
+                if last().get("state") in ("done", "no_solution"):
+                    send_goal(targets[goals % 2])
+                    goals += 1
+        t1 = time.monotonic()
+        with lock:
+            arr = np.array(arrivals[i0:])
+            window = diags[d0:]
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        for f in logs:
+            f.close()
+    period = 1.0 / rate
+    dt = np.diff(arr) if len(arr) > 1 else np.array([math.nan])
+
+    def fnum(d: dict, k: str) -> float:
+        try:
+            return float(d.get(k, "nan"))
+        except ValueError:
+            return math.nan
+
+    first, lastd = (window[0], window[-1]) if window else ({}, {})
+    lat_mean = [fnum(d, "state_to_command_mean_ms") for d in window]
+    lat_max = [fnum(d, "state_to_command_max_ms") for d in window]
+    loop_max = [fnum(d, "loop_period_max_ms") for d in window]
+    return {
+        "rate_hz": rate,
+        "duration_s": round(t1 - t0, 2),
+        "task": scenario or "none (holding)",
+        "goals_sent": goals if sc else 0,
+        "achieved_rate_hz": len(arr) / (t1 - t0),
+        "period_p50_ms": float(np.percentile(dt, 50) * 1e3),
+        "period_p99_ms": float(np.percentile(dt, 99) * 1e3),
+        "period_max_ms": float(np.max(dt) * 1e3),
+        "period_error_p99_ms": float(np.percentile(np.abs(dt - period), 99) * 1e3),
+        "loop_period_max_ms": float(np.nanmax(loop_max)) if loop_max else math.nan,
+        "overruns": int(fnum(lastd, "overruns") - fnum(first, "overruns")) if window else -1,
+        "skipped_ticks": int(fnum(lastd, "skipped_ticks") - fnum(first, "skipped_ticks")) if window else -1,
+        "state_to_command_mean_ms": float(np.nanmean(lat_mean)) if lat_mean else math.nan,
+        "state_to_command_max_ms": float(np.nanmax(lat_max)) if lat_max else math.nan,
+        "decision_latency_max_ticks": int(fnum(lastd, "decision_latency_max_ticks")) if window else -1,
+        "decision_wait_ticks": int(fnum(lastd, "decision_wait_ticks")) if window else -1,
+        "self_motion_periods": int(fnum(lastd, "self_motion_periods")) if window else -1,
+        "final_state": lastd.get("state", "?"),
+    }
+
+
+def _spin(ex, ctx) -> None:
+    while ctx.ok():
+        try:
+            ex.spin_once(timeout_sec=0.05)
+        except Exception:  # noqa: BLE001 - shutting down
+            return
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="node_bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0])
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds measured per rate")
+    ap.add_argument("--scenario", default="wam_one_pole", help="the task that keeps the controller busy")
+    ap.add_argument("--no-task", action="store_true", help="measure the controller holding, with no task")
+    ap.add_argument("--loop-priority", type=int, default=50, help="controller loop_priority (0: no SCHED_FIFO)")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--logs", type=Path, default=None, help="keep the processes' logs here")
+    args = ap.parse_args(argv)
+    log_dir = args.logs or Path(tempfile.mkdtemp(prefix="node_bench_"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    domain = 1 + (os.getpid() * 13) % 100
+    results = []
+    for i, rate in enumerate(args.rates):
+        try:
+            results.append(bench_rate(rate, args.duration, None if args.no_task else args.scenario,
+                                      args.loop_priority, (domain + i) % 100 + 1, log_dir))
+        except RuntimeError as exc:
+            print(f"node_bench: {rate:g} Hz: {exc}", file=sys.stderr)
+            return 1
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return 0
+    for r in results:
+        print(f"--- {r['rate_hz']:g} Hz, {r['duration_s']:g} s, task: {r['task']} ---")
+        print(f"achieved rate          {r['achieved_rate_hz']:.1f} Hz")
+        print(f"tick period            p50 {r['period_p50_ms']:.3f}  p99 {r['period_p99_ms']:.3f}  "
+              f"max {r['period_max_ms']:.3f} ms (at the subscriber); loop's own max {r['loop_period_max_ms']:.3f} ms")
+        print(f"p99 period error       {r['period_error_p99_ms']:.3f} ms")
+        print(f"overruns               {r['overruns']} (ticks later than one period), {r['skipped_ticks']} slots "
+              "skipped by resyncs")
+        print(f"joint_state->command   mean {r['state_to_command_mean_ms']:.3f}  max "
+              f"{r['state_to_command_max_ms']:.3f} ms")
+        print(f"decisions              latency max {r['decision_latency_max_ticks']} ticks, loop held "
+              f"{r['decision_wait_ticks']} ticks waiting, {r['self_motion_periods']} self-motion periods, "
+              f"{r['goals_sent']} goals, final state {r['final_state']}")
+    print(f"logs: {log_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
