@@ -36,6 +36,7 @@
     max_missed_ticks: 5           # consecutive missing position replies from one puck -> fault
     reply_deadline: 0.5           # fraction of the period to wait for the position replies
     wake_wait: 1.0                # s after waking the pucks (libbarrett: 1 s)
+    reply_timeout: 0.05           # s to wait for one property reply during start-up (3 tries)
     fix_groups: false             # rewrite GRPB/GRPC/PIDX if they differ from the driver's layout (§1.4)
     define_home_if_unzeroed: false  # only with the arm in its home pose: set P = home (§3.2 step 8)
     diagnostics_rate: 2.0         # Hz

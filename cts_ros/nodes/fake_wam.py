@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--velocity-escalation", type=float, default=0.5)
     ap.add_argument("--boot-time", type=float, default=0.3)
     ap.add_argument("--sim-dt", type=float, default=0.0005, help="dynamics step [s]; larger on slow hosts")
+    ap.add_argument("--max-catchup", type=float, default=0.05,
+                    help="most simulated time integrated at once when the host falls behind [s]")
     ap.add_argument("--unzeroed", action="store_true", help="safety ZERO = 0 at start")
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of puck replies lost")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply latency [s]")
@@ -113,7 +115,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
         print(f"fake_wam: cannot open {args.interface}:{args.channel}: {e}", file=sys.stderr, flush=True)
         return 2
-    fake = pk.FakeWam(bus, sim)
+    fake = pk.FakeWam(bus, sim, max_catchup=args.max_catchup)
     stop = threading.Event()
     in_main = threading.current_thread() is threading.main_thread()
     if in_main:

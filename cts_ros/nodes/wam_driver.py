@@ -65,6 +65,7 @@ DEFAULTS = {
     "max_missed_ticks": _D.max_missed_ticks,
     "reply_deadline": _D.reply_deadline,
     "wake_wait": _D.wake_wait,
+    "reply_timeout": _D.reply_timeout,
     "fix_groups": _D.fix_groups,
     "define_home_if_unzeroed": _D.define_home_if_unzeroed,
     "diagnostics_rate": 2.0,
@@ -73,7 +74,7 @@ DEFAULTS = {
 _CFG_KEYS = ("rate_hz", "kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits",
              "velocity_limits", "velocity_fault_factor", "joint_lower", "joint_upper", "command_timeout",
              "max_joint_step", "gravity_compensation", "listen_only", "n56", "max_missed_ticks", "reply_deadline",
-             "wake_wait", "fix_groups", "define_home_if_unzeroed")
+             "wake_wait", "reply_timeout", "fix_groups", "define_home_if_unzeroed")
 
 
 def _f(x):
@@ -151,10 +152,10 @@ class WamDriverNode(LifecycleNode):
             channel = f"wam_sim_{os.getpid()}_{channel}"
             # the pucks answer inside the driver's own sends (FakeWam.pump): no second thread, no GIL hand-over
             safety = SafetySpec(heartbeat_timeout=float(self.p("sim_heartbeat_timeout")))
-            # when this machine stalls the loop, the simulated arm waits (at most 2.5 periods are integrated at
+            # when this machine stalls the loop, the simulated arm waits (about one period is integrated at
             # once) instead of running on the last torque: host load must not look like arm motion
             self.sim_runner = FakeWam(open_bus(interface, channel), SimWam(model, safety=safety),
-                                      max_catchup=2.5 / float(self.p("rate_hz")))
+                                      max_catchup=1.2 / float(self.p("rate_hz")))
             self.sim_runner.attach_clock()
         self.bus = open_bus(interface, channel)
 

@@ -382,13 +382,18 @@ class WamDriver:
         self.safety_zero = self._read(s, "ZERO")
 
     def _initial_read(self) -> None:
+        got: dict[int, int] = {}
         now = self.clock()
-        self.begin_tick(now, poll=False)
-        deadline = now + self.cfg.reply_timeout
-        while not self._all_in() and self.clock() < deadline:
-            self.collect(self.clock() + min(0.005, max(0.0, deadline - self.clock())))
+        for _ in range(self.cfg.retries):
+            now = self.clock()
+            self.begin_tick(now, poll=False)
+            self.collect(now + self.cfg.reply_timeout)
+            got.update(self._got)
+            if len(got) == len(self.pucks):
+                break
+        self._got = got
         if not self._all_in():
-            missing = [i for i, p in self.pucks.items() if i not in self._got]
+            missing = [i for i in self.pucks if i not in got]
             raise ConfigureError(f"pucks {missing} did not answer the position request")
         self._update_measurement(now, first=True)
 
@@ -404,6 +409,7 @@ class WamDriver:
         self.last_cmd_time: Optional[float] = None
         self.watchdog_tripped = False
         self.last_now: Optional[float] = None
+        self._prev_control_now: Optional[float] = None
         self.effort = np.zeros(arm.DOF)
         self.last_units = np.zeros(arm.DOF, dtype=int)
         self._got: dict[int, int] = {}
@@ -689,7 +695,11 @@ class WamDriver:
 
     def _control(self, now: float) -> np.ndarray:
         cfg = self.cfg
+        # libbarrett uses the nominal period; the measured one (bounded) keeps the D term right when a tick is late
         ts = cfg.period
+        if self._prev_control_now is not None:
+            ts = min(3.0 * cfg.period, max(0.5 * cfg.period, now - self._prev_control_now))
+        self._prev_control_now = now
         self.active = self.safety_mode == 2 and self.puck_mode in (None, MODE_TORQUE)
         if not self.active:
             # pucks ignore torque in IDLE: follow the arm so that activation starts from where it is
