@@ -39,5 +39,6 @@
     start_task: ""              # a scenario name or YAML: run its task when the first joint state arrives
     diagnostics_rate_hz: 10.0   # >= 5
     markers_rate_hz: 5.0        # 0 disables ~/markers
+    decision_worker: process    # Algorithm 2 in a child process (own GIL); or thread (same process)
     loop_priority: 50           # 1..99: SCHED_FIFO for the control loop thread (needs CAP_SYS_NICE; else a
                                 # warning and normal scheduling); 0: normal scheduling

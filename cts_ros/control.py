@@ -346,7 +346,7 @@ def steps_for(robot: Robot, start, goal, cfg: ControllerConfig) -> int:
     return max(1, int(math.ceil(seconds * cfg.rate_hz - 1e-6)))  # a rounding error is not one more step
 
 
-def reachable(robot: Robot, goal: pin.SE3, seed: np.ndarray, iters: int = 300) -> np.ndarray:
+def reachable(robot: Robot, goal: pin.SE3, seed: np.ndarray, iters: int = 1000) -> np.ndarray:
     """IK for the goal from ``seed`` within joint limits (damped least squares); InputError if out of reach."""
     from .core.scenario import ScenarioError, ik
 
@@ -742,7 +742,7 @@ class ProcessDecisionWorker(_WorkerBase):
         if not self._started:
             return
         self._queue(("stop",))
-        self._proc.join(timeout=5.0)
+        self._proc.join(timeout=1.0)  # a child inside a rollout reads "stop" only afterwards: no state to lose
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(timeout=5.0)
@@ -812,6 +812,7 @@ class Status:
     rejected_joint_states: int = 0
     rejected_obstacles: int = 0
     rejected_goals: int = 0
+    goals_accepted: int = 0  # tasks started
     goal_rejection: str = ""
     obstacle_version: int = 0
     tracking_error: float = math.nan  # max |q_measured - q_commanded|
@@ -910,9 +911,6 @@ class ControlCore:
         self.worker.note_tick(self.ticks)
         with self._lock:
             q_meas, rx, stamp = self._q_meas, self._rx_time, self._stamp
-            obstacles, self._pending_obstacles = self._pending_obstacles, None
-            goal, self._pending_goal = self._pending_goal, None
-            stop, self._stop_request = self._stop_request, False
         s = self.status
         fresh = q_meas is not None and now - rx <= self.cfg.state_timeout
         if self.q_cmd is None:
@@ -923,8 +921,15 @@ class ControlCore:
             if np.max(np.abs(q0 - q_meas)) > 1e-6:
                 s.state, s.reason = "waiting_for_state", "measured position is outside the joint limits"
                 return None
-            self.q_cmd = q0.copy()  # the first command is the measured position
-            self.mode = "idle"
+            # the first command is the measured position, as measured; goals and obstacles from the next tick
+            self.q_cmd = q0.copy()
+            self.mode = s.state = "idle"
+            s.reason = ""
+            return self.q_cmd.copy()
+        with self._lock:
+            obstacles, self._pending_obstacles = self._pending_obstacles, None
+            goal, self._pending_goal = self._pending_goal, None
+            stop, self._stop_request = self._stop_request, False
         if self._start_goal is not None and self.obstacles_known and goal is None:
             # start_task: a callable of the first measured position
             goal, self._start_goal = self._start_goal(self.q_cmd), None
@@ -935,11 +940,20 @@ class ControlCore:
             s.reason = ""  # fresh states are back: the paused task (if any) resumes
         self.fault = not fresh
         if obstacles is not None:
-            self._apply_obstacles(*obstacles)
+            try:
+                self._apply_obstacles(*obstacles)
+            except Exception as exc:  # noqa: BLE001 - keep the previous set
+                s.rejected_obstacles += 1
+                s.reason = f"obstacles rejected: {type(exc).__name__}: {exc}"
         if stop:
             self._cancel("stopped")
         if goal is not None:
-            self._start_task(goal)
+            try:
+                self._start_task(goal)
+            except Exception as exc:  # noqa: BLE001 - a goal that cannot become a task is rejected, not fatal
+                s.rejected_goals += 1
+                s.goal_rejection = f"cannot start the task: {type(exc).__name__}: {exc}"
+                self._cancel("goal rejected")
         if self.fault:
             s.state, s.reason = "fault", f"joint_states older than state_timeout ({self.cfg.state_timeout:g} s)"
             return self.q_cmd  # hold; the task (if any) is paused and resumes when fresh states return
@@ -1010,6 +1024,7 @@ class ControlCore:
         self.period = None
         self.mode = "tracking"
         s = self.status
+        s.goals_accepted += 1
         s.steps, s.step, s.reason, s.goal_reached = n, 0, "", False
         s.position_error = s.orientation_error = math.nan
         s.traj = self.traj
@@ -1046,7 +1061,9 @@ class ControlCore:
         if out.kind == "decide":
             res = self._decision()
             if res is None:
+                s.reason = "holding: waiting for the self-motion decision (Algorithm 2)"
                 return q  # hold this step until the decision is ready
+            s.reason = ""
             if res.behavior == 0:
                 self._finish("no_solution", "no collision-free self motion (Algorithm 1 line 12)")
                 return q

@@ -34,6 +34,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 import conftest
 from cts_ros.core.distance import DistanceField
@@ -121,9 +122,11 @@ class Probe:
         self.states: list[tuple[float, list[str], np.ndarray]] = []
         self.diags: list[tuple[float, str, dict]] = []
         n = self.node
-        n.create_subscription(Float64MultiArray, "joint_commands", self._on_cmd, deep)
+        self.cmd_sub = n.create_subscription(Float64MultiArray, "joint_commands", self._on_cmd, deep)
         n.create_subscription(JointState, "joint_states", self._on_state, deep)
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QoSProfile(depth=100))
+        self.markers: MarkerArray | None = None
+        n.create_subscription(MarkerArray, "/controller/markers", self._on_markers, rel)
         self.obstacles = n.create_publisher(PoseArray, "obstacles", rel)
         self.goal = n.create_publisher(PoseStamped, "goal_pose", rel)
         self.garbage_states = n.create_publisher(JointState, "joint_states", rel)
@@ -147,6 +150,9 @@ class Probe:
     def _on_state(self, msg) -> None:
         with self.lock:
             self.states.append((time.monotonic(), list(msg.name), np.array(msg.position, dtype=float)))
+
+    def _on_markers(self, msg) -> None:
+        self.markers = msg
 
     def _on_diag(self, msg) -> None:
         for st in msg.status:
@@ -221,6 +227,14 @@ def assert_safe(cmds: np.ndarray, robot, max_step: float, first: np.ndarray | No
         assert np.allclose(cmds[0], first, atol=1e-12, rtol=0), f"first command {cmds[0]} != measured {first}"
 
 
+def wait_matched(probe: Probe, ctl: Proc) -> None:
+    """The controller is up (its diagnostics arrive) and this probe's command subscription is matched with its
+    publisher, so no command can be published before the probe listens."""
+    probe.wait(lambda: probe.diag().get("state") == "waiting_for_state", START_TIMEOUT, "waiting_for_state", ctl)
+    probe.wait(lambda: probe.node.count_publishers("/joint_commands") > 0 and probe.cmd_sub.get_publisher_count() > 0,
+               START_TIMEOUT, "joint_commands matched", ctl)
+
+
 def quat_xyzw(R: np.ndarray) -> tuple:
     import pinocchio as pin
 
@@ -261,8 +275,9 @@ def idle_pair(request, tmp_path_factory):
                           obstacle_shapes=["{shape: sphere, radius: 0.05}"], task_speed=0.2,
                           lookahead="paper", lookahead_steps=200)
     ctl = Proc(env, "controller", ["--params-file", str(params)], tmp / "controller.log")
-    arm = Proc(env, "ideal_arm", ["-p", "initial_positions:=" + str(q0)], tmp / "arm.log")
     probe = Probe(env)
+    wait_matched(probe, ctl)
+    arm = Proc(env, "ideal_arm", ["-p", "initial_positions:=" + str(q0)], tmp / "arm.log")
     probe.wait(lambda: probe.diag().get("state") == "idle" and len(probe.cmds) > 0, START_TIMEOUT,
                "controller idle with commands", ctl)
     yield env, probe, ctl, arm, np.array(q0)
@@ -294,7 +309,7 @@ def test_no_command_before_a_valid_state_then_first_command_is_measured(ros):
     cfg = share_dir(env) / "config" / "controller.yaml"
     assert cfg.is_file()
     ctl = start("controller", "--params-file", str(cfg))  # the shipped parameters, unchanged
-    probe.wait(lambda: probe.diag().get("state") == "waiting_for_state", START_TIMEOUT, "waiting_for_state", ctl)
+    wait_matched(probe, ctl)
     garbage = [(WAM, [0.1] * 6 + [math.nan]), (WAM, [0.1] * 6), (WAM[:6] + ["nope"], [0.1] * 7),
                (WAM, [0.1] * 6 + [math.inf])]
     sent = 0
@@ -352,6 +367,7 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
         task_speed=dist * RATE / sc.steps,  # the scenario's step count: one tick per step
         **knobs)
     ctl = start("controller", "--params-file", str(params))
+    wait_matched(probe, ctl)  # so that this probe sees the very first command
     start("ideal_arm", "-p", f"start_scenario:={scenario}")
     probe.wait_state(("idle",), START_TIMEOUT, ctl)
     poses = [(tuple(o.position), quat_xyzw(o.rotation)) for o in sc.obstacles]
@@ -397,6 +413,28 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     assert np.isfinite(float(d["hstar"]))
 
 
+def test_start_task_runs_the_scenario_task(ros):
+    """start_task: the scenario's own task (its steps, knobs and obstacles) as soon as a joint state arrives."""
+    env, probe, start, tmp = ros
+    sc = load_scenario("planar_point")
+    rate, vmax = 1.0 / sc.params.dt, float(np.min(sc.robot.velocity_limit))
+    ctl = start("controller", "-p", "start_task:=planar_point", "-p", "robot:=planar4", "-p", f"rate_hz:={rate}",
+                "-p", f"max_joint_velocity:={vmax}", "-p", "state_timeout:=1.0")
+    wait_matched(probe, ctl)
+    start("ideal_arm", "-p", "start_scenario:=planar_point", "-p", f"rate_hz:={rate}")
+    probe.wait(lambda: int(probe.diag().get("task_steps", 0)) == sc.steps, START_TIMEOUT, "the scenario's task",
+               ctl)
+    d = probe.wait_state(("done", "no_solution"), TASK_TIMEOUT, ctl)
+    assert d["state"] == "done", d
+    assert int(d["self_motion_periods"]) > 0 and d["method"] == "cts"
+    robot = load_robot("planar4")
+    assert_safe(probe.commands(), robot, vmax / rate, first=sc.q0)
+    field = DistanceField(robot, sc.obstacles)
+    with probe.lock:
+        qs = [p for _, n, p in probe.states if len(p) == robot.n]
+    assert min(field.hstar(q) for q in qs) > 0.0
+
+
 # --- bad input on a running controller (shared pair) --------------------------------------------------------
 def test_command_rate_within_10_percent_over_5_s(idle_pair):
     env, probe, ctl, arm, q0 = idle_pair
@@ -429,6 +467,26 @@ def test_bad_obstacles_rejected_previous_set_kept(idle_pair):
     # a valid one is used again
     probe.send_obstacles([((0.8, -0.8, 0.3), (0.0, 0.0, 0.0, 1.0))])
     probe.wait(lambda: int(probe.diag().get("obstacle_version", 0)) == version + 1, 30.0, "new set", ctl)
+
+
+def test_markers_show_obstacles_clearance_and_path(idle_pair):
+    env, probe, ctl, arm, q0 = idle_pair
+    probe.send_obstacles([((0.5, 0.3, 0.4), (0.0, 0.0, 0.0, 1.0))])
+
+    def shown() -> bool:
+        m = probe.markers
+        if m is None:
+            return False
+        obs = [x for x in m.markers if x.ns == "obstacles"]
+        return bool(obs) and abs(obs[0].pose.position.y - 0.3) < 1e-9
+
+    probe.wait(shown, 30.0, "the obstacle in ~/markers", ctl)
+    by_ns = {x.ns: x for x in probe.markers.markers}
+    assert by_ns["obstacles"].scale.x == pytest.approx(0.1)  # sphere radius 0.05
+    assert by_ns["obstacles"].header.frame_id == "wam_base"
+    seg = by_ns["clearance"]
+    assert len(seg.points) == 2 * 7 and len(seg.colors) == len(seg.points)  # a segment per link
+    assert "task_path" in by_ns
 
 
 @pytest.mark.parametrize("goal, frame, word", [
@@ -516,4 +574,6 @@ def test_after_garbage_still_alive_and_publishing(idle_pair):
     probe.wait(lambda: len(probe.cmds) > n + 100, 30.0, "commands", ctl)
     d = probe.wait_fresh_diag()
     assert d["state"] in ("idle", "tracking", "self_motion", "done", "no_solution")
+    # the garbage did start tasks (some random goals were reachable), so motion was exercised under garbage
+    assert int(d["goals_accepted"]) >= 2 and int(d["rejected_goals"]) > 0
     assert_safe(probe.commands(), load_robot("wam7"), MAX_VEL / RATE, first=q0)

@@ -325,6 +325,7 @@ class ControllerNode(Node):
             "state_to_command_mean_ms": lat_mean * 1e3, "state_to_command_max_ms": lat_max * 1e3,
             "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
             "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
+            "goals_accepted": s.goals_accepted,
             "goal_rejection": s.goal_rejection, "obstacle_version": s.obstacle_version,
             "method": self.cfg.params.method,
         }
