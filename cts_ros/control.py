@@ -28,7 +28,8 @@ import math
 import os
 import threading
 import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -550,9 +551,6 @@ class _WorkerBase:
     def get(self, task_id: int, version: int, t: int) -> DecisionResult | None:
         return self.results.get((task_id, version, t))
 
-    def note_tick(self, ticks: int) -> None:
-        """The loop's tick counter, for latencies measured in ticks."""
-
     def _new_job(self, job: Job | None) -> int:
         with self._lock:
             self._gen += 1
@@ -633,82 +631,123 @@ JOB_OVER = 2**62  # frontier value: the job's anticipation has ended
 FRONTIER_EVERY = 25  # steps between frontier reports from a worker process
 
 
-def _worker_process(conn, robot_args: tuple, params: CTSParams, max_step: float, ticks, gen_value) -> None:
-    """The child process of ProcessDecisionWorker: jobs in, results and frontiers out, through one pipe."""
+def _worker_main(fd: int) -> None:
+    """The child process of ProcessDecisionWorker (``python -m cts_ros.control --decision-worker FD``): jobs in,
+    results and frontiers out, pickled over one socket. No ROS here."""
+    import signal
+    from multiprocessing.connection import Connection
+
+    try:  # Linux: die with the node (PR_SET_PDEATHSIG), and yield the CPU to the loop and DDS
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
     try:
         os.nice(WORKER_NICE)
     except OSError:
         pass
+    conn = Connection(fd)
+    _, robot_args, params, max_step, rate_hz = conn.recv()
     robot = load_robot(robot_args[0], tip_frame=robot_args[1], task=robot_args[2])
+    latest = {"gen": 0, "job": None, "stop": False}
     last_frontier = [0]
 
+    def drain() -> None:
+        while conn.poll():
+            msg = conn.recv()
+            if msg[0] == "stop":
+                latest["stop"] = True
+            else:  # ("job", gen, job) or ("cancel", gen, None)
+                latest["gen"], latest["job"] = msg[1], msg[2]
+
+    def current(g: int) -> bool:
+        drain()
+        return g == latest["gen"] and not latest["stop"]
+
     def publish(g: int, res: DecisionResult) -> bool:
-        if g != gen_value.value:
+        if not current(g):
             return False
         conn.send(("result", g, res))
         return True
 
     def frontier(g: int, job: Job, t: int) -> bool:
-        if g != gen_value.value:
+        if not current(g):
             return False
         if t - last_frontier[0] >= FRONTIER_EVERY or t < last_frontier[0] or t >= job.traj.steps:
             last_frontier[0] = t
             conn.send(("frontier", g, (job.task_id, job.version, t)))
         return True
 
-    engine = Anticipator(robot, params, max_step, lambda: ticks.value, publish, frontier,
-                         lambda g: g == gen_value.value)
-    while True:
-        msg = conn.recv()
-        while conn.poll():  # only the newest job matters
-            msg = conn.recv()
-        if msg[0] == "stop":
-            return
-        _, g, job = msg
-        if g != gen_value.value:
-            continue
-        last_frontier[0] = job.t
-        try:
-            engine.run(job, g)
-        except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
-            conn.send(("error", g, f"{type(exc).__name__}: {exc}"))
+    # ticks here are the monotonic clock in control periods; the parent stamps the loop's own tick on receipt
+    engine = Anticipator(robot, params, max_step, lambda: time.monotonic() * rate_hz, publish, frontier, current)
+    try:
+        while True:
+            if latest["job"] is None and not latest["stop"]:
+                msg = conn.recv()  # block until there is work
+                if msg[0] == "stop":
+                    return
+                latest["gen"], latest["job"] = msg[1], msg[2]
+            drain()
+            if latest["stop"]:
+                return
+            g, job = latest["gen"], latest["job"]
+            latest["job"] = None
+            if job is None:
+                continue
+            last_frontier[0] = job.t
+            try:
+                engine.run(job, g)
+            except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
+                conn.send(("error", g, f"{type(exc).__name__}: {exc}"))
+    except (EOFError, OSError, KeyboardInterrupt):
+        return  # the node went away
 
 
 class ProcessDecisionWorker(_WorkerBase):
-    """The anticipator in a child process (spawned, no ROS in it): the same computation as DecisionWorker, but
+    """The anticipator in a child process (no ROS in it): the same computation as DecisionWorker, but
     Algorithm 2's long pure-Python rollouts never hold this process's GIL, so they cannot delay a control tick
-    or a joint-state callback. A superseded job stops at its next step (a shared generation counter)."""
+    or a joint-state callback. A superseded job stops at its next simulated step; a rollout already running
+    finishes and its result is dropped."""
 
-    def __init__(self, robot_args: tuple, params: CTSParams, max_step: float) -> None:
+    def __init__(self, robot_args: tuple, params: CTSParams, max_step: float, rate_hz: float,
+                 tick: Callable[[], int]) -> None:
         super().__init__()
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")
-        self._ticks = ctx.RawValue("q", 0)
-        self._gen_value = ctx.RawValue("q", 0)
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_worker_process, name="cts-decision-worker", daemon=True,
-                                 args=(child, robot_args, params, max_step, self._ticks, self._gen_value))
-        self._rx = threading.Thread(target=self._receive, name="cts-decision-rx", daemon=True)
-        # jobs go out from a thread of their own: a pipe write can block while the child is inside a long
-        # rollout, and the loop must never wait for that; only the newest job is sent
+        self._init = ("init", robot_args, params, max_step, rate_hz)
+        self._tick = tick
+        self._proc: Any = None
+        self._conn: Any = None
+        # jobs go out from a thread of their own: a socket write can block while the child is inside a long
+        # rollout, and the loop must never wait for that; only the newest message is sent
         self._tx_cv = threading.Condition()
-        self._tx_job: tuple | None = None
-        self._tx = threading.Thread(target=self._send, name="cts-decision-tx", daemon=True)
-        self._started = False
+        self._tx_msg: tuple | None = None
+        self._stopping = False
 
     def start(self) -> None:
-        self._proc.start()
-        self._rx.start()
-        self._tx.start()
-        self._started = True
+        import socket
+        import subprocess
+        import sys
+        from multiprocessing.connection import Connection
+
+        mine, child = socket.socketpair()
+        env = dict(os.environ)
+        pkg_parent = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [pkg_parent, env.get("PYTHONPATH", "")]))
+        self._proc = subprocess.Popen([sys.executable, "-m", "cts_ros.control", "--decision-worker",
+                                       str(child.fileno())], pass_fds=(child.fileno(),), env=env,
+                                      stdin=subprocess.DEVNULL)
+        child.close()
+        self._conn = Connection(mine.detach())
+        self._conn.send(self._init)
+        threading.Thread(target=self._receive, name="cts-decision-rx", daemon=True).start()
+        threading.Thread(target=self._send, name="cts-decision-tx", daemon=True).start()
 
     def _send(self) -> None:
         while True:
             with self._tx_cv:
-                while self._tx_job is None:
+                while self._tx_msg is None:
                     self._tx_cv.wait()
-                msg, self._tx_job = self._tx_job, None
+                msg, self._tx_msg = self._tx_msg, None
             try:
                 self._conn.send(msg)
             except (OSError, ValueError):
@@ -718,44 +757,50 @@ class ProcessDecisionWorker(_WorkerBase):
 
     def _queue(self, msg: tuple) -> None:
         with self._tx_cv:
-            self._tx_job = msg
+            if self._tx_msg is not None and self._tx_msg[0] == "stop":
+                return
+            self._tx_msg = msg
             self._tx_cv.notify()
 
-    def note_tick(self, ticks: int) -> None:
-        self._ticks.value = ticks
-
-    def _set_gen(self, job: Job | None) -> int:
-        gen = self._new_job(job)
-        self._gen_value.value = gen
-        return gen
-
     def post(self, job: Job) -> None:
-        gen = self._set_gen(job)
-        if self._started:
+        gen = self._new_job(job)
+        if self._conn is not None:
             self._queue(("job", gen, job))
 
     def cancel(self) -> None:
-        self._set_gen(None)
+        gen = self._new_job(None)
+        if self._conn is not None:
+            self._queue(("cancel", gen, None))
 
     def stop(self) -> None:
-        self._set_gen(None)
-        if not self._started:
+        self._stopping = True
+        self._new_job(None)
+        if self._proc is None:
             return
         self._queue(("stop",))
-        self._proc.join(timeout=1.0)  # a child inside a rollout reads "stop" only afterwards: no state to lose
-        if self._proc.is_alive():
+        try:
+            self._proc.wait(timeout=1.0)  # inside a rollout it reads "stop" only afterwards: no state to lose
+        except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired
             self._proc.terminate()
-            self._proc.join(timeout=5.0)
+            try:
+                self._proc.wait(timeout=5.0)
+            except Exception:  # noqa: BLE001
+                self._proc.kill()
 
     def _receive(self) -> None:
         while True:
             try:
                 kind, gen, payload = self._conn.recv()
             except (EOFError, OSError):
-                if self._gen_value.value >= 0 and self._proc.exitcode not in (0, None):
-                    self.error = f"decision worker process exited with code {self._proc.exitcode}"
+                if not self._stopping:
+                    self.error = f"decision worker process ended (exit code {self._proc.poll()})"
+                return
+            except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable message: the loop must hear of it
+                self.error = f"decision worker message: {type(exc).__name__}: {exc}"
                 return
             if kind == "result":
+                payload.latency_ticks = int(round(payload.latency_ticks))
+                payload.ready_tick = self._tick()
                 self._accept(gen, res=payload)
             elif kind == "frontier":
                 self._accept(gen, frontier=payload)
@@ -866,7 +911,8 @@ class ControlCore:
         self.status.obstacles = copy_obstacles(self.field.obstacles)
         self._start_goal = start_goal
         if cfg.decision_worker == "process":
-            self.worker: _WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, self.max_step)
+            self.worker: _WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, self.max_step,
+                                                             cfg.rate_hz, lambda: self.ticks)
         else:
             self.worker = DecisionWorker(robot_factory, p, self.max_step, lambda: self.ticks)
         self.worker.start()  # now, not in a tick: spawning a process takes a while
@@ -908,7 +954,6 @@ class ControlCore:
         """``now``: monotonic seconds (freshness, compared with ``rx_time``); ``wall``: the clock of the
         states' header stamps (for the reported state age)."""
         self.ticks += 1
-        self.worker.note_tick(self.ticks)
         with self._lock:
             q_meas, rx, stamp = self._q_meas, self._rx_time, self._stamp
         s = self.status
@@ -1122,3 +1167,15 @@ class ControlCore:
             self._post()
             self._requested = key
         return None
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) == 3 and sys.argv[1] == "--decision-worker":
+        # through the package module, so that pickled results name cts_ros.control classes, not __main__'s
+        from cts_ros.control import _worker_main as worker_main
+
+        worker_main(int(sys.argv[2]))
+    else:
+        sys.exit("usage: python -m cts_ros.control --decision-worker FD  (started by the controller node)")

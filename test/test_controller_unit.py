@@ -280,7 +280,8 @@ def test_obstacle_change_during_self_motion_is_rechecked():
             sim.tick()
             if core.status.rechecks or core.mode in ("done", "no_solution"):
                 break
-        assert core.status.rechecks >= 1 or core.mode != "self_motion"
+        assert core.status.rechecks >= 1  # the period was rolled out again against the new set
+        assert core.period is None or core.period.version == core.version
         # noise below obstacle_tolerance keeps the set (and the plan)
         v1 = core.version
         o = core.field.obstacles[0]
