@@ -643,12 +643,12 @@ def _worker_main(fd: int) -> None:
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)
     except (OSError, AttributeError):
         pass
-    try:
-        os.nice(WORKER_NICE)
+    conn = Connection(fd)
+    _, robot_args, params, max_step, rate_hz, nice = conn.recv()
+    try:  # without a real-time loop, yield the CPU to the loop and DDS; with one, compete fairly (faster decisions)
+        os.nice(nice)
     except OSError:
         pass
-    conn = Connection(fd)
-    _, robot_args, params, max_step, rate_hz = conn.recv()
     robot = load_robot(robot_args[0], tip_frame=robot_args[1], task=robot_args[2])
     latest = {"gen": 0, "job": None, "stop": False}
     last_frontier = [0]
@@ -711,9 +711,9 @@ class ProcessDecisionWorker(_WorkerBase):
     finishes and its result is dropped."""
 
     def __init__(self, robot_args: tuple, params: CTSParams, max_step: float, rate_hz: float,
-                 tick: Callable[[], int]) -> None:
+                 tick: Callable[[], int], nice: int = WORKER_NICE) -> None:
         super().__init__()
-        self._init = ("init", robot_args, params, max_step, rate_hz)
+        self._init = ("init", robot_args, params, max_step, rate_hz, nice)
         self._tick = tick
         self._proc: Any = None
         self._conn: Any = None
@@ -912,7 +912,8 @@ class ControlCore:
         self._start_goal = start_goal
         if cfg.decision_worker == "process":
             self.worker: _WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, self.max_step,
-                                                             cfg.rate_hz, lambda: self.ticks)
+                                                             cfg.rate_hz, lambda: self.ticks,
+                                                             0 if cfg.loop_priority > 0 else WORKER_NICE)
         else:
             self.worker = DecisionWorker(robot_factory, p, self.max_step, lambda: self.ticks)
         self.worker.start()  # now, not in a tick: spawning a process takes a while

@@ -1,9 +1,10 @@
 """node_bench: the `controller` node against the `ideal_arm` test robot, timed (a script run by hand, not a test).
 
     node_bench [--rates 500 1000] [--duration 30] [--scenario wam_one_pole | --no-task] [--loop-priority 50]
-               [--json]
+               [--decision-worker process|thread] [--json]
 
-For each rate it starts both executables as their own processes (resolved like `ros2 run`, else with
+With --loop-priority > 0 (default 50) the controller, the arm and this process run SCHED_FIFO, as a real
+set-up would; 0 measures plain scheduling. For each rate it starts both executables as their own processes (resolved like `ros2 run`, else with
 `python -m`), on a ROS_DOMAIN_ID of its own with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, keeps the controller busy
 with the scenario's task (obstacles + goal_pose, back and forth, so the decision worker runs too), and reports:
 - achieved command rate, seen by this process (a third DDS participant) over the whole window;
@@ -52,7 +53,7 @@ def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority: int, domain: int,
-               log_dir: Path) -> dict:
+               log_dir: Path, decision_worker: str = "process") -> dict:
     import rclpy
     import yaml
     from diagnostic_msgs.msg import DiagnosticArray
@@ -65,7 +66,8 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
-    params: dict = {"rate_hz": float(rate), "loop_priority": int(loop_priority), "state_timeout": 0.5}
+    params: dict = {"rate_hz": float(rate), "loop_priority": int(loop_priority), "state_timeout": 0.5,
+                    "decision_worker": decision_worker}
     sc = load_scenario(scenario) if scenario else None
     if sc is not None:
         knobs = {k: v for k, v in sc.params.__dict__.items() if k != "dt"}
@@ -77,7 +79,8 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         params["obstacle_shapes"] = []
     pfile = log_dir / f"controller_{int(rate)}.yaml"
     pfile.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
-    arm_args = ["-p", f"rate_hz:={float(rate)}"] + (["-p", f"start_scenario:={scenario}"] if sc else [])
+    arm_args = ["-p", f"rate_hz:={float(rate)}", "-p", f"priority:={max(0, loop_priority - 5)}"] + (
+        ["-p", f"start_scenario:={scenario}"] if sc else [])
     logs = [open(log_dir / f"{n}_{int(rate)}.log", "w") for n in ("controller", "ideal_arm")]
     procs = [subprocess.Popen(_executable("controller", env) + ["--ros-args", "--params-file", str(pfile)],
                               env=env, stdout=logs[0], stderr=subprocess.STDOUT),
@@ -110,6 +113,12 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
     ex.add_node(node)
     spin = threading.Thread(target=lambda: _spin(ex, ctx), daemon=True)
     spin.start()
+    if loop_priority > 0:  # the measuring side must not be the one starved on a loaded machine
+        try:
+            for tid in os.listdir("/proc/self/task"):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(max(1, loop_priority - 20)))
+        except (AttributeError, OSError):
+            pass
 
     def last() -> dict:
         with lock:
@@ -192,6 +201,8 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         "rate_hz": rate,
         "duration_s": round(t1 - t0, 2),
         "task": scenario or "none (holding)",
+        "decision_worker": decision_worker,
+        "loop_priority": loop_priority,
         "goals_sent": goals if sc else 0,
         "achieved_rate_hz": len(arr) / (t1 - t0),
         "period_p50_ms": float(np.percentile(dt, 50) * 1e3),
@@ -225,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="wam_one_pole", help="the task that keeps the controller busy")
     ap.add_argument("--no-task", action="store_true", help="measure the controller holding, with no task")
     ap.add_argument("--loop-priority", type=int, default=50, help="controller loop_priority (0: no SCHED_FIFO)")
+    ap.add_argument("--decision-worker", choices=("process", "thread"), default="process")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--logs", type=Path, default=None, help="keep the processes' logs here")
     args = ap.parse_args(argv)
@@ -235,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     for i, rate in enumerate(args.rates):
         try:
             results.append(bench_rate(rate, args.duration, None if args.no_task else args.scenario,
-                                      args.loop_priority, (domain + i) % 100 + 1, log_dir))
+                                      args.loop_priority, (domain + i) % 100 + 1, log_dir,
+                                      args.decision_worker))
         except RuntimeError as exc:
             print(f"node_bench: {rate:g} Hz: {exc}", file=sys.stderr)
             return 1
@@ -243,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(results, indent=2))
         return 0
     for r in results:
-        print(f"--- {r['rate_hz']:g} Hz, {r['duration_s']:g} s, task: {r['task']} ---")
+        print(f"--- {r['rate_hz']:g} Hz, {r['duration_s']:g} s, task: {r['task']}, decision worker: "
+              f"{r['decision_worker']}, loop_priority {r['loop_priority']} ---")
         print(f"achieved rate          {r['achieved_rate_hz']:.1f} Hz")
         print(f"tick period            p50 {r['period_p50_ms']:.3f}  p99 {r['period_p99_ms']:.3f}  "
               f"max {r['period_max_ms']:.3f} ms (at the subscriber); loop's own max {r['loop_period_max_ms']:.3f} ms")

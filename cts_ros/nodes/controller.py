@@ -169,6 +169,20 @@ class ControllerNode(Node):
             f"{cfg.params.method}, {len(cfg.shapes)} obstacle shape(s), max step {cfg.max_step:.3g} rad")
 
     # --- the control loop ------------------------------------------------------------------------------
+    def raise_priorities(self) -> None:
+        """With loop_priority > 0, every thread of this process (executor, DDS receive threads, ...) runs
+        SCHED_FIFO at loop_priority - 10 and the loop at loop_priority: on a loaded machine a thread that holds
+        the GIL, or delivers joint states, must not be starved by other processes while the loop waits for it.
+        The decision worker is a separate process and keeps normal scheduling."""
+        prio = self.cfg.loop_priority
+        if prio <= 0:
+            return
+        try:
+            for tid in os.listdir("/proc/self/task"):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(max(1, prio - 10)))
+        except (AttributeError, OSError) as exc:
+            self.get_logger().warning(f"real-time priority not applied ({exc}): normal scheduling")
+
     def start_loop(self) -> None:
         self._running = True
         self._loop_thread.start()
@@ -417,6 +431,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    node.raise_priorities()
     node.start_loop()
     try:
         executor.spin()

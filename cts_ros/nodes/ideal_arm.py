@@ -7,10 +7,12 @@ Malformed commands (wrong length, NaN/Inf) are ignored with a throttled warning.
 Parameters: ``robot`` (wam7, planar4 or a URDF path; gives joint names and limits), ``joint_names`` (override),
 ``initial_positions`` (default zeros clipped into the limits), ``start_scenario`` (a scenario name or YAML: start
 at its start configuration; wins over initial_positions), ``rate_hz`` (default 500), ``clip_to_limits``
-(default true: a real arm stops at its limits), ``frame_id`` of the header (default empty).
+(default true: a real arm stops at its limits), ``frame_id`` of the header (default empty), ``priority`` (1..99:
+SCHED_FIFO for the process's threads, as a real driver would run; default 0, normal scheduling).
 """
 from __future__ import annotations
 
+import os
 import sys
 import threading
 
@@ -31,7 +33,7 @@ class IdealArm(Node):
         super().__init__("ideal_arm")
         dyn = ParameterDescriptor(dynamic_typing=True)
         defaults = {"robot": "wam7", "joint_names": None, "initial_positions": None, "start_scenario": "",
-                    "rate_hz": 500.0, "clip_to_limits": True, "frame_id": ""}
+                    "rate_hz": 500.0, "clip_to_limits": True, "frame_id": "", "priority": 0}
         for k, v in defaults.items():
             self.declare_parameter(k, v, dyn)
         p = {k: self.get_parameter(k).value for k in defaults}
@@ -63,6 +65,7 @@ class IdealArm(Node):
         self.pub = self.create_publisher(JointState, "joint_states", qos)
         self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
         self.create_timer(self.dt, self._publish)
+        self.priority = int(p["priority"])
         self.get_logger().info(f"ideal arm {robot.name} at {rate:g} Hz, q0 = {np.round(q0, 4).tolist()}")
 
     def _on_command(self, msg: Float64MultiArray) -> None:
@@ -100,6 +103,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    if node.priority > 0:  # like a real arm driver: SCHED_FIFO for every thread (executor, DDS)
+        try:
+            for tid in os.listdir("/proc/self/task"):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(node.priority))
+        except (AttributeError, OSError) as exc:
+            node.get_logger().warning(f"priority {node.priority} not applied: {exc}")
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
