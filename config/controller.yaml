@@ -28,6 +28,8 @@
     # frame (cylinder axis = local z). An entry may carry an initial pose (position/rpy or quaternion, or a
     # cylinder's bottom), used until the first message; without one, goals wait for the first message.
     obstacle_shapes: ["{shape: cylinder, radius: 0.01, length: 0.7}"]
+    start_lead_steps: 500       # a task starts moving once the worker has planned this many steps ahead
+                                # (Algorithm 2 decisions included); 0: at once
     obstacle_tolerance: 0.0001  # m / rad: smaller pose changes are noise and keep the current plan
 
     task_speed: 0.05            # m/s along the straight line

@@ -59,6 +59,7 @@ NODE_DEFAULTS: dict[str, Any] = {
     "max_joint_velocity": 1.0,  # rad/s, every joint; the planner uses min(this, URDF limit)
     "state_timeout": 0.1,  # s
     "start_task": "",  # scenario name or YAML path
+    "start_lead_steps": 500,  # a task starts moving once this many steps are planned ahead (0: at once)
     "obstacle_tolerance": 1e-4,  # m / rad: smaller pose changes are noise, not a new obstacle set
     "goal_position_tolerance": 0.01,  # m, reported as goal_reached in diagnostics
     "goal_orientation_tolerance": 0.02,  # rad
@@ -151,6 +152,7 @@ class ControllerConfig:
     markers_rate_hz: float
     loop_priority: int
     decision_worker: str
+    start_lead_steps: int
     params: CTSParams
 
     @property
@@ -242,6 +244,7 @@ class ControllerConfig:
             markers_rate_hz=_float("markers_rate_hz", v["markers_rate_hz"], 0.0, lo_open=False),
             loop_priority=_int_range("loop_priority", v["loop_priority"], 0, 99),
             decision_worker=_str("decision_worker", v["decision_worker"]),
+            start_lead_steps=_int_range("start_lead_steps", v["start_lead_steps"], 0, 10**9),
             params=params,
         )
         if cfg.decision_worker not in ("process", "thread"):
@@ -852,7 +855,8 @@ class Status:
     decision_latency_ticks: int = -1  # last
     decision_latency_max_ticks: int = -1
     decision_lead_ticks: int = 0  # last: ticks between the result being ready and the loop using it (>= 0)
-    decision_wait_ticks: int = 0  # total ticks the loop held waiting for a decision
+    decision_wait_ticks: int = 0  # total ticks the loop held mid-task waiting for a decision
+    start_wait_ticks: int = 0  # total ticks tasks waited at their start for the worker's plan-ahead
     commands_filtered: int = 0
     rejected_joint_states: int = 0
     rejected_obstacles: int = 0
@@ -906,6 +910,7 @@ class ControlCore:
         self.fault = False
         self._requested: tuple | None = None  # (task_id, version, t) of the job posted for a decision at t
         self._recheck_pending = False
+        self._started = False
         self._idle_every = max(1, int(cfg.rate_hz / 10))
         self._dirty = True
         self.status.obstacles = copy_obstacles(self.field.obstacles)
@@ -1042,6 +1047,8 @@ class ControlCore:
             self._post(recheck=recheck)
 
     def _post(self, recheck: bool = False) -> None:
+        if self.cfg.params.method != "cts":
+            return
         self.worker.post(Job(self.task_id, self.version, copy_obstacles(self.field.obstacles), self.traj,
                              self.t, self.q_cmd.copy(), self.period if recheck else None, recheck))
         self._requested = (self.task_id, self.version, self.t) if recheck else None
@@ -1069,6 +1076,8 @@ class ControlCore:
         self.t = 0
         self.period = None
         self.mode = "tracking"
+        # only CTS needs decisions (Algorithm 2); the baselines run without the worker
+        self._started = self.cfg.start_lead_steps <= 0 or self.cfg.params.method != "cts"
         s = self.status
         s.goals_accepted += 1
         s.steps, s.step, s.reason, s.goal_reached = n, 0, "", False
@@ -1098,6 +1107,17 @@ class ControlCore:
         if self.worker.error:
             self._finish("no_solution", f"decision worker failed: {self.worker.error}")
             return q
+        if not self._started:
+            # start moving once the worker has planned start_lead_steps ahead (decisions included), so that a
+            # decision needed early is ready when its step comes instead of stopping the arm mid-motion
+            fr = self.worker.frontier
+            lead = min(pl.traj.steps, self.cfg.start_lead_steps)
+            if fr[:2] != (self.task_id, self.version) or fr[2] < lead:
+                s.reason = f"planning ahead ({max(0, min(fr[2], lead)) if fr[:2] == (self.task_id, self.version) else 0}/{lead} steps)"
+                s.start_wait_ticks += 1
+                return q
+            self._started = True
+            s.reason = ""
         if self.period is not None and self.t > self.period.end:
             self.period = None
         out = plan_step(pl, st, self.t, self.period, self.max_step)

@@ -211,12 +211,12 @@ def test_no_command_before_state_then_first_command_is_measured():
         del sim
 
 
-@pytest.mark.parametrize("worker", ["process", "thread"])
-def test_online_loop_reproduces_offline_algorithm_1(worker):
+@pytest.mark.parametrize("worker, lead", [("process", 500), ("thread", 0), ("process", 0)])
+def test_online_loop_reproduces_offline_algorithm_1(worker, lead):
     """The loop with its worker executes exactly the offline Algorithm 1 run (core.strategy.run), step for
     step, while never waiting inside a tick: until a decision is ready it holds and publishes the hold.
-    Both worker kinds (a child process, the default, and a thread)."""
-    sc, core = make_core("planar_point", decision_worker=worker)
+    Both worker kinds (a child process, the default, and a thread), with and without plan-ahead at the start."""
+    sc, core = make_core("planar_point", decision_worker=worker, start_lead_steps=lead)
     offline = run(sc.planner(), sc.q0)
     sim = Sim(core, sc.q0)
     try:
@@ -236,8 +236,13 @@ def test_online_loop_reproduces_offline_algorithm_1(worker):
         expected = "done" if offline.task_completed else "no_solution"
         assert core.mode == expected
         assert core.status.decision_latency_max_ticks >= 1  # measured, in ticks
-        # the loop kept ticking (holding) while decisions were computed elsewhere
-        assert core.status.decision_wait_ticks > 0
+        s = core.status
+        if lead >= sc.steps:
+            # the whole task was planned before the arm moved: every decision was ready at its step
+            assert s.start_wait_ticks > 0 and s.decision_wait_ticks == 0 and s.decision_lead_ticks >= 0
+        else:
+            # no plan-ahead: the loop kept ticking (holding) while each decision was computed elsewhere
+            assert s.start_wait_ticks == 0 and s.decision_wait_ticks > 0
     finally:
         core.worker.stop()
 

@@ -333,6 +333,7 @@ class ControllerNode(Node):
             "decision_latency_ticks": s.decision_latency_ticks,
             "decision_latency_max_ticks": s.decision_latency_max_ticks,
             "decision_lead_ticks": s.decision_lead_ticks, "decision_wait_ticks": s.decision_wait_ticks,
+            "start_wait_ticks": s.start_wait_ticks,
             "loop_period_mean_ms": mean * 1e3, "loop_period_max_ms": mx * 1e3, "loop_compute_max_ms": cmax * 1e3,
             "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks, "rate_hz": self.cfg.rate_hz,
             "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error,
