@@ -6,10 +6,19 @@
 - ``safe_command``: the last guard before anything is published (finite, joint limits, step <= max step).
 - ``plan_step``: one step of Algorithm 1, shared by the control loop and the decision worker, so both compute
   bit-identical trajectories and the worker's anticipated decisions apply exactly at the loop's trigger steps.
-- ``DecisionWorker``: a thread with its own Robot/DistanceField/Planner (pinocchio Data is not thread-safe) that
-  runs ahead of the loop along the known task trajectory and computes Algorithm 1's decisions (Algorithm 2
-  rollouts) before the loop reaches their trigger steps.
-- ``ControlCore``: the state machine run once per control tick.
+- ``Anticipator``: Algorithm 1 run ahead of the loop along the known task trajectory, with its own
+  Robot/DistanceField/Planner (pinocchio Data is not thread-safe), computing the decisions (Algorithm 2
+  rollouts) before the loop reaches their trigger steps. It runs in a child process (``ProcessDecisionWorker``,
+  the default: a rollout is seconds of pure Python and would otherwise hold the loop's GIL) or in a thread of
+  the node (``DecisionWorker``, ``decision_worker: thread``).
+- ``ControlCore``: the state machine run once per control tick. It never waits for the worker: a step that needs
+  a decision not yet made is held (the hold is published) and counted in ``decision_wait_ticks``; a new task
+  starts moving once ``start_lead_steps`` are planned ahead, so an early decision is ready when its step comes.
+  A decision made against an older obstacle set is rolled out again against the new one (``rechecks``), the
+  arm holding meanwhile; if it now collides, Algorithm 1 decides afresh at that step.
+
+Decision latency: ticks from the start of a decision's computation to its result (``decision_latency_ticks``);
+``decision_lead_ticks``: ticks the result was ready before the loop used it.
 
 Steps and time: one control tick is one step of the paper, dt = 1 / rate_hz; k, H_th and the task velocities
 are per step as in the paper. A goal's straight line from the current tip pose gets
@@ -222,6 +231,12 @@ class ControllerConfig:
             else:
                 knobs[f.name] = _float(f.name, x)
         params = CTSParams(**{**knobs, "dt": 1.0 / rate})
+        vmax = _float("max_joint_velocity", v["max_joint_velocity"], 0.0)
+        # the planner's own velocity limit (URDF x scale) stays inside max_joint_velocity, so no planned step is
+        # ever clipped by the safety filter; through the params this also holds for the core's nested planners
+        urdf_max = float(np.max(robot.velocity_limit))
+        if math.isfinite(urdf_max) and urdf_max > 0:
+            params.velocity_limit_scale = min(params.velocity_limit_scale, 0.999 * vmax / urdf_max)
         try:
             params.validate()
         except ValueError as exc:

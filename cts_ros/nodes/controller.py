@@ -435,8 +435,18 @@ def main(argv: list[str] | None = None) -> int:
     node.raise_priorities()
     node.start_loop()
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        # spin_once in our own loop: an exception out of rclpy (seen once under heavy load: a message that
+        # failed to convert in take_message) must not end the node; the control loop holds meanwhile anyway
+        while rclpy.ok(context=node.context):
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                break
+            except Exception as exc:  # noqa: BLE001
+                if not rclpy.ok(context=node.context):
+                    break
+                node.get_logger().error(f"executor: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
+    except KeyboardInterrupt:
         pass
     finally:
         node.stop_loop()
