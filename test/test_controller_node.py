@@ -379,10 +379,18 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     assert int(d["task_steps"]) == sc.steps
     # keep streaming the same obstacle poses, as a tracker would: the plan must not be disturbed by repeats
     end = time.monotonic() + TASK_TIMEOUT
+    window: list[tuple[float, int]] = []  # (time, commands seen) over the first 5 s of the task
     while time.monotonic() < end and probe.diag().get("state") in ("tracking", "self_motion"):
         probe.send_obstacles(poses)
+        if not window or window[-1][0] - window[0][0] < 5.0:
+            with probe.lock:
+                window.append((time.monotonic(), len(probe.cmds)))
         time.sleep(0.1)
         assert ctl.alive(), ctl.stop()[-3000:]
+    # one command per tick while the task runs (holds while it plans ahead included), within 10 % over 5 s
+    (t0, n0), (t1, n1) = window[0], window[-1]
+    assert t1 - t0 >= 5.0, "the task ended within 5 s"
+    assert abs((n1 - n0) / (t1 - t0) - RATE) <= 0.1 * RATE, f"{(n1 - n0) / (t1 - t0):.1f} commands/s"
     d = probe.wait_fresh_diag()
     assert d["state"] == "done", f"task did not finish: {d}"
     # end-effector at the goal, computed here from the joint states seen
