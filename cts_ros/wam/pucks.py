@@ -276,6 +276,12 @@ class SimWam:
         dt = self.params.sim_dt
         self.stop_k = np.minimum(self.params.limit_stiffness, 0.5 * m_diag / dt ** 2)
         self.stop_d = 2.0 * self.params.limit_damping_ratio * np.sqrt(self.stop_k * m_diag)
+        # explicit damping (viscous, smoothed Coulomb, idle brake) is only stable for dt < 2·m/c per joint
+        c = (np.asarray(self.params.viscous, float) + np.asarray(self.params.coulomb, float) / self.params.coulomb_eps
+             + np.diag(self.brake))
+        dt_max = float(np.min(2.0 * m_diag / np.maximum(c, 1e-12)))
+        if dt > 0.8 * dt_max:
+            raise ValueError(f"sim_dt {dt} too large for the friction/brake model (stable below {dt_max:.4f} s)")
         self.applied_joint_torque = np.zeros(arm.DOF)
         self._vel_frames = [self.model.getJointId(n) for n in self.safety.spec.velocity_joints
                             if self.model.existJointName(n)]
@@ -663,6 +669,8 @@ class SimWam:
         a = pin.aba(self.model, self.data, self.q, v, tau)
         self.v = v + dt * a               # semi-implicit Euler: velocity first, then position with the new velocity
         self.q = self.q + dt * self.v
+        if not (np.all(np.isfinite(self.v)) and np.all(np.isfinite(self.q))):
+            raise FloatingPointError("the simulated arm diverged: reduce sim_dt")
 
 
 def _corrupt(fr: pr.Frame) -> pr.Frame:
@@ -696,19 +704,27 @@ class FakeWam:
         self.send_errors = 0
         self._clock_base: Optional[tuple[float, float]] = None
 
-    def poll(self, now: float, timeout: float = 0.0) -> int:
-        """Take every frame waiting on the bus (waiting up to ``timeout`` for the first), handle it at ``now``,
-        send the replies that are due, and integrate the arm to ``now``. Returns the number of frames taken."""
+    def poll(self, now: float, timeout: float = 0.0, advance_first: bool = True) -> int:
+        """Take every frame waiting on the bus (waiting up to ``timeout`` for the first), handle it, send the
+        replies that are due, and integrate the arm to ``now``. Returns the number of frames taken.
+
+        ``advance_first`` (stepped use): integrate to ``now`` before answering, so replies show the arm at
+        ``now``. The thread answers first and integrates afterwards, as a puck samples its encoder at once;
+        a slow host then delays the dynamics, not the replies."""
         n = 0
-        self.sim.advance_to(now)
+        if advance_first:
+            self.sim.advance_to(now)
         msg = self.bus.recv(timeout=timeout) if timeout > 0 else self.bus.recv(timeout=0.0)
         while msg is not None:
             if not msg.is_error_frame:
-                self._pending.extend(self.sim.handle(pr.from_message(msg), now, is_extended=msg.is_extended_id,
+                t = now if advance_first else None
+                self._pending.extend(self.sim.handle(pr.from_message(msg), t, is_extended=msg.is_extended_id,
                                                      is_remote=msg.is_remote_frame))
             n += 1
             msg = self.bus.recv(timeout=0.0)
         self.flush(now)
+        if not advance_first:
+            self.sim.advance_to(now)
         return n
 
     def flush(self, now: float) -> None:
@@ -766,7 +782,7 @@ class FakeWam:
                 now = self.now()
                 if now - self.sim.t > self.max_catchup:
                     self.sim.skip_to(now - self.max_catchup)
-                self.poll(now, timeout=wait)
+                self.poll(now, timeout=wait, advance_first=False)
             except Exception:  # noqa: BLE001
                 if self._stop.is_set():
                     break
