@@ -130,6 +130,10 @@ if os.environ.get("_ROS_WHEELS_BOOTSTRAP_COMPLETE"): print(os.environ.get("LD_LI
     printf ')\n'
 }
 
+show_console() {
+    tail -n 30 "$out/console.log" | tr -d '\r\0' | sed 's/^[[:space:]]*//; s/^/vcan_vm:   /' >&2
+}
+
 host_main() {
     local host_path=$PATH timeout_s=1800 keep=0 here repo self kernel vng tool out cpus
     local t0 vm_pid tail_out tail_err vm_rc elapsed rc boot interrupted="" sig
@@ -208,7 +212,9 @@ host_main() {
 
     echo "vcan_vm: booting $(basename "$kernel") in qemu ($([[ ${#accel[@]} -eq 0 ]] && echo KVM || echo TCG), $cpus CPUs), results in $out" >&2
     t0=$(date +%s)
-    timeout -k 15 "$timeout_s" "${vng_cmd[@]}" </dev/null >"$out/console.log" 2>&1 &
+    # through a pipe: qemu reopens its stdout (/proc/self/fd/1) several times
+    # with O_TRUNC, which leaves a plain file full of NULs
+    timeout -k 15 "$timeout_s" "${vng_cmd[@]}" </dev/null > >(cat >"$out/console.log") 2>&1 &
     vm_pid=$!
     for sig in INT TERM HUP; do
         # shellcheck disable=SC2064
@@ -240,6 +246,7 @@ host_main() {
         ((keep)) || rm -rf "$out"
         exit "$rc"
     fi
+    sleep 1 # let the console.log pipe drain
     if [[ -n "$interrupted" ]]; then
         echo "vcan_vm: interrupted by SIG$interrupted; VM stopped. Results kept in $out" >&2
         rc=$((128 + $(kill -l "$interrupted")))
@@ -247,7 +254,8 @@ host_main() {
         if [[ -f "$out/t_guest_start" ]]; then
             echo "vcan_vm: TIMED OUT after ${timeout_s}s (--timeout): the command was still running. Results kept in $out" >&2
         else
-            echo "vcan_vm: TIMED OUT after ${timeout_s}s (--timeout) before the guest had booted. Results kept in $out" >&2
+            echo "vcan_vm: TIMED OUT after ${timeout_s}s (--timeout) before the guest had booted. Results kept in $out; last console lines:" >&2
+            show_console
         fi
         rc=124
     elif [[ -f "$out/guest_error" ]]; then
@@ -256,7 +264,7 @@ host_main() {
         rc=125
     else
         echo "vcan_vm: the VM failed (vng exit $vm_rc after ${elapsed}s) before the command finished. Results kept in $out; last console lines:" >&2
-        tail -n 30 "$out/console.log" | sed 's/^/vcan_vm:   /' >&2
+        show_console
         rc=125
     fi
     exit "$rc"
