@@ -112,6 +112,7 @@ class Probe:
     """The test's own DDS participant, spun in a thread."""
 
     def __init__(self, env: dict) -> None:
+        before = set(os.listdir("/proc/self/task"))
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("probe", context=self.ctx)
@@ -135,6 +136,14 @@ class Probe:
         self.executor.add_node(n)
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
+        time.sleep(0.05)
+        # the controller runs SCHED_FIFO (loop_priority); so do this probe's receiving threads (DDS, spin) when
+        # permitted, so that on a loaded machine the measuring side is not the one that falls behind
+        try:
+            for tid in set(os.listdir("/proc/self/task")) - before:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(20))
+        except (AttributeError, OSError):
+            pass
 
     def _spin(self) -> None:
         while self.ctx.ok():

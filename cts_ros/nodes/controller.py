@@ -149,9 +149,9 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "joint_states", self._on_joint_state, qos_profile_sensor_data)
         self.create_subscription(PoseArray, "obstacles", self._on_obstacles, reliable)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, reliable)
-        # deep history: a reader that falls behind for a moment still sees every command
+        # deep history (2 s at 500 Hz): a reliable reader that falls behind for a moment still sees every command
         self.cmd_pub = self.create_publisher(Float64MultiArray, "joint_commands",
-                                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+                                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
         self.marker_pub = self.create_publisher(MarkerArray, "~/markers", reliable)
         self.create_service(Trigger, "~/stop", self._on_stop)
