@@ -491,7 +491,7 @@ class Anticipator:
     out through ``publish``; ``current(gen)`` says whether the job is still wanted (a new job, a cancel)."""
 
     def __init__(self, robot: Robot, params: CTSParams, max_step: float, tick: Callable[[], int],
-                 publish: Callable[[int, DecisionResult], bool], frontier: Callable[[int, Job, int], bool],
+                 publish: Callable[[int, DecisionResult], bool], frontier: Callable[..., bool],
                  current: Callable[[int], bool]) -> None:
         self.robot, self.params, self.max_step = robot, params, max_step
         self.tick, self.publish, self.frontier, self.current = tick, publish, frontier, current
@@ -540,6 +540,10 @@ class Anticipator:
             st = pl.evaluate(q)
             out = plan_step(pl, st, t, period, self.max_step)
             if out.kind == "decide":
+                # say exactly where we are before a long computation: a loop that needs a decision at an earlier
+                # step (a path we did not predict) must learn it now, not after this rollout
+                if not self.frontier(gen, job, t, True):
+                    return
                 t0 = self.tick()
                 dec = pl.decide(q, t, st)
                 res = self._result(job, t, q, dec, t0, False)
@@ -602,7 +606,7 @@ class DecisionWorker(_WorkerBase):
         super().__init__()
         self._engine = Anticipator(robot_factory(), params, max_step, tick,
                                    lambda g, r: self._accept(g, res=r),
-                                   lambda g, j, t: self._accept(g, frontier=(j.task_id, j.version, t)),
+                                   lambda g, j, t, force=False: self._accept(g, frontier=(j.task_id, j.version, t)),
                                    lambda g: g == self._gen)
         self._cv = threading.Condition()
         self._job: tuple[int, Job] | None = None
@@ -689,10 +693,10 @@ def _worker_main(fd: int) -> None:
         conn.send(("result", g, res))
         return True
 
-    def frontier(g: int, job: Job, t: int) -> bool:
+    def frontier(g: int, job: Job, t: int, force: bool = False) -> bool:
         if not current(g):
             return False
-        if t - last_frontier[0] >= FRONTIER_EVERY or t < last_frontier[0] or t >= job.traj.steps:
+        if force or t - last_frontier[0] >= FRONTIER_EVERY or t < last_frontier[0] or t >= job.traj.steps:
             last_frontier[0] = t
             conn.send(("frontier", g, (job.task_id, job.version, t)))
         return True

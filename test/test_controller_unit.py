@@ -295,3 +295,21 @@ def test_obstacle_change_during_self_motion_is_rechecked():
         assert core.version == v1
     finally:
         core.worker.stop()
+
+
+@pytest.mark.parametrize("worker", ["process", "thread"])
+def test_loop_off_the_predicted_path_asks_for_its_own_decision(worker):
+    """If the loop's state is not the one the worker predicted (here: nudged by 1e-6 rad after the start), the
+    anticipated decision does not apply; the loop asks for one at exactly its own (t, q), and is not stuck."""
+    sc, core = make_core("planar_point", decision_worker=worker, start_lead_steps=0)
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.tick(3)
+        core.q_cmd = core.q_cmd + 1e-6  # off the worker's predicted path (the next step absorbs it)
+        sim.run_until(("done", "no_solution"), 400000)
+        assert core.mode in ("done", "no_solution")
+        assert core.status.decisions >= 1 and core.status.self_motion_periods >= 1
+    finally:
+        core.worker.stop()
