@@ -375,6 +375,20 @@ def test_silent_puck_faults_to_safe_state(rig):
     assert d.active
 
 
+def test_position_jump_filter_does_not_latch(rig):
+    # §4: a reading more than 1/4 motor revolution from the last is dropped once; a second one that agrees
+    # with it is believed (the arm really moved, e.g. while the loop was slow)
+    rig.start(activate=False)
+    rig.run(5)
+    p6 = rig.sim.pucks[6]
+    p6.offset += 3000                       # puck 6 suddenly reads 3000 counts further on
+    r1 = rig.tick()
+    assert rig.drv.pucks[6].corrupt == 1 and not r1.fresh
+    r2 = rig.tick()
+    assert r2.fresh and rig.drv.pucks[6].counts == int(rig.sim.counts()[5])
+    assert rig.drv.fault is None
+
+
 def test_bus_off_faults(rig):
     rig.start()
     rig.run(20)

@@ -121,6 +121,7 @@ class PuckInfo:
     missed: int = 0           # consecutive ticks without a reply
     missed_total: int = 0
     corrupt: int = 0
+    jump_candidate: Optional[int] = None
 
 
 @dataclass
@@ -413,6 +414,7 @@ class WamDriver:
         self.effort = np.zeros(arm.DOF)
         self.last_units = np.zeros(arm.DOF, dtype=int)
         self._got: dict[int, int] = {}
+        self._rebase = False
         self.active = False
 
     def start(self, now: Optional[float] = None) -> None:
@@ -605,10 +607,16 @@ class WamDriver:
             except pr.ProtocolError:
                 p.corrupt += 1
                 return
-            # btclient drops readings that jump more than 1/4 motor revolution in one cycle (§4)
+            # btclient drops readings that jump more than 1/4 motor revolution in one cycle (§4). Two readings
+            # in a row that agree with each other are believed, so a fast (or slow-loop) motion cannot latch it.
             if p.counts is not None and abs(counts - p.counts) > p.cts / 4 and self.configured and self.last_now:
-                p.corrupt += 1
-                return
+                if p.jump_candidate is None or abs(counts - p.jump_candidate) > p.cts / 4:
+                    p.jump_candidate = counts
+                    p.corrupt += 1
+                    return
+            if p.jump_candidate is not None:
+                self._rebase = True          # do not differentiate across the jump
+            p.jump_candidate = None
             self._got[cid.src] = counts
         elif cid.group and cid.dst == pr.GROUP_PROPERTY:
             try:
@@ -639,6 +647,8 @@ class WamDriver:
         q = self.tr.counts_to_joint([p.counts for p in self.pucks.values()])
         if first or self.last_now is None:
             self.v = np.zeros(arm.DOF)
+        elif self._rebase:
+            self._rebase = False
         else:
             dt = now - self.last_now
             if dt > 0:
