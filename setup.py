@@ -9,6 +9,11 @@ PACKAGE = "cts_ros"
 ENTRY_POINTS = [
     "cts_sim = cts_ros.cts_sim:main",
     "cts_bench = cts_ros.cts_bench:main",
+    "controller = cts_ros.nodes.controller:main",
+    "ideal_arm = cts_ros.nodes.ideal_arm:main",
+    "node_bench = cts_ros.node_bench:main",
+    "wam_driver = cts_ros.nodes.wam_driver:main",
+    "fake_wam = cts_ros.nodes.fake_wam:main",
 ]
 
 setup(

@@ -34,6 +34,7 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ._cli import help_requested, print_help
 from ..control import (PARAM_NAMES, ConfigError, ControlCore, ControllerConfig, InputError, parse_goal,
                        parse_joint_state, parse_obstacles, reachable, scenario_task)
 from ..core.model import load_robot
@@ -420,6 +421,8 @@ def _quat_xyzw(R: np.ndarray) -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if help_requested(argv):
+        return print_help("controller", __doc__, 'config/controller.yaml')
     # the loop thread shares the GIL with the executor and the decision worker: switch often so that a tick
     # waits for the GIL for well under a period (default 5 ms)
     sys.setswitchinterval(2e-4)

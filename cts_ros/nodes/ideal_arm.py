@@ -25,6 +25,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from ._cli import help_requested, print_help
 from ..core.model import load_robot
 
 
@@ -94,6 +95,8 @@ class IdealArm(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
+    if help_requested(argv):
+        return print_help("ideal_arm", __doc__, None)
     rclpy.init(args=sys.argv if argv is None else argv)
     try:
         node = IdealArm()

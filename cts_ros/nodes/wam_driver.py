@@ -35,6 +35,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from ._cli import help_requested, print_help
 from ..wam import arm
 from ..wam.driver import ConfigureError, DriverConfig, WamDriver
 
@@ -307,6 +308,8 @@ class WamDriverNode(LifecycleNode):
 
 
 def main(argv: list[str] | None = None) -> int:
+    if help_requested(argv):
+        return print_help("wam_driver", __doc__, "config/wam.yaml")
     # the control thread, the executor and (with simulate) the simulated pucks share the GIL: hand it over
     # quickly so that position replies are not held up for the default 5 ms
     sys.setswitchinterval(0.0005)
