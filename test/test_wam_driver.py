@@ -518,7 +518,9 @@ def test_fake_wam_main_with_driver_core(model, tmp_path):
     chan = f"wam-fake-main-{uuid.uuid4().hex}"
     rep = tmp_path / "report.json"
     th = threading.Thread(target=fake_wam.main, args=([
-        "--interface", "virtual", "--channel", chan, "--duration", "3.0", "--activate-after", "1.2",
+        # the fake's lifetime is wall-clock: generous, so a slow model load or configure on a loaded machine
+        # cannot make the fake exit under the driver's feet
+        "--interface", "virtual", "--channel", chan, "--duration", "15.0", "--activate-after", "1.2",
         "--boot-time", "0.1", "--report", str(rep)],), daemon=True)
     th.start()
     time.sleep(0.5)      # model load
@@ -535,7 +537,7 @@ def test_fake_wam_main_with_driver_core(model, tmp_path):
             time.sleep(max(0.0, nxt - time.monotonic()))
         drv.stop()
     finally:
-        th.join(5.0)
+        th.join(30.0)
         bus.shutdown()
     summary = json.loads(rep.read_text())
     assert summary["violations"] == []
