@@ -46,17 +46,23 @@ def bench(samples: int = 3000) -> dict:
     for f in (cts_step, gp_step):  # warm-up
         for q in qs[:50]:
             f(q, 0)
-    t_cts, t_gp = [], []
+    t_cts, t_gp, c_cts, c_gp = [], [], [], []
+    wall, cpu = time.perf_counter, time.thread_time
     for i, q in enumerate(qs):  # interleaved, so machine load affects both alike
-        t0 = time.perf_counter()
+        t0, c0 = wall(), cpu()
         cts_step(q, i)
-        t1 = time.perf_counter()
+        t1, c1 = wall(), cpu()
         gp_step(q, i)
-        t2 = time.perf_counter()
+        t2, c2 = wall(), cpu()
         t_cts.append(t1 - t0)
         t_gp.append(t2 - t1)
-    out = {"cts_step_us": _stats(t_cts), "gp_step_us": _stats(t_gp)}
+        c_cts.append(c1 - c0)
+        c_gp.append(c2 - c1)
+    out = {"cts_step_us": _stats(t_cts), "gp_step_us": _stats(t_gp),
+           # thread CPU time: what the step costs, without the time other processes held the core
+           "cts_step_cpu_us": _stats(c_cts), "gp_step_cpu_us": _stats(c_gp)}
     out["ratio_cts_gp"] = out["cts_step_us"]["median"] / out["gp_step_us"]["median"]
+    out["load_average"] = list(__import__("os").getloadavg())
     rates = {}
     for grad in ("analytic", "fd"):
         pl = sc.planner("cts", gradient=grad, lookahead_steps=400 if grad == "analytic" else 100)
@@ -88,12 +94,16 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(r))
         return 0
     c, g = r["cts_step_us"], r["gp_step_us"]
-    print(f"CTS step   median {c['median']:7.1f} us   p99 {c['p99']:7.1f} us   (target <= 100 / 300)")
-    print(f"GP step    median {g['median']:7.1f} us   p99 {g['p99']:7.1f} us")
+    cc, gc = r["cts_step_cpu_us"], r["gp_step_cpu_us"]
+    print(f"CTS step   median {c['median']:7.1f} us   p99 {c['p99']:7.1f} us   (target <= 100 / 300)"
+          f"   CPU: {cc['median']:6.1f} / {cc['p99']:6.1f} us")
+    print(f"GP step    median {g['median']:7.1f} us   p99 {g['p99']:7.1f} us"
+          f"                      CPU: {gc['median']:6.1f} / {gc['p99']:6.1f} us")
     print(f"CTS / GP   {r['ratio_cts_gp']:.2f}                               (target <= 1.5)")
     ro = r["rollout_steps_per_s"]
     print(f"rollout    {ro['analytic']:8.0f} steps/s analytic, {ro['finite_difference']:8.0f} steps/s finite difference"
           "   (target >= 10000)")
+    print(f"load average {r['load_average'][0]:.1f} (other processes share these cores: wall times include them)")
     return 0
 
 
