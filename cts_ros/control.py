@@ -66,6 +66,7 @@ NODE_DEFAULTS: dict[str, Any] = {
     "task_speed": 0.05,  # m/s along the line
     "task_angular_speed": 0.5,  # rad/s about the geodesic axis
     "max_joint_velocity": 1.0,  # rad/s, every joint; the planner uses min(this, URDF limit)
+    "approach_velocity": 0.3,  # rad/s, fastest joint of the start_task approach line (capped by max_joint_velocity)
     "state_timeout": 0.1,  # s
     "start_task": "",  # scenario name or YAML path
     "start_lead_steps": 500,  # a task starts moving once this many steps are planned ahead (0: at once)
@@ -80,6 +81,14 @@ NODE_DEFAULTS: dict[str, Any] = {
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
 PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
 WORKER_NICE = 10
+# rad: a first measured position at most this far outside the model's joint limits is taken clamped (the WAM's
+# home J4 = 3.13 rests past the 3.1 limit); farther out, the controller waits
+LIMIT_SLACK = 0.05
+APPROACH_CLEARANCE = 0.01  # m: the start_task approach path keeps at least this H* (the driver tracks it closely)
+# rad: the approach advances only while the measured arm follows within this (a driver that rejects commands, e.g.
+# an arm not yet activated, must not let the command run ahead and then jump)
+APPROACH_FOLLOW = 0.03
+APPROACH_VIA_OFFSETS = (0.8, -0.8, 1.2, -1.2, 0.4, -0.4)  # rad on joint 1, tried in this order
 POSITION_LIMIT = 1e3  # m: poses farther than this are garbage, not obstacles or goals
 
 
@@ -153,6 +162,7 @@ class ControllerConfig:
     task_speed: float
     task_angular_speed: float
     max_joint_velocity: float
+    approach_velocity: float
     state_timeout: float
     start_task: str
     obstacle_tolerance: float
@@ -250,6 +260,7 @@ class ControllerConfig:
             task_speed=_float("task_speed", v["task_speed"], 0.0),
             task_angular_speed=_float("task_angular_speed", v["task_angular_speed"], 0.0),
             max_joint_velocity=_float("max_joint_velocity", v["max_joint_velocity"], 0.0),
+            approach_velocity=min(_float("approach_velocity", v["approach_velocity"], 0.0), vmax),
             state_timeout=_float("state_timeout", v["state_timeout"], 0.0),
             start_task=start_task,
             obstacle_tolerance=_float("obstacle_tolerance", v["obstacle_tolerance"], 0.0, lo_open=False),
@@ -842,6 +853,22 @@ class TaskSpec:
     angle_path: str | None = None
 
 
+@dataclass
+class Approach:
+    """A straight joint-space line to ``q_target`` (the scenario's start), then ``then(q)``, the task."""
+
+    q_target: np.ndarray
+    then: Callable[[np.ndarray], Any]
+
+
+def scenario_start(robot: Robot, scenario, q: np.ndarray) -> "TaskSpec | Approach":
+    """``start_task``: the scenario's own task if the arm is at its start configuration, else first an approach
+    to it (a real arm, like the simulated WAM, starts at its home pose, not at the scenario's start)."""
+    if np.max(np.abs(np.asarray(q) - scenario.q0)) <= 1e-3:
+        return scenario_task(robot, scenario, q)
+    return Approach(np.asarray(scenario.q0, dtype=float).copy(), lambda qq: scenario_task(robot, scenario, qq))
+
+
 def scenario_task(robot: Robot, scenario, q: np.ndarray) -> TaskSpec:
     """``start_task``: the scenario's own task (its start, steps and angle path) when the arm is at its start
     configuration, else a line from the current tip to the scenario's goal at the configured speeds."""
@@ -868,6 +895,7 @@ class Status:
     position_error: float = math.nan
     orientation_error: float = math.nan
     goal_reached: bool = False
+    phase: str = ""  # "approach" (joint line to the start_task's start) or "task" while a task runs
     self_motion_periods: int = 0
     decisions: int = 0
     rechecks: int = 0
@@ -927,6 +955,7 @@ class ControlCore:
         self.period: Period | None = None
         self.mode = "idle"
         self.fault = False
+        self._approach: tuple | None = None  # (q_from, q_target, steps, then) while approaching
         self._requested: tuple | None = None  # (task_id, version, t) of the job posted for a decision at t
         self._recheck_pending = False
         self._started = False
@@ -988,7 +1017,7 @@ class ControlCore:
                 s.state = "waiting_for_state"
                 return None
             q0 = np.clip(q_meas, self.lower, self.upper)
-            if np.max(np.abs(q0 - q_meas)) > 1e-6:
+            if np.max(np.abs(q0 - q_meas)) > LIMIT_SLACK:
                 s.state, s.reason = "waiting_for_state", "measured position is outside the joint limits"
                 return None
             # the first command is the measured position, as measured; goals and obstacles from the next tick
@@ -1075,7 +1104,88 @@ class ControlCore:
         if recheck:
             self.period = None  # paused until the recheck returns as a decision at this step
 
+    def _approach_path(self, q_from: np.ndarray, q_to: np.ndarray) -> list[np.ndarray] | None:
+        """Waypoints of a collision-free joint path q_from -> q_to: the straight line if it keeps
+        APPROACH_CLEARANCE, else one via point (q_to with the base joint turned aside, so the arm unfolds beside
+        the obstacles and then swings in; from the WAM home pose the straight line to the paper's starts passes
+        through the pole). None if no candidate is free."""
+        obs = copy_obstacles(self.field.obstacles)
+        f = DistanceField(self.robot, obs, self.cfg.params.delta, self.cfg.params.beta_gradient,
+                          self.cfg.params.collision_margin + APPROACH_CLEARANCE)
+
+        def free(path: list[np.ndarray]) -> bool:
+            return not any(f.swept_collision(a, b, max_iter=100000)[0] for a, b in zip(path, path[1:]))
+
+        if free([q_from, q_to]):
+            return [q_from, q_to]
+        for off in APPROACH_VIA_OFFSETS:
+            via = q_to.copy()
+            via[0] += off
+            if self.lower[0] <= via[0] <= self.upper[0] and free([q_from, via, q_to]):
+                return [q_from, via, q_to]
+        return None
+
+    def _start_approach(self, ap: Approach) -> None:
+        """A joint path q_cmd -> ap.q_target at approach_velocity, swept-checked whole before moving."""
+        s = self.status
+        self.worker.cancel()
+        self.traj = self.planner = None
+        self.period = None
+        self._approach = None
+        q_from, q_to = self.q_cmd.copy(), np.asarray(ap.q_target, dtype=float)
+        if np.any(q_to < self.lower) or np.any(q_to > self.upper):
+            self._finish("no_solution", "approach: the scenario's start configuration is outside the joint limits")
+            return
+        path = self._approach_path(q_from, q_to)
+        if path is None:
+            self._finish("no_solution", "approach: every joint path tried to the scenario's start (straight, "
+                                        "or via the base joint turned aside) collides: holding")
+            return
+        step = self.cfg.approach_velocity / self.cfg.rate_hz
+        segs = [(a, b, max(1, math.ceil(float(np.max(np.abs(b - a))) / step))) for a, b in zip(path, path[1:])]
+        self._approach = [segs, 0, ap.then]
+        self.t = 0
+        self.mode = "tracking"
+        s.phase, s.steps, s.step, s.reason, s.goal_reached = "approach", sum(n for *_, n in segs), 0, "", False
+        s.position_error = s.orientation_error = math.nan
+        s.traj = None
+
+    def _approach_step(self) -> np.ndarray:
+        segs, k, then = self._approach
+        q, s = self.q_cmd, self.status
+        q_from, q_to, n = segs[k]
+        done_before = sum(m for *_, m in segs[:k])
+        if self.t - done_before >= n:
+            if k + 1 < len(segs):
+                self._approach[1] = k = k + 1
+                q_from, q_to, n = segs[k]
+                done_before += segs[k - 1][2]
+            else:
+                # at the start (q_cmd is q_to exactly): hand over to the scenario's own task, holding this tick
+                self._approach = None
+                self._start_task(then(q))
+                return q
+        if not s.tracking_error <= APPROACH_FOLLOW:
+            s.reason = f"approach: waiting for the arm to follow (|q_measured - q_commanded| = {s.tracking_error:.3g} rad)"
+            return q
+        s.reason = ""
+        i = self.t - done_before + 1
+        q_next = q_to.copy() if i >= n else q_from + i / n * (q_to - q_from)
+        # every step again: the obstacles may have moved since the path was checked
+        hit, _, h = self.field.swept_collision(q, q_next)
+        s.hstar = h
+        if hit:
+            self._finish("no_solution", f"approach: the next step would collide (H* = {h:.3g} m): holding")
+            return q
+        self.t += 1
+        s.step = self.t
+        return q_next
+
     def _start_task(self, goal) -> None:
+        if isinstance(goal, Approach):
+            self._start_approach(goal)
+            return
+        self._approach = None
         r = self.robot
         start = task_point(r, r.tip_pose(self.q_cmd))
         angle_path = "shortest" if r.task == "planar" else "as_given"
@@ -1099,12 +1209,14 @@ class ControlCore:
         self._started = self.cfg.start_lead_steps <= 0 or self.cfg.params.method != "cts"
         s = self.status
         s.goals_accepted += 1
+        s.phase = "task"
         s.steps, s.step, s.reason, s.goal_reached = n, 0, "", False
         s.position_error = s.orientation_error = math.nan
         s.traj = self.traj
         self._post()
 
     def _cancel(self, reason: str) -> None:
+        self._approach = None
         self.worker.cancel()
         self.traj = self.planner = None
         self.period = None
@@ -1112,12 +1224,15 @@ class ControlCore:
         self.status.reason = reason
 
     def _finish(self, mode: str, reason: str) -> None:
+        self._approach = None
         self.worker.cancel()
         self.period = None
         self.mode = mode
         self.status.reason = reason
 
     def _step(self) -> np.ndarray:
+        if self._approach is not None:
+            return self._approach_step()
         pl, s, q = self.planner, self.status, self.q_cmd
         st = pl.evaluate(q)
         s.st = st

@@ -313,3 +313,93 @@ def test_loop_off_the_predicted_path_asks_for_its_own_decision(worker):
         assert core.status.decisions >= 1 and core.status.self_motion_periods >= 1
     finally:
         core.worker.stop()
+
+
+# --- start_task from away: the approach phase ----------------------------------------------------------
+WAM_HOME = np.array([0.0, -2.0, 0.0, 3.13, 0.0, 0.0, 0.0])  # where the (simulated) WAM starts; J4 past 3.1
+
+
+def make_start_core(scenario: str, obstacles: list[dict] | None = None, **overrides):
+    from cts_ros.control import scenario_start
+
+    sc = load_scenario(scenario)
+    shapes = obstacles if obstacles is not None else [
+        {**o.shape_dict(), "position": o.position.tolist()} for o in sc.obstacles]
+    values = {"robot": sc.robot.name, "rate_hz": 500.0, "obstacle_shapes": shapes, "approach_velocity": 0.3,
+              "decision_worker": "thread", **overrides}
+    cfg, robot = ControllerConfig.from_params(values)
+    core = ControlCore(cfg, robot, lambda: load_robot(sc.robot.name),
+                       lambda q: scenario_start(robot, sc, q))
+    return sc, core
+
+
+def test_start_task_away_from_start_approaches_on_a_joint_line_then_runs_the_scenario_task():
+    sc, core = make_start_core("wam_one_pole")
+    sim = Sim(core, WAM_HOME)
+    try:
+        first = sim.tick()
+        assert first is not None and np.allclose(first, np.clip(WAM_HOME, LOWER, UPPER))  # home is taken, clamped
+        sim.tick()
+        assert core.status.state == "tracking" and core.status.phase == "approach"
+        n = core.status.steps
+        sim.tick(n + 1)
+        cmds = np.array(sim.cmds[1:])
+        steps = np.abs(np.diff(np.vstack([first, cmds]), axis=0))
+        assert np.max(steps) <= 0.3 / 500.0 + 1e-12
+        assert np.max(np.abs(sim.q - sc.q0)) < 1e-12  # exactly at the scenario's start
+        # the straight joint line from home passes through the pole: the path turns joint 1 aside, never near it
+        assert min(core.field.hstar(q) for q in cmds[::10]) > 0.005
+        # then the scenario's own task (its step count and start), not a line from wherever the arm was
+        assert core.status.phase == "task" and core.status.steps == sc.steps
+        assert core.status.state in ("tracking", "self_motion")
+        assert np.allclose(core.traj.start.translation, sc.start.translation)
+    finally:
+        core.worker.stop()
+
+
+def test_start_task_approach_that_collides_is_no_solution_and_holds():
+    sc = load_scenario("wam_one_pole")
+    # a ball around the scenario's start tip: no path can reach the start
+    tip = sc.robot.tip_pose(sc.q0).translation
+    sc2, core = make_start_core("wam_one_pole", [{"shape": "sphere", "radius": 0.05, "position": tip.tolist()}])
+    sim = Sim(core, WAM_HOME)
+    try:
+        sim.tick(3)
+        assert core.status.state == "no_solution" and "approach" in core.status.reason
+        held = sim.q.copy()
+        sim.tick(20)
+        assert np.array_equal(sim.q, held) and core.status.state == "no_solution"
+    finally:
+        core.worker.stop()
+
+
+def test_start_task_at_the_start_skips_the_approach():
+    sc, core = make_start_core("wam_one_pole")
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick(2)
+        assert core.status.phase == "task" and core.status.steps == sc.steps
+    finally:
+        core.worker.stop()
+
+
+def test_approach_waits_while_the_arm_does_not_follow():
+    sc, core = make_start_core("wam_one_pole")
+    sim = Sim(core, WAM_HOME)
+    try:
+        sim.tick(2)
+        assert core.status.phase == "approach"
+        stuck = sim.q.copy()
+        # the driver rejects the commands (e.g. the arm is not active yet): the measured arm stays put
+        for _ in range(200):
+            sim.now += core.cfg.dt
+            core.on_joint_state(stuck, sim.now, sim.now)
+            cmd = core.tick(sim.now, sim.now)
+        assert np.max(np.abs(cmd - stuck)) <= 0.03 + 0.3 / 500 + 1e-9  # the command did not run away from the arm
+        assert "follow" in core.status.reason and core.status.phase == "approach"
+        step_before = core.status.step
+        sim.q = cmd.copy()  # the arm catches up: the approach goes on
+        sim.tick(10)
+        assert core.status.step > step_before and core.status.reason == ""
+    finally:
+        core.worker.stop()

@@ -36,7 +36,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ._cli import help_requested, print_help
 from ..control import (PARAM_NAMES, ConfigError, ControlCore, ControllerConfig, InputError, parse_goal,
-                       parse_joint_state, parse_obstacles, reachable, scenario_task)
+                       parse_joint_state, parse_obstacles, reachable, scenario_start)
 from ..core.model import load_robot
 
 LEVELS = {"waiting_for_state": DiagnosticStatus.WARN, "idle": DiagnosticStatus.OK,
@@ -128,15 +128,16 @@ class ControllerNode(Node):
             values["robot"] = scenario.robot.name
             # a demo runs the scenario as specified: its CTS knobs and its obstacles (shapes and initial poses;
             # `obstacles` messages may then move them)
+            # (but not its method: the `method` parameter picks the baseline to compare, e.g. cts_demo --method)
             for k, x in scenario.params.__dict__.items():
-                if k != "dt" and k in values:
+                if k not in ("dt", "method") and k in values:
                     values[k] = x
             values["obstacle_shapes"] = [
                 {**o.shape_dict(), "position": o.position.tolist(), "quaternion": _quat_xyzw(o.rotation)}
                 for o in scenario.obstacles]
         cfg, robot = ControllerConfig.from_params(values)
         if scenario is not None:
-            start_goal = lambda q: scenario_task(robot, scenario, q)  # noqa: E731
+            start_goal = lambda q: scenario_start(robot, scenario, q)  # noqa: E731  (approach first if away)
         self.cfg = cfg
         self.robot = robot
         make_robot = lambda: load_robot(cfg.robot, tip_frame=cfg.tip_frame, task=cfg.task)  # noqa: E731
@@ -326,7 +327,7 @@ class ControllerNode(Node):
         kv = {
             "state": s.state, "reason": s.reason, "hstar": s.hstar, "gamma_h": s.gamma_h, "gamma_s": s.gamma_s,
             "w1": s.w1, "w1_prime": s.w1_prime, "behavior": s.behavior, "nearest_link": s.nearest_link,
-            "task_step": s.step, "task_steps": s.steps,
+            "phase": s.phase, "task_step": s.step, "task_steps": s.steps,
             "task_progress": (s.step / s.steps) if s.steps else 0.0,
             "position_error": s.position_error, "orientation_error": s.orientation_error,
             "goal_reached": s.goal_reached, "self_motion_periods": s.self_motion_periods,

@@ -1,0 +1,55 @@
+"""The full stack on a ROS 2 Jazzy install: ``ros2 launch cts_ros cts_wam.launch.py [scenario:=wam_one_pole]
+[method:=cts] [bus:=vcan0]``.
+
+Nodes and parameters come from ``cts_ros.stack.stack_nodes``, the function ``cts_demo`` starts its processes from,
+so the two cannot drift apart. Default: ``wam_driver`` with its in-process simulated pucks; ``bus:=vcan0`` runs it
+on SocketCAN with ``fake_wam`` as its own process there (``bus:=can0`` and no fake: see the README's real-WAM
+section; there, start the driver alone first and activate the arm). Set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+and a ROS_DOMAIN_ID of your own before launching. The controller's approach to the scenario's start advances only
+while the arm follows its commands, so it waits for Shift+Activate.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from cts_ros.stack import PACKAGE, stack_nodes
+
+
+def nodes_for(scenario: str, method: str = "", bus: str = "") -> list:
+    share = Path(get_package_share_directory(PACKAGE))
+    out = []
+    for spec in stack_nodes(scenario, method or None, bus or None):
+        if spec.ros:
+            # later entries win: the shipped YAML files, then the stack's overrides (as cts_demo's params file)
+            out.append(Node(package=PACKAGE, executable=spec.executable, name=spec.name, output="screen",
+                            arguments=list(spec.arguments),
+                            parameters=[*(str(p) for p in spec.params_paths(share)), dict(spec.parameters)]))
+        else:  # fake_wam: a plain program (argparse), no --ros-args
+            out.append(Node(package=PACKAGE, executable=spec.executable, output="screen",
+                            arguments=list(spec.arguments)))
+    return out
+
+
+def _setup(context, *args, **kwargs) -> list:
+    get = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    return nodes_for(get("scenario"), get("method"), get("bus"))
+
+
+def generate_launch_description() -> LaunchDescription:
+    return LaunchDescription([
+        DeclareLaunchArgument("scenario", default_value="wam_one_pole",
+                              description="wam_one_pole, wam_two_poles, or a scenario YAML path"),
+        DeclareLaunchArgument("method", default_value="",
+                              description="cts (default), gradient_projection, gradient_projection_threshold, "
+                                          "obstacle_priority"),
+        DeclareLaunchArgument("bus", default_value="",
+                              description="empty: simulated pucks in the driver; a SocketCAN channel (vcan0): "
+                                          "fake_wam on it"),
+        OpaqueFunction(function=_setup),
+    ])
