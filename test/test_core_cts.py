@@ -137,3 +137,12 @@ def test_closed_form_self_motion_equals_matrix_form(wam):
             assert np.allclose(cts.self_motion(J, 0.01, g, w), cts.self_motion_matrix(J, 0.01, w) @ g,
                                atol=1e-9 * np.linalg.norm(g))
         assert np.allclose(cts.task_motion(J, np.ones(6)), cts.weighted_pinv(J) @ np.ones(6))
+
+
+def test_task_and_null_from_one_factorization(wam):
+    for _ in range(20):
+        J = random_J(wam)
+        x = RNG.normal(size=6)
+        dq_h, z = cts.task_and_null(J, x)
+        assert np.allclose(dq_h, cts.weighted_pinv(J) @ x)
+        assert np.allclose(z, cts.null_vector(J), atol=1e-8)

@@ -61,6 +61,20 @@ def self_motion(J: np.ndarray, k: float, grad_h: np.ndarray, w: np.ndarray | Non
     return k * z * (float(wz @ grad_h) / float(wz @ z))
 
 
+def task_and_null(J: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """(G1 x_dot, z) from one factorization of J J^T: the least-norm task motion and, for redundancy 1, the unit
+    null vector z (the largest column of the projector I - J+ J = z z^T; sign as in ``null_vector``)."""
+    m, n = J.shape
+    sol = np.linalg.solve(J @ J.T, np.concatenate([xdot[:, None], J], axis=1))
+    dq_h = J.T @ sol[:, 0]
+    if n - m != 1:
+        return dq_h, None
+    P = np.eye(n) - J.T @ sol[:, 1:]
+    k = int(np.argmax(np.diag(P)))
+    z = P[:, k] / np.sqrt(P[k, k])
+    return dq_h, (z if z[np.argmax(np.abs(z))] > 0 else -z)
+
+
 def task_motion(J: np.ndarray, xdot: np.ndarray) -> np.ndarray:
     """G1 x_dot with N1 = I: the least-norm solution J^T (J J^T)^-1 x_dot."""
     return J.T @ np.linalg.solve(J @ J.T, xdot)

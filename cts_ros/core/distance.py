@@ -24,6 +24,10 @@ from .model import Robot
 
 SHAPES = ("point", "sphere", "cylinder", "box")
 
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+
 
 def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
     return pin.rpy.rpyToMatrix(np.asarray(rpy, dtype=float))
@@ -248,27 +252,28 @@ class DistanceField:
         d, best = self._distances(q, with_jacobians=True)
         pin.updateFramePlacement(r.model, r.data, r.tip_id)
         J = pin.getFrameJacobian(r.model, r.data, r.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        J = J if r.task == "pose" else (J[:3] if r.task == "position" else J[[0, 1, 5]])
-        tip = r.data.oMf[r.tip_id].copy()
+        if r.task != "pose":
+            J = J[:3] if r.task == "position" else J[[0, 1, 5]]
+        tip = pin.SE3(r.data.oMf[r.tip_id])
         results = self.geom_data.distanceResults
         p_link = np.zeros((n, 3))
         p_obs = np.zeros((n, 3))
-        for i in range(n):
-            if best[i] >= 0:
-                res = results[int(best[i])]
+        for i, k in enumerate(best.tolist()):
+            if k >= 0:
+                res = results[k]
                 p_link[i] = res.getNearestPoint1()
                 p_obs[i] = res.getNearestPoint2()
-        i_star = int(np.argmin(d))
+        i_star = int(d.argmin())
         hstar = float(d[i_star])
-        beta = weights(d, self.delta)
-        h = float(np.sum(beta * d))
+        beta = self.delta ** (d - hstar)  # eq. (5)
+        h = float(beta @ d)
         grad_h = grad_hstar = None
         if gradient == "analytic":
             dd = self._distance_jacobian(d, best, p_link, p_obs)
             grad_hstar = dd[i_star].copy()
             if self.beta_gradient == "full":
                 coef = beta * (1.0 + self.log_delta * d)
-                grad_h = coef @ dd - self.log_delta * float(np.sum(beta * d)) * dd[i_star]
+                grad_h = coef @ dd - (self.log_delta * h) * grad_hstar
             else:
                 grad_h = beta @ dd
         elif gradient == "fd":
@@ -285,23 +290,26 @@ class DistanceField:
         """dd[i] = d d_i / dq from the nearest points: the link's material point p moves with
         v_o + w x p (world-frame joint Jacobian data.J), and d_i changes by n . that, n the unit vector from the
         obstacle to the link. One matrix product for all links; joints outside a link's support are masked."""
-        r = self.robot
         results = self.geom_data.distanceResults
         nrm = p_link - p_obs
-        norm = np.linalg.norm(nrm, axis=1)
-        for i in np.nonzero((norm < 1e-9) | (d < 0))[0]:
-            # touching or penetrating: the nearest points are unreliable, coal's normal (link -> obstacle) is not
-            if best[i] >= 0:
-                nrm[i] = -np.asarray(results[int(best[i])].normal)
-                norm[i] = 1.0
-        nrm /= np.where(norm > 0, norm, 1.0)[:, None]
-        Jw = r.data.J  # 6 x n, world frame
-        pxn = np.stack([p_link[:, 1] * nrm[:, 2] - p_link[:, 2] * nrm[:, 1],
-                        p_link[:, 2] * nrm[:, 0] - p_link[:, 0] * nrm[:, 2],
-                        p_link[:, 0] * nrm[:, 1] - p_link[:, 1] * nrm[:, 0]], axis=1)
-        dd = (nrm @ Jw[:3] + pxn @ Jw[3:]) * self._support
-        dd[best < 0] = 0.0
+        norm = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+        if norm.min() < 1e-9 or d.min() < 0:
+            for i in np.nonzero((norm < 1e-9) | (d < 0))[0].tolist():
+                # touching or penetrating: the nearest points are unreliable, coal's normal (link -> obstacle)
+                if best[i] >= 0:
+                    nrm[i] = -np.asarray(results[int(best[i])].normal)
+                    norm[i] = 1.0
+            norm[norm == 0] = 1.0
+        nrm /= norm[:, None]
+        # rows [n, p x n]: d_i changes by n . (v_o + w x p) = n . v_o + (p x n) . w
+        W = np.concatenate([nrm, np.einsum("ijk,nj,nk->ni", _LEVI_CIVITA, p_link, nrm)], axis=1)
+        dd = (W @ self.robot.data.J) * self._support_valid(best)
         return dd
+
+    def _support_valid(self, best: np.ndarray) -> np.ndarray:
+        if best.min() >= 0:
+            return self._support
+        return self._support * (best >= 0)[:, None]
 
     def fd_gradients(self, q: np.ndarray, h: float, hstar: float, step: float) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6): forward differences of H and H* with a constant step per joint."""

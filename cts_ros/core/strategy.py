@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from .cts import WeightChoice, choose_w1, task_motion, weighted_pinv, weights_vector
+from .cts import WeightChoice, choose_w1, task_and_null, task_motion, weighted_pinv, weights_vector
 from .cts import self_motion as null_space_motion
 from .distance import DistanceField, DistanceState
 from .model import Robot
@@ -156,14 +156,16 @@ class Planner:
         is plain gradient projection, N2 = I). ``obstacle_priority`` ignores w1."""
         J = st.J
         xdot = self.task_velocity(st, t)
-        dq_h = task_motion(J, xdot)
-        dq_s = np.zeros_like(dq_h)
-        if self.p.method == "obstacle_priority" and self_motion:
-            dq = self._obstacle_priority(st, J, weighted_pinv(J), xdot)
-            dq_s = dq - dq_h
-        elif self_motion:
+        if not self_motion:
+            dq_h, z = task_motion(J, xdot), None
+            dq_s = np.zeros_like(dq_h)
+        elif self.p.method == "obstacle_priority":
+            dq_h = task_motion(J, xdot)
+            dq_s = self._obstacle_priority(st, J, weighted_pinv(J), xdot) - dq_h
+        else:
+            dq_h, z = task_and_null(J, xdot)
             w = None if w1 is None else weights_vector(J.shape[1], w1, self.p.weight_joint)
-            dq_s = null_space_motion(J, self.p.k, st.grad_h, w)
+            dq_s = null_space_motion(J, self.p.k, st.grad_h, w, z)
         dq = dq_h + dq_s
         gh = float(st.grad_hstar @ dq_h) if st.grad_hstar is not None else 0.0
         gs = float(st.grad_hstar @ dq_s) if st.grad_hstar is not None else 0.0

@@ -36,6 +36,7 @@ class LineTrajectory:
             self._R0 = self.start.rotation.copy()
             self._axis = pin.log3(self._R0.T @ self.goal.rotation)  # body-frame rotation vector
             self._w = self._R0 @ self._axis / self.steps  # world angular velocity per step
+            self._vel = np.concatenate([self._dp / self.steps, self._w])
         else:
             x0 = np.asarray(self.start, dtype=float)
             x1 = np.asarray(self.goal, dtype=float).copy()
@@ -44,6 +45,7 @@ class LineTrajectory:
             elif self.task == "planar" and self.angle_path != "as_given":
                 raise ValueError("angle_path must be 'as_given' or 'shortest'")
             self._x0, self._dx = x0, x1 - x0
+            self._vel = self._dx / self.steps
 
     @property
     def length(self) -> float:
@@ -59,10 +61,8 @@ class LineTrajectory:
     def velocity(self, t: int) -> np.ndarray:
         """Feed-forward task velocity per step, for the step t -> t+1 (zero after the end)."""
         if t >= self.steps:
-            return np.zeros(6 if self.task == "pose" else len(self._dx))
-        if self.task == "pose":
-            return np.concatenate([self._dp / self.steps, self._w])
-        return self._dx / self.steps
+            return np.zeros_like(self._vel)
+        return self._vel.copy()
 
     def positions(self, num: int = 100) -> np.ndarray:
         """Sampled reference positions (for plots and markers)."""
