@@ -301,3 +301,27 @@ def test_killing_the_controller_mid_task_leaves_the_driver_holding(installed, tm
     assert "controller exited with code -9" in text, text
     assert "wam_driver: holding the measured position" in text, text
     assert "stopped wam_driver" in text, text
+
+
+def test_ctrl_c_stops_every_process(installed, tmp_path):
+    import os
+
+    domain = new_domain_id()
+    p = _start_demo(tmp_path, "wam_one_pole", domain, "--no-record", "--no-plots")
+    out = _Lines(p)
+    try:
+        pids = [int(m) for m in (out.wait_for(rf"started {n} \(pid (\d+)", RUN_TIMEOUT).group(1)
+                                 for n in ("wam_driver", "controller"))]
+        assert out.wait_for(r"controller: tracking approach", RUN_TIMEOUT), out.text()
+        p.send_signal(signal.SIGINT)  # what Ctrl-C in its terminal sends
+        rc = p.wait(timeout=RUN_TIMEOUT)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=60)
+    text = out.text()
+    assert rc == 1 and "interrupted (SIGINT)" in text, text
+    assert "stopped controller" in text and "stopped wam_driver" in text, text
+    for pid in pids:  # none left behind
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
