@@ -14,6 +14,7 @@ ENTRY_POINTS = [
     "node_bench = cts_ros.node_bench:main",
     "wam_driver = cts_ros.nodes.wam_driver:main",
     "fake_wam = cts_ros.nodes.fake_wam:main",
+    "cts_demo = cts_ros.cts_demo:main",
 ]
 
 setup(

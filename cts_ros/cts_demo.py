@@ -22,6 +22,7 @@ import argparse
 import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -373,6 +374,8 @@ def write_bag(rec: Recording, path: Path) -> int:
 
     store = get_typestore(Stores.ROS2_JAZZY)
     n = 0
+    if path.is_dir() and ((path / "metadata.yaml").exists() or not any(path.iterdir())):
+        shutil.rmtree(path)  # an earlier run's bag in the same --out: replace it (rosbags never overwrites)
     with Writer(path, version=8) as w:
         for topic, typ in TOPICS.items():
             msgs = rec.raw[topic]
