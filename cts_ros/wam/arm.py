@@ -156,6 +156,8 @@ class Transmission:
         self.p2jp = self.m2jp @ np.diag(TWO_PI / self.cts)
         self.j2pp = np.diag(self.cts / TWO_PI) @ self.j2mp
         self.j2pt = np.diag(self.ipnm) @ self.m2jp.T
+        self._lim = np.minimum(8191.0, np.full(DOF, 8191.0) if self.puck_limit is None
+                               else np.asarray(self.puck_limit, dtype=float))
 
     def counts_to_joint(self, counts: Sequence[int]) -> np.ndarray:
         return self.p2jp @ np.asarray(counts, dtype=float)
@@ -164,7 +166,12 @@ class Transmission:
         return np.rint(self.j2pp @ np.asarray(q, dtype=float)).astype(np.int64)
 
     def joint_torque_to_puck(self, tau: Sequence[float]) -> np.ndarray:
-        return motor_torque_to_puck(joint_torque_to_motor(tau, self.m2jp), self.ipnm, self.puck_limit)
+        """j2pt · τ, clamped to ±min(puck_limit, 8191) and floored (the hot path of the control loop)."""
+        t = self.j2pt @ np.asarray(tau, dtype=float)
+        if not np.isfinite(t).all():
+            raise ValueError(f"non-finite joint torque {tau}")
+        lim = self._lim
+        return np.floor(np.minimum(np.maximum(t, -lim), lim)).astype(np.int64)
 
     def puck_to_joint_torque(self, units: Sequence[int]) -> np.ndarray:
         return motor_torque_to_joint(puck_to_motor_torque(units, self.ipnm), self.j2mp)

@@ -726,19 +726,19 @@ class WamDriver:
             log.warning("no joint command for %.2f s: holding the measured position", cfg.command_timeout)
         # the reference moves to the target no faster than the velocity limits
         step = self._c['velocity_limits'] * ts
-        self.ref = self.ref + np.clip(self.target - self.ref, -step, step)
+        self.ref = self.ref + np.minimum(np.maximum(self.target - self.ref, -step), step)
         e = self.ref - self.q
         # libbarrett PID (§8.5): integral += ki·Ts·e(k-1); u = kp·e + integral + kd·(e - e(k-1))/Ts
-        self.integral = np.clip(self.integral + self._c['ki'] * ts * self.e_prev,
-                                -self._c['integrator_limit'], self._c['integrator_limit'])
+        il = self._c['integrator_limit']
+        self.integral = np.minimum(np.maximum(self.integral + self._c['ki'] * ts * self.e_prev, -il), il)
         u = self._c['kp'] * e + self.integral + self._c['kd'] * (e - self.e_prev) / ts
         self.e_prev = e
         csl = self._c['control_signal_limit']
-        tau = np.clip(u, -csl, csl)
+        tau = np.minimum(np.maximum(u, -csl), csl)
         if cfg.gravity_compensation and self._pin is not None:
             tau = tau + self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q)
         tl = self._c['torque_limits']
-        tau = np.clip(tau, -tl, tl)
+        tau = np.minimum(np.maximum(tau, -tl), tl)
         units = self.tr.joint_torque_to_puck(tau)
         self.effort = self.tr.puck_to_joint_torque(units)
         return units

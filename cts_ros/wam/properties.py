@@ -9,6 +9,7 @@ fake pucks and a diagnostic tool need. ``_`` marks a property that firmware vers
 from __future__ import annotations
 
 import bisect
+import functools
 from enum import Enum
 from typing import Mapping, Optional
 
@@ -218,6 +219,7 @@ def _row(boundaries: tuple, vers: int) -> int:
     return bisect.bisect_right(boundaries, vers) - 1
 
 
+@functools.lru_cache(maxsize=256)   # tables are looked up on every frame: build each (type, VERS) once
 def table_for(puck_type: PuckType, vers: Optional[int] = None) -> PropertyTable:
     """The table libbarrett would use for this effective type and firmware version (§2.2).
 

@@ -262,10 +262,15 @@ class SimWam:
         if self.model.nv != arm.DOF:
             raise ValueError(f"the WAM model needs 7 DOF, got {self.model.nv}")
         self.j2mp = arm.j2mp(self.params.n56)
+        self._m2jp = np.linalg.inv(self.j2mp)
         jm = np.asarray(self.params.rotor_inertia, dtype=float)
         self.model.armature = np.diag(self.j2mp.T @ np.diag(jm) @ self.j2mp).copy()
         self.data = self.model.createData()
         self.brake = self.j2mp.T @ np.diag(np.asarray(self.params.idle_brake, float)) @ self.j2mp
+        self._visc = np.asarray(self.params.viscous, float)
+        self._coul = np.asarray(self.params.coulomb, float)
+        self._inv_eps = 1.0 / self.params.coulomb_eps
+        self._brake_m = np.asarray(self.params.idle_brake, float)
         self.q = np.asarray(self.params.q0, dtype=float).copy()
         self.v = np.zeros(arm.DOF)
         q0 = np.asarray(self.params.q0, dtype=float)
@@ -608,7 +613,7 @@ class SimWam:
             return
         pin = self._pin
         # what the module overhears: counts, turned back into joint angles
-        q_seen = arm.m2jp(self.params.n56) @ (arm.TWO_PI * (self.counts() - self._offsets()) / self._cts())
+        q_seen = self._m2jp @ (arm.TWO_PI * (self.counts() - self._offsets()) / self._cts())
         pin.forwardKinematics(self.model, self.data, q_seen)
         pts = np.array([self.data.oMi[j].translation.copy() for j in self._vel_frames])
         if self._last_points is not None:
@@ -649,27 +654,31 @@ class SimWam:
         return out
 
     def _step(self, dt: float) -> None:
-        pin = self._pin
-        prm = self.params
-        tau = self.j2mp.T @ self.motor_torque()
+        # the puck state only changes when a frame arrives, so one look per step at the pucks is enough
+        tm = np.zeros(arm.DOF)
+        braking = np.zeros(arm.DOF)
+        for i, p in enumerate(self.pucks.values()):
+            if p.powered and p.stat == STAT_READY and p.props["MODE"] == MODE_TORQUE:
+                mt = abs(p.props["MT"])
+                tm[i] = max(-mt, min(mt, p.torque_cmd)) / p.props["IPNM"]
+            else:
+                braking[i] = 1.0   # in IDLE/E-stop the motor windings brake resistively (§5 "Idle behaviour")
+        tau = self.j2mp.T @ tm
         self.applied_joint_torque = tau
         v = self.v
-        tau = tau - np.asarray(prm.viscous) * v - np.asarray(prm.coulomb) * np.tanh(v / prm.coulomb_eps)
-        # in IDLE/E-stop the motor windings brake resistively (§5 "Idle behaviour")
-        braking = np.array([not (p.powered and p.stat == STAT_READY and p.props["MODE"] == MODE_TORQUE)
-                            for p in self.pucks.values()], dtype=float)
+        tau = tau - self._visc * v - self._coul * np.tanh(v * self._inv_eps)
         if braking.any():
-            b = self.j2mp.T @ np.diag(np.asarray(prm.idle_brake) * braking) @ self.j2mp
-            tau = tau - b @ v
+            tau = tau - (self.j2mp.T @ ((self._brake_m * braking) * (self.j2mp @ v)))
         # mechanical stops: a stiff spring-damper outside the limits
         over = self.q - self.upper
         under = self.q - self.lower
-        tau = tau - np.where(over > 0, self.stop_k * over + self.stop_d * np.maximum(v, 0), 0.0)
-        tau = tau - np.where(under < 0, self.stop_k * under + self.stop_d * np.minimum(v, 0), 0.0)
-        a = pin.aba(self.model, self.data, self.q, v, tau)
+        if (over > 0).any() or (under < 0).any():
+            tau = tau - np.where(over > 0, self.stop_k * over + self.stop_d * np.maximum(v, 0), 0.0)
+            tau = tau - np.where(under < 0, self.stop_k * under + self.stop_d * np.minimum(v, 0), 0.0)
+        a = self._pin.aba(self.model, self.data, self.q, v, tau)
         self.v = v + dt * a               # semi-implicit Euler: velocity first, then position with the new velocity
         self.q = self.q + dt * self.v
-        if not (np.all(np.isfinite(self.v)) and np.all(np.isfinite(self.q))):
+        if not (np.isfinite(self.v).all() and np.isfinite(self.q).all()):
             raise FloatingPointError("the simulated arm diverged: reduce sim_dt")
 
 
