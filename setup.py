@@ -15,6 +15,7 @@ ENTRY_POINTS = [
     "wam_driver = cts_ros.nodes.wam_driver:main",
     "fake_wam = cts_ros.nodes.fake_wam:main",
     "cts_demo = cts_ros.cts_demo:main",
+    "wam_bench = cts_ros.wam_bench:main",
 ]
 
 setup(
