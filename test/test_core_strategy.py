@@ -62,7 +62,6 @@ def test_self_motion_only_below_threshold_with_negative_gamma_h(planar):
     for p in res.self_motion:
         s = p["start"]
         assert res.hstar[s] < pl.p.h_threshold
-        J = pl.evaluate(res.q[s]).J
         assert res.gamma_h[s] < 0
 
 

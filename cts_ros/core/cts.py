@@ -80,10 +80,15 @@ def task_motion(J: np.ndarray, xdot: np.ndarray) -> np.ndarray:
     return J.T @ np.linalg.solve(J @ J.T, xdot)
 
 
+def sigma_about(J: np.ndarray, joint: int) -> np.ndarray:
+    """sigma relative to column ``joint`` (sigma_joint = 1); ``sigma`` is the joint = 0 case."""
+    Y = self_motion_matrix(J, 1.0)
+    return Y[joint] / Y[joint, joint]
+
+
 def sigma(J: np.ndarray) -> np.ndarray:
     """sigma_i of eq. (13) with N2 = I: column i of Y is sigma_i times column 1 (redundancy 1 only)."""
-    Y = self_motion_matrix(J, 1.0)
-    return Y[0] / Y[0, 0]
+    return sigma_about(J, 0)
 
 
 def w1_prime(J: np.ndarray, grad_h: np.ndarray, joint: int = 0) -> float:
@@ -97,12 +102,6 @@ def w1_prime(J: np.ndarray, grad_h: np.ndarray, joint: int = 0) -> float:
     if abs(denom) < 1e-300:
         return float("nan")
     return -rest / denom
-
-
-def sigma_about(J: np.ndarray, joint: int) -> np.ndarray:
-    """sigma relative to column ``joint`` (sigma_joint = 1); ``sigma`` is the joint = 0 case."""
-    Y = self_motion_matrix(J, 1.0)
-    return Y[joint] / Y[joint, joint]
 
 
 @dataclass

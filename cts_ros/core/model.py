@@ -105,9 +105,6 @@ class Robot:
     def velocity_limit(self) -> np.ndarray:
         return self.model.velocityLimit.copy()
 
-    def num_links(self) -> int:
-        return self.n
-
     # --- kinematics -----------------------------------------------------------------------------------
     def tip_pose(self, q: np.ndarray) -> pin.SE3:
         pin.framesForwardKinematics(self.model, self.data, q)
