@@ -14,6 +14,7 @@ PACKAGE = "cts_ros"
 # The driver's 500 Hz loop keeps the safety module's heartbeat (100 ms) alive: above the controller's own
 # SCHED_FIFO threads (loop_priority 50), so a busy machine (the decision worker, the demo's recorder) cannot
 # starve it and idle the arm.
+SIM_HEARTBEAT_TIMEOUT = 0.5  # s, simulate mode only
 DRIVER_RT_PRIORITY = 60
 
 
@@ -59,7 +60,10 @@ def stack_nodes(scenario: str, method: str | None = None, bus: str | None = None
     # the driver first: cts_demo starts the controller once the arm is active
     nodes = []
     if bus is None:
-        nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",), {"simulate": True},
+        # the simulated safety module's heartbeat check runs in the driver's process: on a shared host a stall of
+        # that process looks like lost position traffic, so the simulation allows 0.5 s (a real module: <= 0.1 s)
+        nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
+                              {"simulate": True, "sim_heartbeat_timeout": SIM_HEARTBEAT_TIMEOUT},
                               rt_priority=DRIVER_RT_PRIORITY))
     else:
         # the fake arm first: the driver looks for pucks when it configures

@@ -105,7 +105,7 @@ def test_launch_file_starts_what_the_demo_starts(monkeypatch, tmp_path, scenario
     assert len(ctl["obstacle_shapes"]) == {"wam_one_pole": 1, "wam_two_poles": 2}[scenario]
     drv = next(n for n in nodes if n.kwargs["executable"] == "wam_driver").kwargs["parameters"][-1]
     assert drv == ({"simulate": False, "can_interface": "socketcan", "can_channel": bus} if bus
-                   else {"simulate": True})
+                   else {"simulate": True, "sim_heartbeat_timeout": 0.5})
 
 
 # --- the full stack, real processes --------------------------------------------------------------------------
