@@ -16,7 +16,6 @@ import time
 
 import numpy as np
 
-from .core.cts import choose_w1
 from .core.scenario import load_scenario
 from .core.strategy import run
 
@@ -36,7 +35,7 @@ def bench(samples: int = 3000) -> dict:
 
     def cts_step(q, t):
         st = cts.evaluate(q)
-        ch = choose_w1(st.J, st.grad_h, st.grad_hstar, cts.p.k, +1, cts.p.w1_factor)
+        ch = cts.weight_choice(st, t, +1)
         return cts.motion(st, t, ch.w1 if ch.ok else None, self_motion=True)
 
     def gp_step(q, t):

@@ -11,6 +11,7 @@ Conventions (documented choices):
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,18 +62,36 @@ def self_motion(J: np.ndarray, k: float, grad_h: np.ndarray, w: np.ndarray | Non
     return k * z * (float(wz @ grad_h) / float(wz @ z))
 
 
+_EYE: dict[int, np.ndarray] = {}
+
+
+def self_motion_one_weight(z: np.ndarray, grad_h: np.ndarray, k: float, w1: float | None = None,
+                           joint: int = 0) -> np.ndarray:
+    """``self_motion`` for redundancy 1 with N2 = diag(1, .., w1 at ``joint``, .., 1) (w1 = None: N2 = I), from
+    the unit null vector z: sum_i w_i z_i g_i = z.g + (w1 - 1) z_j g_j and sum_i w_i z_i^2 = 1 + (w1 - 1) z_j^2,
+    so no weight vector is built."""
+    zg = float(z @ grad_h)
+    if w1 is None:
+        return (k * zg) * z
+    zj = float(z[joint])
+    return (k * (zg + (w1 - 1.0) * zj * float(grad_h[joint])) / (1.0 + (w1 - 1.0) * zj * zj)) * z
+
+
 def task_and_null(J: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """(G1 x_dot, z) from one factorization of J J^T: the least-norm task motion and, for redundancy 1, the unit
+    """(G1 x_dot, z) from one inverse of J J^T: the least-norm task motion and, for redundancy 1, the unit
     null vector z (the largest column of the projector I - J+ J = z z^T; sign as in ``null_vector``)."""
     m, n = J.shape
-    sol = np.linalg.solve(J @ J.T, np.concatenate([xdot[:, None], J], axis=1))
-    dq_h = J.T @ sol[:, 0]
+    G1 = J.T @ np.linalg.inv(J @ J.T)  # (6 x 6 inverse: cheaper here than a factorization with 8 right-hand sides)
+    dq_h = G1 @ xdot
     if n - m != 1:
         return dq_h, None
-    P = np.eye(n) - J.T @ sol[:, 1:]
-    k = int(np.argmax(np.diag(P)))
-    z = P[:, k] / np.sqrt(P[k, k])
-    return dq_h, (z if z[np.argmax(np.abs(z))] > 0 else -z)
+    eye = _EYE.get(n)
+    if eye is None:
+        eye = _EYE[n] = np.eye(n)
+    P = eye - G1 @ J
+    k = int(P.diagonal().argmax())
+    z = P[:, k] / math.sqrt(P[k, k])
+    return dq_h, (z if z[int(np.abs(z).argmax())] > 0 else -z)
 
 
 def task_motion(J: np.ndarray, xdot: np.ndarray) -> np.ndarray:
@@ -126,7 +145,7 @@ def gamma_s_of(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: flo
 
 def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: float, sign: int,
               factor: float = 4.0, joint: int = 0, grid: np.ndarray | None = None,
-              prefer_identity: bool = True) -> WeightChoice:
+              prefer_identity: bool = True, z: np.ndarray | None = None) -> WeightChoice:
     """Choose w1 > 0 so that Gamma_s = grad H* . Y(w1) grad H has the requested sign (+1: behaviour 1,
     -1: behaviour 2).
 
@@ -139,6 +158,8 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
     Redundancy > 1 (no rule in the paper; our generalization): the same single weight, chosen on a log grid of
     w1 in [1e-4, 1e4] as the value with the requested sign and the largest |Gamma_s|; w1' is reported as the
     sign change nearest 1 (nan if none).
+
+    ``z``: the unit null vector of J when the caller has it already (redundancy 1); computed otherwise.
     """
     if sign not in (1, -1):
         raise ValueError("sign must be +1 or -1")
@@ -146,16 +167,15 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
     r = n - J.shape[0]
     if r == 1:
         # closed forms with the null vector z: Gamma_s(w1) = k (g*. z) (w1 z_j g_j + S) / (w1 z_j^2 + Q)
-        z = null_vector(J)
-        zg = z * grad_h
-        zz = z * z
-        S, Q = float(zg.sum() - zg[joint]), float(zz.sum() - zz[joint])
+        z = null_vector(J) if z is None else z
+        zgj, zzj = float(z[joint] * grad_h[joint]), float(z[joint] * z[joint])
+        S, Q = float(z @ grad_h) - zgj, 1.0 - zzj  # |z| = 1
         gz = k * float(grad_hstar @ z)
 
         def gamma(w1: float) -> float:
-            return gz * (w1 * zg[joint] + S) / (w1 * zz[joint] + Q)
+            return gz * (w1 * zgj + S) / (w1 * zzj + Q)
 
-        wp = -S / zg[joint] if abs(zg[joint]) > 1e-300 else float("nan")
+        wp = -S / zgj if abs(zgj) > 1e-300 else float("nan")
         if prefer_identity and sign == 1 and gamma(1.0) > 0:
             return WeightChoice(1.0, wp, gamma(1.0), True)
         if not np.isfinite(wp):

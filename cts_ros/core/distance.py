@@ -24,9 +24,9 @@ from .model import Robot
 
 SHAPES = ("point", "sphere", "cylinder", "box")
 
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
-_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+# (p x n) = p[A[:3]] * n[B[:3]] - p[A[3:]] * n[B[3:]]
+_CROSS_A = np.array([1, 2, 0, 2, 0, 1])
+_CROSS_B = np.array([2, 0, 1, 1, 2, 0])
 
 
 def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -139,6 +139,7 @@ class DistanceState:
     tip: pin.SE3 | None
     p_link: np.ndarray  # (n_links, 3) nearest point on each link
     p_obs: np.ndarray  # (n_links, 3) nearest point on the obstacle for that link
+    task: tuple | None = None  # the planner's cached task solution at this state (see Planner.task_solution)
 
 
 def weights(d: np.ndarray, delta: float) -> np.ndarray:
@@ -185,12 +186,11 @@ class DistanceField:
         self.pair_obs = np.array(pair_obs, dtype=int)
         self.obstacles = list(obstacles)
         self.n_robot_geoms = n_robot
-        # _pair_table[i] lists the pair indices of link i, padded with len(pairs) (which indexes an inf)
         per_link = [np.nonzero(self.pair_link == i)[0] for i in range(self.n_links)]
-        width = max(1, max(len(p) for p in per_link))
-        self._pair_table = np.full((self.n_links, width), len(pair_link), dtype=int)
-        for i, p in enumerate(per_link):
-            self._pair_table[i, :len(p)] = p
+        self._link_pairs = [p.tolist() for p in per_link]
+        # Python references to the result objects, made once: indexing geom_data.distanceResults builds a new
+        # wrapper per element (about 1 us each), and computeDistances writes into these same objects in place.
+        self._results = list(self.geom_data.distanceResults)
         # _support[i, k] = 1 if joint k moves link i (link i hangs on joint i+1)
         model = self.robot.model
         self._support = np.zeros((self.n_links, self.robot.n))
@@ -219,20 +219,28 @@ class DistanceField:
             pin.forwardKinematics(model, data, q)
         pin.updateGeometryPlacements(model, data, self.geom_model, self.geom_data)
         pin.computeDistances(self.geom_model, self.geom_data)
-        dist = np.array([res.min_distance for res in self.geom_data.distanceResults] + [np.inf])
-        D = dist[self._pair_table]  # (links, pairs per link), padded with the inf at the end
-        local = D.argmin(axis=1)
-        rows = np.arange(self.n_links)
-        d = D[rows, local]
-        best = np.where(np.isfinite(d), self._pair_table[rows, local], -1)
-        return d, best
+        dist = [res.min_distance for res in self._results]
+        # per link: the nearest of its pairs (plain Python: a handful of floats, cheaper than array indexing)
+        d, best = [], []
+        for pairs in self._link_pairs:
+            if pairs:
+                k = min(pairs, key=dist.__getitem__)
+                d.append(dist[k])
+                best.append(k)
+            else:
+                d.append(np.inf)
+                best.append(-1)
+        return np.array(d), best
 
     def hstar(self, q: np.ndarray) -> float:
         """H*(q) only (no gradients): for swept checks and audits."""
         if not self.obstacles:
             return np.inf
-        d, _ = self._distances(q, with_jacobians=False)
-        return float(d.min())
+        r = self.robot
+        pin.forwardKinematics(r.model, r.data, q)
+        pin.updateGeometryPlacements(r.model, r.data, self.geom_model, self.geom_data)
+        # computeDistances returns the index of the nearest pair
+        return float(self._results[pin.computeDistances(self.geom_model, self.geom_data)].min_distance)
 
     def h_value(self, q: np.ndarray) -> float:
         d, _ = self._distances(q, with_jacobians=False)
@@ -255,25 +263,27 @@ class DistanceField:
         if r.task != "pose":
             J = J[:3] if r.task == "position" else J[[0, 1, 5]]
         tip = pin.SE3(r.data.oMf[r.tip_id])
-        results = self.geom_data.distanceResults
-        p_link = np.zeros((n, 3))
-        p_obs = np.zeros((n, 3))
-        for i, k in enumerate(best.tolist()):
-            if k >= 0:
-                res = results[k]
-                p_link[i] = res.getNearestPoint1()
-                p_obs[i] = res.getNearestPoint2()
+        results = self._results
+        if -1 in best:  # a link without obstacle pairs (no geometry): zeros, masked out of the gradient
+            zero = np.zeros(3)
+            pts = np.array([(results[k].getNearestPoint1(), results[k].getNearestPoint2()) if k >= 0
+                            else (zero, zero) for k in best])
+        else:
+            pts = np.array([(results[k].getNearestPoint1(), results[k].getNearestPoint2()) for k in best])
+        p_link, p_obs = pts[:, 0], pts[:, 1]
         i_star = int(d.argmin())
         hstar = float(d[i_star])
         beta = self.delta ** (d - hstar)  # eq. (5)
         h = float(beta @ d)
         grad_h = grad_hstar = None
         if gradient == "analytic":
-            dd = self._distance_jacobian(d, best, p_link, p_obs)
+            dd = self._distance_jacobian(d, hstar, best, p_link, p_obs)
             grad_hstar = dd[i_star].copy()
             if self.beta_gradient == "full":
+                # d/dq sum beta_i d_i with beta_i = delta^(d_i - d_min): the d_min term lands on row i_star
                 coef = beta * (1.0 + self.log_delta * d)
-                grad_h = coef @ dd - (self.log_delta * h) * grad_hstar
+                coef[i_star] -= self.log_delta * h
+                grad_h = coef @ dd
             else:
                 grad_h = beta @ dd
         elif gradient == "fd":
@@ -285,31 +295,29 @@ class DistanceField:
             raise ValueError(f"unknown gradient '{gradient}' (analytic, fd, none)")
         return DistanceState(q, d, hstar, i_star, h, grad_h, grad_hstar, J, tip, p_link, p_obs)
 
-    def _distance_jacobian(self, d: np.ndarray, best: np.ndarray, p_link: np.ndarray,
+    def _distance_jacobian(self, d: np.ndarray, hstar: float, best: list[int], p_link: np.ndarray,
                            p_obs: np.ndarray) -> np.ndarray:
         """dd[i] = d d_i / dq from the nearest points: the link's material point p moves with
         v_o + w x p (world-frame joint Jacobian data.J), and d_i changes by n . that, n the unit vector from the
         obstacle to the link. One matrix product for all links; joints outside a link's support are masked."""
-        results = self.geom_data.distanceResults
         nrm = p_link - p_obs
         norm = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
-        if norm.min() < 1e-9 or d.min() < 0:
+        if hstar < 0 or norm.min() < 1e-9:
+            results = self._results
             for i in np.nonzero((norm < 1e-9) | (d < 0))[0].tolist():
                 # touching or penetrating: the nearest points are unreliable, coal's normal (link -> obstacle)
                 if best[i] >= 0:
-                    nrm[i] = -np.asarray(results[int(best[i])].normal)
+                    nrm[i] = -np.asarray(results[best[i]].normal)
                     norm[i] = 1.0
             norm[norm == 0] = 1.0
         nrm /= norm[:, None]
         # rows [n, p x n]: d_i changes by n . (v_o + w x p) = n . v_o + (p x n) . w
-        W = np.concatenate([nrm, np.einsum("ijk,nj,nk->ni", _LEVI_CIVITA, p_link, nrm)], axis=1)
-        dd = (W @ self.robot.data.J) * self._support_valid(best)
-        return dd
-
-    def _support_valid(self, best: np.ndarray) -> np.ndarray:
-        if best.min() >= 0:
-            return self._support
-        return self._support * (best >= 0)[:, None]
+        W = np.empty((len(d), 6))
+        W[:, :3] = nrm
+        c = p_link[:, _CROSS_A] * nrm[:, _CROSS_B]
+        np.subtract(c[:, :3], c[:, 3:], out=W[:, 3:])
+        support = self._support if -1 not in best else self._support * (np.array(best) >= 0)[:, None]
+        return (W @ self.robot.data.J) * support
 
     def fd_gradients(self, q: np.ndarray, h: float, hstar: float, step: float) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6): forward differences of H and H* with a constant step per joint."""

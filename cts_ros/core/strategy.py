@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from .cts import WeightChoice, choose_w1, task_and_null, task_motion, weighted_pinv, weights_vector
+from .cts import WeightChoice, choose_w1, self_motion_one_weight, task_and_null, weighted_pinv, weights_vector
 from .cts import self_motion as null_space_motion
 from .distance import DistanceField, DistanceState
 from .model import Robot
@@ -151,30 +151,48 @@ class Planner:
             xdot = xdot + self.p.drift_gain * task_error(self.robot.task, self.traj.reference(t), actual)
         return xdot
 
+    def task_solution(self, st: DistanceState, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(x_dot, G1 x_dot, z) at state ``st`` and step t, from one inverse of J J^T (z: the unit null vector
+        for redundancy 1, else None). Cached on the state: a rollout asks for Gamma_h at the next state and
+        then for the motion from it, and both need the same task motion."""
+        c = st.task
+        if c is not None and c[0] is self.traj and c[1] == t and c[2] == self.p.drift_gain:
+            return c[3], c[4], c[5]
+        xdot = self.task_velocity(st, t)
+        dq_h, z = task_and_null(st.J, xdot)
+        st.task = (self.traj, t, self.p.drift_gain, xdot, dq_h, z)
+        return xdot, dq_h, z
+
     def motion(self, st: DistanceState, t: int, w1: float | None = None, self_motion: bool = False) -> Motion:
         """The step's joint motion: task motion, plus self motion Y(w1) grad H when ``self_motion`` (w1 = None
         is plain gradient projection, N2 = I). ``obstacle_priority`` ignores w1."""
         J = st.J
-        xdot = self.task_velocity(st, t)
+        xdot, dq_h, z = self.task_solution(st, t)
         if not self_motion:
-            dq_h, z = task_motion(J, xdot), None
             dq_s = np.zeros_like(dq_h)
         elif self.p.method == "obstacle_priority":
-            dq_h = task_motion(J, xdot)
             dq_s = self._obstacle_priority(st, J, weighted_pinv(J), xdot) - dq_h
+        elif z is not None:
+            dq_s = self_motion_one_weight(z, st.grad_h, self.p.k, w1, self.p.weight_joint)
         else:
-            dq_h, z = task_and_null(J, xdot)
             w = None if w1 is None else weights_vector(J.shape[1], w1, self.p.weight_joint)
-            dq_s = null_space_motion(J, self.p.k, st.grad_h, w, z)
+            dq_s = null_space_motion(J, self.p.k, st.grad_h, w)
         dq = dq_h + dq_s
-        gh = float(st.grad_hstar @ dq_h) if st.grad_hstar is not None else 0.0
-        gs = float(st.grad_hstar @ dq_s) if st.grad_hstar is not None else 0.0
+        g = st.grad_hstar
+        gh = float(g @ dq_h) if g is not None else 0.0
+        gs = float(g @ dq_s) if g is not None and self_motion else 0.0
         dq, limited = self.limit(st.q, dq)
         return Motion(dq, dq_h, dq_s, gh, gs, limited)
 
+    def weight_choice(self, st: DistanceState, t: int, sign: int) -> WeightChoice:
+        """Algorithm 1's choice of w1 for behaviour (1) (sign +1) or (2) (sign -1) at this state."""
+        z = self.task_solution(st, t)[2]
+        return choose_w1(st.J, st.grad_h, st.grad_hstar, self.p.k, sign, self.p.w1_factor, self.p.weight_joint,
+                         z=z)
+
     def gamma_h(self, st: DistanceState, t: int) -> float:
         """Gamma_h = grad H* . G1 x_dot at step t (eq. 8)."""
-        return float(st.grad_hstar @ task_motion(st.J, self.task_velocity(st, t)))
+        return float(st.grad_hstar @ self.task_solution(st, t)[1])
 
     def _obstacle_priority(self, st: DistanceState, J, G1, xdot) -> np.ndarray:
         Jo = st.grad_hstar.reshape(1, -1)
@@ -190,12 +208,12 @@ class Planner:
     def limit(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, bool]:
         """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits."""
         limited = False
-        ratio = float(np.max(np.abs(dq) * self._inv_step_limit))
+        ratio = float((np.abs(dq) * self._inv_step_limit).max())
         if ratio > 1.0:
             dq = dq / ratio
             limited = True
         q_next = q + dq
-        if np.any(q_next < self.lower) or np.any(q_next > self.upper):
+        if (q_next < self.lower).any() or (q_next > self.upper).any():
             limited = True
             dq = np.clip(q_next, self.lower, self.upper) - q
         return dq, limited
@@ -257,8 +275,7 @@ class Planner:
         for behavior, sign in ((1, +1), (2, -1)):
             if behavior not in self.behaviors:
                 continue
-            choice = choose_w1(st.J, st.grad_h, st.grad_hstar, self.p.k, sign, self.p.w1_factor,
-                               self.p.weight_joint)
+            choice = self.weight_choice(st, t, sign)
             if not choice.ok:
                 dec.tried.append((behavior, choice, True))
                 continue
@@ -279,7 +296,7 @@ class Planner:
     def _tail_clear(self, ro: Rollout, t: int) -> bool:
         nested = Planner(self.robot, self.field, CTSParams(**{**self.p.__dict__, "lookahead": "paper"}), self.traj)
         nested.behaviors = (1,)
-        res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1])
+        res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1], track_error=False)
         return not (res.collision or res.no_solution)
 
 
@@ -337,11 +354,13 @@ class RunResult:
 
 def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2, 1e-2),
         progress: Callable[[int], None] | None = None, t0: int = 0,
-        st0: DistanceState | None = None) -> RunResult:
+        st0: DistanceState | None = None, track_error: bool = True) -> RunResult:
     """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0.
 
     Every executed step is checked for swept collision by the same conservative-advancement test (the rollouts
     of CTS already were; baselines are checked here). The run stops at a collision or at "no solution".
+    ``track_error=False`` skips the task-error bookkeeping (the errors are then nan and ``success`` only means
+    completed without collision): for look-ahead runs that only ask whether the task can be finished.
     """
     p, robot, traj = planner.p, planner.robot, planner.traj
     N = traj.steps
@@ -358,6 +377,8 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
     limited = 0
 
     def record_error(state: DistanceState, t: int) -> None:
+        if not track_error:
+            return
         actual = state.tip if robot.task == "pose" else robot.task_vector(state.tip)
         e_p, e_o = error_norms(robot.task, traj.reference(t), actual)
         pos_err.append(e_p)
@@ -418,8 +439,12 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
             break
     T = len(gh)
     task_completed = (not collision) and (not no_solution) and t0 + T >= N
-    pe, oe = np.array(pos_err), np.array(ori_err)
-    success = task_completed and pe.max() <= tolerance[0] and oe.max() <= tolerance[1]
+    if track_error:
+        pe, oe = np.array(pos_err), np.array(ori_err)
+        success = task_completed and pe.max() <= tolerance[0] and oe.max() <= tolerance[1]
+    else:
+        pe = oe = np.full(T + 1, np.nan)
+        success = task_completed
     return RunResult(p.method, N, np.array(qs), np.array(ds), np.array(hs), np.array(gh), np.array(gs),
                      np.array(w1s), np.array(w1ps), np.array(near), pe, oe, periods, collision, collision_step,
                      no_solution, no_solution_step, task_completed, limited, success, tolerance)
