@@ -62,17 +62,20 @@ def bench(samples: int = 3000) -> dict:
            "cts_step_cpu_us": _stats(c_cts), "gp_step_cpu_us": _stats(c_gp)}
     out["ratio_cts_gp"] = out["cts_step_us"]["median"] / out["gp_step_us"]["median"]
     out["load_average"] = list(__import__("os").getloadavg())
-    rates = {}
+    rates, cpu_rates = {}, {}
     for grad in ("analytic", "fd"):
         pl = sc.planner("cts", gradient=grad, lookahead_steps=400 if grad == "analytic" else 100)
         st = pl.evaluate(sc.q0)
-        t0 = time.perf_counter()
+        key = "analytic" if grad == "analytic" else "finite_difference"
+        t0, c0 = wall(), cpu()
         n = 0
-        while time.perf_counter() - t0 < 2.0:
+        while wall() - t0 < 2.0:
             ro = pl.rollout(sc.q0, 0, 1.0, st)
             n += ro.tau
-        rates["analytic" if grad == "analytic" else "finite_difference"] = n / (time.perf_counter() - t0)
+        rates[key] = n / (wall() - t0)
+        cpu_rates[key] = n / (cpu() - c0)
     out["rollout_steps_per_s"] = rates
+    out["rollout_steps_per_cpu_s"] = cpu_rates  # per second of this thread's CPU time
     out["targets"] = {"cts_step_us": {"median": 100, "p99": 300}, "ratio_cts_gp": 1.5, "rollout_steps_per_s": 10000}
     out["samples"] = samples
     return out
@@ -100,8 +103,10 @@ def main(argv: list[str] | None = None) -> int:
           f"                      CPU: {gc['median']:6.1f} / {gc['p99']:6.1f} us")
     print(f"CTS / GP   {r['ratio_cts_gp']:.2f}                               (target <= 1.5)")
     ro = r["rollout_steps_per_s"]
+    rc = r["rollout_steps_per_cpu_s"]
     print(f"rollout    {ro['analytic']:8.0f} steps/s analytic, {ro['finite_difference']:8.0f} steps/s finite difference"
           "   (target >= 10000)")
+    print(f"           {rc['analytic']:8.0f} and {rc['finite_difference']:8.0f} steps per CPU second")
     print(f"load average {r['load_average'][0]:.1f} (other processes share these cores: wall times include them)")
     return 0
 
