@@ -158,6 +158,13 @@ class Transmission:
         self.j2pt = np.diag(self.ipnm) @ self.m2jp.T
         self._lim = np.minimum(8191.0, np.full(DOF, 8191.0) if self.puck_limit is None
                                else np.asarray(self.puck_limit, dtype=float))
+        # the same matrices as rows of (column, coefficient) without the zeros, and the limits as floats, for
+        # the list-in/list-out variants below: the control loop's 7-element work in plain Python floats
+        self._p2jp_rows = _sparse_rows(self.p2jp)
+        self._j2pt_rows = _sparse_rows(self.j2pt)
+        self._j2mpT_rows = _sparse_rows(self.j2mp.T)
+        self._lim_list = self._lim.tolist()
+        self._ipnm_list = self.ipnm.tolist()
 
     def counts_to_joint(self, counts: Sequence[int]) -> np.ndarray:
         return self.p2jp @ np.asarray(counts, dtype=float)
@@ -175,3 +182,39 @@ class Transmission:
 
     def puck_to_joint_torque(self, units: Sequence[int]) -> np.ndarray:
         return motor_torque_to_joint(puck_to_motor_torque(units, self.ipnm), self.j2mp)
+
+    # List-in/list-out variants of the three conversions of every control cycle. Same arithmetic in Python
+    # floats (the matrices are sparse: at most two terms per row); the sums are rounded term by term, so a
+    # result can differ from the numpy product above in the last bit (BLAS may fuse multiply-adds).
+
+    def counts_to_joint_list(self, counts: Sequence[int]) -> list:
+        """:meth:`counts_to_joint` on a list of 7 counts, as a list of floats."""
+        return [_dot(row, counts) for row in self._p2jp_rows]
+
+    def joint_torque_to_puck_list(self, tau: Sequence[float]) -> list:
+        """:meth:`joint_torque_to_puck` on a list of 7 joint torques, as a list of ints (same clamp, floor, and
+        ValueError on a non-finite torque)."""
+        out = []
+        for row, lim in zip(self._j2pt_rows, self._lim_list):
+            t = _dot(row, tau)
+            if not math.isfinite(t):
+                raise ValueError(f"non-finite joint torque {list(tau)}")
+            t = t if t >= -lim else -lim     # = np.minimum(np.maximum(t, -lim), lim), as above
+            out.append(math.floor(t if t <= lim else lim))
+        return out
+
+    def puck_to_joint_torque_list(self, units: Sequence[int]) -> list:
+        """:meth:`puck_to_joint_torque` on a list of 7 puck torques, as a list of floats."""
+        tm = [u / ip for u, ip in zip(units, self._ipnm_list)]
+        return [_dot(row, tm) for row in self._j2mpT_rows]
+
+
+def _sparse_rows(m: np.ndarray) -> tuple:
+    return tuple(tuple((j, float(c)) for j, c in enumerate(row) if c != 0.0) for row in np.asarray(m, dtype=float))
+
+
+def _dot(row: tuple, x: Sequence[float]) -> float:
+    s = 0.0
+    for j, c in row:
+        s += c * x[j]
+    return s

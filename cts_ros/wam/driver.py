@@ -27,6 +27,18 @@ from .properties import PuckType, PropertyTable, STAT_READY, STAT_RESET, effecti
 
 log = logging.getLogger(__name__)
 
+_CAN_ERRORS: Optional[tuple] = None
+
+
+def _can_errors() -> tuple:
+    """(can.CanError, OSError), imported once (python-can is only needed once a bus exists)."""
+    global _CAN_ERRORS
+    if _CAN_ERRORS is None:
+        import can
+
+        _CAN_ERRORS = (can.CanError, OSError)
+    return _CAN_ERRORS
+
 SAFETY_MODE_NAMES = {0: "ESTOP", 1: "IDLE", 2: "ACTIVE"}
 MODE_IDLE, MODE_TORQUE = 0, 2
 
@@ -148,6 +160,12 @@ class WamDriver:
         self._c = {k: _arr(getattr(self.cfg, k)) for k in (
             "kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits", "velocity_limits",
             "joint_lower", "joint_upper")}
+        # the same as lists of floats (the loop's 7-element arithmetic is plain Python), with the negated limits
+        self._l = {k: v.tolist() for k, v in self._c.items()}
+        self._l.update({"-" + k: (-self._c[k]).tolist()
+                        for k in ("integrator_limit", "control_signal_limit", "torque_limits")})
+        self._vlim_factor: Optional[float] = None
+        self._vlim: list = []
         self.clock = clock
         self.sleep = sleep
         self.model = model
@@ -159,6 +177,12 @@ class WamDriver:
             self._pin = pin
             self._pdata = model.createData()
         self.pucks = {i: PuckInfo(i) for i in self.cfg.puck_ids}
+        # §1.5: the CAN ID of each puck's packed position reply -> that puck (the per-frame fast path)
+        self._position_ids = {pr.position_reply_id(i): p for i, p in self.pucks.items()
+                              if pr.MIN_NODE_ID <= i <= pr.MAX_NODE_ID}
+        self._preq_key: Optional[tuple] = None
+        self._preq: Optional[pr.Frame] = None
+        self._max_missed = 0
         self.safety = PuckInfo(self.cfg.safety_id)
         self.tr: Optional[arm.Transmission] = None
         self.lock = threading.RLock()
@@ -186,17 +210,16 @@ class WamDriver:
 
     # ------------------------------------------------------------------ bus helpers
 
-    def _send(self, frame: pr.Frame) -> None:
-        import can
-
+    def _send(self, frame: pr.Frame, pump: bool = True) -> None:
+        """Send one frame; ``pump=False`` leaves the after_send hook to the caller (one call after a burst)."""
         try:
             self.bus.send(pr.to_message(frame), timeout=0.01)
-        except (can.CanError, OSError) as e:
+        except _can_errors() as e:
             self.bus_state = f"send error: {e}"
             raise
         self.frames_sent += 1
         self.bits_sent += pr.frame_bits(len(frame.data))
-        if self.after_send is not None:
+        if pump and self.after_send is not None:
             self.after_send()
 
     def _drain(self) -> None:
@@ -537,19 +560,34 @@ class WamDriver:
                 self._try_send(pr.get_request(self.safety.node_id, self.safety.table.number("MODE")))
             self.ticks += 1
             return
-        if not self._try_send(pr.position_request(self.p_prop, self.cfg.position_group)):
+        key = (self.p_prop, self.cfg.position_group)
+        if key != self._preq_key:
+            self._preq, self._preq_key = pr.position_request(*key), key
+        # the request and the occasional status read go out back to back; an in-process simulation
+        # (after_send) then answers both at once
+        if not self._try_send(self._preq, pump=False):
             return
         if poll and self.cfg.status_poll_ticks > 0 and self.ticks % self.cfg.status_poll_ticks == 0:
             k = self.ticks // self.cfg.status_poll_ticks
             node = self.safety if k % 2 == 0 else self.pucks[1]
-            self._try_send(pr.get_request(node.node_id, node.table.number("MODE")))
+            self._try_send(pr.get_request(node.node_id, node.table.number("MODE")), pump=False)
+        if self.after_send is not None and not self._try_pump():
+            return
         self.ticks += 1
 
-    def _try_send(self, frame: pr.Frame) -> bool:
+    def _try_send(self, frame: pr.Frame, pump: bool = True) -> bool:
         try:
-            self._send(frame)
+            self._send(frame, pump)
             return True
         except Exception as e:  # noqa: BLE001
+            self._trip(f"CAN send error: {e}")
+            return False
+
+    def _try_pump(self) -> bool:
+        try:
+            self.after_send()
+            return True
+        except Exception as e:  # noqa: BLE001 - as when it runs inside _send
             self._trip(f"CAN send error: {e}")
             return False
 
@@ -565,12 +603,16 @@ class WamDriver:
             self._cpu = getattr(self, "_cpu", 0.0) + time.thread_time() - c0
 
     def _collect_loop(self, deadline: Optional[float]) -> None:
+        recv, on_frame, got, n = self.bus.recv, self._on_frame, self._got, len(self.pucks)
         while True:
-            remaining = 0.0 if deadline is None else deadline - self.clock()
-            if self._all_in():
-                remaining = 0.0        # keep draining what is already queued, never wait
+            if deadline is None or len(got) == n:
+                remaining = 0.0        # all in (or no deadline): keep draining what is already queued, never wait
+            else:
+                remaining = deadline - self.clock()
+                if remaining < 0.0:
+                    remaining = 0.0
             try:
-                msg = self.bus.recv(timeout=max(0.0, remaining))
+                msg = recv(timeout=remaining)
             except Exception as e:  # noqa: BLE001 - python-can's CanError family, OSError
                 self.bus_state = f"receive error: {e}"
                 if self.running:
@@ -578,7 +620,7 @@ class WamDriver:
                 break
             if msg is None:
                 break
-            self._on_frame(msg)
+            on_frame(msg)
 
     def _on_frame(self, msg) -> None:
         self.frames_received += 1
@@ -594,19 +636,13 @@ class WamDriver:
         if msg.is_extended_id:
             self.unexpected += 1
             return
-        try:
-            cid = pr.parse_id(msg.arbitration_id)
-        except pr.ProtocolError:
-            self.unexpected += 1
-            return
-        data = bytes(msg.data)
-        if cid.group and cid.dst == pr.GROUP_POSITION and cid.src in self.pucks:
-            p = self.pucks[cid.src]
-            try:
-                counts, _ = pr.decode_position(data)
-            except pr.ProtocolError:
-                p.corrupt += 1
+        p = self._position_ids.get(msg.arbitration_id)
+        if p is not None:                    # a packed position reply from one of our pucks (group 3, §4)
+            data = msg.data
+            if len(data) != 3 and len(data) != 6:
+                p.corrupt += 1               # pr.decode_position's ProtocolError
                 return
+            counts = pr.decode_22bit(data)   # the motor encoder; a joint encoder's 3 bytes follow (unused)
             # btclient drops readings that jump more than 1/4 motor revolution in one cycle (§4). Two readings
             # in a row that agree with each other are believed, so a fast (or slow-loop) motion cannot latch it.
             if p.counts is not None and abs(counts - p.counts) > p.cts / 4 and self.configured and self.last_now:
@@ -617,8 +653,15 @@ class WamDriver:
             if p.jump_candidate is not None:
                 self._rebase = True          # do not differentiate across the jump
             p.jump_candidate = None
-            self._got[cid.src] = counts
-        elif cid.group and cid.dst == pr.GROUP_PROPERTY:
+            self._got[p.node_id] = counts
+            return
+        try:
+            cid = pr.parse_id(msg.arbitration_id)
+        except pr.ProtocolError:
+            self.unexpected += 1
+            return
+        data = bytes(msg.data)
+        if cid.group and cid.dst == pr.GROUP_PROPERTY:
             try:
                 prop, value = pr.decode_property_value(data)
             except pr.ProtocolError:
@@ -634,17 +677,24 @@ class WamDriver:
 
     def _update_measurement(self, now: float, first: bool = False) -> bool:
         """Fold this tick's replies into q and v; returns True when every puck answered."""
-        complete = self._all_in()
+        got = self._got
+        complete = len(got) == len(self.pucks)
+        counts, worst = [], 0
         for i, p in self.pucks.items():
-            if i in self._got:
-                p.counts = self._got[i]
+            c = got.get(i)
+            if c is not None:
+                p.counts = c
                 p.missed = 0
             else:
                 p.missed += 1
                 p.missed_total += 1
-        if any(p.counts is None for p in self.pucks.values()):
+                if p.missed > worst:
+                    worst = p.missed
+            counts.append(p.counts)
+        self._max_missed = worst
+        if None in counts:
             return False
-        q = self.tr.counts_to_joint([p.counts for p in self.pucks.values()])
+        q = self.tr.counts_to_joint_list(counts)
         if first or self.last_now is None:
             self.v = np.zeros(arm.DOF)
         elif self._rebase:
@@ -652,11 +702,12 @@ class WamDriver:
         else:
             dt = now - self.last_now
             if dt > 0:
-                raw = (q - self.q) / dt
-                # first-order low-pass on the finite difference (libbarrett: ω_p = 180 rad/s)
+                # first-order low-pass on the finite difference (libbarrett: ω_p = 180 rad/s):
+                # v += alpha·((q - q_prev)/dt - v)
                 alpha = 1.0 - math.exp(-self.cfg.velocity_filter_omega * dt)
-                self.v = self.v + alpha * (raw - self.v)
-        self.q = q
+                self.v = np.array([v + alpha * ((qn - qo) / dt - v)
+                                   for qn, qo, v in zip(q, self.q.tolist(), self.v.tolist())])
+        self.q = np.array(q)
         self.last_now = now
         return complete
 
@@ -680,19 +731,21 @@ class WamDriver:
                     self._update_measurement(now)
                 return self._result(False, False)
             complete = self._update_measurement(now)
-            worst = max(self.pucks.values(), key=lambda p: p.missed)
-            if worst.missed >= cfg.max_missed_ticks:
+            if self._max_missed >= cfg.max_missed_ticks:
+                worst = max(self.pucks.values(), key=lambda p: p.missed)
                 why = f"puck {worst.node_id} missed {worst.missed} consecutive position replies"
                 if all(p.missed > 0 for p in self.pucks.values()):
                     why += " (all pucks silent: E-stop or power loss?)"
                 self._trip(why)
                 return self._result(False, False)
-            vlim = self._c['velocity_limits'] * cfg.velocity_fault_factor
-            fast = np.nonzero(np.abs(self.v) > vlim)[0]
-            if fast.size:
-                j = int(fast[0])
-                self._trip(f"joint {j + 1} velocity {self.v[j]:.2f} rad/s over {vlim[j]:.2f}")
-                return self._result(False, False)
+            if cfg.velocity_fault_factor != self._vlim_factor:
+                self._vlim_factor = cfg.velocity_fault_factor
+                self._vlim = (self._c['velocity_limits'] * cfg.velocity_fault_factor).tolist()
+            vlim = self._vlim
+            for j, v in enumerate(self.v.tolist()):
+                if abs(v) > vlim[j]:            # the first joint over its limit
+                    self._trip(f"joint {j + 1} velocity {v:.2f} rad/s over {vlim[j]:.2f}")
+                    return self._result(False, False)
             if cfg.listen_only:
                 return self._result(complete, False)
             units = self._control(now)
@@ -703,7 +756,7 @@ class WamDriver:
                 return self._result(False, False)
             return self._result(complete, True)
 
-    def _control(self, now: float) -> np.ndarray:
+    def _control(self, now: float) -> list:
         cfg = self.cfg
         # libbarrett uses the nominal period; the measured one (bounded) keeps the D term right when a tick is late
         ts = cfg.period
@@ -724,31 +777,53 @@ class WamDriver:
             self.target = self.q.copy()
             self.ref = self.q.copy()
             log.warning("no joint command for %.2f s: holding the measured position", cfg.command_timeout)
-        # the reference moves to the target no faster than the velocity limits
-        step = self._c['velocity_limits'] * ts
-        self.ref = self.ref + np.minimum(np.maximum(self.target - self.ref, -step), step)
-        e = self.ref - self.q
-        # libbarrett PID (§8.5): integral += ki·Ts·e(k-1); u = kp·e + integral + kd·(e - e(k-1))/Ts
-        il = self._c['integrator_limit']
-        self.integral = np.minimum(np.maximum(self.integral + self._c['ki'] * ts * self.e_prev, -il), il)
-        u = self._c['kp'] * e + self.integral + self._c['kd'] * (e - self.e_prev) / ts
-        self.e_prev = e
-        csl = self._c['control_signal_limit']
-        tau = np.minimum(np.maximum(u, -csl), csl)
+        # Per joint, in Python floats (7 elements: cheaper than numpy calls); every clamp is
+        # min(max(x, lo), hi) as np.minimum(np.maximum(...)) computes it.
+        L = self._l
+        vl, kp, ki, kd = L['velocity_limits'], L['kp'], L['ki'], L['kd']
+        il, nil = L['integrator_limit'], L['-integrator_limit']
+        csl, ncsl = L['control_signal_limit'], L['-control_signal_limit']
+        tl, ntl = L['torque_limits'], L['-torque_limits']
+        q, ref0, target = self.q.tolist(), self.ref.tolist(), self.target.tolist()
+        integral0, e_prev = self.integral.tolist(), self.e_prev.tolist()
+        grav = None
         if cfg.gravity_compensation and self._pin is not None:
-            tau = tau + self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q)
-        tl = self._c['torque_limits']
-        tau = np.minimum(np.maximum(tau, -tl), tl)
-        units = self.tr.joint_torque_to_puck(tau)
-        self.effort = self.tr.puck_to_joint_torque(units)
+            grav = self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q).tolist()
+        ref, integral, err, tau = [], [], [], []
+        for j in range(arm.DOF):
+            # the reference moves to the target no faster than the velocity limits
+            step = vl[j] * ts
+            d = target[j] - ref0[j]
+            d = d if d >= -step else -step
+            r = ref0[j] + (d if d <= step else step)
+            e = r - q[j]
+            # libbarrett PID (§8.5): integral += ki·Ts·e(k-1); u = kp·e + integral + kd·(e - e(k-1))/Ts
+            i = integral0[j] + ki[j] * ts * e_prev[j]
+            i = i if i >= nil[j] else nil[j]
+            i = i if i <= il[j] else il[j]
+            u = kp[j] * e + i + kd[j] * (e - e_prev[j]) / ts
+            u = u if u >= ncsl[j] else ncsl[j]
+            u = u if u <= csl[j] else csl[j]
+            if grav is not None:
+                u = u + grav[j]
+            u = u if u >= ntl[j] else ntl[j]
+            tau.append(u if u <= tl[j] else tl[j])
+            ref.append(r)
+            integral.append(i)
+            err.append(e)
+        self.ref, self.integral, self.e_prev = np.array(ref), np.array(integral), np.array(err)
+        units = self.tr.joint_torque_to_puck_list(tau)
+        self.effort = np.array(self.tr.puck_to_joint_torque_list(units))
         return units
 
-    def _send_torques(self, units: np.ndarray) -> None:
+    def _send_torques(self, units) -> None:
         pidx = [p.pidx for p in self.pucks.values()]
         for f in pr.torque_frames([int(u) for u in units], self.t_prop, pidx, self.cfg.lower_group,
                                   self.cfg.upper_group):
-            self._send(f)
+            self._send(f, pump=False)
         self.last_units = np.asarray(units, dtype=int)
+        if self.after_send is not None:     # the two frames go out back to back, then the simulation runs
+            self.after_send()
 
     def _result(self, fresh: bool, sent: bool) -> TickResult:
         return TickResult(fresh and self.fault is None, self.q.copy(), self.v.copy(), self.effort.copy(), sent)

@@ -328,11 +328,17 @@ def validate_host_frame(arbitration_id: int, data: bytes, rules: HostFrameRules 
 
 # --------------------------------------------------------------------------- python-can helpers
 
+_Message = None   # can.Message, imported on first use: the codec itself does not need python-can
+
+
 def to_message(frame: Frame):
     """Frame -> ``can.Message`` (standard ID, data frame)."""
-    import can
+    global _Message
+    if _Message is None:
+        import can
 
-    return can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
+        _Message = can.Message
+    return _Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
 
 
 def from_message(msg) -> Frame:
