@@ -189,32 +189,39 @@ class Transmission:
 
     def counts_to_joint_list(self, counts: Sequence[int]) -> list:
         """:meth:`counts_to_joint` on a list of 7 counts, as a list of floats."""
-        return [_dot(row, counts) for row in self._p2jp_rows]
+        out = []
+        for row in self._p2jp_rows:
+            s = 0.0
+            for j, c in row:
+                s += c * counts[j]
+            out.append(s)
+        return out
 
     def joint_torque_to_puck_list(self, tau: Sequence[float]) -> list:
         """:meth:`joint_torque_to_puck` on a list of 7 joint torques, as a list of ints (same clamp, floor, and
         ValueError on a non-finite torque)."""
         out = []
         for row, lim in zip(self._j2pt_rows, self._lim_list):
-            t = _dot(row, tau)
+            t = 0.0
+            for j, c in row:
+                t += c * tau[j]
             if not math.isfinite(t):
-                raise ValueError(f"non-finite joint torque {list(tau)}")
-            t = t if t >= -lim else -lim     # = np.minimum(np.maximum(t, -lim), lim), as above
-            out.append(math.floor(t if t <= lim else lim))
+                raise ValueError(f"non-finite joint torque {np.asarray(tau, dtype=float)}")
+            t = -lim if t < -lim else t      # = np.minimum(np.maximum(t, -lim), lim), as above
+            out.append(math.floor(lim if t > lim else t))
         return out
 
     def puck_to_joint_torque_list(self, units: Sequence[int]) -> list:
         """:meth:`puck_to_joint_torque` on a list of 7 puck torques, as a list of floats."""
         tm = [u / ip for u, ip in zip(units, self._ipnm_list)]
-        return [_dot(row, tm) for row in self._j2mpT_rows]
+        out = []
+        for row in self._j2mpT_rows:
+            s = 0.0
+            for j, c in row:
+                s += c * tm[j]
+            out.append(s)
+        return out
 
 
 def _sparse_rows(m: np.ndarray) -> tuple:
     return tuple(tuple((j, float(c)) for j, c in enumerate(row) if c != 0.0) for row in np.asarray(m, dtype=float))
-
-
-def _dot(row: tuple, x: Sequence[float]) -> float:
-    s = 0.0
-    for j, c in row:
-        s += c * x[j]
-    return s

@@ -164,6 +164,11 @@ class WamDriver:
         self._l = {k: v.tolist() for k, v in self._c.items()}
         self._l.update({"-" + k: (-self._c[k]).tolist()
                         for k in ("integrator_limit", "control_signal_limit", "torque_limits")})
+        # per joint: (velocity limit, ki, kp, kd, -/+ integrator limit, -/+ control signal limit, -/+ torque limit)
+        self._joint_gains = tuple(zip(*(self._l[k] for k in (
+            "velocity_limits", "ki", "kp", "kd", "-integrator_limit", "integrator_limit", "-control_signal_limit",
+            "control_signal_limit", "-torque_limits", "torque_limits"))))
+        self._no_gravity = [0.0] * arm.DOF
         self._vlim_factor: Optional[float] = None
         self._vlim: list = []
         self.clock = clock
@@ -218,7 +223,7 @@ class WamDriver:
             self.bus_state = f"send error: {e}"
             raise
         self.frames_sent += 1
-        self.bits_sent += pr.frame_bits(len(frame.data))
+        self.bits_sent += 47 + 8 * len(frame.data)     # pr.frame_bits
         if pump and self.after_send is not None:
             self.after_send()
 
@@ -538,10 +543,13 @@ class WamDriver:
     def tick(self, now: Optional[float] = None) -> TickResult:
         """One full cycle in real time: request, wait for the replies up to the deadline, control, send."""
         now = self.clock() if now is None else now
-        self.begin_tick(now)
-        deadline = now + self.cfg.reply_deadline * self.cfg.period
-        self.collect(deadline)
-        return self.end_tick(now)
+        # begin_tick + collect + end_tick, with one CPU-time reading around the three (not one per phase)
+        c0 = time.thread_time()
+        self._cpu = 0.0
+        self._got = {}
+        self._begin(True)
+        self._collect_loop(now + self.cfg.reply_deadline * self.cfg.period)
+        return self._finish(self._end(now), time.thread_time() - c0)
 
     def begin_tick(self, now: float, poll: bool = True) -> None:
         """Send the position request (and, every few ticks, one status read)."""
@@ -642,7 +650,11 @@ class WamDriver:
             if len(data) != 3 and len(data) != 6:
                 p.corrupt += 1               # pr.decode_position's ProtocolError
                 return
-            counts = pr.decode_22bit(data)   # the motor encoder; a joint encoder's 3 bytes follow (unused)
+            # the motor encoder (pr.decode_22bit: bits 7-6 of byte 0 ignored, bit 21 the sign); a joint encoder's
+            # 3 bytes may follow (unused)
+            counts = ((data[0] & 0x3F) << 16) | (data[1] << 8) | data[2]
+            if counts & 0x200000:
+                counts -= 0x400000
             # btclient drops readings that jump more than 1/4 motor revolution in one cycle (§4). Two readings
             # in a row that agree with each other are believed, so a fast (or slow-loop) motion cannot latch it.
             if p.counts is not None and abs(counts - p.counts) > p.cts / 4 and self.configured and self.last_now:
@@ -715,7 +727,9 @@ class WamDriver:
         """Use the replies collected so far: estimate, check, control, send."""
         c0 = time.thread_time()
         r = self._end(now)
-        cpu = getattr(self, "_cpu", 0.0) + time.thread_time() - c0
+        return self._finish(r, getattr(self, "_cpu", 0.0) + time.thread_time() - c0)
+
+    def _finish(self, r: TickResult, cpu: float) -> TickResult:
         self._cpu = 0.0
         r.compute_time = cpu
         self.tick_times.append(cpu)
@@ -777,37 +791,31 @@ class WamDriver:
             self.target = self.q.copy()
             self.ref = self.q.copy()
             log.warning("no joint command for %.2f s: holding the measured position", cfg.command_timeout)
-        # Per joint, in Python floats (7 elements: cheaper than numpy calls); every clamp is
-        # min(max(x, lo), hi) as np.minimum(np.maximum(...)) computes it.
-        L = self._l
-        vl, kp, ki, kd = L['velocity_limits'], L['kp'], L['ki'], L['kd']
-        il, nil = L['integrator_limit'], L['-integrator_limit']
-        csl, ncsl = L['control_signal_limit'], L['-control_signal_limit']
-        tl, ntl = L['torque_limits'], L['-torque_limits']
+        # Per joint, in Python floats (7 elements: cheaper than numpy calls). Every clamp is written
+        # ``lo if x < lo else x`` then ``hi if x > hi else x``: np.minimum(np.maximum(x, lo), hi), NaN included.
         q, ref0, target = self.q.tolist(), self.ref.tolist(), self.target.tolist()
         integral0, e_prev = self.integral.tolist(), self.e_prev.tolist()
-        grav = None
+        grav = self._no_gravity
         if cfg.gravity_compensation and self._pin is not None:
             grav = self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q).tolist()
         ref, integral, err, tau = [], [], [], []
-        for j in range(arm.DOF):
+        for qj, r0, tg, i0, ep, g, (vl, ki, kp, kd, nil, il, ncsl, csl, ntl, tl) in zip(
+                q, ref0, target, integral0, e_prev, grav, self._joint_gains):
             # the reference moves to the target no faster than the velocity limits
-            step = vl[j] * ts
-            d = target[j] - ref0[j]
-            d = d if d >= -step else -step
-            r = ref0[j] + (d if d <= step else step)
-            e = r - q[j]
+            step = vl * ts
+            d = tg - r0
+            d = -step if d < -step else d
+            r = r0 + (step if d > step else d)
+            e = r - qj
             # libbarrett PID (§8.5): integral += ki·Ts·e(k-1); u = kp·e + integral + kd·(e - e(k-1))/Ts
-            i = integral0[j] + ki[j] * ts * e_prev[j]
-            i = i if i >= nil[j] else nil[j]
-            i = i if i <= il[j] else il[j]
-            u = kp[j] * e + i + kd[j] * (e - e_prev[j]) / ts
-            u = u if u >= ncsl[j] else ncsl[j]
-            u = u if u <= csl[j] else csl[j]
-            if grav is not None:
-                u = u + grav[j]
-            u = u if u >= ntl[j] else ntl[j]
-            tau.append(u if u <= tl[j] else tl[j])
+            i = i0 + ki * ts * ep
+            i = nil if i < nil else i
+            i = il if i > il else i
+            u = kp * e + i + kd * (e - ep) / ts
+            u = ncsl if u < ncsl else u
+            u = (csl if u > csl else u) + g      # + gravity (0.0 without gravity compensation)
+            u = ntl if u < ntl else u
+            tau.append(tl if u > tl else u)
             ref.append(r)
             integral.append(i)
             err.append(e)
@@ -817,7 +825,7 @@ class WamDriver:
         return units
 
     def _send_torques(self, units) -> None:
-        pidx = [p.pidx for p in self.pucks.values()]
+        pidx = [p.pidx for p in self.pucks.values()]   # (PIDX can change during configure)
         for f in pr.torque_frames([int(u) for u in units], self.t_prop, pidx, self.cfg.lower_group,
                                   self.cfg.upper_group):
             self._send(f, pump=False)

@@ -215,14 +215,17 @@ def encode_packed_torques(values: Sequence[int], t_prop: int) -> bytes:
     """``[T|0x80]`` + four 14-bit two's-complement values packed MSB-first into 7 bytes (§5)."""
     if len(values) != 4:
         raise ValueError("a packed torque frame holds exactly 4 values")
-    field = 0
+    ints = []
     for v in values:
         v = int(v)
         if not -MAX_PUCK_TORQUE <= v <= MAX_PUCK_TORQUE:
             raise ValueError(f"torque {v} outside +-{MAX_PUCK_TORQUE}: clamp first")
-        field = (field << TORQUE_BITS) | (v & 0x3FFF)
+        ints.append(v)
+    a, b, c, d = ints
     _check_prop(t_prop)
-    return bytes([t_prop | SET_FLAG]) + field.to_bytes(7, "big")
+    # header byte, then slot 1 in the top 14 bits of the field ... slot 4 in the lowest: 8 bytes big-endian
+    return ((t_prop | SET_FLAG) << 56 | (a & 0x3FFF) << 42 | (b & 0x3FFF) << 28 | (c & 0x3FFF) << 14
+            | (d & 0x3FFF)).to_bytes(8, "big")
 
 
 def decode_packed_torques(data: bytes) -> tuple[int, tuple[int, int, int, int]]:
@@ -239,6 +242,10 @@ def decode_packed_torques(data: bytes) -> tuple[int, tuple[int, int, int, int]]:
     return data[0] & PROP_MASK, (vals[0], vals[1], vals[2], vals[3])
 
 
+_DEFAULT_PIDX = (1, 2, 3, 4, 1, 2, 3)
+_GROUP_IDS = {g: GROUP_FLAG | g for g in range(MAX_NODE_ID + 1)}   # host_to_group(g), looked up
+
+
 def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Sequence[int]] = None,
                   lower_group: int = GROUP_LOWER_WAM, upper_group: int = GROUP_UPPER_WAM) -> list[Frame]:
     """The two packed frames for pucks 1-7 (§5): pucks 1-4 to group 1, pucks 5-7 to group 2.
@@ -249,15 +256,15 @@ def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Seque
     if len(puck_torques) != 7:
         raise ValueError("need 7 puck torques")
     if pidx is None:
-        pidx = (1, 2, 3, 4, 1, 2, 3)
+        pidx = _DEFAULT_PIDX
     lower, upper = [0, 0, 0, 0], [0, 0, 0, 0]
     for i, (v, slot) in enumerate(zip(puck_torques, pidx)):
         if not 1 <= slot <= 4:
             raise ValueError(f"PIDX of puck {i + 1} is {slot}, not 1..4")
-        target = lower if i < 4 else upper
-        target[slot - 1] = int(v)
-    return [Frame(host_to_group(lower_group), encode_packed_torques(lower, t_prop)),
-            Frame(host_to_group(upper_group), encode_packed_torques(upper, t_prop))]
+        (lower if i < 4 else upper)[slot - 1] = int(v)
+    lo_id, up_id = _GROUP_IDS.get(lower_group), _GROUP_IDS.get(upper_group)
+    return [Frame(host_to_group(lower_group) if lo_id is None else lo_id, encode_packed_torques(lower, t_prop)),
+            Frame(host_to_group(upper_group) if up_id is None else up_id, encode_packed_torques(upper, t_prop))]
 
 
 # --------------------------------------------------------------------------- validation
