@@ -148,6 +148,47 @@ class FaultInjection:
     seed: int = 0
 
 
+class FrameLog:
+    """The (t, Frame) of every frame the host sent, oldest first, at most ``maxlen`` (the oldest drop out).
+
+    Used like the deque it replaces (append, len, iteration, indexing and slices, clear), but stored as three
+    deques of plain numbers and bytes: a long simulated run then adds no objects for Python's cyclic garbage
+    collector to track and traverse (two per frame before), so its collections stay short and rare.
+    """
+
+    def __init__(self, maxlen: Optional[int] = None):
+        self.maxlen = maxlen
+        self._t: deque = deque(maxlen=maxlen)
+        self._id: deque = deque(maxlen=maxlen)
+        self._data: deque = deque(maxlen=maxlen)
+
+    def append(self, item: tuple) -> None:
+        t, frame = item
+        self._t.append(t)
+        self._id.append(frame.arbitration_id)
+        self._data.append(frame.data)
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._id.clear()
+        self._data.clear()
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def __iter__(self):
+        for t, i, d in zip(self._t, self._id, self._data):
+            yield t, pr.Frame(i, d)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        return self._t[k], pr.Frame(self._id[k], self._data[k])
+
+    def __repr__(self) -> str:
+        return f"FrameLog({len(self)} frames, maxlen={self.maxlen})"
+
+
 @dataclass
 class Violation:
     t: float
@@ -253,7 +294,7 @@ class SimWam:
             raise ValueError("the WAM needs pucks 1..7")
         self.safety = SimSafety(safety or SafetySpec())
         self.violations: list[Violation] = []
-        self.received: deque = deque(maxlen=200000)   # (t, Frame) of every host frame, for tests
+        self.received = FrameLog(maxlen=200000)   # (t, Frame) of every host frame, for tests
         self.lock = threading.RLock()
         self.t = float(t0)
 
