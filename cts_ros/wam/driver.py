@@ -187,6 +187,7 @@ class WamDriver:
                               if pr.MIN_NODE_ID <= i <= pr.MAX_NODE_ID}
         self._preq_key: Optional[tuple] = None
         self._preq: Optional[pr.Frame] = None
+        self._get_requests: dict = {}
         self._max_missed = 0
         self.safety = PuckInfo(self.cfg.safety_id)
         self.tr: Optional[arm.Transmission] = None
@@ -565,7 +566,7 @@ class WamDriver:
         if self.fault is not None and poll:
             # after a fault only the safety module's state is still read, for the diagnostics
             if self.ticks % max(1, self.cfg.status_poll_ticks) == 0:
-                self._try_send(pr.get_request(self.safety.node_id, self.safety.table.number("MODE")))
+                self._try_send(self._get_request(self.safety.node_id, self.safety.table.number("MODE")))
             self.ticks += 1
             return
         key = (self.p_prop, self.cfg.position_group)
@@ -578,10 +579,17 @@ class WamDriver:
         if poll and self.cfg.status_poll_ticks > 0 and self.ticks % self.cfg.status_poll_ticks == 0:
             k = self.ticks // self.cfg.status_poll_ticks
             node = self.safety if k % 2 == 0 else self.pucks[1]
-            self._try_send(pr.get_request(node.node_id, node.table.number("MODE")), pump=False)
+            self._try_send(self._get_request(node.node_id, node.table.number("MODE")), pump=False)
         if self.after_send is not None and not self._try_pump():
             return
         self.ticks += 1
+
+    def _get_request(self, node_id: int, prop: int) -> pr.Frame:
+        """pr.get_request(node_id, prop), built once per (node, property): the loop's status reads."""
+        f = self._get_requests.get((node_id, prop))
+        if f is None:
+            f = self._get_requests[(node_id, prop)] = pr.get_request(node_id, prop)
+        return f
 
     def _try_send(self, frame: pr.Frame, pump: bool = True) -> bool:
         try:
@@ -667,22 +675,21 @@ class WamDriver:
             p.jump_candidate = None
             self._got[p.node_id] = counts
             return
-        try:
-            cid = pr.parse_id(msg.arbitration_id)
-        except pr.ProtocolError:
+        arb = msg.arbitration_id
+        if not 0 <= arb <= pr.MAX_STD_ID:    # pr.parse_id's ProtocolError
             self.unexpected += 1
             return
-        data = bytes(msg.data)
-        if cid.group and cid.dst == pr.GROUP_PROPERTY:
+        if (arb & (pr.GROUP_FLAG | pr.TO_MASK)) == (pr.GROUP_FLAG | pr.GROUP_PROPERTY):   # to group 6 (§1.5)
+            src = (arb & pr.FROM_MASK) >> pr.NODE_ID_WIDTH
             try:
-                prop, value = pr.decode_property_value(data)
+                prop, value = pr.decode_property_value(msg.data)
             except pr.ProtocolError:
                 self.unexpected += 1
                 return
-            if cid.src == self.safety.node_id and self.safety.table and prop == self.safety.table.get("MODE"):
+            if src == self.safety.node_id and self.safety.table and prop == self.safety.table.get("MODE"):
                 self.safety_mode = value
-            elif cid.src == self.cfg.puck_ids[0] and self.pucks[cid.src].table and \
-                    prop == self.pucks[cid.src].table.get("MODE"):
+            elif src == self.cfg.puck_ids[0] and self.pucks[src].table and \
+                    prop == self.pucks[src].table.get("MODE"):
                 self.puck_mode = value
         else:
             self.unexpected += 1
