@@ -805,7 +805,7 @@ class WamDriver:
         grav = self._no_gravity
         if cfg.gravity_compensation and self._pin is not None:
             grav = self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q).tolist()
-        ref, integral, err, tau = [], [], [], []
+        rows = []
         for qj, r0, tg, i0, ep, g, (vl, ki, kp, kd, nil, il, ncsl, csl, ntl, tl) in zip(
                 q, ref0, target, integral0, e_prev, grav, self._joint_gains):
             # the reference moves to the target no faster than the velocity limits
@@ -822,10 +822,8 @@ class WamDriver:
             u = ncsl if u < ncsl else u
             u = (csl if u > csl else u) + g      # + gravity (0.0 without gravity compensation)
             u = ntl if u < ntl else u
-            tau.append(tl if u > tl else u)
-            ref.append(r)
-            integral.append(i)
-            err.append(e)
+            rows.append((r, i, e, tl if u > tl else u))
+        ref, integral, err, tau = zip(*rows)
         self.ref, self.integral, self.e_prev = np.array(ref), np.array(integral), np.array(err)
         units = self.tr.joint_torque_to_puck_list(tau)
         self.effort = np.array(self.tr.puck_to_joint_torque_list(units))
