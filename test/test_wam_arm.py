@@ -136,6 +136,34 @@ def test_transmission_chain_section_8_3():
     assert abs(tr.joint_torque_to_puck([0, 0, 0, 0, 0, 0, 1000.0])[6]) == arm.MT[6]
 
 
+@given(st.lists(st.integers(-(1 << 21), (1 << 21) - 1), min_size=7, max_size=7),
+       st.lists(st.floats(-60.0, 60.0), min_size=7, max_size=7),
+       st.sampled_from([arm.N56_LIBBARRETT, arm.N56_MANUAL]))
+def test_transmission_list_variants_match_numpy(counts, tau, n56):
+    # the driver's loop uses the list-in/list-out conversions: same values as the numpy ones (to the last bit or
+    # two of the sums), the same clamped and floored puck units
+    tr = arm.Transmission(cts=[4096, 4096, 4096, 4096, 4096, 4096, 4096], ipnm=arm.TYPICAL_IPNM, n56=n56,
+                          puck_limit=np.array(arm.MT))
+    assert np.allclose(tr.counts_to_joint_list(counts), tr.counts_to_joint(counts), rtol=0, atol=1e-12)
+    units = tr.joint_torque_to_puck(tau)
+    fast = tr.joint_torque_to_puck_list(tau)
+    assert all(type(u) is int for u in fast)
+    # a sum within an ulp of an integer may floor the other way: never more than one unit apart
+    assert np.max(np.abs(np.array(fast) - units)) <= 1
+    assert np.allclose(tr.puck_to_joint_torque_list(units.tolist()), tr.puck_to_joint_torque(units), rtol=0,
+                       atol=1e-12)
+
+
+def test_transmission_list_variants_saturate_and_reject_nan():
+    tr = arm.Transmission(puck_limit=np.array(arm.MT))
+    assert tr.joint_torque_to_puck_list([0, 0, 0, 0, 0, 0, 1000.0]) == tr.joint_torque_to_puck(
+        [0, 0, 0, 0, 0, 0, 1000.0]).tolist()
+    assert abs(tr.joint_torque_to_puck_list([0, 0, 0, 0, 0, 0, -1000.0])[6]) == arm.MT[6]
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            tr.joint_torque_to_puck_list([0, 0, bad, 0, 0, 0, 0])
+
+
 def test_q412_velocity_section_7_1():
     # §7.1: VL in Q4.12 m/s; VL2 default 4096 = 1.0 m/s
     assert arm.velocity_limit_to_q412(1.0) == arm.VL2_DEFAULT

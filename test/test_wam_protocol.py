@@ -199,6 +199,26 @@ def test_packed_torque_round_trip(vals):
     assert pr.decode_packed_torques(pr.encode_packed_torques(vals, 42)) == (42, tuple(vals))
 
 
+@given(st.lists(st.integers(-8191, 8191), min_size=4, max_size=4), st.integers(0, 127))
+def test_packed_torque_bit_by_bit_section_5(vals, t_prop):
+    # §5 spelled out bit by bit: header T|0x80, then each value's 14 two's-complement bits, MSB first
+    bits = "".join(format(v & 0x3FFF, "014b") for v in vals)
+    want = bytes([t_prop | 0x80]) + bytes(int(bits[i:i + 8], 2) for i in range(0, 56, 8))
+    assert pr.encode_packed_torques(vals, t_prop) == want
+
+
+@given(st.lists(st.integers(-8191, 8191), min_size=7, max_size=7),
+       st.permutations([1, 2, 3, 4]), st.permutations([1, 2, 3, 4]))
+def test_torque_frames_place_every_puck_in_its_slot_section_5(vals, lower_slots, upper_slots):
+    pidx = list(lower_slots) + list(upper_slots)[:3]
+    lo, up = pr.torque_frames(vals, 42, pidx=pidx)
+    assert (lo.arbitration_id, up.arbitration_id) == (0x401, 0x402)
+    got_lo, got_up = pr.decode_packed_torques(lo.data)[1], pr.decode_packed_torques(up.data)[1]
+    assert [got_lo[s - 1] for s in pidx[:4]] == vals[:4]
+    assert [got_up[s - 1] for s in pidx[4:]] == vals[4:]
+    assert got_up[list(upper_slots)[3] - 1] == 0          # the unused slot
+
+
 def test_torque_saturation_section_5():
     # §5: each slot is clamped to +-8191 then floored; -8192 is never sent
     assert pr.clamp_torque(1e6) == 8191

@@ -463,6 +463,24 @@ def test_threaded_fake_answers(model):
         host_bus.shutdown()
 
 
+def test_frame_log_is_a_bounded_deque_of_t_frame():
+    from collections import deque
+
+    log, ref = pk.FrameLog(maxlen=5), deque(maxlen=5)
+    for i in range(8):
+        item = (0.5 * i, pr.Frame(0x400 + i, bytes([i] * (i % 3))))
+        log.append(item)
+        ref.append(item)
+    assert len(log) == len(ref) == 5 and list(log) == list(ref)
+    assert [log[k] for k in range(-5, 5)] == [ref[k] for k in range(-5, 5)]
+    assert log[1:3] == list(ref)[1:3] and log[::-1] == list(ref)[::-1]
+    assert all(isinstance(f, pr.Frame) for _, f in log)
+    with pytest.raises(IndexError):
+        log[5]
+    log.clear()
+    assert len(log) == 0 and list(log) == []
+
+
 def test_open_bus_refuses_udp_multicast():
     with pytest.raises(ValueError):
         pk.open_bus("udp_multicast", "239.0.0.1")

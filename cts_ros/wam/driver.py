@@ -153,7 +153,9 @@ class WamDriver:
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
                  after_send: Optional[Callable[[], None]] = None):
         self.bus = bus
-        self.after_send = after_send   # e.g. an in-process simulation's pump (simulate: true)
+        # called after each send, or once after a burst (request + status read, the two torque frames): e.g. an
+        # in-process simulation's pump (simulate: true)
+        self.after_send = after_send
         self.cfg = config or DriverConfig()
         self.cfg.validate()
         # per-joint parameters as arrays once, not on every tick
