@@ -1,19 +1,25 @@
 """node_bench: the `controller` node against the `ideal_arm` test robot, timed (a script run by hand, not a test).
 
     node_bench [--rates 500 1000] [--duration 30] [--scenario wam_one_pole | --no-task] [--loop-priority 50]
-               [--decision-worker process|thread] [--json]
+               [--decision-worker process|thread] [-p NAME:=VALUE ...] [--json]
 
-With --loop-priority > 0 (default 50) the controller, the arm and this process run SCHED_FIFO, as a real
-set-up would; 0 measures plain scheduling. For each rate it starts both executables as their own processes (resolved like `ros2 run`, else with
+With --loop-priority > 0 (default 50) the controller, the arm (at loop priority - 5) and this process run
+SCHED_FIFO, as a real set-up would; this process's DDS threads, which timestamp the commands' reception, at loop
+priority + 5 (like a driver's, above the controller: a lower one would wait for the controller's own CPU time
+and measure that), its Python threads at loop priority - 20; 0 measures plain scheduling. For each rate it starts both executables as their own processes (resolved like `ros2 run`, else with
 `python -m`), on a ROS_DOMAIN_ID of its own with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, keeps the controller busy
 with the scenario's task (obstacles + goal_pose, back and forth, so the decision worker runs too), and reports:
-- achieved command rate, seen by this process (a third DDS participant) over the whole window;
-- tick period p50/p99/max and the p99 period error |period - 1/rate|, from the commands' arrival times here
-  (includes DDS delivery jitter), and the loop's own period max from its diagnostics;
-- overruns: ticks that started later than one period (the loop's own count), and slots skipped by resyncs;
+- achieved command rate: the commands this process (a third DDS participant) received in the window;
+- tick period p50/p99/max and the p99 period error |period - 1/rate| between consecutive commands, at three
+  places: when the controller published them (the DDS source timestamps), when they reached this process (the
+  DDS reception timestamps: what a subscribing driver sees; the headline figure) and when this process's Python
+  callback ran (adds this process's own executor delay); plus the loop's own period max from its diagnostics;
+- overruns: ticks that started later than one period (the loop's own count), slots skipped by resyncs, and
+  commands that reached this process more than 1.5 periods after the previous one;
 - joint_state -> command latency: the state's header stamp to the command built from it being published
   (the node's own measure, mean and max per diagnostics window);
-- Algorithm 2 decision latency in ticks and the ticks the loop held waiting for a decision.
+- Algorithm 2 decision latency in ticks and the ticks the loop held waiting for a decision;
+- the load average before and after (other processes on the machine share the cores).
 Target on a 2-core machine: 500 Hz with zero overruns and p99 period error <= 0.5 ms.
 """
 from __future__ import annotations
@@ -31,6 +37,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+
+ARM_PRIORITY_BELOW = 5  # ideal_arm (the test robot, Python) at loop_priority - 5
+BENCH_DDS_PRIORITY_ABOVE = 5  # this process's DDS threads at loop_priority + 5
 
 
 def _executable(name: str, env: dict) -> list[str]:
@@ -53,7 +63,7 @@ def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority: int, domain: int,
-               log_dir: Path, decision_worker: str = "process") -> dict:
+               log_dir: Path, decision_worker: str = "process", extra: dict | None = None) -> dict:
     import rclpy
     import yaml
     from diagnostic_msgs.msg import DiagnosticArray
@@ -77,9 +87,11 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
                       task_speed=dist / (sc.steps * sc.params.dt))  # the scenario's duration in seconds
     else:
         params["obstacle_shapes"] = []
+    params.update(extra or {})
     pfile = log_dir / f"controller_{int(rate)}.yaml"
     pfile.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
-    arm_args = ["-p", f"rate_hz:={float(rate)}", "-p", f"priority:={max(0, loop_priority - 5)}"] + (
+    arm_prio = max(1, loop_priority - ARM_PRIORITY_BELOW) if loop_priority > 0 else 0
+    arm_args = ["-p", f"rate_hz:={float(rate)}", "-p", f"priority:={arm_prio}"] + (
         ["-p", f"start_scenario:={scenario}"] if sc else [])
     logs = [open(log_dir / f"{n}_{int(rate)}.log", "w") for n in ("controller", "ideal_arm")]
     procs = [subprocess.Popen(_executable("controller", env) + ["--ros-args", "--params-file", str(pfile)],
@@ -87,16 +99,16 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
              subprocess.Popen(_executable("ideal_arm", env) + ["--ros-args", *arm_args], env=env,
                               stdout=logs[1], stderr=subprocess.STDOUT)]
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
+    rclpy.init(args=[], context=ctx, domain_id=domain)  # not sys.argv: our -p NAME:=VALUE is no remap rule
     node = rclpy.create_node("node_bench", context=ctx)
     arrivals: list[float] = []
     diags: list[dict] = []
     lock = threading.Lock()
 
-    def on_cmd(_msg) -> None:
+    def on_cmd(_msg, info) -> None:
         t = time.monotonic()
-        with lock:
-            arrivals.append(t)
+        with lock:  # (callback time, published, received): the DDS stamps are system-clock nanoseconds
+            arrivals.append((t, info["source_timestamp"], info["received_timestamp"]))
 
     def on_diag(msg) -> None:
         for st in msg.status:
@@ -113,10 +125,15 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
     ex.add_node(node)
     spin = threading.Thread(target=lambda: _spin(ex, ctx), daemon=True)
     spin.start()
-    if loop_priority > 0:  # the measuring side must not be the one starved on a loaded machine
+    if loop_priority > 0:
+        # the DDS threads (they take the reception timestamps) above the controller's loop, like a driver's:
+        # an instrument that waited for the controller's CPU time would measure its own scheduling; the Python
+        # threads (callbacks, goals) below it, so that collecting the figures does not delay the controller
         try:
             for tid in os.listdir("/proc/self/task"):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(max(1, loop_priority - 20)))
+                dds = Path(f"/proc/self/task/{tid}/comm").read_text().startswith("dds.")
+                prio = loop_priority + BENCH_DDS_PRIORITY_ABOVE if dds else loop_priority - 20
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, max(1, prio))))
         except (AttributeError, OSError):
             pass
 
@@ -158,7 +175,8 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         time.sleep(1.0)  # let the task start
         with lock:
             i0, d0 = len(arrivals), len(diags)
-        t0 = time.monotonic()
+        load0 = os.getloadavg()
+        t0, w0 = time.monotonic(), time.time()
         goals = 1
         while time.monotonic() - t0 < duration:
             time.sleep(0.2)
@@ -167,10 +185,15 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
                 if last().get("state") in ("done", "no_solution"):
                     send_goal(targets[goals % 2])
                     goals += 1
-        t1 = time.monotonic()
+        t1, w1 = time.monotonic(), time.time()
+        load1 = os.getloadavg()
         with lock:
-            arr = np.array(arrivals[i0:])
             window = diags[d0:]
+        time.sleep(1.0)  # commands received in the window but not yet through this process's callbacks
+        with lock:
+            arr = np.array(arrivals[i0:], dtype=float).reshape(-1, 3)
+        # the window by reception time (a callback running behind must not lower the rate)
+        arr = arr[(arr[:, 2] >= w0 * 1e9) & (arr[:, 2] < w1 * 1e9)]
     finally:
         for p in procs:
             p.send_signal(signal.SIGINT)
@@ -182,10 +205,12 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        spin.join(timeout=2.0)
         for f in logs:
             f.close()
     period = 1.0 / rate
-    dt = np.diff(arr) if len(arr) > 1 else np.array([math.nan])
+    np.save(log_dir / f"commands_{int(rate)}.npy", arr)  # (callback monotonic s, published ns, received ns)
+    at = {"callback": arr[:, 0], "published": arr[:, 1] * 1e-9, "received": arr[:, 2] * 1e-9}
 
     def fnum(d: dict, k: str) -> float:
         try:
@@ -203,12 +228,14 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         "task": scenario or "none (holding)",
         "decision_worker": decision_worker,
         "loop_priority": loop_priority,
+        "controller_params": dict(extra or {}),
         "goals_sent": goals if sc else 0,
-        "achieved_rate_hz": len(arr) / (t1 - t0),
-        "period_p50_ms": float(np.percentile(dt, 50) * 1e3),
-        "period_p99_ms": float(np.percentile(dt, 99) * 1e3),
-        "period_max_ms": float(np.max(dt) * 1e3),
-        "period_error_p99_ms": float(np.percentile(np.abs(dt - period), 99) * 1e3),
+        "load_average_before": [round(x, 2) for x in load0],
+        "load_average_after": [round(x, 2) for x in load1],
+        "achieved_rate_hz": len(arr) / (w1 - w0),
+        **period_stats(at["received"], period, ""),
+        **period_stats(at["published"], period, "published_"),
+        **period_stats(at["callback"], period, "callback_"),
         "loop_period_max_ms": float(np.nanmax(loop_max)) if loop_max else math.nan,
         "overruns": int(fnum(lastd, "overruns") - fnum(first, "overruns")) if window else -1,
         "skipped_ticks": int(fnum(lastd, "skipped_ticks") - fnum(first, "skipped_ticks")) if window else -1,
@@ -219,6 +246,17 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         "self_motion_periods": int(fnum(lastd, "self_motion_periods")) if window else -1,
         "final_state": lastd.get("state", "?"),
     }
+
+
+def period_stats(t: np.ndarray, period: float, prefix: str) -> dict:
+    """Periods between consecutive times ``t`` (s): p50/p99/max, p99 of |period - nominal|, and how many
+    exceeded 1.5 nominal periods (a tick that came late by more than half a period)."""
+    dt = np.diff(t) if len(t) > 1 else np.array([math.nan])
+    return {f"{prefix}period_p50_ms": float(np.percentile(dt, 50) * 1e3),
+            f"{prefix}period_p99_ms": float(np.percentile(dt, 99) * 1e3),
+            f"{prefix}period_max_ms": float(np.max(dt) * 1e3),
+            f"{prefix}period_error_p99_ms": float(np.percentile(np.abs(dt - period), 99) * 1e3),
+            f"{prefix}late_periods": int(np.sum(dt > 1.5 * period))}
 
 
 def _spin(ex, ctx) -> None:
@@ -237,9 +275,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-task", action="store_true", help="measure the controller holding, with no task")
     ap.add_argument("--loop-priority", type=int, default=50, help="controller loop_priority (0: no SCHED_FIFO)")
     ap.add_argument("--decision-worker", choices=("process", "thread"), default="process")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="a further controller parameter (VALUE in YAML), e.g. -p publish_at_deadline:=false")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--logs", type=Path, default=None, help="keep the processes' logs here")
     args = ap.parse_args(argv)
+    import yaml
+
+    extra = {}
+    for item in args.param:
+        name, sep, value = item.partition(":=")
+        if not sep or not name:
+            ap.error(f"--param {item!r}: expected NAME:=VALUE")
+        extra[name] = yaml.safe_load(value)
     log_dir = args.logs or Path(tempfile.mkdtemp(prefix="node_bench_"))
     log_dir.mkdir(parents=True, exist_ok=True)
     domain = 1 + (os.getpid() * 13) % 100
@@ -248,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             results.append(bench_rate(rate, args.duration, None if args.no_task else args.scenario,
                                       args.loop_priority, (domain + i) % 100 + 1, log_dir,
-                                      args.decision_worker))
+                                      args.decision_worker, extra))
         except RuntimeError as exc:
             print(f"node_bench: {rate:g} Hz: {exc}", file=sys.stderr)
             return 1
@@ -257,11 +305,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for r in results:
         print(f"--- {r['rate_hz']:g} Hz, {r['duration_s']:g} s, task: {r['task']}, decision worker: "
-              f"{r['decision_worker']}, loop_priority {r['loop_priority']} ---")
+              f"{r['decision_worker']}, loop_priority {r['loop_priority']}"
+              + "".join(f", {k} {v}" for k, v in r["controller_params"].items()) + " ---")
+        print(f"load average           {r['load_average_before']} before, {r['load_average_after']} after")
         print(f"achieved rate          {r['achieved_rate_hz']:.1f} Hz")
-        print(f"tick period            p50 {r['period_p50_ms']:.3f}  p99 {r['period_p99_ms']:.3f}  "
-              f"max {r['period_max_ms']:.3f} ms (at the subscriber); loop's own max {r['loop_period_max_ms']:.3f} ms")
-        print(f"p99 period error       {r['period_error_p99_ms']:.3f} ms")
+        for where, pre in (("received", ""), ("published", "published_"), ("callback", "callback_")):
+            print(f"tick period, {where:9s} p50 {r[pre + 'period_p50_ms']:.3f}  p99 {r[pre + 'period_p99_ms']:.3f}  "
+                  f"max {r[pre + 'period_max_ms']:.3f} ms, p99 error {r[pre + 'period_error_p99_ms']:.3f} ms, "
+                  f"{r[pre + 'late_periods']} > 1.5 periods")
+        print(f"loop's own period max  {r['loop_period_max_ms']:.3f} ms")
         print(f"overruns               {r['overruns']} (ticks later than one period), {r['skipped_ticks']} slots "
               "skipped by resyncs")
         print(f"joint_state->command   mean {r['state_to_command_mean_ms']:.3f}  max "
