@@ -46,5 +46,20 @@
     diagnostics_rate_hz: 10.0   # >= 5
     markers_rate_hz: 5.0        # 0 disables ~/markers
     decision_worker: process    # Algorithm 2 in a child process (own GIL); or thread (same process)
-    loop_priority: 50           # 1..99: SCHED_FIFO for the control loop thread (needs CAP_SYS_NICE; else a
-                                # warning and normal scheduling); 0: normal scheduling
+    loop_priority: 50           # 1..99: SCHED_FIFO for the control loop thread, and loop_priority - 1 for the
+                                # node's other threads (any of them may hold the Python GIL the loop needs next);
+                                # needs CAP_SYS_NICE (else a warning and normal scheduling); 0: normal scheduling
+
+    # timing of the loop (see README, benchmarks; node_bench measures these)
+    publish_at_deadline: true   # each tick first publishes, exactly at its deadline, the command the tick before
+                                # computed, then computes the next: the command period does not vary with the
+                                # compute time (which varies by a few hundred us). Costs one period of latency
+                                # (state_to_command in diagnostics); false: compute, then publish at once
+    loop_wake_ahead: 0.0002     # s: the loop wakes this much before each deadline and waits out the rest on the
+                                # clock, so the kernel's wake-up latency (and getting the GIL) is not in the
+                                # period; costs this much CPU per tick (10 % of a core at 500 Hz); 0: plain sleep
+    switch_interval: 0.0001     # s: Python's GIL switch interval for the node's process: how long the loop
+                                # waits for another thread's turn before it asks for the GIL (Python's default,
+                                # 5 ms, is more than a period)
+    # worker_cpus: [1]          # CPUs the decision worker process may run on (default: any); e.g. to keep it
+                                # off the CPU of a driver on a small machine

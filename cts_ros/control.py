@@ -77,6 +77,10 @@ NODE_DEFAULTS: dict[str, Any] = {
     "markers_rate_hz": 5.0,
     "decision_worker": "process",  # 'process' (own GIL) or 'thread' (same process)
     "loop_priority": 50,  # 1..99: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE, else a warning); 0: off
+    "publish_at_deadline": True,  # a tick publishes at its deadline the command computed in the tick before
+    "loop_wake_ahead": 2e-4,  # s: the loop wakes this early and waits out the rest of the period on the clock
+    "switch_interval": 1e-4,  # s: Python's GIL switch interval in the node's process (sys.setswitchinterval)
+    "worker_cpus": None,  # CPUs the decision worker process may run on (None / []: any)
 }
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
 PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
@@ -115,6 +119,21 @@ def _int_range(name: str, v: Any, lo: int, hi: int) -> int:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or float(v) != int(v) or not lo <= int(v) <= hi:
         raise ConfigError(f"{name} must be an integer in [{lo}, {hi}] (got {v!r})")
     return int(v)
+
+
+def _bool(name: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise ConfigError(f"{name} must be true or false (got {v!r})")
+    return v
+
+
+def _cpus(name: str, v: Any) -> list[int]:
+    if v is None or (isinstance(v, (list, tuple)) and len(v) == 0):
+        return []
+    if not isinstance(v, (list, tuple)) or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0
+                                                   for c in v):
+        raise ConfigError(f"{name} must be a list of CPU numbers >= 0 (got {v!r})")
+    return sorted(set(int(c) for c in v))
 
 
 def _str(name: str, v: Any) -> str:
@@ -170,6 +189,10 @@ class ControllerConfig:
     diagnostics_rate_hz: float
     markers_rate_hz: float
     loop_priority: int
+    publish_at_deadline: bool
+    loop_wake_ahead: float
+    switch_interval: float
+    worker_cpus: list[int]
     decision_worker: str
     start_lead_steps: int
     params: CTSParams
@@ -269,12 +292,21 @@ class ControllerConfig:
             diagnostics_rate_hz=_float("diagnostics_rate_hz", v["diagnostics_rate_hz"], 0.0),
             markers_rate_hz=_float("markers_rate_hz", v["markers_rate_hz"], 0.0, lo_open=False),
             loop_priority=_int_range("loop_priority", v["loop_priority"], 0, 99),
+            publish_at_deadline=_bool("publish_at_deadline", v["publish_at_deadline"]),
+            loop_wake_ahead=_float("loop_wake_ahead", v["loop_wake_ahead"], 0.0, lo_open=False),
+            switch_interval=_float("switch_interval", v["switch_interval"], 0.0),
+            worker_cpus=_cpus("worker_cpus", v["worker_cpus"]),
             decision_worker=_str("decision_worker", v["decision_worker"]),
             start_lead_steps=_int_range("start_lead_steps", v["start_lead_steps"], 0, 10**9),
             params=params,
         )
         if cfg.decision_worker not in ("process", "thread"):
             raise ConfigError(f"decision_worker must be 'process' or 'thread' (got '{cfg.decision_worker}')")
+        if cfg.loop_wake_ahead >= cfg.dt:
+            raise ConfigError(f"loop_wake_ahead must be < one period (1 / rate_hz = {cfg.dt:g} s; got "
+                              f"{cfg.loop_wake_ahead:g})")
+        if cfg.switch_interval > 0.1:
+            raise ConfigError(f"switch_interval must be <= 0.1 s (got {cfg.switch_interval:g})")
         if cfg.diagnostics_rate_hz < 5.0:
             raise ConfigError(f"diagnostics_rate_hz must be >= 5 (got {cfg.diagnostics_rate_hz:g})")
         return cfg, robot
@@ -580,6 +612,7 @@ class _WorkerBase:
         self.results: dict[tuple[int, int, int], DecisionResult] = {}
         self.frontier: tuple[int, int, int] = (-1, -1, -1)  # (task_id, version, step simulated up to)
         self.error: str | None = None
+        self.setup_error: str | None = None  # e.g. a CPU affinity not applied (the node logs it)
 
     def get(self, task_id: int, version: int, t: int) -> DecisionResult | None:
         return self.results.get((task_id, version, t))
@@ -744,9 +777,10 @@ class ProcessDecisionWorker(_WorkerBase):
     finishes and its result is dropped."""
 
     def __init__(self, robot_args: tuple, params: CTSParams, max_step: float, rate_hz: float,
-                 tick: Callable[[], int], nice: int = WORKER_NICE) -> None:
+                 tick: Callable[[], int], nice: int = WORKER_NICE, cpus: Sequence[int] = ()) -> None:
         super().__init__()
         self._init = ("init", robot_args, params, max_step, rate_hz, nice)
+        self._cpus = list(cpus)
         self._tick = tick
         self._proc: Any = None
         self._conn: Any = None
@@ -770,6 +804,11 @@ class ProcessDecisionWorker(_WorkerBase):
                                        str(child.fileno())], pass_fds=(child.fileno(),), env=env,
                                       stdin=subprocess.DEVNULL)
         child.close()
+        if self._cpus:
+            try:
+                os.sched_setaffinity(self._proc.pid, self._cpus)
+            except (AttributeError, OSError, ValueError) as exc:
+                self.setup_error = f"worker_cpus {self._cpus} not applied ({exc}): any CPU"
         self._conn = Connection(mine.detach())
         self._conn.send(self._init)
         threading.Thread(target=self._receive, name="cts-decision-rx", daemon=True).start()
@@ -966,7 +1005,8 @@ class ControlCore:
         if cfg.decision_worker == "process":
             self.worker: _WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, self.max_step,
                                                              cfg.rate_hz, lambda: self.ticks,
-                                                             0 if cfg.loop_priority > 0 else WORKER_NICE)
+                                                             0 if cfg.loop_priority > 0 else WORKER_NICE,
+                                                             cfg.worker_cpus)
         else:
             self.worker = DecisionWorker(robot_factory, p, self.max_step, lambda: self.ticks)
         self.worker.start()  # now, not in a tick: spawning a process takes a while

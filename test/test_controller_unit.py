@@ -50,6 +50,12 @@ def test_defaults_are_valid(wam):
     ({"obstacle_shapes": ["[unclosed"]}, "obstacle_shapes[0]"),
     ({"diagnostics_rate_hz": 1.0}, "diagnostics_rate_hz"),
     ({"typo_param": 1}, "typo_param"),
+    ({"loop_wake_ahead": 0.002}, "loop_wake_ahead"),  # a whole period at 500 Hz
+    ({"loop_wake_ahead": -1e-4}, "loop_wake_ahead"),
+    ({"switch_interval": 0.0}, "switch_interval"),
+    ({"publish_at_deadline": "yes"}, "publish_at_deadline"),
+    ({"worker_cpus": [-1]}, "worker_cpus"),
+    ({"worker_cpus": "0"}, "worker_cpus"),
 ])
 def test_bad_parameter_gives_one_line_reason(wam, values, word):
     with pytest.raises(ConfigError) as exc:

@@ -9,12 +9,16 @@ Topics (relative names, so they follow the node's namespace and remappings):
   pub  ~/markers       visualization_msgs/MarkerArray obstacles, nearest-point segments, the task path
   srv  ~/stop          std_srvs/Trigger               cancel the task and hold the current pose
 
-Threads: the executor (subscriptions, goal checks, timers, the service), the control loop (its own thread with
-absolute deadlines: a tick never waits for a callback), and the decision worker (Algorithm 2 rollouts, ahead of
-the loop). The math is in cts_ros.core; the per-tick logic in cts_ros.control.
+Threads: the control loop (its own thread with absolute deadlines: a tick never waits for a callback; it takes
+the joint states itself and, with publish_at_deadline, publishes at each deadline the command the tick before
+computed), the executor (obstacles, goals, timers, the service), the goal checker (IK), and the decision worker
+(a child process: Algorithm 2 rollouts, ahead of the loop). All of them but the worker share Python's GIL: the
+loop runs SCHED_FIFO at loop_priority and the others just below it (see config/controller.yaml).
+The math is in cts_ros.core; the per-tick logic in cts_ros.control.
 """
 from __future__ import annotations
 
+import gc
 import math
 import os
 import sys
@@ -37,6 +41,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ._cli import help_requested, print_help
 from ..control import (PARAM_NAMES, ConfigError, ControlCore, ControllerConfig, InputError, parse_goal,
                        parse_joint_state, parse_obstacles, reachable, scenario_start)
+from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
 from ..core.model import load_robot
 
 LEVELS = {"waiting_for_state": DiagnosticStatus.WARN, "idle": DiagnosticStatus.OK,
@@ -143,12 +148,18 @@ class ControllerNode(Node):
         make_robot = lambda: load_robot(cfg.robot, tip_frame=cfg.tip_frame, task=cfg.task)  # noqa: E731
         self.goal_robot = make_robot()  # the goal checker's own model (pinocchio Data is per thread)
         self.core = ControlCore(cfg, robot, make_robot, start_goal)
+        if self.core.worker.setup_error:
+            self.get_logger().warning(self.core.worker.setup_error)
         self.stats = LoopStats()
         self._index_cache: dict = {}
+        self._marker_cache: dict = {}
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # best effort matches both reliable and best-effort state publishers
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, qos_profile_sensor_data)
+        self._state_sub = self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                                   qos_profile_sensor_data)
+        # the loop takes the joint states itself at each tick (see take_from_executor)
+        self._states_in_loop = take_from_executor(self, self._state_sub)
         self.create_subscription(PoseArray, "obstacles", self._on_obstacles, reliable)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, reliable)
         # deep history (2 s at 500 Hz): a reliable reader that falls behind for a moment still sees every command
@@ -172,18 +183,21 @@ class ControllerNode(Node):
 
     # --- the control loop ------------------------------------------------------------------------------
     def raise_priorities(self) -> None:
-        """With loop_priority > 0, every thread of this process (executor, DDS receive threads, ...) runs
-        SCHED_FIFO at loop_priority - 10 and the loop at loop_priority: on a loaded machine a thread that holds
-        the GIL, or delivers joint states, must not be starved by other processes while the loop waits for it.
-        The decision worker is a separate process and keeps normal scheduling."""
-        prio = self.cfg.loop_priority
-        if prio <= 0:
+        """With loop_priority > 0, every other thread of this process (executor, DDS receive threads, the decision
+        worker's pipes; the goal checker sets its own when it starts) runs SCHED_FIFO at loop_priority - 1, the
+        loop at loop_priority. Any of them may hold the GIL the loop needs next: one preempted by another process
+        (say the arm's driver just below the loop) would hold up the loop for as long as it is kept off the CPU.
+        The decision worker is a separate process with normal scheduling."""
+        if self.cfg.loop_priority <= 0:
             return
         try:
             for tid in os.listdir("/proc/self/task"):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(max(1, prio - 10)))
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(self._helper_priority()))
         except (AttributeError, OSError) as exc:
             self.get_logger().warning(f"real-time priority not applied ({exc}): normal scheduling")
+
+    def _helper_priority(self) -> int:
+        return max(1, self.cfg.loop_priority - 1)
 
     def start_loop(self) -> None:
         self._running = True
@@ -199,30 +213,48 @@ class ControllerNode(Node):
         self.core.worker.stop()
 
     def _loop(self) -> None:
-        if self.cfg.loop_priority > 0:
+        cfg = self.cfg
+        if cfg.loop_priority > 0:
             try:  # Linux: pid 0 is the calling thread
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.cfg.loop_priority))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.loop_priority))
+                self.get_logger().info(f"control loop thread: SCHED_FIFO priority {cfg.loop_priority}")
             except (AttributeError, OSError) as exc:
-                self.get_logger().warning(f"loop_priority {self.cfg.loop_priority} not applied: {exc}")
-        period = 1.0 / self.cfg.rate_hz
+                self.get_logger().warning(f"loop_priority {cfg.loop_priority} not applied ({exc}): the control "
+                                          "loop runs with normal scheduling")
+        period = 1.0 / cfg.rate_hz
+        ahead = cfg.loop_wake_ahead
+        at_deadline = cfg.publish_at_deadline
+        clock = time.monotonic
         msg = Float64MultiArray()
-        deadline = time.monotonic() + period
+        stats = self.stats
+        pending = None  # publish_at_deadline: (command, state age, wall time) computed by the tick before
+        deadline = clock() + period
         last = None
         while self._running and rclpy.ok(context=self.context):
-            delay = deadline - time.monotonic()
+            delay = deadline - clock() - ahead
             if delay > 0:
-                time.sleep(delay)
-            start = time.monotonic()
+                time.sleep(delay)  # releases the GIL
+            while clock() < deadline:
+                pass  # the last loop_wake_ahead on the clock: waking up (and getting the GIL) is not in the period
+            start = clock()
             late = start - deadline
             if late > period:  # later than one period: an overrun
-                self.stats.overruns += 1
+                stats.overruns += 1
             if late > CATCH_UP * period:
                 # far behind (a stall): resync and drop the missed slots rather than send a burst of steps
-                self.stats.skipped += int(late / period)
+                stats.skipped += int(late / period)
                 deadline += math.floor(late / period) * period
             # else: the next ticks follow at once until the schedule is met again, so the command rate (and
             # the task's duration) holds through short delays; every message is still one step <= max_step
             deadline += period
+            if at_deadline and pending is not None:
+                # the command computed by the last tick goes out first, at the deadline: how long a tick
+                # computes (and how that varies) does not move the publication
+                if not self._publish_command(msg, *pending):
+                    break
+                pending = None
+            if self._states_in_loop:
+                self._take_joint_states()
             wall = time.time()
             try:
                 cmd = self.core.tick(start, wall)
@@ -230,26 +262,47 @@ class ControllerNode(Node):
                 self.get_logger().error(f"control tick failed: {exc}", throttle_duration_sec=1.0)
                 cmd = self.core.snapshot_command()
             if cmd is not None:
-                msg.data = cmd.tolist()
-                try:
-                    self.cmd_pub.publish(msg)
-                except Exception:  # noqa: BLE001 - the context is shutting down
-                    if not rclpy.ok(context=self.context):
-                        break
-                    raise
-                age = self.core.status.state_age
-                if math.isfinite(age):
-                    # joint_state stamp -> this command on the wire (age at the tick + the tick itself)
-                    self.stats.add_latency(age + time.time() - wall)
-            end = time.monotonic()
+                if at_deadline:
+                    pending = (cmd, self.core.status.state_age, wall)
+                elif not self._publish_command(msg, cmd, self.core.status.state_age, wall):
+                    break
+            end = clock()
             if last is not None:
-                self.stats.add(start - last, end - start)
-            self.stats.ticks += 1
+                stats.add(start - last, end - start)
+            stats.ticks += 1
             last = start
 
+    def _publish_command(self, msg: Float64MultiArray, cmd: np.ndarray, age: float, wall: float) -> bool:
+        """Publish one command; False if the context is shutting down. ``age``: the joint state's age when the
+        command was computed at ``wall`` (the latency reported is from the state's stamp to this publication)."""
+        msg.data = cmd.tolist()
+        try:
+            self.cmd_pub.publish(msg)
+        except Exception:  # noqa: BLE001 - the context is shutting down
+            if not rclpy.ok(context=self.context):
+                return False
+            raise
+        if math.isfinite(age):
+            self.stats.add_latency(age + time.time() - wall)
+        return True
+
     # --- inputs ----------------------------------------------------------------------------------------
-    def _on_joint_state(self, msg: JointState) -> None:
-        rx = time.monotonic()
+    def destroy_node(self) -> None:
+        if self._states_in_loop:
+            give_back_to_executor(self, self._state_sub)  # destroyed with the node, as usual
+        super().destroy_node()
+
+    def _take_joint_states(self) -> None:
+        """Every joint state received since the last tick, in order (the loop thread; see take_from_executor)."""
+        for msg, info in take_messages(self._state_sub):
+            now, wall = time.monotonic(), time.time()
+            received = info.get("received_timestamp", 0) * 1e-9 if isinstance(info, dict) else 0.0
+            # its reception time on the monotonic clock (it waited in the reader's queue since)
+            rx = now - max(0.0, wall - received) if received > 0 else now
+            self._on_joint_state(msg, rx)
+
+    def _on_joint_state(self, msg: JointState, rx: float | None = None) -> None:
+        rx = time.monotonic() if rx is None else rx
         try:
             q = parse_joint_state(msg.name, msg.position, self.cfg.joint_names, self._index_cache)
         except InputError as exc:
@@ -282,6 +335,11 @@ class ControllerNode(Node):
             self._goal_cv.notify()
 
     def _goal_checker(self) -> None:
+        if self.cfg.loop_priority > 0:  # it holds the GIL through IK: see raise_priorities
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._helper_priority()))
+            except (AttributeError, OSError):
+                pass  # raise_priorities already said so
         while self._running:
             with self._goal_cv:
                 while self._goal_msg is None and self._running:
@@ -356,22 +414,35 @@ class ControllerNode(Node):
         self.diag_pub.publish(arr)
 
     def _publish_markers(self) -> None:
+        """Obstacles, nearest-point segments, the task path. The obstacles' and the path's markers are built
+        once per obstacle set and per task (building a message field by field costs tens of microseconds of
+        Python each, all of it holding the GIL the loop needs); the segments each time."""
         s = self.core.status
         stamp = self.get_clock().now().to_msg()
-        frame = self.cfg.base_frame
-        out = MarkerArray()
+        cache = self._marker_cache
+        obstacles, traj = s.obstacles, s.traj
+        if cache.get("obstacles_of") is not obstacles:
+            cache["obstacles"], cache["obstacles_of"] = self._obstacle_markers(obstacles), obstacles
+        if "path" not in cache or cache.get("path_of") is not traj:
+            cache["path"], cache["path_of"] = self._path_marker(traj), traj
+        out = MarkerArray(markers=[*cache["obstacles"], self._clearance_marker(s.st), cache["path"]])
+        for m in out.markers:
+            m.header.stamp = stamp
+        self.marker_pub.publish(out)
 
-        def marker(ns: str, mid: int, mtype: int) -> Marker:
-            m = Marker()
-            m.header.frame_id, m.header.stamp = frame, stamp
-            m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
-            m.pose.orientation.w = 1.0
-            return m
+    def _marker(self, ns: str, mid: int, mtype: int) -> Marker:
+        m = Marker()
+        m.header.frame_id = self.cfg.base_frame
+        m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
+        m.pose.orientation.w = 1.0
+        return m
 
-        for i, o in enumerate(s.obstacles):
+    def _obstacle_markers(self, obstacles) -> list[Marker]:
+        out = []
+        for i, o in enumerate(obstacles):
             kind = {"point": Marker.SPHERE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER,
                     "box": Marker.CUBE}[o.shape]
-            m = marker("obstacles", i, kind)
+            m = self._marker("obstacles", i, kind)
             m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in o.position)
             qx, qy, qz, qw = _quat_xyzw(o.rotation)
             m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = qx, qy, qz, qw
@@ -383,9 +454,11 @@ class ControllerNode(Node):
             else:
                 m.scale.x = m.scale.y = m.scale.z = 2 * o.radius if o.shape == "sphere" else 0.02
             m.color = ColorRGBA(r=0.6, g=0.6, b=0.6, a=0.8)
-            out.markers.append(m)
-        st = s.st
-        seg = marker("clearance", 0, Marker.LINE_LIST)
+            out.append(m)
+        return out
+
+    def _clearance_marker(self, st) -> Marker:
+        seg = self._marker("clearance", 0, Marker.LINE_LIST)
         seg.scale.x = 0.004
         if st is not None and math.isfinite(st.hstar):
             h_th = self.cfg.params.h_threshold
@@ -399,19 +472,62 @@ class ControllerNode(Node):
                     seg.colors.append(col)
         if not seg.points:
             seg.action = Marker.DELETE
-        out.markers.append(seg)
-        path = marker("task_path", 0, Marker.LINE_STRIP)
+        return seg
+
+    def _path_marker(self, traj) -> Marker:
+        path = self._marker("task_path", 0, Marker.LINE_STRIP)
         path.scale.x = 0.003
         path.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=1.0)
-        if s.traj is not None:
-            pts = s.traj.positions(50)
-            for p in pts:
-                z = float(p[2]) if len(p) > 2 and s.traj.task != "planar" else 0.0
+        if traj is not None:
+            for p in traj.positions(50):
+                z = float(p[2]) if len(p) > 2 and traj.task != "planar" else 0.0
                 path.points.append(Point(x=float(p[0]), y=float(p[1]), z=z))
         else:
             path.action = Marker.DELETE
-        out.markers.append(path)
-        self.marker_pub.publish(out)
+        return path
+
+
+def take_from_executor(node: Node, sub) -> bool:
+    """Keep subscription ``sub`` of ``node`` out of every executor's wait set: a thread of the node's own then
+    takes its messages (``take_messages``). rclpy's executor costs a few hundred microseconds of Python per
+    message (wait set, task, coroutine), all of it holding the GIL: at 500 Hz of joint states it was the control
+    loop's main competitor for the GIL, just when a deadline came (measured: 31 % of a CPU for the executor
+    thread; 2 % once the loop took the states itself). rclpy has no public API for this: the node's subscription
+    list (what executors wait on) is rclpy's own attribute; where it is not there, nothing changes (False) and
+    the executor delivers to the callback as usual. ``give_back_to_executor`` before destroying the node."""
+    subs = getattr(node, "_subscriptions", None)
+    if not isinstance(subs, list) or sub not in subs or not callable(getattr(sub.handle, "take_message", None)):
+        return False
+    subs.remove(sub)
+    # its QoS event handlers too: the middleware wakes a wait set that holds any of them at every message of the
+    # subscription (rmw_fastrtps shares one listener), and each empty wake-up is another round of the executor's
+    # Python (measured: the executor thread then took a whole CPU)
+    for handler in sub.event_handlers:
+        node.remove_waitable(handler)
+    return True
+
+
+def give_back_to_executor(node: Node, sub) -> None:
+    """Undo ``take_from_executor`` (so that destroying the node destroys the subscription, as usual)."""
+    if sub not in node._subscriptions:
+        node._subscriptions.append(sub)
+        for handler in sub.event_handlers:
+            node.add_waitable(handler)
+
+
+def take_messages(sub) -> list:
+    """Every message waiting on ``sub``, oldest first, as (message, message info) pairs; [] when shutting down."""
+    out = []
+    h = sub.handle
+    while True:
+        try:
+            with h:
+                got = h.take_message(sub.msg_type, False)
+        except Exception:  # noqa: BLE001 - shutting down (the handle is destroyed)
+            return out
+        if got is None:
+            return out
+        out.append(got)
 
 
 def _quat_xyzw(R: np.ndarray) -> list[float]:
@@ -424,9 +540,6 @@ def _quat_xyzw(R: np.ndarray) -> list[float]:
 def main(argv: list[str] | None = None) -> int:
     if help_requested(argv):
         return print_help("controller", __doc__, 'config/controller.yaml')
-    # the loop thread shares the GIL with the executor and the decision worker: switch often so that a tick
-    # waits for the GIL for well under a period (default 5 ms)
-    sys.setswitchinterval(2e-4)
     rclpy.init(args=sys.argv if argv is None else argv)
     try:
         node = ControllerNode()
@@ -434,9 +547,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"controller: bad parameter: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
+    # the loop thread shares the GIL with the executor (and the goal checker): a thread waiting for the GIL asks
+    # the holder to let go after this interval (Python's default 5 ms would be more than a period)
+    sys.setswitchinterval(node.cfg.switch_interval)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     node.raise_priorities()
+    # everything allocated at start-up (models, messages, modules: ~40k objects) is permanent: a full garbage
+    # collection would otherwise walk it all, hundreds of ms holding the GIL, while the loop runs
+    gc.collect()
+    gc.freeze()
     node.start_loop()
     try:
         # spin_once in our own loop: an exception out of rclpy (seen once under heavy load: a message that

@@ -4,6 +4,10 @@ Each ``joint_commands`` (std_msgs/Float64MultiArray, joint_names order) becomes 
 arm publishes ``joint_states`` (positions, velocities over the last period, header stamped) at ``rate_hz``.
 Malformed commands (wrong length, NaN/Inf) are ignored with a throttled warning.
 
+One thread of its own does both, on absolute deadlines: it takes the commands received since the last period
+and publishes the state (rclpy's executor, a few hundred microseconds of Python per message, would make this
+test robot cost more CPU than the controller it serves; the executor only answers parameter services here).
+
 Parameters: ``robot`` (wam7, planar4 or a URDF path; gives joint names and limits), ``joint_names`` (override),
 ``initial_positions`` (default zeros clipped into the limits), ``start_scenario`` (a scenario name or YAML: start
 at its start configuration; wins over initial_positions), ``rate_hz`` (default 500), ``clip_to_limits``
@@ -15,6 +19,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 
 import numpy as np
 import rclpy
@@ -26,6 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ._cli import help_requested, print_help
+from .controller import give_back_to_executor, take_from_executor, take_messages
 from ..core.model import load_robot
 
 
@@ -64,10 +70,47 @@ class IdealArm(Node):
         self.commands = 0
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(JointState, "joint_states", qos)
-        self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
-        self.create_timer(self.dt, self._publish)
+        self.sub = self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
         self.priority = int(p["priority"])
+        self._own_loop = take_from_executor(self, self.sub)
+        if not self._own_loop:  # this rclpy cannot leave the subscription to us: the executor delivers
+            self.create_timer(self.dt, self._publish)
+        self._running = False
+        self._thread = threading.Thread(target=self._loop, name="ideal-arm", daemon=True)
         self.get_logger().info(f"ideal arm {robot.name} at {rate:g} Hz, q0 = {np.round(q0, 4).tolist()}")
+
+    def start(self) -> None:
+        if self._own_loop:
+            self._running = True
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._running = False
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def destroy_node(self) -> None:
+        if self._own_loop:
+            give_back_to_executor(self, self.sub)
+        super().destroy_node()
+
+    def _loop(self) -> None:
+        if self.priority > 0:  # like a real arm driver's loop
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+            except (AttributeError, OSError):
+                pass  # main() already said so
+        deadline = time.monotonic()
+        while self._running and rclpy.ok(context=self.context):
+            for msg, _ in take_messages(self.sub):
+                self._on_command(msg)
+            self._publish()
+            deadline += self.dt
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -4 * self.dt:  # far behind (a stall): resync
+                deadline = time.monotonic()
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         q = np.asarray(msg.data, dtype=float)
@@ -112,11 +155,13 @@ def main(argv: list[str] | None = None) -> int:
                 os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(node.priority))
         except (AttributeError, OSError) as exc:
             node.get_logger().warning(f"priority {node.priority} not applied: {exc}")
+    node.start()
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        node.stop()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
