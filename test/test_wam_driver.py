@@ -409,6 +409,18 @@ def test_send_error_faults(rig):
     assert not rig.tick().fresh
 
 
+def test_non_finite_torque_faults_instead_of_killing_the_loop(rig):
+    rig.start()
+    rig.run(20)
+    rig.drv.ref[2] = np.nan       # internal corruption (no input can do this: commands and gains are validated)
+    r = rig.tick()                # must not raise: an exception here would end the node's loop thread
+    assert not r.fresh and not r.sent_torque
+    assert rig.drv.fault and "non-finite" in rig.drv.fault
+    assert all(p.props["MODE"] == 0 for p in rig.sim.pucks.values())
+    _, last = rig.torque_frames()[-1]
+    assert list(pr.decode_packed_torques(last.data)[1]) == [0, 0, 0, 0]
+
+
 def test_dropped_and_corrupt_replies_are_tolerated(model):
     r = Rig(model, faults=pk.FaultInjection(drop_fraction=0.05, seed=7))
     try:

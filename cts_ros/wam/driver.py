@@ -771,7 +771,12 @@ class WamDriver:
                     return self._result(False, False)
             if cfg.listen_only:
                 return self._result(complete, False)
-            units = self._control(now)
+            try:
+                units = self._control(now)
+            except ValueError as e:
+                # a non-finite torque (e.g. a NaN measurement reaching the PID): never let it kill the loop
+                self._trip(f"control error: {e}")
+                return self._result(False, False)
             try:
                 self._send_torques(units)
             except Exception as e:  # noqa: BLE001
