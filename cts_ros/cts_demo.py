@@ -1,6 +1,7 @@
 """``cts_demo``: the whole stack on one machine: CTS controller + WAM driver + simulated WAM, end to end.
 
     cts_demo [wam_one_pole|wam_two_poles|SCENARIO.yaml] [--method M] [--out DIR] [--no-record] [--bus vcan0]
+             [--set NODE.NAME=VALUE ...] [--no-realtime] [--timeout S] [--startup-timeout S]
 
 Starts ``controller`` (config/controller.yaml, ``start_task`` = the scenario) and ``wam_driver`` (config/wam.yaml;
 ``simulate: true``: simulated pucks in-process on a python-can virtual bus; with ``--bus vcan0``: SocketCAN, and
@@ -15,6 +16,12 @@ The demo node publishes the scenario's ``obstacles``, records ``joint_states``, 
 ``no_solution``, a fault, a child exiting, the timeout), stops every process (SIGINT, then SIGTERM/SIGKILL after
 a grace period), prints a summary and writes PNG plots into DIR. Exit status 0 only if the task succeeded
 without collision.
+
+A failure names the part and the reason (``failed part:`` in the summary). A driver fault (e.g. the simulated arm
+silenced through the driver's ``~/sim/silence`` service, or ``fake_wam`` killed) ends the run: the demo keeps
+listening for FAULT_WATCH_S and reports whether any joint state stamped after the fault still arrived.
+``--set NODE.NAME=VALUE`` overrides one parameter of one node (``fake_wam``: its option ``--name``), e.g. for a
+slow or emulated host: ``--set wam_driver.rate_hz=50 --set controller.rate_hz=50``.
 """
 from __future__ import annotations
 
@@ -32,13 +39,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .stack import NodeSpec, command_line, params_yaml, stack_nodes
+from .stack import NodeSpec, apply_sets, command_line, params_yaml, stack_nodes, without_realtime
 
 GOAL_TOL = (0.01, 0.02)  # m, rad: the measured final tip against the goal (controller.yaml's goal tolerances)
 GRACE_S = 5.0
 SETTLE_S = 20.0  # s to wait after `done` for the measured arm to reach the last command
 SETTLE_TOL = 0.002  # rad
-ARM_ACTIVE_TIMEOUT_S = 120.0
+ARM_ACTIVE_TIMEOUT_S = 120.0  # default --startup-timeout: fake_wam ready, then the arm active
+FAULT_WATCH_S = 2.0  # s of listening after a driver fault: no joint state stamped after it may arrive
+DRIVER_VERDICT_S = 10.0  # s (at least) to wait for the driver's fault after the simulated arm (fake_wam) died
 HOLD_CONFIRM_S = 3.0  # s to see the driver's watchdog hold after the controller died (command_timeout 0.3 s)  # a real arm waits for the person at the pendant  # SIGINT -> SIGTERM -> SIGKILL
 FAULT_PERSIST_S = 3.0  # a controller `fault` (stale joint states) lasting this long ends the run
 PLOT_DT = 0.02  # s, the plots' time grid
@@ -206,6 +215,7 @@ class DemoNode:
 class Outcome:
     ok: bool
     why: str
+    part: str = ""  # which process / part failed: controller, wam_driver, fake_wam, ...
 
 
 def _series(rec: Recording, t0: float, names: list[str]):
@@ -395,10 +405,12 @@ def _fmt(x, unit: str = "", nd: int = 4) -> str:
     return f"{x}{unit}"
 
 
-def print_summary(res: dict, success: bool, why: str, out: Path) -> None:
+def print_summary(res: dict, success: bool, why: str, out: Path, part: str = "") -> None:
     p = print
     p("\n=== cts_demo summary ===")
     p(f"success:              {'yes' if success else 'NO'} ({why})")
+    if part and not success:
+        p(f"failed part:          {part}")
     p(f"controller final:     {res.get('final_state')} {res.get('final_reason', '')}".rstrip())
     p(f"goal reached:         {res.get('goal_reached')} (final error {_fmt(res.get('final_position_error', math.nan), ' m')}, "
       f"{_fmt(res.get('final_orientation_error', math.nan), ' rad')})")
@@ -440,6 +452,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                                                 "process; default: the driver's in-process simulated bus")
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random 1-100)")
     ap.add_argument("--timeout", type=float, default=300.0, help="s until the run is given up (default 300)")
+    ap.add_argument("--startup-timeout", type=float, default=ARM_ACTIVE_TIMEOUT_S,
+                    help=f"s for fake_wam to come up, then for the arm to become active (default {ARM_ACTIVE_TIMEOUT_S:g})")
+    ap.add_argument("--no-realtime", action="store_true",
+                    help="every process on normal scheduling (no SCHED_FIFO driver / control loop): for an emulated "
+                         "or very slow machine, where a busy real-time process starves the others")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="NODE.NAME=VALUE",
+                    help="override one parameter of one node (controller, wam_driver; fake_wam: its option "
+                         "--name), VALUE in YAML; repeatable (e.g. a slow host: wam_driver.rate_hz=50)")
     ap.add_argument("--no-plots", action="store_true")
     return ap.parse_args(argv)
 
@@ -470,7 +490,14 @@ def run(args: argparse.Namespace) -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     lib, share = package_dirs()
-    specs = stack_nodes(args.scenario, args.method, args.bus)
+    try:
+        specs = stack_nodes(args.scenario, args.method, args.bus)
+        if args.no_realtime:
+            specs = without_realtime(specs)
+        specs = apply_sets(specs, args.sets)
+    except ValueError as exc:
+        print(f"cts_demo: {exc}", file=sys.stderr)
+        return 2
     for s in specs:
         if not (lib / s.executable).is_file():
             print(f"cts_demo: {lib / s.executable} not found (rebuild with colcon)", file=sys.stderr)
@@ -509,14 +536,18 @@ def run(args: argparse.Namespace) -> int:
             if s.name == "wam_driver":
                 # the controller starts on an arm that is up and active: commands sent before the driver can
                 # take them would let its integration run ahead of the arm
-                wait_arm_active(ex, demo, children[-1], stop, ARM_ACTIVE_TIMEOUT_S, t0)
+                wait_arm_active(ex, demo, children, stop, args.startup_timeout, t0)
             if s.name == "fake_wam":  # the driver looks for the pucks when it configures
-                end = time.monotonic() + 60
+                end = time.monotonic() + args.startup_timeout
                 while "fake_wam: ready" not in children[-1].log.read_text(errors="replace"):
                     if not children[-1].alive() or time.monotonic() > end:
-                        raise RuntimeError("fake_wam did not become ready:\n" + children[-1].tail())
+                        raise PartFailed("fake_wam", "fake_wam did not become ready:\n" + children[-1].tail())
+                    if stop["signal"]:
+                        raise RuntimeError(f"interrupted ({stop['signal']}) while waiting for fake_wam")
                     time.sleep(0.1)
-        outcome = supervise(ex, demo, children, stop, args.timeout, t0)
+        outcome = supervise(ex, demo, children, stop, args.timeout, t0, driver_verdict_wait(specs))
+    except PartFailed as exc:
+        outcome = Outcome(False, exc.why, exc.part)
     except RuntimeError as exc:
         outcome = Outcome(False, str(exc))
     finally:
@@ -553,24 +584,32 @@ def run(args: argparse.Namespace) -> int:
             print(f"cts_demo: recorded {n} messages to {out / 'rosbag'}", flush=True)
         except Exception as exc:  # noqa: BLE001 - the run's result stands without its bag
             print(f"cts_demo: rosbag not written: {type(exc).__name__}: {exc}", file=sys.stderr)
-    print_summary(res, success, why, out)
+    print_summary(res, success, why, out, outcome.part)
     return 0 if success else 1
 
 
-def wait_arm_active(ex, demo: DemoNode, child: Child, stop: dict, timeout: float, t0: float) -> None:
+class PartFailed(RuntimeError):
+    def __init__(self, part: str, why: str) -> None:
+        super().__init__(why)
+        self.part, self.why = part, why
+
+
+def wait_arm_active(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: float, t0: float) -> None:
     end = time.monotonic() + timeout
     while not (demo.rec.drv and demo.rec.drv[-1][1].get("arm_active") == "True"):
         ex.spin_once(timeout_sec=0.05)
         if stop["signal"]:
             raise RuntimeError(f"interrupted ({stop['signal']}) while waiting for the arm")
-        if not child.alive():
-            raise RuntimeError(f"wam_driver exited with code {child.p.returncode}; its last output:\n{child.tail()}")
+        for c in children:
+            if not c.alive():
+                raise PartFailed(c.name, f"{c.name} exited with code {c.p.returncode} while waiting for the arm; "
+                                         f"its last output:\n{c.tail()}")
         d = demo.rec.drv[-1][1] if demo.rec.drv else {}
         if d.get("state") == "FAULT":
-            raise RuntimeError(f"wam_driver faulted: {d.get('fault') or d.get('message')}")
+            raise PartFailed("wam_driver", f"wam_driver faulted: {d.get('fault') or d.get('message')}")
         if time.monotonic() > end:
-            raise RuntimeError(f"the arm did not become active within {timeout:g} s (wam_driver: "
-                               f"{d.get('state', 'no diagnostics')}, safety {d.get('safety_mode', '?')})")
+            raise PartFailed("wam_driver", f"the arm did not become active within {timeout:g} s (wam_driver: "
+                                           f"{d.get('state', 'no diagnostics')}, safety {d.get('safety_mode', '?')})")
     print(f"  [{time.monotonic() - t0:6.1f} s] wam_driver: arm active", flush=True)
 
 
@@ -612,11 +651,69 @@ def confirm_hold(ex, demo: DemoNode, wait: float = HOLD_CONFIRM_S) -> str:
     return f"wam_driver: hold NOT confirmed within {wait:g} s (state {d.get('state', '?')})"
 
 
-def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: float, t0: float) -> Outcome:
+def _js_stamp(data: bytes) -> float:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    m = deserialize_message(data, JointState)
+    return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+
+
+def _first_fault(demo: DemoNode) -> tuple[float, dict] | None:
+    return next(((t, d) for t, d in demo.rec.drv if d.get("state") == "FAULT"), None)
+
+
+def driver_fault_report(ex, demo: DemoNode, t_diag: float, d: dict, wait: float = FAULT_WATCH_S) -> str:
+    """The driver latched a fault: its reason, then `wait` s of listening: a faulted driver must publish no joint
+    state measured after the fault (its diagnostics carry the instant its loop saw it, ``fault_stamp``)."""
+    fault = d.get("fault") or d.get("message") or "?"
+    stamp = _num(d, "fault_stamp")
+    if not math.isfinite(stamp):
+        stamp = demo.wall0 + t_diag  # an older driver: its first FAULT diagnostics, up to 1/diagnostics_rate late
+    js = demo.rec.raw["joint_states"]
+    n0 = len(js)
+    end = time.monotonic() + wait
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    # a backlogged queue delivers older states late: judge by their stamps, over what arrived around the fault
+    late = sum(1 for _, data in js[max(0, n0 - 5000):] if _js_stamp(data) > stamp)
+    why = f"wam_driver faulted: {fault}"
+    if "position replies" in fault:
+        why += "\n  -> the arm stopped answering the driver on the CAN bus; the driver zeroed the torque"
+    if late:
+        return why + f"\n  -> {late} joint_states stamped after the fault still arrived (they must stop)"
+    return why + (f"\n  -> no joint_states stamped after the fault arrived ({len(js) - n0} messages of any stamp "
+                  f"in {wait:g} s)")
+
+
+def await_driver_fault(ex, demo: DemoNode, driver: Child | None, wait: float) -> tuple[float, dict] | None:
+    end = time.monotonic() + wait
+    while time.monotonic() < end:
+        f = _first_fault(demo)
+        if f is not None or driver is None or not driver.alive():
+            return f
+        ex.spin_once(timeout_sec=0.05)
+    return _first_fault(demo)
+
+
+def driver_verdict_wait(specs: list[NodeSpec]) -> float:
+    """How long the driver may take to fault on a silent arm: max_missed_ticks periods, with a wide margin."""
+    drv = next((s for s in specs if s.name == "wam_driver"), None)
+    par = drv.parameters if drv is not None else {}
+    try:
+        ticks, rate = float(par.get("max_missed_ticks", 5)), float(par.get("rate_hz", 500.0))
+        return max(DRIVER_VERDICT_S, 3.0 * ticks / rate)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return DRIVER_VERDICT_S
+
+
+def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: float, t0: float,
+              verdict_wait: float = DRIVER_VERDICT_S) -> Outcome:
     """Spin the demo node until the task ends, something fails, Ctrl-C, or the timeout."""
     last_line = ""
     fault_since = None
     drv_active = True  # wait_arm_active saw it active
+    driver = next((c for c in children if c.name == "wam_driver"), None)
     while True:
         ex.spin_once(timeout_sec=0.05)
         now = time.monotonic() - t0
@@ -627,16 +724,29 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
                 why = f"{c.name} exited with code {c.p.returncode}; its last output:\n{c.tail()}"
                 if c.name == "controller":
                     why += "\n" + confirm_hold(ex, demo)
-                return Outcome(False, why)
+                elif c.name == "fake_wam":
+                    # the simulated arm is gone: the driver must notice (missing replies) and fault
+                    print(f"  [{now:6.1f} s] fake_wam: exited with code {c.p.returncode}", flush=True)
+                    why = "fake_wam (the simulated arm) " + why
+                    f = await_driver_fault(ex, demo, driver, verdict_wait)
+                    if f is not None:
+                        why += "\n" + driver_fault_report(ex, demo, *f)
+                    else:
+                        d = demo.rec.drv[-1][1] if demo.rec.drv else {}
+                        why += (f"\nwam_driver: NO fault reported within {verdict_wait:g} s "
+                                f"(state {d.get('state', '?')})")
+                return Outcome(False, why, c.name)
         if demo.rec.drv:
             d = demo.rec.drv[-1][1]
             if d.get("state") == "FAULT":
-                return Outcome(False, f"wam_driver faulted: {d.get('fault') or d.get('message')}")
+                print(f"  [{now:6.1f} s] wam_driver: FAULT ({d.get('fault') or d.get('message')})", flush=True)
+                return Outcome(False, driver_fault_report(ex, demo, *_first_fault(demo)), "wam_driver")
             active = d.get("arm_active") == "True"
             if drv_active and not active:
                 # the safety module dropped the arm to idle (heartbeat or velocity fault): commands are refused now
                 return Outcome(False, f"wam_driver: the arm went inactive (safety {d.get('safety_mode', '?')}, "
-                                      f"puck mode {d.get('puck1_mode', '?')}): it no longer takes commands")
+                                      f"puck mode {d.get('puck1_mode', '?')}): it no longer takes commands",
+                               "wam_driver")
             if active != drv_active:
                 print(f"  [{now:6.1f} s] wam_driver: arm " + ("active" if active else
                       "not active (waiting for Shift+Activate on the pendant)"), flush=True)
@@ -654,11 +764,16 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
                 return Outcome(True, d.get("reason", "done") + ("" if settled else
                                f"; the arm had not settled on the last command after {SETTLE_S:g} s"))
             if state == "no_solution":
-                return Outcome(False, f"controller: no_solution: {d.get('reason', '')}")
+                return Outcome(False, f"controller: no_solution: {d.get('reason', '')}", "controller")
             if state == "fault":
                 fault_since = t if fault_since is None else fault_since
                 if t - fault_since > FAULT_PERSIST_S:
-                    return Outcome(False, f"controller fault for {t - fault_since:.1f} s: {d.get('reason', '')}")
+                    # stale joint states: a faulted driver (whose word may come late) is the cause, not the controller
+                    f = await_driver_fault(ex, demo, driver, 2.0)
+                    if f is not None:
+                        return Outcome(False, driver_fault_report(ex, demo, *f), "wam_driver")
+                    return Outcome(False, f"controller fault for {t - fault_since:.1f} s: {d.get('reason', '')}",
+                                   "controller")
             else:
                 fault_since = None
         if now > timeout:

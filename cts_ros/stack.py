@@ -53,7 +53,8 @@ def stack_nodes(scenario: str, method: str | None = None, bus: str | None = None
                 activate_after: float = 2.0) -> list[NodeSpec]:
     """The stack for a scenario (bundled name or YAML path). ``bus`` None: the driver's in-process simulated
     pucks on a python-can virtual bus; a SocketCAN channel (e.g. ``vcan0``): the driver on it and ``fake_wam``
-    as its own process there, pressing its simulated Shift+Activate after ``activate_after`` s."""
+    as its own process there, pressing its simulated Shift+Activate once the driver's control loop has polled
+    it for ``activate_after`` s (pressed earlier, the heartbeat check would idle the arm before the driver runs)."""
     ctl: dict[str, Any] = {"start_task": str(scenario), "obstacle_shapes": scenario_obstacle_shapes(scenario)}
     if method:
         ctl["method"] = method
@@ -68,12 +69,55 @@ def stack_nodes(scenario: str, method: str | None = None, bus: str | None = None
     else:
         # the fake arm first: the driver looks for pucks when it configures
         nodes.insert(0, NodeSpec("fake_wam", "fake_wam", arguments=(
-            "--interface", "socketcan", "--channel", bus, "--activate-after", f"{activate_after:g}"), ros=False))
+            "--interface", "socketcan", "--channel", bus, "--activate-when-polled", f"{activate_after:g}"), ros=False))
         nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
                               {"simulate": False, "can_interface": "socketcan", "can_channel": bus},
                               rt_priority=DRIVER_RT_PRIORITY))
     nodes.append(NodeSpec("controller", "controller", ("config/controller.yaml",), ctl))
     return nodes
+
+
+def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
+    """``NODE.NAME=VALUE`` overrides (e.g. a slow or emulated host: ``wam_driver.rate_hz=50``): VALUE is YAML; a ROS
+    node gets it as a parameter (after its files and the stack's own overrides), a plain program (fake_wam) as
+    ``--name-with-dashes VALUE``. Raises ValueError naming the bad entry."""
+    import dataclasses
+
+    import yaml
+
+    by_name = {s.name: s for s in specs}
+    for item in sets:
+        key, sep, raw = item.partition("=")
+        node, dot, name = key.strip().partition(".")
+        if not sep or not dot or not name:
+            raise ValueError(f"--set {item!r}: want NODE.NAME=VALUE")
+        if node not in by_name:
+            raise ValueError(f"--set {item!r}: no node '{node}' in this stack (one of {', '.join(by_name)})")
+        spec = by_name[node]
+        if spec.ros:
+            try:
+                value = yaml.safe_load(raw) if raw.strip() else ""
+            except yaml.YAMLError as exc:
+                raise ValueError(f"--set {item!r}: bad YAML value: {exc}") from None
+            spec = dataclasses.replace(spec, parameters={**spec.parameters, name: value})
+        else:
+            spec = dataclasses.replace(spec, arguments=(*spec.arguments, "--" + name.replace("_", "-"), raw))
+        by_name[node] = spec
+    return [by_name[s.name] for s in specs]
+
+
+def without_realtime(specs: list[NodeSpec]) -> list[NodeSpec]:
+    """Every process on normal scheduling: no SCHED_FIFO start for the driver, controller ``loop_priority: 0``. For
+    a machine too slow for real-time threads (an emulated VM: a busy SCHED_FIFO driver there starves fake_wam)."""
+    import dataclasses
+
+    out = []
+    for s in specs:
+        s = dataclasses.replace(s, rt_priority=0)
+        if s.name == "controller":
+            s = dataclasses.replace(s, parameters={**s.parameters, "loop_priority": 0})
+        out.append(s)
+    return out
 
 
 def params_yaml(spec: NodeSpec) -> str:

@@ -108,6 +108,34 @@ def test_launch_file_starts_what_the_demo_starts(monkeypatch, tmp_path, scenario
                    else {"simulate": True, "sim_heartbeat_timeout": 0.5})
 
 
+def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
+    from cts_ros.stack import apply_sets, without_realtime
+
+    specs = stack_nodes("wam_one_pole", None, "vcan0")
+    out = apply_sets(specs, ["wam_driver.rate_hz=20.0", "wam_driver.kp=[1.0, 2.0]", "controller.state_timeout=2",
+                             "fake_wam.heartbeat_timeout=30", "fake_wam.report=/tmp/r.json"])
+    by = {s.name: s for s in out}
+    assert [s.name for s in out] == [s.name for s in specs]  # same nodes, same order
+    assert by["wam_driver"].parameters == {**specs[1].parameters, "rate_hz": 20.0, "kp": [1.0, 2.0]}
+    assert by["controller"].parameters["state_timeout"] == 2
+    assert by["fake_wam"].arguments[-4:] == ("--heartbeat-timeout", "30", "--report", "/tmp/r.json")
+    # what the process is given: the override wins over the shipped file (last params file)
+    over = tmp_path / "drv.yaml"
+    over.write_text(params_yaml(by["wam_driver"]))
+    assert yaml.safe_load(over.read_text())["/**"]["ros__parameters"]["rate_hz"] == 20.0
+    assert command_line(by["wam_driver"], tmp_path, ROOT, over)[-1] == str(over)
+    for bad in ("wam_driver.rate_hz", "rate_hz=3", "nosuchnode.x=1", "controller.k=[1,"):
+        with pytest.raises(ValueError, match="--set"):
+            apply_sets(specs, [bad])
+    rt = without_realtime(specs)
+    assert all(s.rt_priority == 0 for s in rt) and any(s.rt_priority > 0 for s in specs)
+    assert next(s for s in rt if s.name == "controller").parameters["loop_priority"] == 0
+    # the demo refuses a bad override before starting anything
+    r = subprocess.run([sys.executable, "-m", "cts_ros.cts_demo", "wam_one_pole", "--out", str(tmp_path / "o"),
+                        "--set", "nosuchnode.x=1"], env=ros_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "no node 'nosuchnode'" in r.stderr, r.stdout + r.stderr
+
+
 # --- the full stack, real processes --------------------------------------------------------------------------
 def _env(domain: int) -> dict:
     return ros_env(domain)
@@ -325,3 +353,133 @@ def test_ctrl_c_stops_every_process(installed, tmp_path):
     for pid in pids:  # none left behind
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+class _ArmProbe:
+    """A node of the test in the demo's domain: records joint_states and the driver's diagnostics as they appear on
+    the topics (stamps and the test's own reception), and calls the driver's simulation-only fault services."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("arm_probe", context=self.ctx)
+        self.lock = threading.Lock()
+        self.js: list[float] = []  # header stamps (wall s) of every joint state seen
+        self.driver: list[dict] = []  # the driver's status: level, message, stamp, key values
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(JointState, "joint_states", self._on_js, deep)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, deep)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self._spin = threading.Thread(target=self._run, daemon=True)
+        self._spin.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def _on_js(self, m) -> None:
+        with self.lock:
+            self.js.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+
+    def _on_diag(self, m) -> None:
+        stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        for st in m.status:
+            if st.name == "wam_driver: driver":
+                level = int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level)
+                with self.lock:
+                    self.driver.append({"level": level, "message": st.message, "stamp": stamp,
+                                        **{v.key: v.value for v in st.values}})
+
+    def call(self, srv_type, name: str, request, timeout: float = 120.0):
+        cli = self.node.create_client(srv_type, name)
+        assert cli.wait_for_service(timeout_sec=timeout), f"no service {name}"
+        fut = cli.call_async(request)
+        end = time.monotonic() + timeout
+        while not fut.done():
+            assert time.monotonic() < end, f"{name}: no response"
+            time.sleep(0.01)
+        return fut.result(), time.time()
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._spin.join(timeout=10)
+        self.ex.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def test_silencing_the_simulated_arm_mid_task_faults_the_driver_and_the_demo_says_so(installed, tmp_path):
+    """Mid-task, the test silences the driver's in-process simulated pucks (``~/sim/silence``, simulate mode only):
+    the driver must fault (ERROR diagnostics naming the missing replies), publish no joint state measured after
+    that, and the demo must stop, exit non-zero and name the driver's fault."""
+    from std_srvs.srv import SetBool
+
+    domain = new_domain_id()
+    p = _start_demo(tmp_path, "wam_one_pole", domain, "--no-plots")
+    out = _Lines(p)
+    probe = None
+    try:
+        assert out.wait_for(r"controller: (tracking|self_motion) task", RUN_TIMEOUT), out.text()
+        probe = _ArmProbe(domain)
+        end = time.monotonic() + 120
+        while len(probe.js) < 50:  # the probe sees the arm moving before it silences it
+            assert time.monotonic() < end and p.poll() is None, out.text()
+            time.sleep(0.1)
+        resp, t_silenced = probe.call(SetBool, "/wam_driver/sim/silence", SetBool.Request(data=True))
+        assert resp.success and "silenced" in resp.message, resp.message
+        rc = p.wait(timeout=RUN_TIMEOUT)
+    finally:
+        if probe is not None:
+            probe.close()
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            p.wait(timeout=60)
+    text = out.text()
+    # the demo: non-zero, names the driver and the arm's fault, stopped everything
+    assert rc == 1, text
+    assert re.search(r"wam_driver faulted: puck \d missed \d+ consecutive position replies", text), text
+    assert "failed part:          wam_driver" in text, text
+    assert "no joint_states stamped after the fault arrived" in text, text
+    assert "stopped controller" in text and "stopped wam_driver" in text, text
+
+    # what the test itself saw on the topics
+    with probe.lock:
+        js, drv = list(probe.js), list(probe.driver)
+    assert sum(1 for s in js if s < t_silenced) >= 50, len(js)
+    faults = [d for d in drv if d["state"] == "FAULT"]
+    assert faults, drv[-3:]
+    first = faults[0]
+    assert first["level"] == 2, first  # DiagnosticStatus.ERROR
+    assert "all pucks silent" in first["message"] and first["message"] == first["fault"], first
+    t_fault = float(first["fault_stamp"])
+    assert t_fault >= t_silenced - 1.0, (t_fault, t_silenced)  # this fault, not an earlier one
+    assert all(d["state"] != "FAULT" for d in drv if d["stamp"] < t_silenced - 1.0), "faulted before the silence"
+    # no joint state pretending to be fresh: none measured after the fault; after the silence at most the one
+    # tick whose replies were already in
+    assert [s for s in js if s > t_fault] == [], (t_fault, js[-5:])
+    assert sum(1 for s in js if s > t_silenced) <= 1, (t_silenced, js[-5:])
+    # ... while the driver was alive and kept reporting its fault for over a second (it was not just stopped)
+    later = [d for d in faults if d["stamp"] > t_fault + 1.0]
+    assert later, faults
+    assert all(d["joint_states_published"] == first["joint_states_published"] for d in later), later
+    # the demo's recording agrees: the fault is in its rosbag, and no joint state after it
+    bag = _read_bag(tmp_path / "out" / "rosbag")
+    assert any(d.get("state") == "FAULT" for d in bag["driver"])
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(tmp_path / "out" / "rosbag") as r:
+        stamps = [(lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)(
+            store.deserialize_cdr(raw, conn.msgtype)) for conn, _, raw in r.messages() if conn.topic == "joint_states"]
+    assert len(stamps) > 100 and max(stamps) <= t_fault, (max(stamps), t_fault)

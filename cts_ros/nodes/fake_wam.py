@@ -3,9 +3,12 @@
 Seven motor pucks and the safety module answer as the puck protocol says (cts_ros.wam.pucks); the arm moves by
 pinocchio ABA on the wam7 model plus joint friction. Typical use, on a SocketCAN bus:
 
-    fake_wam --interface socketcan --channel vcan0 --activate-after 2.0
+    fake_wam --interface socketcan --channel vcan0 --activate-when-polled 1.0
 
-The pendant: ``--activate-after S`` presses Shift+Activate S seconds after start (negative: never); at run time
+The pendant: ``--activate-after S`` presses Shift+Activate S seconds after start (negative: never);
+``--activate-when-polled S`` presses it once a host (the driver's control loop) has sent position requests
+without a gap for S seconds, as the person at the arm does once the driver runs (pressed before that, the safety
+module's heartbeat check idles the arm again at once); at run time
 SIGUSR1 = Shift+Activate, SIGUSR2 = Shift+Idle, or, with ``--stdin``, the lines ``activate``, ``idle``,
 ``estop``, ``reset N``, ``silent N``, ``quit``. Fault injection: ``--drop``, ``--delay``, ``--silent``.
 Every received frame that breaks the protocol is logged; ``--report FILE`` writes a JSON summary (violations,
@@ -35,12 +38,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--safety-vers", type=int, default=200)
     ap.add_argument("--joint-encoders", action="store_true", help="J1-J4 report 6-byte positions")
     ap.add_argument("--activate-after", type=float, default=-1.0, help="simulated Shift+Activate after S s")
+    ap.add_argument("--activate-when-polled", type=float, default=-1.0,
+                    help="simulated Shift+Activate once position requests have kept coming for S s")
     ap.add_argument("--heartbeat-timeout", type=float, default=0.100)
     ap.add_argument("--velocity-escalation", type=float, default=0.5)
     ap.add_argument("--boot-time", type=float, default=0.3)
     ap.add_argument("--sim-dt", type=float, default=0.0005, help="dynamics step [s]; larger on slow hosts")
     ap.add_argument("--max-catchup", type=float, default=0.05,
                     help="most simulated time integrated at once when the host falls behind [s]")
+    ap.add_argument("--idle-wait", type=float, default=0.0005,
+                    help="longest wait for a frame before the dynamics are integrated again [s]; larger on slow hosts "
+                         "(a frame is still answered as soon as it arrives)")
     ap.add_argument("--unzeroed", action="store_true", help="safety ZERO = 0 at start")
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of puck replies lost")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply latency [s]")
@@ -129,20 +137,35 @@ def main(argv: Optional[list[str]] = None) -> int:
                 _command(fake, line, stop, log)
             # stdin closed: keep running until signalled
         threading.Thread(target=reader, daemon=True).start()
-    fake.start()
+    fake.start(idle_wait=args.idle_wait)
     log.info("simulating a WAM on %s:%s (pucks VERS %d, safety VERS %d)", args.interface, args.channel,
              args.vers, args.safety_vers)
     print("fake_wam: ready", flush=True)
     t0 = time.monotonic()
     activated = args.activate_after < 0
+    on_poll = args.activate_when_polled >= 0
+    polled_since = last_poll = None
+    n_req = 0
     n_viol = 0
     try:
         while not stop.is_set():
             stop.wait(0.05)
-            el = time.monotonic() - t0
+            now = time.monotonic()
+            el = now - t0
             if not activated and el >= args.activate_after:
                 activated = True
                 log.info("simulated pendant: Shift+Activate %s", "ok" if sim.activate() else "refused")
+            if on_poll:
+                n = sim.position_requests
+                if n > n_req:
+                    n_req, last_poll = n, now
+                    polled_since = now if polled_since is None else polled_since
+                elif last_poll is not None and now - last_poll > max(0.5, 2 * args.heartbeat_timeout):
+                    polled_since = None  # a gap: the host is not (yet) running its loop
+                if polled_since is not None and now - polled_since >= args.activate_when_polled:
+                    on_poll = False
+                    log.info("simulated pendant: Shift+Activate (position requests for %.1f s) %s",
+                             now - polled_since, "ok" if sim.activate() else "refused")
             if len(sim.violations) > n_viol:
                 for v in sim.violations[n_viol:]:
                     log.warning("protocol violation: %s", v)

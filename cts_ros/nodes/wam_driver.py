@@ -11,6 +11,11 @@ A thin rclpy adapter over :class:`cts_ros.wam.driver.WamDriver`:
   gravity compensation. ``listen_only: true`` only reads and publishes.
 * ``~/hold`` (std_srvs/Trigger) holds the measured position; ``/diagnostics`` reports the bus, the safety
   module, each puck, the cycle time and missed replies.
+* simulation only (these services exist only with ``simulate: true``; fault injection for tests and demos, never on
+  a real arm): ``~/sim/silence`` (std_srvs/SetBool) true: the seven simulated pucks stop answering (a pulled CAN
+  cable, a puck without power), false: they answer again; ``~/sim/estop`` (std_srvs/Trigger): the simulated
+  E-stop (pucks unpowered and silent, the safety module in E-STOP). The driver faults on the missing replies as
+  it would on a real arm.
 * deactivate: zero torque, pucks idle. A fault (missing replies, bus error, over-velocity) is latched until an
   explicit deactivate/activate.
 
@@ -33,7 +38,7 @@ from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from std_srvs.srv import Trigger
+from std_srvs.srv import SetBool, Trigger
 
 from ._cli import help_requested, print_help
 from ..wam import arm
@@ -96,11 +101,17 @@ class WamDriverNode(LifecycleNode):
         self._lock = threading.Lock()
         self.overruns = 0
         self.rate_measured = 0.0
+        self.js_published = 0
+        self.fault_stamp: Optional[float] = None  # wall-clock s (as header stamps) when the loop saw the fault
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.js_pub = self.create_publisher(JointState, "joint_states", qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
         self.create_service(Trigger, "~/hold", self._on_hold)
+        if self.p("simulate"):
+            # fault injection into the in-process simulation: simulate mode only (a real arm has no such service)
+            self.create_service(SetBool, "~/sim/silence", self._on_sim_silence)
+            self.create_service(Trigger, "~/sim/estop", self._on_sim_estop)
         self.create_timer(1.0 / max(0.1, float(self.get_parameter("diagnostics_rate").value)), self._publish_diag)
         self.names = list(arm.JOINT_NAMES)
 
@@ -174,6 +185,7 @@ class WamDriverNode(LifecycleNode):
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         self.core.start()
+        self.fault_stamp = None
         self._stop.clear()
         self._loop = threading.Thread(target=self._run, name="wam_loop", daemon=True)
         self._loop.start()
@@ -229,6 +241,8 @@ class WamDriverNode(LifecycleNode):
             if res.fresh:
                 self._publish_js(res)
             if core.fault and not was_fault:
+                # every joint state published before this instant was measured before the fault; none follows
+                self.fault_stamp = self.get_clock().now().nanoseconds * 1e-9
                 self.get_logger().error(f"FAULT: {core.fault} (torque zeroed, pucks idled; deactivate/activate "
                                         f"to recover)")
                 was_fault = True
@@ -252,6 +266,7 @@ class WamDriverNode(LifecycleNode):
         msg.velocity = res.v.tolist()
         msg.effort = res.effort.tolist()
         self.js_pub.publish(msg)
+        self.js_published += 1
 
     # ------------------------------------------------------------------ interfaces
 
@@ -272,6 +287,30 @@ class WamDriverNode(LifecycleNode):
         response.message = msg
         return response
 
+    def _on_sim_silence(self, request, response):
+        sim = self.sim_runner.sim if self.sim_runner is not None else None
+        if sim is None:
+            response.success, response.message = False, "no simulation running (not configured)"
+            return response
+        # one assignment: the simulation reads the set per reply, in the control thread
+        sim.faults.silent = set(sim.pucks) if request.data else set()
+        response.success = True
+        response.message = (f"simulation: pucks {sorted(sim.pucks)} silenced (fault injection)" if request.data
+                            else "simulation: pucks answer again (a latched driver fault stays until "
+                                 "deactivate/activate)")
+        self.get_logger().warning(response.message)
+        return response
+
+    def _on_sim_estop(self, request, response):
+        sim = self.sim_runner.sim if self.sim_runner is not None else None
+        if sim is None:
+            response.success, response.message = False, "no simulation running (not configured)"
+            return response
+        sim.estop()
+        response.success, response.message = True, "simulation: E-STOP pressed (fault injection)"
+        self.get_logger().warning(response.message)
+        return response
+
     def _publish_diag(self) -> None:
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -287,7 +326,9 @@ class WamDriverNode(LifecycleNode):
         def kv(dct):
             return [KeyValue(key=k, value=str(v)) for k, v in dct.items() if k != "pucks"]
 
-        extra = {"rate_measured_hz": round(self.rate_measured, 1), "overruns": self.overruns}
+        extra = {"rate_measured_hz": round(self.rate_measured, 1), "overruns": self.overruns,
+                 "joint_states_published": self.js_published,
+                 "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}"}
         arr.status.append(DiagnosticStatus(level=level, name="wam_driver: driver", hardware_id="wam",
                                            message=d["fault"] or d["state"], values=kv({**d, **extra})))
         bus_level = DiagnosticStatus.OK if d["bus"] == "ok" else DiagnosticStatus.ERROR
