@@ -26,6 +26,7 @@ slow or emulated host: ``--set wam_driver.rate_hz=50 --set controller.rate_hz=50
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import random
@@ -585,7 +586,26 @@ def run(args: argparse.Namespace) -> int:
         except Exception as exc:  # noqa: BLE001 - the run's result stands without its bag
             print(f"cts_demo: rosbag not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     print_summary(res, success, why, out, outcome.part)
+    write_summary(out / "summary.json", res, success, why, outcome.part, args)
     return 0 if success else 1
+
+
+def write_summary(path: Path, res: dict, success: bool, why: str, part: str, args: argparse.Namespace) -> None:
+    """The summary as JSON beside the plots (tools/results_table.py --full-stack reads it); nan -> null."""
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if isinstance(v, (np.floating, np.integer, np.bool_)):
+            return clean(v.item())
+        return v
+    data = {"scenario": args.scenario, "method": args.method or "", "bus": args.bus or "", "success": bool(success),
+            "why": why, "failed_part": part or "", **{k: clean(v) for k, v in res.items()}}
+    try:
+        path.write_text(json.dumps(data, indent=1, default=str) + "\n")
+    except OSError as exc:
+        print(f"cts_demo: summary.json not written: {exc}", file=sys.stderr)
 
 
 class PartFailed(RuntimeError):
