@@ -1,13 +1,17 @@
 #!/usr/bin/env python3
-"""Regenerate the README's offline results table: every bundled paper scenario x method, plus the paper-faithful
-CTS variant. Prints a markdown table (and, with --json, the raw metrics).
+"""Regenerate the README's results tables: every bundled paper scenario x method offline, plus the paper-faithful
+CTS variant; with --full-stack also every WAM scenario x method through the whole stack (cts_demo: controller +
+wam_driver + simulated WAM as processes over DDS; needs the colcon install sourced). Prints markdown tables (and,
+with --json, the raw metrics).
 
-    .venv/bin/python tools/results_table.py [--json]
+    .venv/bin/python tools/results_table.py [--json] [--full-stack [--out DIR]]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -46,9 +50,55 @@ def periods(res) -> str:
     return f"{len(sm)}: (1)x{b.count(1)}, (2)x{b.count(2)}; first {first['start']}-{first['end']} b{first['behavior']}"
 
 
+FULL_STACK_SCENARIOS = ("wam_one_pole", "wam_two_poles")  # planar4 has no driver: the full stack is the WAM's
+FULL_STACK_METHODS = ("cts", "gradient_projection", "obstacle_priority")
+
+
+def full_stack_row(name: str, method: str, r: dict) -> str:
+    verdict = "yes" if r["success"] else f"no ({r['why']})"
+    per = r.get("periods") or []
+    b = [p[2] for p in per]
+    if not per:
+        periods_ = "none"
+    elif method == "cts":
+        periods_ = f"{len(per)}: (1)x{b.count(1)}, (2)x{b.count(2)}"
+    else:
+        periods_ = f"{len(per)} (always-on / below H_th)"
+
+    def f(key: str) -> str:
+        v = r.get(key)
+        return "—" if v is None else f"{v:.3g} m"
+    return (f"| {name} | {method} | {verdict} | {f('min_clearance_task')} | {f('max_position_error')} | "
+            f"{f('measured_final_position_error')} | {periods_} | {r.get('decision_wait_ticks', 0)} |")
+
+
+def full_stack(out: Path, timeout: float) -> tuple[list[str], list[dict]]:
+    """Each WAM scenario x method through cts_demo; the figures are the ones cts_demo measured from the topics."""
+    rows, raw = [], []
+    for k, name in enumerate(FULL_STACK_SCENARIOS):
+        for j, method in enumerate(FULL_STACK_METHODS):
+            d = out / f"{name}_{method}"
+            cmd = [sys.executable, "-m", "cts_ros.cts_demo", name, "--method", method, "--out", str(d),
+                   "--no-record", "--no-plots", "--timeout", str(timeout), "--domain-id", str(60 + 3 * k + j)]
+            env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+            proc = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            (out / f"{name}_{method}.log").write_text(proc.stdout)
+            try:
+                r = json.loads((d / "summary.json").read_text())
+            except (OSError, ValueError):
+                rows.append(f"| {name} | {method} | demo ended without a summary (exit {proc.returncode}) | | | | | |")
+                continue
+            raw.append(r)
+            rows.append(full_stack_row(name, method, r))
+    return rows, raw
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--full-stack", action="store_true", help="also run the WAM scenarios through cts_demo")
+    ap.add_argument("--out", type=Path, default=Path("results_full_stack"), help="cts_demo output (--full-stack)")
+    ap.add_argument("--timeout", type=float, default=600.0, help="s per cts_demo run (--full-stack)")
     args = ap.parse_args(argv)
     rows, raw = [], []
     for name in SCENARIOS:
@@ -65,6 +115,16 @@ def main(argv: list[str] | None = None) -> int:
     print("| scenario | method | success | min clearance | max task error (position) | self-motion periods |")
     print("|---|---|---|---|---|---|")
     print("\n".join(rows))
+    if args.full_stack:
+        args.out.mkdir(parents=True, exist_ok=True)
+        fs_rows, fs_raw = full_stack(args.out, args.timeout)
+        raw += fs_raw
+        print("\nThrough the full stack (cts_demo; min clearance and task error from the recorded joint_states, "
+              "task phase):\n")
+        print("| scenario | method | success | min clearance | max task error (position) | final tip error | "
+              "self-motion periods | loop waited for decisions (ticks) |")
+        print("|---|---|---|---|---|---|---|---|")
+        print("\n".join(fs_rows))
     if args.json:
         print(json.dumps(raw, default=lambda o: None))
     return 0
