@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 import conftest
-from cts_ros.core.distance import DistanceField
+from cts_ros.core.distance import DistanceField, Obstacle
 from cts_ros.core.model import load_robot
 from cts_ros.core.scenario import load_scenario
 from cts_ros.core.trajectory import error_norms
@@ -122,6 +122,9 @@ class Probe:
         self.cmds: list[tuple[float, np.ndarray]] = []
         self.states: list[tuple[float, list[str], np.ndarray]] = []
         self.diags: list[tuple[float, str, dict]] = []
+        # header stamps (s, system clock), in step with states / diags: the two nodes' own times for the sample
+        self.state_stamps: list[float] = []
+        self.diag_stamps: list[float] = []
         n = self.node
         self.cmd_sub = n.create_subscription(Float64MultiArray, "joint_commands", self._on_cmd, deep)
         n.create_subscription(JointState, "joint_states", self._on_state, deep)
@@ -159,6 +162,7 @@ class Probe:
     def _on_state(self, msg) -> None:
         with self.lock:
             self.states.append((time.monotonic(), list(msg.name), np.array(msg.position, dtype=float)))
+            self.state_stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
     def _on_markers(self, msg) -> None:
         self.markers = msg
@@ -168,6 +172,7 @@ class Probe:
             if st.name == "cts_ros: controller":
                 with self.lock:
                     self.diags.append((time.monotonic(), st.message, {kv.key: kv.value for kv in st.values}))
+                    self.diag_stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
@@ -401,7 +406,10 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     assert t1 - t0 >= 5.0, "the task ended within 5 s"
     assert abs((n1 - n0) / (t1 - t0) - RATE) <= 0.1 * RATE, f"{(n1 - n0) / (t1 - t0):.1f} commands/s"
     d = probe.wait_fresh_diag()
-    assert d["state"] == "done", f"task did not finish: {d}"
+    with probe.lock:
+        seen = [m for _, m, _ in probe.diags]
+    seen = [m for i, m in enumerate(seen) if i == 0 or m != seen[i - 1]]
+    assert d["state"] == "done", f"task did not finish: {d}; states seen: {seen[-20:]}"
     # end-effector at the goal, computed here from the joint states seen
     robot = load_robot("wam7")
     with probe.lock:
@@ -428,6 +436,97 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     assert int(d["decision_latency_max_ticks"]) >= 0  # the decision latency is measured in ticks
     assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=sc.q0)
     assert np.isfinite(float(d["hstar"]))
+
+
+def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ros):
+    """Issue #3: "A new obstacles message is used from the next tick on. A self-motion decision made against an
+    older obstacle set is checked again." The paper's one-pole task; once the arm is in a self-motion period
+    (its decision was planned ahead against the first obstacle set), the pole moves 1 cm. Checked here: the node
+    takes the new set (obstacle_version), rolls the running self motion out again against it (rechecks), its
+    H* from then on is the distance to the moved pole (computed here from the joint states), the arm stays clear
+    of the pole where it was at each moment (both computed here from the joint states), and the task finishes."""
+    env, probe, start, tmp = ros
+    sc = load_scenario("wam_one_pole")
+    dist = float(np.linalg.norm(sc.goal.translation - sc.robot.tip_pose(sc.q0).translation))
+    knobs = {k: v for k, v in sc.params.__dict__.items() if k not in ("dt",)}
+    params = write_params(
+        tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=MAX_VEL, state_timeout=1.0,
+        obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
+        task_speed=dist * RATE / sc.steps, **knobs)
+    ctl = start("controller", "--params-file", str(params))
+    wait_matched(probe, ctl)
+    start("ideal_arm", "-p", "start_scenario:=wam_one_pole")
+    probe.wait_state(("idle",), START_TIMEOUT, ctl)
+    (pole,) = sc.obstacles
+    moved = Obstacle(pole.shape, pole.position + np.array([0.0, 0.01, 0.0]), pole.rotation.copy(), pole.radius,
+                     pole.length, pole.size)
+    first, second = ([(tuple(o.position), quat_xyzw(o.rotation))] for o in (pole, moved))
+    probe.send_obstacles(first)
+    probe.wait(lambda: probe.diag().get("obstacle_version") == "1", 30.0, "the first obstacle set", ctl)
+    probe.send_goal(sc.goal.translation, quat_xyzw(sc.goal.rotation))
+
+    def fresh_self_motion() -> bool:  # in a self-motion period now (not a stale sample of one that has ended)
+        with probe.lock:
+            if not probe.diags:
+                return False
+            (_, _, d), stamp = probe.diags[-1], probe.diag_stamps[-1]
+        return d.get("state") == "self_motion" and time.time() - stamp < 0.2
+
+    probe.wait(fresh_self_motion, TASK_TIMEOUT, "a self-motion period", ctl)
+    d = probe.diag()
+    assert int(d["rechecks"]) == 0 and int(d["self_motion_periods"]) >= 1, d
+    t_move = time.time()
+    probe.send_obstacles(second)
+    probe.wait(lambda: probe.diag().get("obstacle_version") == "2", 30.0, "the moved pole applied", ctl)
+    d = probe.diag()
+    assert d["state"] in ("self_motion", "tracking"), d
+    end = time.monotonic() + TASK_TIMEOUT
+    while time.monotonic() < end and probe.diag().get("state") not in ("done", "no_solution"):
+        probe.send_obstacles(second)  # a tracker repeats the pose
+        time.sleep(0.1)
+        assert ctl.alive(), ctl.stop()[-3000:]
+    d = probe.wait_fresh_diag()
+    with probe.lock:
+        seen = [m for _, m, _ in probe.diags]
+    seen = [m for i, m in enumerate(seen) if i == 0 or m != seen[i - 1]]
+    # the running self motion, decided against the first set, was rolled out again against the moved pole
+    assert int(d["rechecks"]) >= 1, (d, seen[-20:])
+    assert d["obstacle_version"] == "2", "a repeat of the same pose made a new obstacle set"
+    assert d["state"] == "done" and d["goal_reached"] == "true", d
+    robot = load_robot("wam7")
+    with probe.lock:
+        states = [(stamp, p) for stamp, (_, n, p) in zip(probe.state_stamps, probe.states) if n == WAM]
+        diags = [(stamp, v) for stamp, (_, _, v) in zip(probe.diag_stamps, probe.diags)]
+    old_field, new_field = DistanceField(robot, [pole]), DistanceField(robot, [moved])
+    # clear of the pole where it was: the original until the move was sent, the moved one from then on
+    before = [p for stamp, p in states if stamp < t_move]
+    after = [p for stamp, p in states if stamp >= t_move]
+    assert before and after
+    for field, qs in ((old_field, before), (new_field, after)):
+        qs = np.array(qs)
+        qs = qs[np.concatenate([[True], np.any(np.diff(qs, axis=0) != 0, axis=1)])]
+        hstars = np.array([field.hstar(q) for q in qs])
+        assert hstars.min() > 0.0, f"clearance {hstars.min():.4f}"
+        for a, b, h in zip(qs[:-1], qs[1:], hstars[:-1]):
+            assert not field.swept_collision(a, b, h)[0]
+    # the node's own H* after the move is the distance to the moved pole (not to the old one): each moving
+    # diagnostics sample against the joint state stamped closest to it
+    stamps = np.array([stamp for stamp, _ in states])
+    checked = 0
+    for stamp, v in diags:
+        if v.get("obstacle_version") != "2" or v.get("state") not in ("tracking", "self_motion"):
+            continue
+        i = int(np.argmin(np.abs(stamps - stamp)))
+        if abs(stamps[i] - stamp) > 0.005:
+            continue
+        q = states[i][1]
+        h_new, h_old = new_field.hstar(q), old_field.hstar(q)
+        if abs(h_new - h_old) < 0.003:
+            continue  # here the move hardly changes H*: this sample cannot tell the two sets apart
+        checked += 1
+        assert abs(float(v["hstar"]) - h_new) < abs(float(v["hstar"]) - h_old), (v["hstar"], h_new, h_old)
+    assert checked >= 3, f"only {checked} diagnostics samples told the two obstacle sets apart"
+    assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=sc.q0)
 
 
 def test_start_task_runs_the_scenario_task(ros):
