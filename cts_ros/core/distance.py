@@ -28,6 +28,8 @@ SHAPES = ("point", "sphere", "cylinder", "box")
 _CROSS_A = np.array([1, 2, 0, 2, 0, 1])
 _CROSS_B = np.array([2, 0, 1, 1, 2, 0])
 
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
 
 def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
     return pin.rpy.rpyToMatrix(np.asarray(rpy, dtype=float))
@@ -188,6 +190,7 @@ class DistanceField:
         self.n_robot_geoms = n_robot
         per_link = [np.nonzero(self.pair_link == i)[0] for i in range(self.n_links)]
         self._link_pairs = [p.tolist() for p in per_link]
+        self._all_paired = all(self._link_pairs)  # every link has obstacle pairs (the usual case)
         # Python references to the result objects, made once: indexing geom_data.distanceResults builds a new
         # wrapper per element (about 1 us each), and computeDistances writes into these same objects in place.
         self._results = list(self.geom_data.distanceResults)
@@ -220,7 +223,12 @@ class DistanceField:
         pin.updateGeometryPlacements(model, data, self.geom_model, self.geom_data)
         pin.computeDistances(self.geom_model, self.geom_data)
         dist = [res.min_distance for res in self._results]
-        # per link: the nearest of its pairs (plain Python: a handful of floats, cheaper than array indexing)
+        # per link: the nearest of its pairs (plain Python: a handful of floats, cheaper than array indexing;
+        # min keeps the first of equal distances)
+        if self._all_paired:
+            key = dist.__getitem__
+            best = [min(pairs, key=key) for pairs in self._link_pairs]
+            return np.array([dist[k] for k in best]), best
         d, best = [], []
         for pairs in self._link_pairs:
             if pairs:
@@ -258,23 +266,27 @@ class DistanceField:
             return DistanceState(q, np.full(n, np.inf), np.inf, -1, np.inf, z, z.copy(), J, tip,
                                  np.zeros((n, 3)), np.zeros((n, 3)))
         d, best = self._distances(q, with_jacobians=True)
-        pin.updateFramePlacement(r.model, r.data, r.tip_id)
-        J = pin.getFrameJacobian(r.model, r.data, r.tip_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        model, data, tip_id = r.model, r.data, r.tip_id
+        pin.updateFramePlacement(model, data, tip_id)
+        J = pin.getFrameJacobian(model, data, tip_id, _LWA)
         if r.task != "pose":
             J = J[:3] if r.task == "position" else J[[0, 1, 5]]
-        tip = pin.SE3(r.data.oMf[r.tip_id])
+        tip = data.oMf[tip_id].copy()
         results = self._results
-        if -1 in best:  # a link without obstacle pairs (no geometry): zeros, masked out of the gradient
+        if self._all_paired:
+            # two flat gathers: np.array on a list of 3-vectors is much cheaper than on a list of pairs
+            res = [results[k] for k in best]
+            p_link = np.array([x.getNearestPoint1() for x in res])
+            p_obs = np.array([x.getNearestPoint2() for x in res])
+        else:  # a link without obstacle pairs (no geometry): zeros, masked out of the gradient
             zero = np.zeros(3)
             pts = np.array([(results[k].getNearestPoint1(), results[k].getNearestPoint2()) if k >= 0
                             else (zero, zero) for k in best])
-        else:
-            pts = np.array([(results[k].getNearestPoint1(), results[k].getNearestPoint2()) for k in best])
-        p_link, p_obs = pts[:, 0], pts[:, 1]
+            p_link, p_obs = pts[:, 0], pts[:, 1]
         i_star = int(d.argmin())
         hstar = float(d[i_star])
         beta = self.delta ** (d - hstar)  # eq. (5)
-        h = float(beta @ d)
+        h = float(beta.dot(d))
         grad_h = grad_hstar = None
         if gradient == "analytic":
             dd = self._distance_jacobian(d, hstar, best, p_link, p_obs)
@@ -300,9 +312,12 @@ class DistanceField:
         """dd[i] = d d_i / dq from the nearest points: the link's material point p moves with
         v_o + w x p (world-frame joint Jacobian data.J), and d_i changes by n . that, n the unit vector from the
         obstacle to the link. One matrix product for all links; joints outside a link's support are masked."""
-        nrm = p_link - p_obs
+        n = len(d)
+        W = np.empty((n, 6))
+        nrm = W[:, :3]  # the normals are built in place as W's first three columns
+        np.subtract(p_link, p_obs, out=nrm)
         norm = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
-        if hstar < 0 or norm.min() < 1e-9:
+        if hstar < 0 or norm[norm.argmin()] < 1e-9:  # (argmin, not min: same NaN rule, a fraction of the cost)
             results = self._results
             for i in np.nonzero((norm < 1e-9) | (d < 0))[0].tolist():
                 # touching or penetrating: the nearest points are unreliable, coal's normal (link -> obstacle)
@@ -312,12 +327,11 @@ class DistanceField:
             norm[norm == 0] = 1.0
         nrm /= norm[:, None]
         # rows [n, p x n]: d_i changes by n . (v_o + w x p) = n . v_o + (p x n) . w
-        W = np.empty((len(d), 6))
-        W[:, :3] = nrm
         c = p_link[:, _CROSS_A] * nrm[:, _CROSS_B]
         np.subtract(c[:, :3], c[:, 3:], out=W[:, 3:])
-        support = self._support if -1 not in best else self._support * (np.array(best) >= 0)[:, None]
-        return (W @ self.robot.data.J) * support
+        dd = W.dot(self.robot.data.J)
+        dd *= self._support if self._all_paired else self._support * (np.array(best) >= 0)[:, None]
+        return dd
 
     def fd_gradients(self, q: np.ndarray, h: float, hstar: float, step: float) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6): forward differences of H and H* with a constant step per joint."""
