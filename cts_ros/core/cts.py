@@ -16,14 +16,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
+try:  # the LAPACK inverse np.linalg.inv wraps: the wrapper's checks cost several times the 6 x 6 inverse itself
+    from numpy.linalg import _umath_linalg
+
+    _INV = _umath_linalg.inv
+except (ImportError, AttributeError):  # another numpy layout: the public function
+    _INV = None
+
+
+def _inv(a: np.ndarray) -> np.ndarray:
+    """np.linalg.inv(a) for a float64 matrix, bit for bit (same routine). A singular matrix comes back NaN from
+    the bare routine: np.linalg.inv then raises its LinAlgError, as before."""
+    if _INV is None or a.dtype != np.float64:
+        return np.linalg.inv(a)
+    out = _INV(a, signature="d->d")
+    if out[0, 0] != out[0, 0]:
+        return np.linalg.inv(a)
+    return out
+
 
 def weighted_pinv(J: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
     """G = N^-1 J^T (J N^-1 J^T)^-1 with N = diag(w) (eq. 10); w = None gives the Moore-Penrose inverse."""
     if w is None:
-        return J.T @ np.linalg.inv(J @ J.T)
+        return J.T.dot(_inv(J.dot(J.T)))
     Ninv = 1.0 / np.asarray(w, dtype=float)
     JN = J * Ninv  # J N^-1
-    return JN.T @ np.linalg.inv(JN @ J.T)
+    return JN.T.dot(_inv(JN.dot(J.T)))
 
 
 def self_motion_matrix(J: np.ndarray, k: float, w: np.ndarray | None = None) -> np.ndarray:
@@ -70,7 +88,7 @@ def self_motion_one_weight(z: np.ndarray, grad_h: np.ndarray, k: float, w1: floa
     """``self_motion`` for redundancy 1 with N2 = diag(1, .., w1 at ``joint``, .., 1) (w1 = None: N2 = I), from
     the unit null vector z: sum_i w_i z_i g_i = z.g + (w1 - 1) z_j g_j and sum_i w_i z_i^2 = 1 + (w1 - 1) z_j^2,
     so no weight vector is built."""
-    zg = float(z @ grad_h)
+    zg = float(z.dot(grad_h))
     if w1 is None:
         return (k * zg) * z
     zj = float(z[joint])
@@ -81,14 +99,16 @@ def task_and_null(J: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """(G1 x_dot, z) from one inverse of J J^T: the least-norm task motion and, for redundancy 1, the unit
     null vector z (the largest column of the projector I - J+ J = z z^T; sign as in ``null_vector``)."""
     m, n = J.shape
-    G1 = J.T @ np.linalg.inv(J @ J.T)  # (6 x 6 inverse: cheaper here than a factorization with 8 right-hand sides)
-    dq_h = G1 @ xdot
+    # (6 x 6 inverse: cheaper here than a factorization with 8 right-hand sides; .dot is the same BLAS product as
+    # @ on these 2-D operands, without the ufunc dispatch)
+    G1 = J.T.dot(_inv(J.dot(J.T)))
+    dq_h = G1.dot(xdot)
     if n - m != 1:
         return dq_h, None
     eye = _EYE.get(n)
     if eye is None:
         eye = _EYE[n] = np.eye(n)
-    P = eye - G1 @ J
+    P = eye - G1.dot(J)
     k = int(P.diagonal().argmax())
     z = P[:, k] / math.sqrt(P[k, k])
     return dq_h, (z if z[int(np.abs(z).argmax())] > 0 else -z)
@@ -168,22 +188,26 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
     if r == 1:
         # closed forms with the null vector z: Gamma_s(w1) = k (g*. z) (w1 z_j g_j + S) / (w1 z_j^2 + Q)
         z = null_vector(J) if z is None else z
-        zgj, zzj = float(z[joint] * grad_h[joint]), float(z[joint] * z[joint])
-        S, Q = float(z @ grad_h) - zgj, 1.0 - zzj  # |z| = 1
-        gz = k * float(grad_hstar @ z)
+        # plain floats from here: scalar numpy arithmetic rounds the same and costs several times more
+        zj, gj = float(z[joint]), float(grad_h[joint])
+        zgj, zzj = zj * gj, zj * zj
+        S, Q = float(z.dot(grad_h)) - zgj, 1.0 - zzj  # |z| = 1
+        gz = k * float(grad_hstar.dot(z))
 
         def gamma(w1: float) -> float:
             return gz * (w1 * zgj + S) / (w1 * zzj + Q)
 
         wp = -S / zgj if abs(zgj) > 1e-300 else float("nan")
-        if prefer_identity and sign == 1 and gamma(1.0) > 0:
-            return WeightChoice(1.0, wp, gamma(1.0), True)
-        if not np.isfinite(wp):
+        if prefer_identity and sign == 1:
+            g1 = gamma(1.0)
+            if g1 > 0:
+                return WeightChoice(1.0, wp, g1, True)
+        if not math.isfinite(wp):
             return WeightChoice(float("nan"), wp, 0.0, False)
         candidates = [wp * factor, wp / factor] if wp > 0 else [max(factor, 1.0)]
         for w1 in candidates:
             gs = gamma(w1)
-            if np.sign(gs) == sign:
+            if (gs > 0) - (gs < 0) == sign:  # np.sign(gs) == sign, NaN never matching
                 return WeightChoice(float(w1), wp, gs, True)
         return WeightChoice(float("nan"), wp, 0.0, False)
     if prefer_identity and sign == 1:

@@ -179,8 +179,8 @@ class Planner:
             dq_s = null_space_motion(J, self.p.k, st.grad_h, w)
         dq = dq_h + dq_s
         g = st.grad_hstar
-        gh = float(g @ dq_h) if g is not None else 0.0
-        gs = float(g @ dq_s) if g is not None and self_motion else 0.0
+        gh = float(g.dot(dq_h)) if g is not None else 0.0
+        gs = float(g.dot(dq_s)) if g is not None and self_motion else 0.0
         dq, limited = self.limit(st.q, dq)
         return Motion(dq, dq_h, dq_s, gh, gs, limited)
 
@@ -192,7 +192,7 @@ class Planner:
 
     def gamma_h(self, st: DistanceState, t: int) -> float:
         """Gamma_h = grad H* . G1 x_dot at step t (eq. 8)."""
-        return float(st.grad_hstar @ self.task_solution(st, t)[1])
+        return float(st.grad_hstar.dot(self.task_solution(st, t)[1]))
 
     def _obstacle_priority(self, st: DistanceState, J, G1, xdot) -> np.ndarray:
         Jo = st.grad_hstar.reshape(1, -1)
@@ -208,12 +208,16 @@ class Planner:
     def limit(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, bool]:
         """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits."""
         limited = False
-        ratio = float((np.abs(dq) * self._inv_step_limit).max())
+        a = np.abs(dq)
+        a *= self._inv_step_limit
+        ratio = float(a[a.argmax()])  # = a.max(), NaN included (argmax stops at the first NaN), without the reduce
         if ratio > 1.0:
             dq = dq / ratio
             limited = True
         q_next = q + dq
-        if (q_next < self.lower).any() or (q_next > self.upper).any():
+        # the bounds test on plain floats (same comparisons, NaN never out of bounds): cheaper than 4 array ops
+        qn = q_next.tolist()
+        if any(map(float.__lt__, qn, self.lower.tolist())) or any(map(float.__gt__, qn, self.upper.tolist())):
             limited = True
             dq = np.clip(q_next, self.lower, self.upper) - q
         return dq, limited
