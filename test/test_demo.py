@@ -213,7 +213,7 @@ def _read_bag(path: Path) -> dict:
 class _BadObstacles:
     """A node of the test that publishes malformed `obstacles` messages into the demo's domain."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, n_shapes: int) -> None:
         import rclpy
         from geometry_msgs.msg import Pose, PoseArray
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -227,9 +227,9 @@ class _BadObstacles:
         p = Pose()
         p.position.x = math.nan
         nan.poses = [p]
-        two = PoseArray()
-        two.poses = [Pose(), Pose()]  # two poses for the scenario's one shape
-        self.msgs = [nan, two]
+        extra = PoseArray()
+        extra.poses = [Pose() for _ in range(n_shapes + 1)]  # one pose more than the scenario has shapes
+        self.msgs = [nan, extra]
 
     def publish(self, count: int, match_timeout: float = 120.0) -> None:
         end = time.monotonic() + match_timeout
@@ -260,11 +260,12 @@ def _tip_clearance(scenario: str, states: list) -> tuple[np.ndarray, np.ndarray]
     return qs, np.array([field.hstar(q) for q in qs])
 
 
-@pytest.mark.parametrize("scenario", ["wam_one_pole"])
+@pytest.mark.parametrize("scenario", ["wam_one_pole", "wam_two_poles"])
 def test_full_stack_task_completes_without_collision(installed, tmp_path, scenario):
     """Full stack on the driver's in-process simulated bus: the arm starts at the WAM home pose, the controller
-    approaches the scenario's start, runs the task to the goal; a burst of malformed obstacle messages mid-task
-    is rejected and the task goes on."""
+    approaches the scenario's start, runs the task to the goal with self motion; a burst of malformed obstacle
+    messages mid-task is rejected and the task goes on; commands and states flow at the configured 500 Hz (the
+    nodes' own counts, which the recorder cannot distort by dropping messages on a loaded machine)."""
     from cts_ros.core.scenario import load_scenario
 
     domain = new_domain_id()
@@ -273,7 +274,7 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
     bad = None
     try:
         assert out.wait_for(r"controller: (tracking|self_motion) task", RUN_TIMEOUT), out.text()
-        bad = _BadObstacles(domain)
+        bad = _BadObstacles(domain, len(load_scenario(scenario).obstacles))
         bad.publish(20)
         rc = p.wait(timeout=RUN_TIMEOUT)
     finally:
@@ -302,7 +303,16 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
     assert states <= {"tracking", "fault"}, states  # issue-3 state names; approach reported as tracking
     last = bag["controller"][-1]
     assert last["state"] == "done" and last["goal_reached"] == "true"
-    assert int(last["rejected_obstacles"]) > 0  # the malformed messages were refused...
+    assert int(last["self_motion_periods"]) >= 1
+    assert int(last["rejected_obstacles"]) > 0  # the malformed messages were refused (and the task still finished)
+    # rates: the controller publishes one command per tick (loop period mean over its last diagnostics window),
+    # the driver one joint state per tick (its measured tick rate), both configured at 500 Hz
+    task = [d for d in bag["controller"] if d.get("phase") == "task" and d.get("state") != "done"]
+    periods = [float(d["loop_period_mean_ms"]) for d in task if float(d["loop_period_mean_ms"]) > 0]
+    assert periods and abs(np.median(periods) - 2.0) <= 0.2, periods
+    assert all(float(d["rate_hz"]) == 500.0 for d in task)
+    rates = [float(d["rate_measured_hz"]) for d in bag["driver"] if float(d.get("rate_measured_hz", 0)) > 0]
+    assert rates and abs(np.median(rates) - 500.0) <= 50.0, rates
     assert bag["driver"] and all(d.get("state") != "FAULT" for d in bag["driver"])
     for png in ("distances.png", "indicators.png", "joints.png", "snapshots.png"):
         assert (tmp_path / "out" / png).stat().st_size > 1000
@@ -359,7 +369,7 @@ class _ArmProbe:
     """A node of the test in the demo's domain: records joint_states and the driver's diagnostics as they appear on
     the topics (stamps and the test's own reception), and calls the driver's simulation-only fault services."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, n_shapes: int) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
