@@ -241,14 +241,20 @@ def test_online_loop_reproduces_offline_algorithm_1(worker, lead):
         assert core.status.self_motion_periods == len(offline.self_motion)
         expected = "done" if offline.task_completed else "no_solution"
         assert core.mode == expected
-        assert core.status.decision_latency_max_ticks >= 1  # measured, in ticks
+        # each period's decision came from the worker, its latency measured in ticks (-1 until one is)
+        assert core.status.decisions == core.status.self_motion_periods
+        assert core.status.decision_latency_ticks >= 0
         s = core.status
         if lead >= sc.steps:
             # the whole task was planned before the arm moved: every decision was ready at its step
             assert s.start_wait_ticks > 0 and s.decision_wait_ticks == 0 and s.decision_lead_ticks >= 0
         else:
-            # no plan-ahead: the loop kept ticking (holding) while each decision was computed elsewhere
-            assert s.start_wait_ticks == 0 and s.decision_wait_ticks > 0
+            # no plan-ahead: the arm moved at once; a decision not ready at its step was waited for by holding
+            assert s.start_wait_ticks == 0
+        # every tick published a command; each one that did not move is a tick spent waiting (at the start or for
+        # a decision) or the final one, reporting done
+        holds = int(np.sum(~moved))
+        assert holds - (s.start_wait_ticks + s.decision_wait_ticks) in (0, 1), (holds, s)
     finally:
         core.worker.stop()
 
