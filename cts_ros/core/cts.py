@@ -111,7 +111,8 @@ def task_and_null(J: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, np.ndarr
     P = eye - G1.dot(J)
     k = int(P.diagonal().argmax())
     z = P[:, k] / math.sqrt(P[k, k])
-    return dq_h, (z if z[int(np.abs(z).argmax())] > 0 else -z)
+    # sign: the entry of largest magnitude (the first of equals, as argmax) positive; on plain floats
+    return dq_h, (z if max(z.tolist(), key=abs) > 0 else -z)
 
 
 def task_motion(J: np.ndarray, xdot: np.ndarray) -> np.ndarray:

@@ -30,6 +30,13 @@ _CROSS_B = np.array([2, 0, 1, 1, 2, 0])
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
+_NEAREST1, _NEAREST2 = coal.DistanceResult.getNearestPoint1, coal.DistanceResult.getNearestPoint2
+
+try:  # np.einsum without its Python dispatch layer (same C routine, same bits)
+    from numpy._core._multiarray_umath import c_einsum as _einsum
+except ImportError:
+    _einsum = np.einsum
+
 
 def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
     return pin.rpy.rpyToMatrix(np.asarray(rpy, dtype=float))
@@ -191,6 +198,8 @@ class DistanceField:
         per_link = [np.nonzero(self.pair_link == i)[0] for i in range(self.n_links)]
         self._link_pairs = [p.tolist() for p in per_link]
         self._all_paired = all(self._link_pairs)  # every link has obstacle pairs (the usual case)
+        # per link (a, b, None) for one or two pairs, compared inline, or (0, 0, pairs) for more, through min()
+        self._pair_sel = [(p[0], p[-1], None) if 0 < len(p) <= 2 else (0, 0, p) for p in self._link_pairs]
         # Python references to the result objects, made once: indexing geom_data.distanceResults builds a new
         # wrapper per element (about 1 us each), and computeDistances writes into these same objects in place.
         self._results = list(self.geom_data.distanceResults)
@@ -226,8 +235,10 @@ class DistanceField:
         # per link: the nearest of its pairs (plain Python: a handful of floats, cheaper than array indexing;
         # min keeps the first of equal distances)
         if self._all_paired:
+            # the first of equal minima, as min() (b replaces a only if strictly nearer)
             key = dist.__getitem__
-            best = [min(pairs, key=key) for pairs in self._link_pairs]
+            best = [(b if dist[b] < dist[a] else a) if more is None else min(more, key=key)
+                    for a, b, more in self._pair_sel]
             return np.array([dist[k] for k in best]), best
         d, best = [], []
         for pairs in self._link_pairs:
@@ -274,10 +285,11 @@ class DistanceField:
         tip = data.oMf[tip_id].copy()
         results = self._results
         if self._all_paired:
-            # two flat gathers: np.array on a list of 3-vectors is much cheaper than on a list of pairs
+            # one flat gather (np.array on a list of 3-vectors is much cheaper than on a list of pairs); the two
+            # halves are contiguous views
             res = [results[k] for k in best]
-            p_link = np.array([x.getNearestPoint1() for x in res])
-            p_obs = np.array([x.getNearestPoint2() for x in res])
+            pts = np.array(list(map(_NEAREST1, res)) + list(map(_NEAREST2, res)))
+            p_link, p_obs = pts[:n], pts[n:]
         else:  # a link without obstacle pairs (no geometry): zeros, masked out of the gradient
             zero = np.zeros(3)
             pts = np.array([(results[k].getNearestPoint1(), results[k].getNearestPoint2()) if k >= 0
@@ -295,9 +307,9 @@ class DistanceField:
                 # d/dq sum beta_i d_i with beta_i = delta^(d_i - d_min): the d_min term lands on row i_star
                 coef = beta * (1.0 + self.log_delta * d)
                 coef[i_star] -= self.log_delta * h
-                grad_h = coef @ dd
+                grad_h = coef.dot(dd)
             else:
-                grad_h = beta @ dd
+                grad_h = beta.dot(dd)
         elif gradient == "fd":
             grad_h, grad_hstar = self.fd_gradients(q, h, hstar, fd_step)
             # fd_gradients ran more kinematics: restore this configuration's data for callers
@@ -316,7 +328,7 @@ class DistanceField:
         W = np.empty((n, 6))
         nrm = W[:, :3]  # the normals are built in place as W's first three columns
         np.subtract(p_link, p_obs, out=nrm)
-        norm = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+        norm = np.sqrt(_einsum("ij,ij->i", nrm, nrm))
         if hstar < 0 or norm[norm.argmin()] < 1e-9:  # (argmin, not min: same NaN rule, a fraction of the cost)
             results = self._results
             for i in np.nonzero((norm < 1e-9) | (d < 0))[0].tolist():
@@ -327,7 +339,7 @@ class DistanceField:
             norm[norm == 0] = 1.0
         nrm /= norm[:, None]
         # rows [n, p x n]: d_i changes by n . (v_o + w x p) = n . v_o + (p x n) . w
-        c = p_link[:, _CROSS_A] * nrm[:, _CROSS_B]
+        c = p_link.take(_CROSS_A, 1) * nrm.take(_CROSS_B, 1)  # (take: cheaper than fancy indexing)
         np.subtract(c[:, :3], c[:, 3:], out=W[:, 3:])
         dd = W.dot(self.robot.data.J)
         dd *= self._support if self._all_paired else self._support * (np.array(best) >= 0)[:, None]
@@ -357,7 +369,7 @@ class DistanceField:
         if not self.obstacles:
             return False, 1.0, np.inf
         dq = np.asarray(q1, dtype=float) - q0
-        L = float(self.robot.reach @ np.abs(dq))
+        L = float(self.robot.reach.dot(np.abs(dq)))
         c = self.hstar(q0) if hstar0 is None else hstar0
         s = 0.0
         for _ in range(max_iter):
