@@ -23,6 +23,7 @@ Documented choices for the paper's ambiguities (numbers refer to cts-paper.md's 
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -217,7 +218,7 @@ class Planner:
         q_next = q + dq
         # the bounds test on plain floats (same comparisons, NaN never out of bounds): cheaper than 4 array ops
         qn = q_next.tolist()
-        if any(map(float.__lt__, qn, self.lower.tolist())) or any(map(float.__gt__, qn, self.upper.tolist())):
+        if any(map(operator.lt, qn, self.lower.tolist())) or any(map(operator.gt, qn, self.upper.tolist())):
             limited = True
             dq = np.clip(q_next, self.lower, self.upper) - q
         return dq, limited
