@@ -217,12 +217,17 @@ def test_no_command_before_state_then_first_command_is_measured():
         del sim
 
 
-@pytest.mark.parametrize("worker, lead", [("process", 500), ("thread", 0), ("process", 0)])
-def test_online_loop_reproduces_offline_algorithm_1(worker, lead):
+@pytest.mark.parametrize("scenario, worker, lead", [("planar_point", "process", 500), ("planar_point", "thread", 0),
+                                                     ("planar_point", "process", 0),
+                                                     ("wam_two_poles", "process", 10**6)])
+def test_online_loop_reproduces_offline_algorithm_1(scenario, worker, lead):
     """The loop with its worker executes exactly the offline Algorithm 1 run (core.strategy.run), step for
     step, while never waiting inside a tick: until a decision is ready it holds and publishes the hold.
-    Both worker kinds (a child process, the default, and a thread), with and without plan-ahead at the start."""
-    sc, core = make_core("planar_point", decision_worker=worker, start_lead_steps=lead)
+    Both worker kinds (a child process, the default, and a thread), with and without plan-ahead at the start.
+    Two poles planned whole before moving: the worker's predicted path is the loop's, bit for bit, through five
+    self-motion periods (distances a function of q alone, the period executed exactly as rolled out), so no
+    decision is ever waited for."""
+    sc, core = make_core(scenario, decision_worker=worker, start_lead_steps=lead)
     offline = run(sc.planner(), sc.q0)
     sim = Sim(core, sc.q0)
     try:

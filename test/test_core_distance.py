@@ -5,6 +5,7 @@ import pytest
 
 from cts_ros.core.distance import DistanceField, Obstacle, weights
 from cts_ros.core.model import load_robot
+from cts_ros.core.scenario import load_scenario
 
 PLANAR_R = 0.01  # link radius in urdf/planar4.urdf
 
@@ -123,3 +124,30 @@ def test_bad_obstacles_are_rejected():
         Obstacle("sphere", [0, 0, 0], radius=-1)
     with pytest.raises(ValueError):
         Obstacle.from_dict({"shape": "box", "position": [0, 0, 0], "size": [1, 1]})
+
+
+def test_distances_are_a_function_of_q_alone():
+    """The same q gives the same distances, gradients and nearest points bit for bit, whatever was queried
+    before (coal's GJK warm start would make them depend on the previous query, by up to its tolerance, and
+    the decision worker's predicted path would drift from the loop's)."""
+    sc = load_scenario("wam_two_poles")
+    field_ = sc.planner("cts").field
+    rng = np.random.default_rng(3)
+    qs = [sc.q0 + rng.normal(0.0, 0.3, 7) for _ in range(30)]
+    first = [field_.evaluate(q) for q in qs]
+    for q, a in zip(reversed(qs), reversed(first)):
+        b = field_.evaluate(q)
+        assert np.array_equal(a.d, b.d) and np.array_equal(a.grad_h, b.grad_h)
+        assert np.array_equal(a.p_link, b.p_link) and np.array_equal(a.p_obs, b.p_obs)
+        assert field_.hstar(q) == b.hstar
+
+
+def test_tightened_step_limit_bounds_every_step():
+    """A caller's tighter step limit (the controller keeps planned steps inside its own max step) is what the
+    planner's uniform velocity scaling uses."""
+    sc = load_scenario("wam_two_poles")
+    pl = sc.planner("cts")
+    pl.step_limit = np.minimum(pl.step_limit, 1e-4)
+    st = pl.evaluate(sc.q0)
+    mo = pl.motion(st, 0, None, self_motion=True)
+    assert mo.limited and np.max(np.abs(mo.dq)) <= 1e-4 * (1 + 1e-12)

@@ -13,6 +13,7 @@ Documented choices (see README, "Ambiguities"):
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
@@ -191,6 +192,14 @@ class DistanceField:
                 pair_obs.append(k)
         self.geom_model = gm
         self.geom_data = pin.GeometryData(gm)
+        for req in self.geom_data.distanceRequests:
+            # no GJK warm start from the previous query: distances must be a function of q alone, so that the
+            # decision worker, the control loop and an offline run compute bit-identical paths (warm-started,
+            # the same q after another q differs by up to the GJK tolerance, and the paths drift apart)
+            req.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                req.enable_cached_gjk_guess = False
         self.pair_link = np.array(pair_link, dtype=int)
         self.pair_obs = np.array(pair_obs, dtype=int)
         self.obstacles = list(obstacles)

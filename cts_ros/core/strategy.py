@@ -137,9 +137,18 @@ class Planner:
         self.p = params
         self.traj = trajectory
         self.step_limit = robot.velocity_limit * params.dt * params.velocity_limit_scale
-        self._inv_step_limit = 1.0 / self.step_limit
         self.lower, self.upper = robot.lower, robot.upper
         self.behaviors: tuple[int, ...] = (1, 2)
+
+    @property
+    def step_limit(self) -> np.ndarray:
+        """Per-joint |dq| bound per step (velocity limit x dt); callers may tighten it (the controller does)."""
+        return self._step_limit
+
+    @step_limit.setter
+    def step_limit(self, value: np.ndarray) -> None:
+        self._step_limit = np.asarray(value, dtype=float)
+        self._inv_step_limit = 1.0 / self._step_limit  # limit() multiplies: kept in step with the bound
 
     # --- one step -------------------------------------------------------------------------------------
     def evaluate(self, q: np.ndarray) -> DistanceState:
