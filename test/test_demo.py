@@ -23,6 +23,7 @@ import pytest
 import yaml
 
 from conftest import INSTALL, ROOT, new_domain_id, ros_env
+from stack_run import DemoOutput, measured_clearance, read_bag
 
 from cts_ros.stack import command_line, params_yaml, stack_nodes
 
@@ -148,68 +149,6 @@ def _start_demo(tmp_path: Path, scenario: str, domain: int, *extra: str) -> subp
                             cwd=tmp_path)
 
 
-class _Lines:
-    """The demo's output, read in a thread; wait for a line matching a pattern."""
-
-    def __init__(self, p: subprocess.Popen) -> None:
-        self.p, self.lines, self.done, self.cv = p, [], False, threading.Condition()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for line in self.p.stdout:
-            with self.cv:
-                self.lines.append(line.rstrip("\n"))
-                self.cv.notify_all()
-        with self.cv:
-            self.done = True
-            self.cv.notify_all()
-
-    def text(self) -> str:
-        with self.cv:
-            return "\n".join(self.lines)
-
-    def wait_for(self, pattern: str, timeout: float) -> re.Match | None:
-        end = time.monotonic() + timeout
-        rx = re.compile(pattern)
-        with self.cv:
-            seen = 0
-            while True:
-                for s in self.lines[seen:]:
-                    m = rx.search(s)
-                    if m:
-                        return m
-                seen = len(self.lines)
-                left = end - time.monotonic()
-                if self.done or left <= 0:
-                    return None
-                self.cv.wait(timeout=min(left, 1.0))
-
-
-def _read_bag(path: Path) -> dict:
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    out: dict = {"joint_states": [], "joint_commands": [], "controller": [], "driver": [], "obstacles": 0}
-    with Reader(path) as r:
-        for conn, t, raw in r.messages():
-            m = store.deserialize_cdr(raw, conn.msgtype)
-            if conn.topic == "joint_states":
-                out["joint_states"].append((list(m.name), np.array(m.position, dtype=float)))
-            elif conn.topic == "joint_commands":
-                out["joint_commands"].append(np.array(m.data, dtype=float))
-            elif conn.topic == "/diagnostics":
-                for st in m.status:
-                    kv = {v.key: v.value for v in st.values}
-                    if st.name == "cts_ros: controller":
-                        out["controller"].append(kv)
-                    elif st.name == "wam_driver: driver":
-                        out["driver"].append(kv)
-            elif conn.topic == "obstacles":
-                out["obstacles"] += 1
-    return out
-
-
 class _BadObstacles:
     """A node of the test that publishes malformed `obstacles` messages into the demo's domain."""
 
@@ -248,18 +187,6 @@ class _BadObstacles:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def _tip_clearance(scenario: str, states: list) -> tuple[np.ndarray, np.ndarray]:
-    """H* of every measured configuration, computed here from joint_states (not the controller's figure)."""
-    from cts_ros.core.distance import DistanceField
-    from cts_ros.core.scenario import load_scenario
-
-    sc = load_scenario(scenario)
-    names = list(sc.robot.joint_names)
-    field = DistanceField(sc.robot, sc.obstacles)
-    qs = np.array([pos[[nm.index(n) for n in names]] for nm, pos in states])
-    return qs, np.array([field.hstar(q) for q in qs])
-
-
 @pytest.mark.parametrize("scenario", ["wam_one_pole", "wam_two_poles"])
 def test_full_stack_task_completes_without_collision(installed, tmp_path, scenario):
     """Full stack on the driver's in-process simulated bus: the arm starts at the WAM home pose, the controller
@@ -270,7 +197,7 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
 
     domain = new_domain_id()
     p = _start_demo(tmp_path, scenario, domain)
-    out = _Lines(p)
+    out = DemoOutput(p)
     bad = None
     try:
         assert out.wait_for(r"controller: (tracking|self_motion) task", RUN_TIMEOUT), out.text()
@@ -286,11 +213,11 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
     text = out.text()
     assert rc == 0, text
     assert "success:              yes" in text, text
-    bag = _read_bag(tmp_path / "out" / "rosbag")
+    bag = read_bag(tmp_path / "out" / "rosbag")
     # commands and states flowed through the whole chain
     assert len(bag["joint_commands"]) > 1000 and len(bag["joint_states"]) > 500, text
     assert bag["obstacles"] > 0
-    qs, h = _tip_clearance(scenario, bag["joint_states"])
+    qs, h = measured_clearance(scenario, bag["joint_states"])
     assert np.min(h) > 0.0, f"min clearance {np.min(h)}"
     sc = load_scenario(scenario)
     # the arm started at home (not at the scenario's start) and really ended at the goal
@@ -321,7 +248,7 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
 def test_killing_the_controller_mid_task_leaves_the_driver_holding(installed, tmp_path):
     domain = new_domain_id()
     p = _start_demo(tmp_path, "wam_one_pole", domain, "--no-record", "--no-plots")
-    out = _Lines(p)
+    out = DemoOutput(p)
     try:
         m = out.wait_for(r"started controller \(pid (\d+)", RUN_TIMEOUT)
         assert m, out.text()
@@ -346,7 +273,7 @@ def test_ctrl_c_stops_every_process(installed, tmp_path):
 
     domain = new_domain_id()
     p = _start_demo(tmp_path, "wam_one_pole", domain, "--no-record", "--no-plots")
-    out = _Lines(p)
+    out = DemoOutput(p)
     try:
         pids = [int(m) for m in (out.wait_for(rf"started {n} \(pid (\d+)", RUN_TIMEOUT).group(1)
                                  for n in ("wam_driver", "controller"))]
@@ -369,7 +296,7 @@ class _ArmProbe:
     """A node of the test in the demo's domain: records joint_states and the driver's diagnostics as they appear on
     the topics (stamps and the test's own reception), and calls the driver's simulation-only fault services."""
 
-    def __init__(self, domain: int, n_shapes: int) -> None:
+    def __init__(self, domain: int) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -436,7 +363,7 @@ def test_silencing_the_simulated_arm_mid_task_faults_the_driver_and_the_demo_say
 
     domain = new_domain_id()
     p = _start_demo(tmp_path, "wam_one_pole", domain, "--no-plots")
-    out = _Lines(p)
+    out = DemoOutput(p)
     probe = None
     try:
         assert out.wait_for(r"controller: (tracking|self_motion) task", RUN_TIMEOUT), out.text()
@@ -483,13 +410,7 @@ def test_silencing_the_simulated_arm_mid_task_faults_the_driver_and_the_demo_say
     assert later, faults
     assert all(d["joint_states_published"] == first["joint_states_published"] for d in later), later
     # the demo's recording agrees: the fault is in its rosbag, and no joint state after it
-    bag = _read_bag(tmp_path / "out" / "rosbag")
+    bag = read_bag(tmp_path / "out" / "rosbag")
     assert any(d.get("state") == "FAULT" for d in bag["driver"])
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    with Reader(tmp_path / "out" / "rosbag") as r:
-        stamps = [(lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)(
-            store.deserialize_cdr(raw, conn.msgtype)) for conn, _, raw in r.messages() if conn.topic == "joint_states"]
+    stamps = [t for t, _, _ in bag["joint_states"]]
     assert len(stamps) > 100 and max(stamps) <= t_fault, (max(stamps), t_fault)
