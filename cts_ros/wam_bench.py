@@ -1,6 +1,6 @@
 """wam_bench: the WAM driver core's cost per tick, its achieved rate, and the CAN bus load it generates.
 
-    wam_bench [--rate 500] [--duration 10] [--loop-priority 0] [--json]
+    wam_bench [--rate 500] [--duration 10] [--loop-priority 50] [--json]
 
 The driver core runs against the simulated pucks on a python-can ``virtual`` bus (as ``simulate: true`` does:
 the pucks answer inside the driver's sends), at ``--rate`` on absolute deadlines, holding the arm after
@@ -9,7 +9,9 @@ spent inside the driver's sends, is measured and subtracted), the achieved tick 
 (47 + 8·DLC bits per standard frame, bit stuffing not counted; fact sheet §9), against the 1 Mbit/s bus.
 
 ``--loop-priority N`` (N > 0) runs the benchmark's thread, which ticks the driver, SCHED_FIFO at priority N, as
-libbarrett runs its control loop (priority 50, fact sheet §8.4); 0 (the default) is normal scheduling. On a shared
+libbarrett runs its control loop (priority 50, fact sheet §8.4), the default: that is how a driver of a real arm
+runs (README, "Driving a real WAM"); 0 is normal scheduling. Where SCHED_FIFO is not permitted the benchmark runs
+on normal scheduling and says so. On a shared
 machine a tick that other processes preempt comes back to cold caches and costs more CPU time, which is most of
 the p99 there; the real-time figure shows the tick without that.
 """
@@ -110,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="wam_bench", description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=500.0)
     ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--loop-priority", type=int, default=0,
-                    help="SCHED_FIFO priority of the ticking thread (1-99; 0: normal scheduling)")
+    ap.add_argument("--loop-priority", type=int, default=50,
+                    help="SCHED_FIFO priority of the ticking thread (1-99, default 50 as libbarrett; 0: normal)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if not (args.rate > 0 and args.duration > 0):
