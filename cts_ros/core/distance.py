@@ -207,8 +207,10 @@ class DistanceField:
         per_link = [np.nonzero(self.pair_link == i)[0] for i in range(self.n_links)]
         self._link_pairs = [p.tolist() for p in per_link]
         self._all_paired = all(self._link_pairs)  # every link has obstacle pairs (the usual case)
-        # per link (a, b, None) for one or two pairs, compared inline, or (0, 0, pairs) for more, through min()
-        self._pair_sel = [(p[0], p[-1], None) if 0 < len(p) <= 2 else (0, 0, p) for p in self._link_pairs]
+        # per link (a, b, None) for one or two pairs, compared inline, or (0, 0, pairs) for more, through min();
+        # a link without pairs gets (-1, -1, None): index -1 is the +inf that _distances appends to the distances
+        self._pair_sel = [(p[0], p[-1], None) if 0 < len(p) <= 2 else (-1, -1, None) if not p else (0, 0, p)
+                          for p in self._link_pairs]
         # Python references to the result objects, made once: indexing geom_data.distanceResults builds a new
         # wrapper per element (about 1 us each), and computeDistances writes into these same objects in place.
         self._results = list(self.geom_data.distanceResults)
@@ -241,24 +243,13 @@ class DistanceField:
         pin.updateGeometryPlacements(model, data, self.geom_model, self.geom_data)
         pin.computeDistances(self.geom_model, self.geom_data)
         dist = [res.min_distance for res in self._results]
-        # per link: the nearest of its pairs (plain Python: a handful of floats, cheaper than array indexing;
-        # min keeps the first of equal distances)
-        if self._all_paired:
-            # the first of equal minima, as min() (b replaces a only if strictly nearer)
-            key = dist.__getitem__
-            best = [(b if dist[b] < dist[a] else a) if more is None else min(more, key=key)
-                    for a, b, more in self._pair_sel]
-            return np.array([dist[k] for k in best]), best
-        d, best = [], []
-        for pairs in self._link_pairs:
-            if pairs:
-                k = min(pairs, key=dist.__getitem__)
-                d.append(dist[k])
-                best.append(k)
-            else:
-                d.append(np.inf)
-                best.append(-1)
-        return np.array(d), best
+        dist.append(np.inf)  # at index -1: the distance of a link without pairs (its best pair is -1)
+        # per link: the nearest of its pairs (plain Python: a handful of floats, cheaper than array indexing), the
+        # first of equal minima as min() keeps it (b replaces a only if strictly nearer)
+        key = dist.__getitem__
+        best = [(b if dist[b] < dist[a] else a) if more is None else min(more, key=key)
+                for a, b, more in self._pair_sel]
+        return np.array([dist[k] for k in best]), best
 
     def hstar(self, q: np.ndarray) -> float:
         """H*(q) only (no gradients): for swept checks and audits."""
