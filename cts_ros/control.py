@@ -427,12 +427,12 @@ def safe_command(q_prev: np.ndarray, q_des: np.ndarray, lower: np.ndarray, upper
     q_des = np.asarray(q_des, dtype=float)
     if q_des.shape != q_prev.shape or not np.all(np.isfinite(q_des)):
         return q_prev.copy(), True
-    q = np.clip(q_prev + np.clip(q_des - q_prev, -max_step, max_step), lower, upper)
-    ok = (np.abs(q_des - q_prev) <= max_step) & (q_des >= lower) & (q_des <= upper)
-    if ok.all():
+    step = q_des - q_prev
+    if np.all(np.abs(step) <= max_step) and np.all(q_des >= lower) and np.all(q_des <= upper):
         # nothing to clip: q_des itself, bit for bit (q_prev + (q_des - q_prev) can differ in the last bit, and
         # the loop must execute exactly the steps the decision worker predicted and the rollout verified)
         return q_des.copy(), False
+    q = np.clip(q_prev + np.clip(step, -max_step, max_step), lower, upper)
     return q, bool(np.any(q != q_des))
 
 
