@@ -43,6 +43,7 @@ _PROBE = textwrap.dedent("""
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
+    from cts_ros.wam import arm
     rclpy.init()
     node = Node("wam_vcan_probe")
     js = []
@@ -62,7 +63,10 @@ _PROBE = textwrap.dedent("""
         spin(3.0)
         q0 = list(js[-1].position)
         out["q0"] = q0
-        hold = list(q0); hold[1] = max(hold[1], -2.0); hold[3] = min(hold[3], 3.1)   # home rests on the stops
+        # home rests on the stops, and gravity can push a joint a hair past its limit (the simulated stops are
+        # stiff springs): clip every joint into the driver's limits, as any real client must
+        lo, hi = arm.JOINT_LOWER, arm.JOINT_UPPER
+        hold = [float(min(max(q, l + 1e-3), h - 1e-3)) for q, l, h in zip(q0, lo, hi)]
         out["hold_cmd"] = hold
         for _ in range(40):          # hold: command the current position
             pub.publish(Float64MultiArray(data=hold)); spin(0.05)
