@@ -151,3 +151,64 @@ def test_tightened_step_limit_bounds_every_step():
     st = pl.evaluate(sc.q0)
     mo = pl.motion(st, 0, None, self_motion=True)
     assert mo.limited and np.max(np.abs(mo.dq)) <= 1e-4 * (1 + 1e-12)
+
+
+def _wam_urdf_without(tmp_path, collisions: list[str]) -> str:
+    """The bundled wam7 URDF with the named <collision> elements removed."""
+    import re
+
+    from cts_ros.core.model import share_dir
+
+    text = (share_dir() / "urdf" / "wam7.urdf").read_text()
+    for name in collisions:
+        text, n = re.subn(rf'\s*<collision name="{name}">.*?</collision>', "", text)
+        assert n == 1, name
+    path = tmp_path / "wam7_partial.urdf"
+    path.write_text(text)
+    return str(path)
+
+
+def test_link_without_collision_geometry_takes_no_part_in_h(tmp_path, wam):
+    # wam_link5 carries one collision (wrist_base); without it that link has no distance (+inf) and beta = 0:
+    # H, its gradients and eq. (6) must stay finite and equal the sum over the other links
+    robot = load_robot(_wam_urdf_without(tmp_path, ["wrist_base"]), tip_frame="wam_tool", base_frame="wam_base")
+    obstacles = [Obstacle.from_dict({"shape": "cylinder", "radius": 0.01, "length": 0.7, "bottom": [0.35, 0, 0],
+                                     "rpy": [0.3, 0.2, 0.0]})]
+    f = DistanceField(robot, obstacles, delta=0.01)
+    full = DistanceField(wam, obstacles, delta=0.01)
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(20):
+        q = rng.uniform(wam.lower * 0.7, wam.upper * 0.7)
+        st, ref = f.evaluate(q, "analytic"), full.evaluate(q, "none")
+        assert st.d[4] == np.inf
+        others = np.arange(7) != 4
+        assert np.allclose(st.d[others], ref.d[others], atol=1e-9)
+        fin = st.d[others]
+        assert st.hstar == pytest.approx(fin.min())
+        assert st.h == pytest.approx(float((0.01 ** (fin - fin.min())) @ fin))
+        assert np.all(np.isfinite(st.grad_h)) and np.all(np.isfinite(st.grad_hstar))
+        fd = f.evaluate(q, "fd", fd_step=1e-7)
+        assert np.all(np.isfinite(fd.grad_h)) and np.all(np.isfinite(fd.grad_hstar))
+        if st.hstar < 0.02:
+            continue
+        e = 1e-4 * np.eye(7)
+        sp = [f.evaluate(q + e[j], "none") for j in range(7)]
+        sm = [f.evaluate(q - e[j], "none") for j in range(7)]
+        if any(s.nearest_link != st.nearest_link for s in sp + sm):
+            continue  # nearest pair not unique here
+        num_h = np.array([(a.h - b.h) / 2e-4 for a, b in zip(sp, sm)])
+        assert np.allclose(st.grad_h, num_h, atol=5e-3, rtol=1e-2)
+        checked += 1
+    assert checked >= 5
+
+
+def test_robot_without_any_collision_geometry_sees_no_obstacle(tmp_path):
+    names = ["shoulder_column", "shoulder", "upper_arm", "elbow", "elbow_offset", "forearm", "wrist_base",
+             "wrist_pitch", "tool_plate"]
+    robot = load_robot(_wam_urdf_without(tmp_path, names), tip_frame="wam_tool", base_frame="wam_base")
+    f = DistanceField(robot, [Obstacle("sphere", [0.3, 0.0, 0.5], radius=0.05)], delta=0.5)
+    for gradient in ("analytic", "fd"):
+        st = f.evaluate(np.full(7, 0.2), gradient)
+        assert st.hstar == np.inf and st.h == np.inf
+        assert np.array_equal(st.grad_h, np.zeros(7)) and np.array_equal(st.grad_hstar, np.zeros(7))

@@ -153,8 +153,26 @@ class DistanceState:
 
 
 def weights(d: np.ndarray, delta: float) -> np.ndarray:
-    """beta_i = delta ** (d_i - d_min), eq. (5)."""
-    return np.power(delta, d - d.min())
+    """beta_i = delta ** (d_i - d_min), eq. (5). A link without collision geometry has d_i = +inf and gets
+    beta_i = 0; with no finite distance at all every weight is 0."""
+    fin = np.isfinite(d)
+    if fin.all():
+        return np.power(delta, d - d.min())
+    beta = np.zeros(len(d))
+    if fin.any():
+        beta[fin] = np.power(delta, d[fin] - d[fin].min())
+    return beta
+
+
+def h_of(d: np.ndarray, delta: float) -> float:
+    """H = sum beta_i d_i over the links that have a distance (+inf if none has: no obstacle in reach of any
+    geometry). Summing the +inf of a link without geometry would give 0 * inf = NaN."""
+    fin = np.isfinite(d)
+    if fin.all():
+        return float(weights(d, delta).dot(d))
+    if not fin.any():
+        return np.inf
+    return float(weights(d, delta)[fin].dot(d[fin]))
 
 
 class DistanceField:
@@ -263,7 +281,7 @@ class DistanceField:
 
     def h_value(self, q: np.ndarray) -> float:
         d, _ = self._distances(q, with_jacobians=False)
-        return float(np.sum(weights(d, self.delta) * d))
+        return h_of(d, self.delta)
 
     def evaluate(self, q: np.ndarray, gradient: str = "analytic", fd_step: float = 1e-6) -> DistanceState:
         """Distances, H, H*, their gradients ('analytic', 'fd' (eq. 6) or 'none') and the task Jacobian."""
@@ -297,15 +315,22 @@ class DistanceField:
             p_link, p_obs = pts[:, 0], pts[:, 1]
         i_star = int(d.argmin())
         hstar = float(d[i_star])
-        beta = self.delta ** (d - hstar)  # eq. (5)
-        h = float(beta.dot(d))
+        if self._all_paired:
+            beta = self.delta ** (d - hstar)  # eq. (5)
+            h = float(beta.dot(d))
+        else:  # links without geometry (d = +inf) have beta = 0 and no part in H or its gradient
+            if not np.isfinite(hstar):
+                z = np.zeros(r.n)
+                return DistanceState(q, d, np.inf, -1, np.inf, z, z.copy(), J, tip, p_link, p_obs)
+            beta = weights(d, self.delta)
+            h = h_of(d, self.delta)
         grad_h = grad_hstar = None
         if gradient == "analytic":
             dd = self._distance_jacobian(d, hstar, best, p_link, p_obs)
             grad_hstar = dd[i_star].copy()
             if self.beta_gradient == "full":
                 # d/dq sum beta_i d_i with beta_i = delta^(d_i - d_min): the d_min term lands on row i_star
-                coef = beta * (1.0 + self.log_delta * d)
+                coef = beta * (1.0 + self.log_delta * (d if self._all_paired else np.where(beta > 0, d, 0.0)))
                 coef[i_star] -= self.log_delta * h
                 grad_h = coef.dot(dd)
             else:
@@ -353,7 +378,7 @@ class DistanceField:
             qp = q.copy()
             qp[j] += step
             d, _ = self._distances(qp, with_jacobians=False)
-            grad_h[j] = (np.sum(weights(d, self.delta) * d) - h) / step
+            grad_h[j] = (h_of(d, self.delta) - h) / step
             grad_hstar[j] = (d.min() - hstar) / step
         return grad_h, grad_hstar
 
