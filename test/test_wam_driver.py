@@ -643,9 +643,12 @@ def test_node_simulated_closed_loop():
             out["names"] = list(js[-1].name)
             q0 = list(js[-1].position)
             out["q0"] = q0
+            # home rests on the stops, a hair past a limit where gravity pushes: clip into the driver's limits
+            from cts_ros.wam import arm
+            start = [float(min(max(q, l + 1e-3), h - 1e-3)) for q, l, h in zip(q0, arm.JOINT_LOWER, arm.JOINT_UPPER)]
             # ramp J1 by +0.2 rad over 1 s, at 100 Hz
             for k in range(1, 101):
-                cmd = list(q0); cmd[1] = max(cmd[1], -2.0); cmd[3] = min(cmd[3], 3.1); cmd[0] = q0[0] + 0.2 * k / 100
+                cmd = list(start); cmd[0] = start[0] + 0.2 * k / 100
                 pub.publish(Float64MultiArray(data=cmd))
                 spin(0.01)
             for k in range(100):
