@@ -103,6 +103,66 @@ def rig(model):
     r.close()
 
 
+# --------------------------------------------------------------------------- configuration
+
+# scalars that must be finite and > 0 (NaN compares false: a NaN timeout, step or factor would switch the
+# watchdog, the jump check or the over-velocity fault off without a word)
+_POSITIVE = ("command_timeout", "max_joint_step", "velocity_fault_factor", "reply_deadline", "n56",
+             "velocity_filter_omega", "reply_timeout")
+_NON_NEGATIVE = ("wake_wait", "wake_spacing", "safety_spacing")
+_COUNTS = ("max_missed_ticks", "retries")
+_VECTORS = ("kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits", "velocity_limits",
+            "joint_lower", "joint_upper", "home")
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+@pytest.mark.parametrize("name", ("rate_hz",) + _POSITIVE + _NON_NEGATIVE + _COUNTS +
+                         ("status_poll_ticks", "ifault_on_define"))
+def test_config_refuses_non_finite_scalars(name, bad):
+    with pytest.raises(ValueError, match=f"^{name} must be finite") as e:
+        DriverConfig(**{name: bad}).validate()
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("name", _POSITIVE + _COUNTS)
+def test_config_refuses_zero_or_negative_scalars(name):
+    for bad in (0.0, -1.0) if name in _POSITIVE else (0, -1):
+        with pytest.raises(ValueError, match=f"^{name} must be "):
+            DriverConfig(**{name: bad}).validate()
+
+
+@pytest.mark.parametrize("name", _NON_NEGATIVE + ("status_poll_ticks", "ifault_on_define"))
+def test_config_zero_is_allowed_where_meaningful(name):
+    DriverConfig(**{name: 0}).validate()
+    with pytest.raises(ValueError, match=f"^{name} must be >= 0"):
+        DriverConfig(**{name: -1}).validate()
+
+
+@pytest.mark.parametrize("name", _VECTORS)
+def test_config_refuses_non_finite_joint_values(name):
+    a = list(getattr(DriverConfig(), name))
+    for bad in (float("nan"), float("inf")):
+        v = list(a)
+        v[3] = bad
+        with pytest.raises(ValueError, match=f"^{name} has non-finite"):
+            DriverConfig(**{name: tuple(v)}).validate()
+    with pytest.raises(ValueError, match=f"^{name}: expected 7 values"):
+        DriverConfig(**{name: tuple(a[:5])}).validate()
+
+
+def test_config_other_bounds():
+    for kw, msg in [({"reply_deadline": 1.5}, "reply_deadline must be <= 1"), ({"rate_hz": 2000.0}, "rate_hz"),
+                    ({"kp": (-1.0,) * 7}, "kp must be >= 0"), ({"torque_limits": (0.0,) * 7}, "torque_limits"),
+                    ({"max_missed_ticks": 2.5}, "max_missed_ticks must be an integer"),
+                    ({"listen_only": "false"}, "listen_only must be true or false"),
+                    ({"command_timeout": "0.3"}, "command_timeout must be a number"),
+                    ({"joint_lower": tuple(arm.JOINT_UPPER)}, "joint_lower must be below"),
+                    ({"puck_ids": (1, 2, 3, 4, 5, 6, 6)}, "puck_ids"), ({"safety_id": 40}, "safety_id")]:
+        with pytest.raises(ValueError, match=msg):
+            DriverConfig(**kw).validate()
+    DriverConfig().validate()
+
+
 # --------------------------------------------------------------------------- start-up
 
 def test_startup_wakes_and_reads_pucks(rig):
@@ -681,6 +741,18 @@ def test_node_simulated_closed_loop():
     assert out["diag"]["wam_driver: safety module"][1] == "ACTIVE"
     assert "puck 7" in " ".join(out["diag"])
     assert "rejected" in log
+
+
+def test_node_refuses_to_configure_with_a_nan_parameter():
+    # simulate: true would configure and run; a NaN velocity_fault_factor would switch the over-velocity fault off
+    node = NodeProcess({"simulate": "true", "wake_wait": "0.3", "velocity_fault_factor": ".nan"}, offset=3)
+    try:
+        node.proc.wait(60)
+    finally:
+        log = node.stop()
+    assert node.proc.returncode == 1, log
+    assert "bad parameter: velocity_fault_factor must be finite, got nan" in log, log
+    assert "configure failed" in log
 
 
 def test_node_configure_fails_with_reason_without_bus():

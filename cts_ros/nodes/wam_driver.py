@@ -123,8 +123,8 @@ class WamDriverNode(LifecycleNode):
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         try:
             cfg = DriverConfig(**{k: _f(self.p(k)) for k in _CFG_KEYS})
+            cfg.validate()      # one line naming the parameter; NaN/inf refused
             cfg.max_missed_ticks = int(cfg.max_missed_ticks)
-            cfg.validate()
         except (ValueError, TypeError) as e:
             self.get_logger().error(f"bad parameter: {e}")
             return TransitionCallbackReturn.FAILURE

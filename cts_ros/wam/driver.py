@@ -102,19 +102,67 @@ class DriverConfig:
         return 1.0 / self.rate_hz
 
     def validate(self) -> None:
-        if not 1.0 <= self.rate_hz <= 1000.0:
-            raise ValueError(f"rate_hz {self.rate_hz} outside 1..1000 (the bus limits the loop to about 1 kHz, §9)")
-        for name in ("kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits",
-                     "velocity_limits", "joint_lower", "joint_upper", "home"):
-            a = _arr(getattr(self, name))
+        """Raise ValueError (one line, naming the parameter) on any value the loop cannot run safely with.
+
+        NaN must never get through: every comparison with it is false, so a NaN timeout, step or factor would
+        silently switch off the watchdog, the jump check or the over-velocity fault."""
+        def num(name: str, lo: float = 0.0, strict: bool = True, hi: Optional[float] = None,
+                integer: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ValueError(f"{name} must be a number, got {v!r}")
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
+            if integer and float(v) != int(v):
+                raise ValueError(f"{name} must be an integer, got {v}")
+            if (v <= lo) if strict else (v < lo):
+                raise ValueError(f"{name} must be {'>' if strict else '>='} {lo:g}, got {v}")
+            if hi is not None and v > hi:
+                raise ValueError(f"{name} must be <= {hi:g}, got {v}")
+
+        def vec(name: str, lo: Optional[float] = None, strict: bool = True) -> np.ndarray:
+            try:
+                a = _arr(getattr(self, name))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"{name}: {e}") from None
             if not np.all(np.isfinite(a)):
-                raise ValueError(f"{name} has non-finite values")
-        if np.any(_arr(self.torque_limits) <= 0) or np.any(_arr(self.velocity_limits) <= 0):
-            raise ValueError("torque_limits and velocity_limits must be positive")
-        if np.any(_arr(self.joint_lower) >= _arr(self.joint_upper)):
-            raise ValueError("joint_lower must be below joint_upper")
-        if len(self.puck_ids) != arm.DOF:
-            raise ValueError("the WAM driver needs 7 pucks")
+                raise ValueError(f"{name} has non-finite values: {a.tolist()}")
+            if lo is not None and np.any((a <= lo) if strict else (a < lo)):
+                raise ValueError(f"{name} must be {'>' if strict else '>='} {lo:g} on every joint, got {a.tolist()}")
+            return a
+
+        num("rate_hz", 1.0, strict=False, hi=1000.0)   # the bus limits the loop to about 1 kHz (§9)
+        for name in ("kp", "ki", "kd", "integrator_limit"):
+            vec(name, 0.0, strict=False)
+        for name in ("control_signal_limit", "torque_limits", "velocity_limits"):
+            vec(name, 0.0)
+        lower, upper = vec("joint_lower"), vec("joint_upper")
+        vec("home")
+        if np.any(lower >= upper):
+            raise ValueError("joint_lower must be below joint_upper on every joint")
+        for name in ("velocity_fault_factor", "command_timeout", "max_joint_step", "n56", "velocity_filter_omega",
+                     "reply_timeout"):
+            num(name)
+        num("reply_deadline", hi=1.0)                   # a fraction of the period
+        for name in ("wake_spacing", "wake_wait", "safety_spacing"):
+            num(name, strict=False)
+        num("max_missed_ticks", 1.0, strict=False, integer=True)
+        num("retries", 1.0, strict=False, integer=True)
+        num("status_poll_ticks", strict=False, integer=True)   # 0: no status reads in the loop
+        num("ifault_on_define", strict=False, integer=True)
+        for name in ("gravity_compensation", "listen_only", "fix_groups", "define_home_if_unzeroed"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        ids = list(self.puck_ids)
+        if len(ids) != arm.DOF or len(set(ids)) != arm.DOF:
+            raise ValueError("puck_ids: the WAM driver needs 7 distinct pucks")
+        for name, v in [("puck_ids", i) for i in ids] + [("safety_id", self.safety_id)]:
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not pr.MIN_NODE_ID <= v <= pr.MAX_NODE_ID:
+                raise ValueError(f"{name}: node ID {v!r} outside {pr.MIN_NODE_ID}..{pr.MAX_NODE_ID}")
+        for name in ("position_group", "lower_group", "upper_group"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= pr.MAX_NODE_ID:
+                raise ValueError(f"{name}: group {v!r} outside 0..{pr.MAX_NODE_ID}")
 
 
 @dataclass
