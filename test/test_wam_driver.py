@@ -755,6 +755,79 @@ def test_node_refuses_to_configure_with_a_nan_parameter():
     assert "configure failed" in log
 
 
+class InProcessNode:
+    """The wam_driver node in this process (simulate: true), for what only its own objects show."""
+
+    def __init__(self, monkeypatch, offset, **params):
+        import rclpy
+        from rclpy.lifecycle import TransitionCallbackReturn
+
+        from cts_ros.nodes.wam_driver import WamDriverNode
+
+        for k, v in _ros_env(offset).items():
+            if k.startswith("ROS_"):
+                monkeypatch.setenv(k, v)
+        params = {"simulate": "true", "wake_wait": "0.3", "sim_activate_delay": "0.2",
+                  "sim_heartbeat_timeout": "2.0", "autostart": "false", **params}
+        args = ["--ros-args"] + [x for k, v in params.items() for x in ("-p", f"{k}:={v}")]
+        rclpy.init(args=args)
+        self.rclpy = rclpy
+        self.node = WamDriverNode()
+        assert self.node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert self.node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+
+    def wait(self, cond, timeout=20.0):
+        t = time.monotonic()
+        while not cond():
+            assert time.monotonic() - t < timeout, "timed out"
+            time.sleep(0.02)
+
+    def close(self):
+        n = self.node
+        try:
+            n._stop_loop()
+            if n.core is not None:
+                n.core.stop()
+            n._close_bus()
+            n.destroy_node()
+        finally:
+            self.rclpy.try_shutdown()
+
+
+def test_node_loop_exception_latches_a_fault(monkeypatch, capfd):
+    # an exception in the loop thread (here: publishing on a publisher destroyed under it, as at shutdown) must
+    # not end the loop silently with the pucks on their last torque: it trips the driver's fault
+    h = InProcessNode(monkeypatch, offset=4)
+    try:
+        n = h.node
+        h.wait(lambda: n.core.active and n.js_published > 50)
+        sim = n.sim_runner.sim
+        assert all(p.props["MODE"] == 2 for p in sim.pucks.values())
+        n.destroy_publisher(n.js_pub)
+        h.wait(lambda: n.core.fault is not None)
+        assert n.core.fault.startswith("loop exception: ") and "Destroyable" in n.core.fault, n.core.fault
+        time.sleep(0.3)
+        published = n.js_published
+        time.sleep(0.3)
+        assert n.js_published == published                          # no fresh joint states any more
+        assert n._loop is not None and n._loop.is_alive()          # the loop runs on, faulted
+        assert n.fault_stamp is not None
+        # zero torque, pucks idle: what the fault path sends (the simulated arm shows it)
+        assert all(p.props["MODE"] == 0 for p in sim.pucks.values())
+        assert np.all(sim.motor_torque() == 0)
+        st = {s.name: s for s in n.diagnostics_msg().status}["wam_driver: driver"]
+        level = int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level)
+        assert level == 2 and st.message == n.core.fault                   # DiagnosticStatus.ERROR
+        vals = {kv.key: kv.value for kv in st.values}
+        assert vals["state"] == "FAULT" and int(vals["loop_exceptions"]) >= 1
+    finally:
+        h.close()
+    err = capfd.readouterr()
+    log = err.out + err.err
+    assert log.count("unexpected exception in the control loop") == 1, log[-3000:]
+    assert "Traceback (most recent call last)" in log
+
+
 def test_node_configure_fails_with_reason_without_bus():
     # socketcan on a channel that does not exist: configure fails, the process says why and exits non-zero
     node = NodeProcess({"can_interface": "socketcan", "can_channel": "nosuchcan9"}, offset=2)

@@ -27,6 +27,7 @@ import os
 import sys
 import threading
 import time
+import traceback
 from typing import Optional
 
 import numpy as np
@@ -102,6 +103,7 @@ class WamDriverNode(LifecycleNode):
         self.overruns = 0
         self.rate_measured = 0.0
         self.js_published = 0
+        self.loop_exceptions = 0
         self.fault_stamp: Optional[float] = None  # wall-clock s (as header stamps) when the loop saw the fault
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.js_pub = self.create_publisher(JointState, "joint_states", qos)
@@ -235,11 +237,19 @@ class WamDriverNode(LifecycleNode):
         nxt = time.monotonic()
         n, t_start = 0, time.monotonic()
         was_fault = False
+        crashed = False
         while not self._stop.is_set():
             now = time.monotonic()
-            res = core.tick(now)
-            if res.fresh:
-                self._publish_js(res)
+            try:
+                res = core.tick(now)
+                if res.fresh:
+                    self._publish_js(res)
+            except Exception as e:  # noqa: BLE001 - the loop must never die with the pucks on the last torque
+                self.loop_exceptions += 1
+                if not crashed:     # once per activation, with the traceback; the loop then runs on, faulted
+                    crashed = True
+                    self.get_logger().error(f"unexpected exception in the control loop:\n{traceback.format_exc()}")
+                core.trip(f"loop exception: {type(e).__name__}: {e}")
             if core.fault and not was_fault:
                 # every joint state published before this instant was measured before the fault; none follows
                 self.fault_stamp = self.get_clock().now().nanoseconds * 1e-9
@@ -312,13 +322,15 @@ class WamDriverNode(LifecycleNode):
         return response
 
     def _publish_diag(self) -> None:
+        self.diag_pub.publish(self.diagnostics_msg())
+
+    def diagnostics_msg(self) -> DiagnosticArray:
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         if self.core is None:
             arr.status.append(DiagnosticStatus(level=DiagnosticStatus.STALE, name="wam_driver: driver",
                                                message="unconfigured", hardware_id="wam"))
-            self.diag_pub.publish(arr)
-            return
+            return arr
         d = self.core.diagnostics()
         level = DiagnosticStatus.ERROR if d["state"] == "FAULT" else (
             DiagnosticStatus.WARN if d["watchdog_hold"] or d["missed_replies"] else DiagnosticStatus.OK)
@@ -327,7 +339,7 @@ class WamDriverNode(LifecycleNode):
             return [KeyValue(key=k, value=str(v)) for k, v in dct.items() if k != "pucks"]
 
         extra = {"rate_measured_hz": round(self.rate_measured, 1), "overruns": self.overruns,
-                 "joint_states_published": self.js_published,
+                 "joint_states_published": self.js_published, "loop_exceptions": self.loop_exceptions,
                  "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}"}
         arr.status.append(DiagnosticStatus(level=level, name="wam_driver: driver", hardware_id="wam",
                                            message=d["fault"] or d["state"], values=kv({**d, **extra})))
@@ -345,7 +357,7 @@ class WamDriverNode(LifecycleNode):
             lv = DiagnosticStatus.OK if p["missed_now"] == 0 else DiagnosticStatus.WARN
             arr.status.append(DiagnosticStatus(level=lv, name=f"wam_driver: puck {p['id']}", hardware_id="wam",
                                                message=f"missed {p['missed_total']}", values=kv(p)))
-        self.diag_pub.publish(arr)
+        return arr
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -527,6 +527,11 @@ class WamDriver:
         except Exception as e:  # noqa: BLE001 - the bus may be the thing that failed
             log.error("could not idle the WAM: %s", e)
 
+    def trip(self, reason: str) -> None:
+        """Latch a fault from outside the tick (e.g. the node's loop caught an unexpected exception)."""
+        with self.lock:
+            self._trip(reason)
+
     def _trip(self, reason: str) -> None:
         """Latch a fault: zero torque, pucks idle, no fresh joint states until stop()/start()."""
         if self.fault is not None:
