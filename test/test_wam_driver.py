@@ -384,6 +384,49 @@ def test_watchdog_holds_measured_position_not_stale_command(model):
         r.close()
 
 
+def test_hold_is_latched_until_release(rig):
+    # ~/hold: the next joint command must not replace the held target; only release() (or stop/start) ends it
+    rig.start()
+    d = rig.drv
+    msg = d.hold()
+    assert msg.startswith("holding") and d.held
+    held = d.target.copy()
+    lo, hi = np.array(arm.JOINT_LOWER), np.array(arm.JOINT_UPPER)
+    near = np.clip(held, lo + 0.1, hi - 0.1) + np.array([0.05, 0, 0, 0, 0, 0, 0])
+    rejected0 = d.rejected
+    for _ in range(100):
+        ok, why = d.set_command(near, rig.t)
+        assert not ok and why.startswith("holding: command ignored"), why
+        rig.tick()
+    assert np.array_equal(d.target, held)
+    assert np.max(np.abs(rig.sim.q - held)) < 0.01                 # the arm stayed where it was held
+    diag = d.diagnostics()
+    assert diag["held"] is True and diag["commands_ignored_holding"] == 100
+    assert d.rejected == rejected0 + 100
+    ok, msg = d.release()
+    assert ok and not d.held and d.diagnostics()["held"] is False
+    # the next command is still checked against the current (held) target
+    far = near + np.array([0.25, 0, 0, 0, 0, 0, 0])      # 0.30 rad from the held J1
+    ok, why = d.set_command(far, rig.t)
+    assert not ok and "max_joint_step" in why
+    ok, why = d.set_command(near, rig.t)
+    assert ok, why
+    rig.run(200, command=near)
+    assert abs(d.q[0] - near[0]) < 0.01
+    assert d.release() == (True, "not holding")
+    # deactivate/activate clears a hold too
+    d.hold()
+    assert d.held
+    d.stop()
+    assert not d.held
+    d.hold()                    # not running: nothing to hold
+    assert not d.held
+    d.start(rig.t)
+    assert not d.held and d.diagnostics()["commands_ignored_holding"] == 100
+    ok, why = d.set_command(np.clip(d.q, lo, hi), rig.t)
+    assert "holding" not in why
+
+
 def test_rejected_commands_keep_holding(rig):
     rig.start()
     q = rig.drv.q.copy()
@@ -725,6 +768,24 @@ def test_node_simulated_closed_loop():
             while not fut.done() and time.time() - t < 5:
                 spin(0.05)
             out["hold"] = [fut.result().success, fut.result().message] if fut.done() else None
+            def driver_diag():
+                return {kv.key: kv.value for s in diag[-1].status if s.name == "wam_driver: driver" for kv in s.values}
+            # latched: the commands are ignored until ~/release
+            for k in range(20):
+                pub.publish(Float64MultiArray(data=cmd))
+                spin(0.02)
+            spin(1.0)
+            out["diag_held"] = driver_diag()
+            cli = node.create_client(Trigger, "/wam_driver/release")
+            cli.wait_for_service(timeout_sec=5)
+            fut = cli.call_async(Trigger.Request())
+            t = time.time()
+            while not fut.done() and time.time() - t < 5:
+                spin(0.05)
+            out["release"] = [fut.result().success, fut.result().message] if fut.done() else None
+            for k in range(20):
+                pub.publish(Float64MultiArray(data=cmd))
+                spin(0.02)
             spin(1.0)
             st = {s.name: [int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level), s.message,
                            {kv.key: kv.value for kv in s.values}] for s in diag[-1].status}
@@ -736,8 +797,14 @@ def test_node_simulated_closed_loop():
     assert abs(out["q_end"][0] - out["q0"][0] - 0.2) < 0.02, (out["q0"], out["q_end"], out["diag"], log[-3000:])
     assert abs(out["effort"][1]) > 5.0                         # gravity on J2
     assert out["hold"][0] and "holding" in out["hold"][1]
+    held = out["diag_held"]
+    assert held["held"] == "True" and int(held["commands_ignored_holding"]) > 0, held
+    assert out["release"][0] and "released" in out["release"][1], out["release"]
+    assert "holding: command ignored" in log
     drv = out["diag"]["wam_driver: driver"]
     assert drv[1] == "RUNNING" and drv[2]["rejected_commands"] != "0"
+    # after the release the same commands are accepted again: nothing more refused
+    assert drv[2]["held"] == "False" and drv[2]["rejected_commands"] == held["rejected_commands"], (held, drv[2])
     assert out["diag"]["wam_driver: safety module"][1] == "ACTIVE"
     assert "puck 7" in " ".join(out["diag"])
     assert "rejected" in log

@@ -9,8 +9,11 @@ A thin rclpy adapter over :class:`cts_ros.wam.driver.WamDriver`:
 * activate: a control thread at ``rate_hz`` publishes ``joint_states`` (wam_j1..wam_j7: position, velocity,
   effort) and tracks ``joint_commands`` (std_msgs/Float64MultiArray, 7 positions) with libbarrett's PID plus
   gravity compensation. ``listen_only: true`` only reads and publishes.
-* ``~/hold`` (std_srvs/Trigger) holds the measured position; ``/diagnostics`` reports the bus, the safety
-  module, each puck, the cycle time and missed replies.
+* ``~/hold`` (std_srvs/Trigger) holds the measured position, latched: ``joint_commands`` are ignored (a throttled
+  warning "holding: command ignored", counted in diagnostics) until ``~/release`` (std_srvs/Trigger) or a
+  deactivate/activate; after a release the next command must still be within ``max_joint_step`` of the held
+  target. ``/diagnostics`` reports the bus, the safety module, each puck, the cycle time, missed replies and
+  ``held``.
 * simulation only (these services exist only with ``simulate: true``; fault injection for tests and demos, never on
   a real arm): ``~/sim/silence`` (std_srvs/SetBool) true: the seven simulated pucks stop answering (a pulled CAN
   cable, a puck without power), false: they answer again; ``~/sim/estop`` (std_srvs/Trigger): the simulated
@@ -110,6 +113,7 @@ class WamDriverNode(LifecycleNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
         self.create_service(Trigger, "~/hold", self._on_hold)
+        self.create_service(Trigger, "~/release", self._on_release)
         if self.p("simulate"):
             # fault injection into the in-process simulation: simulate mode only (a real arm has no such service)
             self.create_service(SetBool, "~/sim/silence", self._on_sim_silence)
@@ -285,7 +289,12 @@ class WamDriverNode(LifecycleNode):
             self.get_logger().warning("joint command ignored: driver not active", throttle_duration_sec=2.0)
             return
         ok, why = self.core.set_command(list(msg.data))
-        if not ok:
+        if ok:
+            return
+        if why.startswith("holding"):
+            self.get_logger().warning("holding: command ignored (call ~/release to accept joint commands again)",
+                                      throttle_duration_sec=2.0)
+        else:
             self.get_logger().warning(f"joint command rejected: {why}", throttle_duration_sec=1.0)
 
     def _on_hold(self, request, response):
@@ -295,6 +304,17 @@ class WamDriverNode(LifecycleNode):
         msg = self.core.hold()
         response.success = msg.startswith("holding")
         response.message = msg
+        if response.success:
+            self.get_logger().info(f"~/hold: {msg}")
+        return response
+
+    def _on_release(self, request, response):
+        if self.core is None:
+            response.success, response.message = False, "not configured"
+            return response
+        response.success, response.message = self.core.release()
+        if response.success:
+            self.get_logger().info(f"~/release: {response.message}")
         return response
 
     def _on_sim_silence(self, request, response):

@@ -256,6 +256,7 @@ class WamDriver:
         self._reset_state()
         self.rejected = 0
         self.last_reject: Optional[str] = None
+        self.ignored_while_held = 0  # joint commands refused because ~/hold is latched (also in rejected)
         self.ticks = 0
         self.frames_sent = 0
         self.bits_sent = 0
@@ -495,6 +496,7 @@ class WamDriver:
         self._got: dict[int, int] = {}
         self._rebase = False
         self.active = False
+        self.held = False      # ~/hold latched: commands are refused until release() (or stop/start)
 
     def start(self, now: Optional[float] = None) -> None:
         """Begin control (lifecycle activate): hold where the arm is; a latched fault is cleared here only."""
@@ -517,6 +519,7 @@ class WamDriver:
         with self.lock:
             was = self.running
             self.running = False
+            self.held = False
             if was and not self.cfg.listen_only and self.fault is None:
                 self._safe_off()
 
@@ -568,6 +571,9 @@ class WamDriver:
                 return self._reject("driver not running")
             if self.fault is not None:
                 return self._reject(f"driver faulted: {self.fault}")
+            if self.held:
+                self.ignored_while_held += 1
+                return self._reject("holding: command ignored (~/release to resume)")
             if not self.active:
                 return self._reject("arm not active: Shift+Activate on the pendant first")
             step = np.abs(cmd - self.target)
@@ -585,14 +591,28 @@ class WamDriver:
         return False, why
 
     def hold(self) -> str:
-        """Hold the current measured position (service ~/hold)."""
+        """Hold the current measured position (service ~/hold), latched: every joint command is refused
+        ("holding: command ignored") until :meth:`release`, or stop()/start() (lifecycle deactivate/activate)."""
         with self.lock:
             if not self.running:
                 return "not running"
             self.target = self.q.copy()
             self.ref = self.q.copy()
             self.last_cmd_time = None
-            return f"holding at {np.round(self.q, 4).tolist()}"
+            self.held = True
+            return f"holding at {np.round(self.q, 4).tolist()} (joint commands ignored until ~/release)"
+
+    def release(self) -> tuple[bool, str]:
+        """End a latched hold (service ~/release). The target stays where the hold put it, so the next command
+        must still pass the max_joint_step check against it."""
+        with self.lock:
+            if not self.running:
+                return False, "not running"
+            if not self.held:
+                return True, "not holding"
+            self.held = False
+            return True, (f"released: commands accepted again within max_joint_step {self.cfg.max_joint_step} "
+                          f"of the held target {np.round(self.target, 4).tolist()}")
 
     # ------------------------------------------------------------------ the cycle
 
@@ -917,6 +937,8 @@ class WamDriver:
             "arm_active": bool(self.active),
             "puck1_mode": self.puck_mode,
             "watchdog_hold": self.watchdog_tripped,
+            "held": self.held,
+            "commands_ignored_holding": self.ignored_while_held,
             "rejected_commands": self.rejected,
             "last_rejection": self.last_reject or "",
             "missed_replies": int(sum(p.missed_total for p in self.pucks.values())),
