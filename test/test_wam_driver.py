@@ -285,6 +285,28 @@ def test_listen_only_never_sends_torque(model):
         r.close()
 
 
+def test_listen_only_overvelocity_warns_instead_of_faulting(model):
+    # the idled arm moved fast by hand while only listening: the driver sends no torque, so it must keep
+    # publishing (and count the readings) rather than latch a fault that stops joint_states
+    r = Rig(model, cfg=DriverConfig(wake_wait=0.4, listen_only=True))
+    try:
+        r.start(activate=False)
+        r.run(20)
+        res = []
+        for _ in range(30):
+            r.sim.v[6] = 8.0                    # someone spins the wrist
+            res.append(r.tick())
+        res += r.run(100)
+        d = r.drv.diagnostics()
+        assert r.drv.fault is None and d["state"] == "LISTEN_ONLY"
+        assert all(x.fresh for x in res)
+        assert d["overspeed_warnings"] > 0 and "joint 7 velocity" in d["last_overspeed"], d
+        assert not r.torque_frames()
+        r.check_bus_clean()
+    finally:
+        r.close()
+
+
 # --------------------------------------------------------------------------- closed loop
 
 def test_idle_arm_gets_no_motion(rig):

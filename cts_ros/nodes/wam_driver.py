@@ -19,8 +19,9 @@ A thin rclpy adapter over :class:`cts_ros.wam.driver.WamDriver`:
   cable, a puck without power), false: they answer again; ``~/sim/estop`` (std_srvs/Trigger): the simulated
   E-stop (pucks unpowered and silent, the safety module in E-STOP). The driver faults on the missing replies as
   it would on a real arm.
-* deactivate: zero torque, pucks idle. A fault (missing replies, bus error, over-velocity) is latched until an
-  explicit deactivate/activate.
+* deactivate: zero torque, pucks idle. A fault (missing replies, bus error, over-velocity, an exception in the
+  loop) is latched until an explicit deactivate/activate. With ``listen_only`` an over-velocity reading (the idled
+  arm moved fast by hand) is only a throttled warning, counted in diagnostics (``overspeed_warnings``).
 
 The driver never activates the arm: only Shift+Activate on the pendant does. Parameters: config/wam.yaml.
 """
@@ -242,6 +243,7 @@ class WamDriverNode(LifecycleNode):
         n, t_start = 0, time.monotonic()
         was_fault = False
         crashed = False
+        overspeed = core.overspeed_warnings
         while not self._stop.is_set():
             now = time.monotonic()
             try:
@@ -254,6 +256,10 @@ class WamDriverNode(LifecycleNode):
                     crashed = True
                     self.get_logger().error(f"unexpected exception in the control loop:\n{traceback.format_exc()}")
                 core.trip(f"loop exception: {type(e).__name__}: {e}")
+            if core.overspeed_warnings != overspeed:    # listen_only: a warning, never a fault
+                overspeed = core.overspeed_warnings
+                self.get_logger().warning(f"listen_only: {core.last_overspeed} (no fault: no torque is sent; "
+                                          f"{overspeed} such readings)", throttle_duration_sec=1.0)
             if core.fault and not was_fault:
                 # every joint state published before this instant was measured before the fault; none follows
                 self.fault_stamp = self.get_clock().now().nanoseconds * 1e-9

@@ -257,6 +257,9 @@ class WamDriver:
         self.rejected = 0
         self.last_reject: Optional[str] = None
         self.ignored_while_held = 0  # joint commands refused because ~/hold is latched (also in rejected)
+        self.overspeed_warnings = 0  # listen_only: ticks with a joint over its velocity fault limit
+        self.last_overspeed = ""
+        self._overspeed_logged: Optional[float] = None
         self.ticks = 0
         self.frames_sent = 0
         self.bits_sent = 0
@@ -840,7 +843,12 @@ class WamDriver:
             vlim = self._vlim
             for j, v in enumerate(self.v.tolist()):
                 if abs(v) > vlim[j]:            # the first joint over its limit
-                    self._trip(f"joint {j + 1} velocity {v:.2f} rad/s over {vlim[j]:.2f}")
+                    why = f"joint {j + 1} velocity {v:.2f} rad/s over {vlim[j]:.2f}"
+                    if cfg.listen_only:
+                        # no torque is ever sent: the arm is idle and someone moves it by hand; warn, keep reading
+                        self._overspeed(why, now)
+                        break
+                    self._trip(why)
                     return self._result(False, False)
             if cfg.listen_only:
                 return self._result(complete, False)
@@ -856,6 +864,14 @@ class WamDriver:
                 self._trip(f"CAN send error: {e}")
                 return self._result(False, False)
             return self._result(complete, True)
+
+    def _overspeed(self, why: str, now: float) -> None:
+        """listen_only: an over-velocity reading is counted and logged (at most once a second), not a fault."""
+        self.overspeed_warnings += 1
+        self.last_overspeed = why
+        if self._overspeed_logged is None or now - self._overspeed_logged >= 1.0:
+            self._overspeed_logged = now
+            log.warning("listen_only: %s (no fault: the driver sends no torque)", why)
 
     def _control(self, now: float) -> list:
         cfg = self.cfg
@@ -939,6 +955,8 @@ class WamDriver:
             "watchdog_hold": self.watchdog_tripped,
             "held": self.held,
             "commands_ignored_holding": self.ignored_while_held,
+            "overspeed_warnings": self.overspeed_warnings,
+            "last_overspeed": self.last_overspeed,
             "rejected_commands": self.rejected,
             "last_rejection": self.last_reject or "",
             "missed_replies": int(sum(p.missed_total for p in self.pucks.values())),
