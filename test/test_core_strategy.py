@@ -103,6 +103,54 @@ def test_wam_two_poles_as_measured():
     assert gp.success
 
 
+def _task_only(sc):
+    """Task motion alone: self motion never switches on (H* < H_th only at contact)."""
+    return run(sc.planner("cts", h_threshold=1e-12), sc.q0, sc.tolerance)
+
+
+def test_elbow_up_starts_are_trivial(one_pole):
+    # note 12, as measured: from the elbow-up starts of wam_one_pole and wam_two_poles, task motion alone already
+    # clears the poles, so those runs do not test the paper's claim (the _swivel scenarios do)
+    for sc in (one_pole, load_scenario("wam_two_poles")):
+        res = _task_only(sc)
+        assert res.success and not res.self_motion and res.hstar.min() > 0, sc.name
+
+
+@pytest.fixture(scope="module")
+def one_pole_swivel():
+    return load_scenario("wam_one_pole_swivel")
+
+
+def test_wam_one_pole_swivel_as_measured(one_pole_swivel):
+    sc = one_pole_swivel
+    task_only = _task_only(sc)
+    assert task_only.collision  # the case the paper claims CTS solves
+    # as measured, CTS (with or without our extensions) does not solve it: "no collision-free solution", and
+    # the arm stops short of the pole rather than hitting it
+    for overrides in ({}, {"self_motion_stop": "threshold", "lookahead": "paper"}):
+        cts = run(sc.planner("cts", **overrides), sc.q0, sc.tolerance)
+        assert cts.no_solution and not cts.collision and cts.hstar.min() > 0, overrides
+        assert all(p["behavior"] == 1 for p in cts.self_motion), overrides
+    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
+    assert gp.collision
+    op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
+    assert not op.success and not op.collision and op.position_error.max() > 0.1
+
+
+def test_wam_two_poles_swivel_as_measured():
+    sc = load_scenario("wam_two_poles_swivel")
+    assert _task_only(sc).collision
+    # agrees with the paper: gradient projection collides, CTS passes with a behaviour (2) period
+    for overrides in ({}, {"self_motion_stop": "threshold", "lookahead": "paper"}):
+        cts = run(sc.planner("cts", **overrides), sc.q0, sc.tolerance)
+        assert cts.success and cts.hstar.min() > 0, overrides
+        assert any(p["behavior"] == 2 for p in cts.self_motion), overrides
+    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
+    assert gp.collision
+    op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
+    assert not op.success and not op.collision
+
+
 def test_joint_limits_hold_and_infeasible_task_is_reported(one_pole):
     sc = one_pole
     pl = sc.planner("cts")

@@ -20,15 +20,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cts_ros.core.scenario import load_scenario  # noqa: E402
 from cts_ros.core.strategy import run  # noqa: E402
 
-SCENARIOS = ("planar_point", "wam_one_pole", "wam_two_poles")
+SCENARIOS = ("planar_point", "wam_one_pole", "wam_two_poles", "wam_one_pole_swivel", "wam_two_poles_swivel")
 PAPER = {"lookahead": "paper", "self_motion_stop": "threshold"}  # the paper's Algorithm 2 as printed
 VARIANTS = [
+    ("cts", {"h_threshold": 1e-12}, "task motion only"),  # self motion never on: is the scenario trivial (note 12)?
     ("cts", {}, "cts (scenario defaults)"),
     ("cts", PAPER, "cts, paper as printed"),
     ("gradient_projection", {}, "gradient_projection"),
     ("gradient_projection_threshold", {}, "gradient_projection_threshold"),
     ("obstacle_priority", {}, "obstacle_priority"),
 ]
+
+
+SENSITIVITY = [{}, {"k": 0.003}, {"k": 0.03}, {"k": 0.1}, {"k": 0.3}, {"w1_factor": 2.0}, {"w1_factor": 10.0},
+               {"delta": 0.01}, {"delta": 0.1}, {"delta": 0.5}, {"lookahead_steps": 3000}]
 
 
 def describe(res) -> str:
@@ -105,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         sc = load_scenario(name)
         unit = "" if sc.robot.task == "planar" else " m"
         for method, overrides, label in VARIANTS:
-            if method == "cts" and overrides and all(getattr(sc.params, k) == v for k, v in overrides.items()):
+            if method == "cts" and overrides is PAPER and all(getattr(sc.params, k) == v for k, v in overrides.items()):
                 continue  # the scenario already runs the paper variant
             res = run(sc.planner(method, **overrides), sc.q0, sc.tolerance)
             s = res.summary()
@@ -115,6 +120,18 @@ def main(argv: list[str] | None = None) -> int:
     print("| scenario | method | success | min clearance | max task error (position) | self-motion periods |")
     print("|---|---|---|---|---|---|")
     print("\n".join(rows))
+    print("\nSensitivity on wam_one_pole_swivel (CTS, scenario defaults with one value changed; a study of how "
+          "narrow the working range is, not a tuning: the bundled scenario keeps the paper's values):\n")
+    print("| change | success | min clearance | max task error (position) | self-motion periods |")
+    print("|---|---|---|---|---|")
+    sc = load_scenario("wam_one_pole_swivel")
+    for overrides in SENSITIVITY:
+        res = run(sc.planner("cts", **overrides), sc.q0, sc.tolerance)
+        s = res.summary()
+        raw.append({"scenario": sc.name, "variant": f"sensitivity {overrides}", **s})
+        label = ", ".join(f"{k} = {v}" for k, v in overrides.items()) or "none (k = 0.01, w1_factor = 4, delta = 0.001)"
+        print(f"| {label} | {describe(res)} | {s['min_clearance']:.3g} m | {s['max_position_error']:.2g} m | "
+              f"{periods(res)} |")
     if args.full_stack:
         args.out.mkdir(parents=True, exist_ok=True)
         fs_rows, fs_raw = full_stack(args.out, args.timeout)
