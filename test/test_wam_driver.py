@@ -685,6 +685,64 @@ def test_fake_wam_main_with_driver_core(model, tmp_path):
     assert ids["401/8"] == ids["402/8"] == summary["torque_frames"] // 2
 
 
+def test_fake_wam_corrupt_flag_and_stdin_command(model, tmp_path):
+    """fake_wam's --corrupt N and its stdin command ``corrupt N``: the driver core sees, counts and survives them."""
+    import json
+    import os
+
+    from cts_ros.nodes import fake_wam
+
+    chan = f"wam-fake-corrupt-{uuid.uuid4().hex}"
+    rep = tmp_path / "report.json"
+    r_fd, w_fd = os.pipe()
+    stdin, commands = os.fdopen(r_fd, "r"), os.fdopen(w_fd, "w")
+    th = threading.Thread(target=fake_wam.main, kwargs=dict(argv=[
+        "--interface", "virtual", "--channel", chan, "--duration", "30.0", "--activate-after", "0.5",
+        "--boot-time", "0.1", "--corrupt", "2", "--stdin", "--report", str(rep)], stdin=stdin), daemon=True)
+    th.start()
+    time.sleep(0.5)      # model load
+    bus = can.Bus(interface="virtual", channel=chan)
+    # the first two replies (puck 1's STAT) arrive corrupted: start-up reads them again
+    drv = WamDriver(bus, DriverConfig(wake_wait=0.3, reply_timeout=0.3, max_missed_ticks=100), model=model)
+
+    def run(seconds):
+        t_end = time.monotonic() + seconds
+        nxt = time.monotonic()
+        fresh = 0
+        while time.monotonic() < t_end:
+            fresh += drv.tick().fresh
+            nxt += drv.cfg.period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+        return fresh
+
+    try:
+        drv.configure()
+        drv.start()
+        assert run(0.5) > 20
+        before = drv.diagnostics()
+        assert before["corrupt_replies"] == 0
+        commands.write("corrupt 3\n")
+        commands.flush()
+        assert run(0.8) > 20
+        after = drv.diagnostics()
+        drv.stop()
+        commands.write("quit\n")
+        commands.flush()
+    finally:
+        th.join(30.0)
+        bus.shutdown()
+        commands.close()
+    assert not th.is_alive()                       # "quit" on stdin ended it
+    summary = json.loads(rep.read_text())
+    assert summary["violations"] == []
+    assert summary["corrupted_replies"] == 5       # 2 at start-up (--corrupt 2) + 3 on command
+    # the three go to the next motor-puck replies: position replies cut to 2 bytes (counted as corrupt), or
+    # puck 1's MODE reply to a status read with byte 1 != 0 (an unexpected frame)
+    got = (after["corrupt_replies"] - before["corrupt_replies"]) + (after["unexpected_frames"] - before["unexpected_frames"])
+    assert got == 3 and after["corrupt_replies"] >= 2, (before, after)
+    assert drv.fault is None
+
+
 # --------------------------------------------------------------------------- the ROS node
 
 def _ros_env(offset):

@@ -10,7 +10,9 @@ The pendant: ``--activate-after S`` presses Shift+Activate S seconds after start
 without a gap for S seconds, as the person at the arm does once the driver runs (pressed before that, the safety
 module's heartbeat check idles the arm again at once); at run time
 SIGUSR1 = Shift+Activate, SIGUSR2 = Shift+Idle, or, with ``--stdin``, the lines ``activate``, ``idle``,
-``estop``, ``reset N``, ``silent N``, ``quit``. Fault injection: ``--drop``, ``--delay``, ``--silent``.
+``estop``, ``reset N``, ``silent N…``, ``corrupt N`` (the next N motor-puck replies corrupted: a position reply
+cut to 2 bytes, a property reply with byte 1 ≠ 0), ``quit``. Fault injection: ``--drop``, ``--delay``,
+``--silent``, ``--corrupt N`` (the first N motor-puck replies; start-up retries a property read 3 times).
 Every received frame that breaks the protocol is logged; ``--report FILE`` writes a JSON summary (violations,
 frame counts by ID and size, safety state) at exit. Never uses python-can's UDP multicast.
 """
@@ -53,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of puck replies lost")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply latency [s]")
     ap.add_argument("--silent", type=int, nargs="*", default=[], help="puck IDs that never answer")
+    ap.add_argument("--corrupt", type=int, default=0, metavar="N",
+                    help="the first N motor-puck replies are sent corrupted (stdin: 'corrupt N' at run time)")
     ap.add_argument("--duration", type=float, default=0.0, help="exit after S s (0: run until signalled)")
     ap.add_argument("--report", default="", help="write a JSON summary here at exit")
     ap.add_argument("--stdin", action="store_true", help="read pendant/fault commands from stdin")
@@ -75,6 +79,7 @@ def report(fake: pk.FakeWam) -> dict:
             "safety_mode": pk.SAFETY_MODE_NAMES[sim.safety.mode],
             "pen": pk.decode_pen(sim.safety.pen()),
             "estops": sim.estop_count,
+            "corrupted_replies": sim.faults.corrupted,
             "q": sim.q.tolist(),
             "puck_modes": [p.props["MODE"] for p in sim.pucks.values()],
         }
@@ -86,6 +91,13 @@ def _command(fake: pk.FakeWam, line: str, stop: threading.Event, log: logging.Lo
         return
     sim = fake.sim
     cmd = words[0].lower()
+    try:
+        _run_command(sim, cmd, words, stop, log)
+    except ValueError:                   # e.g. "reset x": a typo must not end the reader
+        log.warning("bad command %r", line)
+
+
+def _run_command(sim: pk.SimWam, cmd: str, words: list, stop: threading.Event, log: logging.Logger) -> None:
     if cmd == "activate":
         log.info("Shift+Activate: %s", "ok" if sim.activate() else "refused")
     elif cmd == "idle":
@@ -98,14 +110,25 @@ def _command(fake: pk.FakeWam, line: str, stop: threading.Event, log: logging.Lo
         sim.reset_puck(int(words[1]))
     elif cmd == "silent":
         sim.faults.silent = {int(w) for w in words[1:]}
+    elif cmd == "corrupt" and len(words) == 2:
+        n = int(words[1])
+        if n < 0:
+            raise ValueError(n)
+        with sim.lock:                   # the replies are built under the same lock
+            sim.faults.corrupt_next = n
+        log.info("the next %d motor-puck replies will be corrupted", n)
     elif cmd in ("quit", "exit"):
         stop.set()
     else:
         log.warning("unknown command %r", line)
 
 
-def main(argv: Optional[list[str]] = None) -> int:
+def main(argv: Optional[list[str]] = None, stdin=None) -> int:
+    """``stdin``: where ``--stdin`` reads its commands (default sys.stdin)."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if args.corrupt < 0:
+        print("fake_wam: --corrupt needs N >= 0", file=sys.stderr, flush=True)
+        return 2
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="[fake_wam] %(levelname)s %(message)s")
     log = logging.getLogger("fake_wam")
@@ -117,7 +140,8 @@ def main(argv: Optional[list[str]] = None) -> int:
                                          velocity_escalation=args.velocity_escalation,
                                          zero=0 if args.unzeroed else 1),
                     params=pk.SimParams(boot_time=args.boot_time, sim_dt=args.sim_dt),
-                    faults=pk.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent)))
+                    faults=pk.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent),
+                                             corrupt_next=args.corrupt))
     try:
         bus = pk.open_bus(args.interface, args.channel)
     except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
@@ -132,8 +156,10 @@ def main(argv: Optional[list[str]] = None) -> int:
         signal.signal(signal.SIGUSR1, lambda *_: log.info("Shift+Activate: %s", "ok" if sim.activate() else "refused"))
         signal.signal(signal.SIGUSR2, lambda *_: sim.idle())
     if args.stdin:
+        source = sys.stdin if stdin is None else stdin
+
         def reader():
-            for line in sys.stdin:
+            for line in source:
                 _command(fake, line, stop, log)
             # stdin closed: keep running until signalled
         threading.Thread(target=reader, daemon=True).start()

@@ -145,6 +145,7 @@ class FaultInjection:
     delay: float = 0.0              # extra latency of every motor-puck reply [s]
     silent: set = field(default_factory=set)   # puck IDs that never answer
     corrupt_next: int = 0           # the next N motor-puck replies are sent corrupted
+    corrupted: int = 0              # how many were (a count, for reports)
     seed: int = 0
 
 
@@ -605,6 +606,7 @@ class SimWam:
                 due += f.delay
                 if f.corrupt_next > 0:
                     f.corrupt_next -= 1
+                    f.corrupted += 1
                     fr = _corrupt(fr)
             res.append((due, fr))
         return res
