@@ -63,6 +63,47 @@ def test_bad_yaml_file_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2 and "start.q must have 4" in r.stderr
 
 
+PLANAR = """robot: planar4
+steps: 10
+start: {q: [0.0, 1.5707963267948966, 1.5707963267948966, 1.5707963267948966]}
+goal: [5.0, 5.0, 0.7853981633974483]
+"""
+POLE = "obstacles:\n  - {shape: point, position: [3.0, 1.0, 0.0]}\n"
+
+
+@pytest.mark.parametrize("text, message", [
+    (PLANAR + POLE + "tolerance: 5\n", "tolerance must be a mapping"),
+    (PLANAR.replace("1.5707963267948966]}", "100.0]}") + POLE, "start.q is outside the joint limits"),
+    (PLANAR + POLE + "cts: {weight_joint: 7}\n", "weight_joint must be an integer in [0, 3]"),
+    (PLANAR + "obstacles:\n  - {shape: point, position: [3.0, 1.0, 0.0], rpy: [1, 2]}\n",
+     "obstacles[0].rpy must be 3 finite numbers"),
+    ("robot: wam7\nsteps: 10\nstart: {position: [0.5, 0.1, 0.5], rpy: [3.14, 0]}\n"
+     "goal: {position: [0.5, -0.5, 0.5]}\n", "start.rpy must be 3 finite numbers"),
+])
+def test_bad_scenario_values_are_one_line_exit_2(tmp_path, text, message):
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
+    r = cts_sim(str(f), "--json")
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stdout == ""
+    assert len(lines) == 1 and message in lines[0], r.stderr
+
+
+def test_weight_joint_override_is_checked_against_the_robot():
+    r = cts_sim("planar_point", "--set", "weight_joint=4")
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "weight_joint must be an integer in [0, 3]" in lines[0]
+
+
+def test_list_form_start_runs(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text(PLANAR.replace("start: {q: [0.0, 1.5707963267948966, 1.5707963267948966, 1.5707963267948966]}",
+                                "start: [0.0, 0.0, 4.71238898038469]") + POLE)
+    r = cts_sim(str(f), "--json")
+    assert r.returncode in (0, 1) and "Traceback" not in r.stderr, r.stderr
+    assert json.loads(r.stdout)["planned_steps"] == 10
+
+
 def test_bad_usage_exits_2():
     assert cts_sim("planar_point", "--method", "magic").returncode == 2
 

@@ -87,13 +87,32 @@ class Scenario:
         return Planner(self.robot, field_, params, self.trajectory())
 
 
+def _rpy(value, what: str) -> np.ndarray:
+    """3 finite numbers (checked here: pinocchio's own error is a multi-line signature dump)."""
+    try:
+        rpy = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        rpy = None
+    if rpy is None or rpy.shape != (3,) or not np.all(np.isfinite(rpy)):
+        raise ScenarioError(f"{what}.rpy must be 3 finite numbers (roll, pitch, yaw), got {value!r}")
+    return rpy
+
+
 def _pose(d: dict, what: str) -> pin.SE3:
     if "position" not in d:
         raise ScenarioError(f"{what} needs a position")
     pos = np.asarray(d["position"], dtype=float)
     if pos.shape != (3,) or not np.all(np.isfinite(pos)):
         raise ScenarioError(f"{what}.position must be 3 finite numbers")
-    return pin.SE3(rpy_to_matrix(d.get("rpy", [0.0, 0.0, 0.0])), pos)
+    return pin.SE3(rpy_to_matrix(_rpy(d.get("rpy", [0.0, 0.0, 0.0]), what)), pos)
+
+
+def _obstacle(o, i: int) -> Obstacle:
+    if not isinstance(o, dict):
+        raise ScenarioError(f"obstacles[{i}] must be a mapping")
+    if "rpy" in o:
+        o = {**o, "rpy": _rpy(o["rpy"], f"obstacles[{i}]")}
+    return Obstacle.from_dict(o)
 
 
 def _task_point(robot: Robot, d, what: str):
@@ -144,7 +163,14 @@ def _build(doc: dict, path: Path) -> Scenario:
         params.validate()
     except ValueError as exc:
         raise ScenarioError(f"{path.name}: {exc}") from None
-    obstacles = [Obstacle.from_dict(o) for o in (doc.get("obstacles") or [])]
+    w = params.weight_joint
+    if isinstance(w, bool) or not isinstance(w, int) or not 0 <= w < robot.n:
+        raise ScenarioError(f"{path.name}: cts.weight_joint must be an integer in [0, {robot.n - 1}] "
+                            f"({robot.name} has {robot.n} joints), got {w!r}")
+    obs_doc = doc.get("obstacles") or []
+    if not isinstance(obs_doc, list):
+        raise ScenarioError(f"{path.name}: obstacles must be a list")
+    obstacles = [_obstacle(o, i) for i, o in enumerate(obs_doc)]
     start_doc = doc.get("start")
     if start_doc is None:
         raise ScenarioError(f"{path.name}: needs a start")
@@ -152,19 +178,36 @@ def _build(doc: dict, path: Path) -> Scenario:
         q0 = np.asarray(start_doc["q"], dtype=float)
         if q0.shape != (robot.n,):
             raise ScenarioError(f"{path.name}: start.q must have {robot.n} joint values")
+        if not np.all(np.isfinite(q0)):
+            raise ScenarioError(f"{path.name}: start.q must be finite numbers")
+        out = (q0 < robot.lower - 1e-9) | (q0 > robot.upper + 1e-9)
+        if out.any():
+            j = int(np.argmax(out))
+            raise ScenarioError(f"{path.name}: start.q is outside the joint limits (joint {j}: {q0[j]:.6g} not in "
+                                f"[{robot.lower[j]:.6g}, {robot.upper[j]:.6g}])")
         tip = robot.tip_pose(q0)
         start = tip if robot.task == "pose" else robot.task_vector(tip)
         if robot.task == "planar" and "task" in start_doc:  # keep the paper's unwrapped angle (3*pi/2)
             given = np.asarray(start_doc["task"], dtype=float)
-            if not np.allclose(np.cos(given[2]), np.cos(start[2])) or np.linalg.norm(given[:2] - start[:2]) > 1e-6:
+            if given.shape != (3,) or not np.all(np.isfinite(given)):
+                raise ScenarioError(f"{path.name}: start.task must be 3 finite numbers")
+            dangle = given[2] - start[2]
+            if abs(math.atan2(math.sin(dangle), math.cos(dangle))) > 1e-6 \
+                    or np.linalg.norm(given[:2] - start[:2]) > 1e-6:
                 raise ScenarioError(f"{path.name}: start.task does not match start.q")
             start = given
     else:
         start = _task_point(robot, start_doc, "start")
-        seed = np.asarray((start_doc or {}).get("ik_seed", np.zeros(robot.n)), dtype=float)
+        seed = start_doc.get("ik_seed") if isinstance(start_doc, dict) else None
+        seed = np.zeros(robot.n) if seed is None else np.asarray(seed, dtype=float)
+        if seed.shape != (robot.n,) or not np.all(np.isfinite(seed)):
+            raise ScenarioError(f"{path.name}: start.ik_seed must be {robot.n} finite joint values")
         q0 = ik(robot, start, seed)
     goal = _task_point(robot, doc.get("goal"), "goal")
     tol = doc.get("tolerance") or {}
+    if not isinstance(tol, dict):
+        raise ScenarioError(f"{path.name}: tolerance must be a mapping {{position: .., orientation: ..}}, "
+                            f"got {tol!r}")
     tolerance = (float(tol.get("position", 1e-2)), float(tol.get("orientation", 1e-2)))
     if not all(math.isfinite(t) and t > 0 for t in tolerance):
         raise ScenarioError(f"{path.name}: tolerances must be > 0")

@@ -132,6 +132,10 @@ class Planner:
     def __init__(self, robot: Robot, field_: DistanceField, params: CTSParams,
                  trajectory: LineTrajectory) -> None:
         params.validate()
+        w = params.weight_joint
+        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or not 0 <= w < robot.n:
+            raise ValueError(f"weight_joint must be an integer in [0, {robot.n - 1}] ({robot.name} has {robot.n} "
+                             f"joints), got {w!r}")
         self.robot = robot
         self.field = field_
         self.p = params
