@@ -117,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"cts_sim: error: {exc}", file=sys.stderr)
         return 2
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        print(f"cts_sim: error: --out {args.out} exists and is not a directory", file=sys.stderr)
+        return 2
     bar = None
     if not args.no_progress and sc.steps >= 1000:
         from tqdm import tqdm
@@ -133,7 +136,11 @@ def main(argv: list[str] | None = None) -> int:
         bar.close()
     m = metrics(sc.name, res, planner.p)
     if args.out:
-        write_outputs(args.out, sc, res, m)
+        try:
+            write_outputs(args.out, sc, res, m)
+        except OSError as exc:
+            print(f"cts_sim: error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     if args.json:
         print(json.dumps({k: v for k, v in m.items() if k != "params"}))
     else:

@@ -104,6 +104,17 @@ def test_list_form_start_runs(tmp_path):
     assert json.loads(r.stdout)["planned_steps"] == 10
 
 
+def test_out_that_is_a_file_is_one_line_exit_2(tmp_path):
+    f = tmp_path / "taken"
+    f.write_text("x")
+    r = cts_sim("planar_point", "--out", str(f))
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(lines) == 1 and "--out" in lines[0]
+    r = cts_sim("planar_point", "--out", str(f / "sub"))
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(lines) == 1 and "--out" in lines[0]
+
+
 def test_bad_usage_exits_2():
     assert cts_sim("planar_point", "--method", "magic").returncode == 2
 
