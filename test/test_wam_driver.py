@@ -514,6 +514,48 @@ def test_position_jump_filter_does_not_latch(rig):
     assert rig.drv.fault is None
 
 
+def test_position_replies_decoded_as_the_codec_does():
+    # every position reply the driver reads must give the codec's count (pr.decode_position, §4): random
+    # payloads (bits 7-6 of byte 0 set or not, negative counts), both the 3- and the 6-byte form, and encoded
+    # counts over the whole 22-bit range with every header; any other DLC is a corrupt reply, never a count
+    import random
+
+    rnd = random.Random(1234)
+    chan = f"wam-decode-{uuid.uuid4().hex}"
+    host, pucks = can.Bus(interface="virtual", channel=chan), can.Bus(interface="virtual", channel=chan)
+    drv = WamDriver(host, DriverConfig())          # unconfigured: no jump filter between the readings
+    seen = {"header_c0": 0, "negative": 0, 3: 0, 6: 0, "corrupt": 0}
+    try:
+        for k in range(6000):
+            puck = rnd.randint(1, 7)
+            if k % 3 == 0:
+                counts = rnd.randint(pr.POSITION_MIN, pr.POSITION_MAX)
+                sec = rnd.randint(pr.POSITION_MIN, pr.POSITION_MAX) if rnd.random() < 0.5 else None
+                data = pr.encode_position(counts, sec, header=rnd.choice([0x00, 0x40, 0x80, 0xC0]))
+            else:
+                dlc = rnd.choice([3, 3, 6, 6, 0, 1, 2, 4, 5, 7, 8])
+                data = bytes(rnd.randrange(256) for _ in range(dlc))
+            pucks.send(pr.to_message(pr.Frame(pr.position_reply_id(puck), data)))
+            before = drv.pucks[puck].corrupt
+            drv._got = {}
+            drv.collect(None)
+            if len(data) in (3, 6):
+                want = pr.decode_position(data)[0]
+                assert drv._got == {puck: want}, (data.hex(), drv._got, want)
+                seen[len(data)] += 1
+                seen["negative"] += want < 0
+                seen["header_c0"] += (data[0] & 0xC0) == 0xC0
+            else:
+                with pytest.raises(pr.ProtocolError):
+                    pr.decode_position(data)
+                assert drv._got == {} and drv.pucks[puck].corrupt == before + 1
+                seen["corrupt"] += 1
+    finally:
+        host.shutdown()
+        pucks.shutdown()
+    assert min(seen.values()) > 300, seen
+
+
 def test_bus_off_faults(rig):
     rig.start()
     rig.run(20)

@@ -39,6 +39,8 @@ def _can_errors() -> tuple:
         _CAN_ERRORS = (can.CanError, OSError)
     return _CAN_ERRORS
 
+_decode_22bit = pr.decode_22bit     # looked up once: the per-frame path
+
 SAFETY_MODE_NAMES = {0: "ESTOP", 1: "IDLE", 2: "ACTIVE"}
 MODE_IDLE, MODE_TORQUE = 0, 2
 
@@ -736,11 +738,9 @@ class WamDriver:
             if len(data) != 3 and len(data) != 6:
                 p.corrupt += 1               # pr.decode_position's ProtocolError
                 return
-            # the motor encoder (pr.decode_22bit: bits 7-6 of byte 0 ignored, bit 21 the sign); a joint encoder's
-            # 3 bytes may follow (unused)
-            counts = ((data[0] & 0x3F) << 16) | (data[1] << 8) | data[2]
-            if counts & 0x200000:
-                counts -= 0x400000
+            # the motor encoder, by the codec's decoder (§4: bits 7-6 of byte 0 ignored, bit 21 the sign); a joint
+            # encoder's 3 bytes may follow (unused). pr.decode_position would decode those too: 2-5 us a tick more
+            counts = _decode_22bit(data)
             # btclient drops readings that jump more than 1/4 motor revolution in one cycle (§4). Two readings
             # in a row that agree with each other are believed, so a fast (or slow-loop) motion cannot latch it.
             if p.counts is not None and abs(counts - p.counts) > p.cts / 4 and self.configured and self.last_now:
