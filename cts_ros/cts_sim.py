@@ -74,21 +74,18 @@ def write_outputs(out: Path, sc, res: RunResult, m: dict) -> list[Path]:
     return files
 
 
+def _num(v, spec: str) -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
 def human_summary(m: dict) -> str:
     verdict = "SUCCESS" if m["success"] else "FAILED"
-    why = []
-    if m["collision"]:
-        why.append(f"collision at step {m['collision_step']}")
-    if m["no_solution"]:
-        why.append(f"no collision-free solution that satisfies both obstacle avoidance and task motion "
-                   f"(step {m['no_solution_step']})")
-    if not m["task_completed"] and not why:
-        why.append("task not completed")
-    if m["task_completed"] and not m["success"]:
-        why.append("task error above tolerance")
-    lines = [f"{m['scenario']} [{m['method']}]: {verdict}" + (f" — {'; '.join(why)}" if why else ""),
-             f"  steps {m['steps']}/{m['planned_steps']}, min clearance {m['min_clearance']:.4f}, "
-             f"max task error {m['max_position_error']:.2e} (position), {m['max_orientation_error']:.2e} (orientation)"]
+    why = m.get("failure_reason")
+    clearance = _num(m["min_clearance"], ".4f") + ("" if m["min_clearance"] is not None else " (no obstacle)")
+    lines = [f"{m['scenario']} [{m['method']}]: {verdict}" + (f" — {why}" if why else ""),
+             f"  steps {m['steps']}/{m['planned_steps']}, min clearance {clearance}, "
+             f"max task error {_num(m['max_position_error'], '.2e')} (position), "
+             f"{_num(m['max_orientation_error'], '.2e')} (orientation)"]
     sm = m["self_motion"]
     if sm:
         b = [p["behavior"] for p in sm]

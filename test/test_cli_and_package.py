@@ -36,7 +36,16 @@ def test_json_is_exactly_one_object_with_contract_fields(tmp_path):
 def test_failed_task_exits_1():
     r = cts_sim("planar_point", "--method", "gradient_projection", "--json")
     assert r.returncode == 1
-    assert json.loads(r.stdout)["collision"] is True
+    m = json.loads(r.stdout)
+    assert m["collision"] is True
+    assert m["failure_reason"] == f"collision at step {m['collision_step']}"
+    assert m["min_clearance"] <= 0.0 + 1e-6  # collision_margin 0: the swept contact is in it (check tolerance 1e-6)
+
+
+def test_joint_limited_failure_says_so():
+    r = cts_sim("planar_point", "--method", "obstacle_priority")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "task error above tolerance (joint limits clipped" in r.stdout.splitlines()[0]
 
 
 @pytest.mark.parametrize("args, message", [
@@ -102,6 +111,31 @@ def test_list_form_start_runs(tmp_path):
     r = cts_sim(str(f), "--json")
     assert r.returncode in (0, 1) and "Traceback" not in r.stderr, r.stderr
     assert json.loads(r.stdout)["planned_steps"] == 10
+
+
+def test_no_obstacles_summary_and_json(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text(PLANAR.replace("goal: [5.0, 5.0, 0.7853981633974483]", "goal: [0.05, 0.05, -1.5707963267948966]"))
+    r = cts_sim(str(f))
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert "min clearance n/a" in r.stdout
+    r = cts_sim(str(f), "--json")
+    m = json.loads(r.stdout)
+    assert m["success"] is True and m["min_clearance"] is None and m["nearest_link"] == []
+    assert m["failure_reason"] is None
+
+
+def test_singular_jacobian_is_reported_not_raised(tmp_path):
+    f = tmp_path / "s.yaml"  # wam7 pose task from q = 0: the arm straight up, J J^T singular
+    f.write_text("robot: wam7\nsteps: 10\nstart: {q: [0, 0, 0, 0, 0, 0, 0]}\ngoal: {position: [0.0, 0.0, 1.0]}\n"
+                 "obstacles:\n  - {shape: point, position: [1.0, 1.0, 0.0]}\n")
+    r = cts_sim(str(f), "--json")
+    assert r.returncode == 1 and r.stderr == "", r.stderr  # no traceback, no warning
+    m = json.loads(r.stdout)
+    assert m["singular"] is True and m["singular_step"] == 0
+    assert m["failure_reason"] == "singular task Jacobian at step 0"
+    r = cts_sim(str(f))
+    assert r.returncode == 1 and "singular task Jacobian at step 0" in r.stdout.splitlines()[0]
 
 
 def test_out_that_is_a_file_is_one_line_exit_2(tmp_path):

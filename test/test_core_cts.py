@@ -146,3 +146,27 @@ def test_task_and_null_from_one_factorization(wam):
         dq_h, z = cts.task_and_null(J, x)
         assert np.allclose(dq_h, cts.weighted_pinv(J) @ x)
         assert np.allclose(z, cts.null_vector(J), atol=1e-8)
+
+
+def test_unreachable_sign_says_why_and_is_no_collision():
+    # J = [1 1] (m = 1, n = 2): z = (1, -1)/sqrt(2); grad H = (1, -1) gives w1' = -1 <= 0, so for every w1 > 0
+    # Gamma_s has one sign (here > 0): behaviour (2) (sign -1) has no weight, and choose_w1 says so
+    J = np.array([[1.0, 1.0]])
+    g, gs = np.array([1.0, -1.0]), np.array([1.0, 0.0])
+    ok = cts.choose_w1(J, g, gs, 0.01, +1)
+    assert ok.ok and ok.gamma_s > 0 and ok.reason == ""
+    ch = cts.choose_w1(J, g, gs, 0.01, -1)
+    assert not ch.ok and np.isnan(ch.w1) and ch.w1_prime == pytest.approx(-1.0)
+    assert ch.reason.startswith("no weight gives the requested sign")
+    for w1 in (1e-6, 0.1, 1.0, 10.0, 1e6):  # the claim: no positive weight does
+        assert cts.gamma_s_of(J, g, gs, 0.01, w1) > 0
+    # w_joint without influence on Gamma_s (z_joint g_joint = 0, w1' undefined): Gamma_s is the same for every
+    # w1 (here < 0), so sign -1 is reached by w1 = 1 and sign +1 by no weight
+    g0 = np.array([0.0, 1.0])
+    assert cts.gamma_s_of(J, g0, gs, 0.01, 1.0) < 0
+    neg = cts.choose_w1(J, g0, gs, 0.01, -1, prefer_identity=False)
+    assert neg.ok and neg.w1 == 1.0 and neg.gamma_s < 0 and np.isnan(neg.w1_prime)
+    pos = cts.choose_w1(J, g0, gs, 0.01, +1)
+    assert not pos.ok and "no weight gives the requested sign" in pos.reason
+    # WeightChoice keeps its 4-argument construction (control.py builds one)
+    assert cts.WeightChoice(1.0, 2.0, 0.5, True).reason == ""

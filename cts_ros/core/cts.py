@@ -12,6 +12,7 @@ Conventions (documented choices):
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,10 @@ try:  # the LAPACK inverse np.linalg.inv wraps: the wrapper's checks cost severa
     _INV = _umath_linalg.inv
 except (ImportError, AttributeError):  # another numpy layout: the public function
     _INV = None
+# The bare routine warns "invalid value encountered in inv" on a singular matrix; _inv sees its NaN and lets
+# np.linalg.inv raise LinAlgError, so that warning (attributed to this module only) says nothing more.
+warnings.filterwarnings("ignore", message="invalid value encountered in inv", category=RuntimeWarning,
+                        module=r"cts_ros\.core\.cts$")
 
 
 def _inv(a: np.ndarray) -> np.ndarray:
@@ -144,12 +149,16 @@ def w1_prime(J: np.ndarray, grad_h: np.ndarray, joint: int = 0) -> float:
     return -rest / denom
 
 
+_NO_WEIGHT = "no weight gives the requested sign"
+
+
 @dataclass
 class WeightChoice:
     w1: float  # the chosen weight (nan if the requested sign is unreachable)
     w1_prime: float
     gamma_s: float  # Gamma_s obtained with w1 (computed, not assumed)
     ok: bool  # the computed Gamma_s has the requested sign
+    reason: str = ""  # why not ok: no positive w1 gives the requested sign (not a collision)
 
 
 def weights_vector(n: int, w1: float, joint: int = 0) -> np.ndarray:
@@ -172,7 +181,9 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
 
     Redundancy 1 (the paper): Gamma_s(w1) = k (grad H*. z) z_j g_j (w1 - w1') / (w1 z_j^2 + Q), so its sign
     flips exactly at w1'. w1 = w1' * factor or w1' / factor, on the side where the computed Gamma_s has the
-    requested sign. If w1' <= 0 only one side exists among positive weights: w1 = factor there, or nothing.
+    requested sign. If w1' <= 0 only one side exists among positive weights: w1 = factor there, or nothing. If
+    w1 has no influence (z_j g_j = 0, w1' = nan), Gamma_s is the same for all w1: w1 = 1 if its sign fits.
+    Not ok (w1 = nan, ``reason`` set) means no positive w1 gives the requested sign.
     With ``prefer_identity`` and sign +1, w1 = 1 (plain gradient projection, N2 = I) is taken whenever its
     computed Gamma_s is positive: behaviour (1) is what gradient projection intends.
 
@@ -203,14 +214,17 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
             g1 = gamma(1.0)
             if g1 > 0:
                 return WeightChoice(1.0, wp, g1, True)
-        if not math.isfinite(wp):
-            return WeightChoice(float("nan"), wp, 0.0, False)
+        if not math.isfinite(wp):  # w1 has no influence: Gamma_s is the same for every w1, w1 = 1 if its sign fits
+            g1 = gamma(1.0)
+            if (g1 > 0) - (g1 < 0) == sign:
+                return WeightChoice(1.0, wp, g1, True)
+            return WeightChoice(float("nan"), wp, 0.0, False, _NO_WEIGHT + " (w1 has no influence on Gamma_s)")
         candidates = [wp * factor, wp / factor] if wp > 0 else [max(factor, 1.0)]
         for w1 in candidates:
             gs = gamma(w1)
             if (gs > 0) - (gs < 0) == sign:  # np.sign(gs) == sign, NaN never matching
                 return WeightChoice(float(w1), wp, gs, True)
-        return WeightChoice(float("nan"), wp, 0.0, False)
+        return WeightChoice(float("nan"), wp, 0.0, False, _NO_WEIGHT + f" (w1' = {wp:.3g})")
     if prefer_identity and sign == 1:
         gs1 = gamma_s_of(J, grad_h, grad_hstar, k, 1.0, joint)
         if gs1 > 0:
@@ -222,6 +236,6 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
         if len(change) else float("nan")
     good = np.nonzero(np.sign(gs) == sign)[0]
     if len(good) == 0:
-        return WeightChoice(float("nan"), wp, 0.0, False)
+        return WeightChoice(float("nan"), wp, 0.0, False, _NO_WEIGHT + " (none on the w1 grid)")
     best = good[np.argmax(np.abs(gs[good]))]
     return WeightChoice(float(grid[best]), wp, float(gs[best]), True)

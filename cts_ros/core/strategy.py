@@ -119,11 +119,36 @@ class Decision:
     behavior: int  # 1, 2, or 0 for no solution
     choice: WeightChoice | None
     rollout: Rollout | None
-    tried: list[tuple[int, WeightChoice, bool]] = field(default_factory=list)  # (behaviour, choice, collided)
+    # (behaviour, choice, collided): collided is True only when the behaviour's rollout collided; a behaviour
+    # for which no weight gives the requested sign has collided False and choice.ok False (choice.reason says why)
+    tried: list[tuple[int, WeightChoice, bool]] = field(default_factory=list)
 
     @property
     def no_solution(self) -> bool:
         return self.behavior == 0
+
+    @property
+    def reason(self) -> str:
+        """Why there is no solution ('' when there is one): per behaviour tried, 'no weight gives the requested
+        sign' or 'the rollout collides'; 'both rollouts collide' when both behaviours were rolled out and
+        collided."""
+        if not self.no_solution:
+            return ""
+        if not self.tried:
+            return "no behaviour tried"
+        if len(self.tried) > 1 and all(c.ok and hit for _, c, hit in self.tried):
+            return "both rollouts collide"
+        if all(not c.ok for _, c, _ in self.tried):
+            return "no weight gives the requested sign"
+        parts = []
+        for b, c, hit in self.tried:
+            if not c.ok:
+                parts.append(f"behaviour ({b}): no weight gives the requested sign")
+            elif hit:
+                parts.append(f"behaviour ({b}): the rollout collides")
+            else:  # collision-free, rejected by lookahead='trajectory' (not reached: the fallback is taken)
+                parts.append(f"behaviour ({b}): rejected")
+        return "; ".join(parts)
 
 
 class Planner:
@@ -294,8 +319,8 @@ class Planner:
             if behavior not in self.behaviors:
                 continue
             choice = self.weight_choice(st, t, sign)
-            if not choice.ok:
-                dec.tried.append((behavior, choice, True))
+            if not choice.ok:  # no positive weight gives the requested sign: not a collision
+                dec.tried.append((behavior, choice, False))
                 continue
             ro = self.rollout(q, t, choice.w1, st)
             dec.tried.append((behavior, choice, ro.collision))
@@ -315,7 +340,7 @@ class Planner:
         nested = Planner(self.robot, self.field, CTSParams(**{**self.p.__dict__, "lookahead": "paper"}), self.traj)
         nested.behaviors = (1,)
         res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1], track_error=False)
-        return not (res.collision or res.no_solution)
+        return not (res.collision or res.no_solution or res.singular)
 
 
 @dataclass
@@ -341,11 +366,43 @@ class RunResult:
     limited_steps: int
     success: bool
     tolerance: tuple[float, float]
+    no_solution_reason: str = ""  # Decision.reason at no_solution_step
+    singular: bool = False  # the task Jacobian was singular (J J^T not invertible): the run stopped
+    singular_step: int | None = None
+    contact_hstar: float = math.inf  # H* where the swept check of the colliding step found contact
+
+    @property
+    def min_clearance(self) -> float:
+        """min H* over the executed configurations and, for a run that collided, the H* at the contact the
+        swept check found inside the colliding step (<= collision_margin + the check's 1e-6 tolerance)."""
+        return float(min(np.min(self.hstar), self.contact_hstar))
+
+    @property
+    def failure_reason(self) -> str | None:
+        """Why the run did not succeed, in one phrase (None if it succeeded)."""
+        if self.success:
+            return None
+        if self.collision:
+            return f"collision at step {self.collision_step}"
+        if self.no_solution:
+            return f"no collision-free solution at step {self.no_solution_step}" + (
+                f": {self.no_solution_reason}" if self.no_solution_reason else "")
+        if self.singular:
+            return f"singular task Jacobian at step {self.singular_step}"
+        clipped = f" (joint limits clipped {self.limited_steps} steps)" if self.limited_steps else ""
+        if not self.task_completed:
+            return "task not completed" + clipped
+        return "task error above tolerance" + clipped
 
     def summary(self) -> dict:
+        """The run's metrics. ``nearest_link`` periods count configurations 0..T (T executed steps), while
+        ``self_motion`` periods count steps 0..T-1; with no obstacle seen (H* = inf throughout) there is no
+        nearest link and the list is empty."""
         periods = []
         link = self.nearest
         start = 0
+        if not np.isfinite(self.hstar).any():
+            link = []
         for i in range(1, len(link) + 1):
             if i == len(link) or link[i] != link[start]:
                 periods.append({"start": int(start), "end": int(i - 1), "link": int(link[start]) + 1})
@@ -360,11 +417,14 @@ class RunResult:
             "no_solution_step": self.no_solution_step,
             "steps": int(len(self.gamma_h)),
             "planned_steps": int(self.steps),
-            "min_clearance": float(np.min(self.hstar)),
+            "min_clearance": self.min_clearance,
             "max_position_error": float(np.max(self.position_error)),
             "max_orientation_error": float(np.max(self.orientation_error)),
             "final_position_error": float(self.position_error[-1]),
             "limited_steps": int(self.limited_steps),
+            "singular": bool(self.singular),
+            "singular_step": self.singular_step,
+            "failure_reason": self.failure_reason,
             "self_motion": self.self_motion,
             "nearest_link": periods,
         }
@@ -376,7 +436,9 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
     """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0.
 
     Every executed step is checked for swept collision by the same conservative-advancement test (the rollouts
-    of CTS already were; baselines are checked here). The run stops at a collision or at "no solution".
+    of CTS already were; baselines are checked here). The run stops at a collision, at "no solution" or at a
+    singular task Jacobian met while computing step t (at the state or in its look-ahead): ``singular`` and
+    ``singular_step = t``, a result like "no solution", not an exception.
     ``track_error=False`` skips the task-error bookkeeping (the errors are then nan and ``success`` only means
     completed without collision): for look-ahead runs that only ask whether the task can be finished.
     """
@@ -390,8 +452,10 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
     gh, gs, w1s, w1ps = [], [], [], []
     pos_err, ori_err = [], []
     periods: list[dict] = []
-    collision = no_solution = False
-    collision_step = no_solution_step = None
+    collision = no_solution = singular = False
+    collision_step = no_solution_step = singular_step = None
+    no_solution_reason = ""
+    contact = math.inf
     limited = 0
 
     def record_error(state: DistanceState, t: int) -> None:
@@ -421,42 +485,46 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
     while t < N:
         if progress:
             progress(t)
-        if p.method == "cts":
-            if planner.self_motion_wanted(st, planner.gamma_h(st, t)):
-                dec = planner.decide(st.q, t, st)
-                if dec.no_solution:
-                    no_solution, no_solution_step = True, t
-                    break
-                ro = dec.rollout
-                for s_next, mo in zip(ro.states, ro.motions):
-                    commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
-                periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
-                                "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
-                st = ro.states[-1]
-                t += ro.tau
-                continue
-            mo = planner.motion(st, t, self_motion=False)
-            w1, w1p = math.nan, math.nan
-        else:
-            on = planner.self_motion_wanted(st, 0.0)
-            mo = planner.motion(st, t, None, self_motion=on)
-            w1, w1p = (1.0 if on and p.method != "obstacle_priority" else math.nan), math.nan
-            if on:
-                if periods and periods[-1]["end"] == t - 1:
-                    periods[-1]["end"] = t
-                else:
-                    periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
-                                    "w1": w1, "w1_prime": math.nan})
+        try:  # everything before the step is committed: a singular J J^T leaves the run as it was at t
+            if p.method == "cts":
+                if planner.self_motion_wanted(st, planner.gamma_h(st, t)):
+                    dec = planner.decide(st.q, t, st)
+                    if dec.no_solution:
+                        no_solution, no_solution_step, no_solution_reason = True, t, dec.reason
+                        break
+                    ro = dec.rollout
+                    for s_next, mo in zip(ro.states, ro.motions):
+                        commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
+                    periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
+                                    "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
+                    st = ro.states[-1]
+                    t += ro.tau
+                    continue
+                mo = planner.motion(st, t, self_motion=False)
+                w1, w1p = math.nan, math.nan
+            else:
+                on = planner.self_motion_wanted(st, 0.0)
+                mo = planner.motion(st, t, None, self_motion=on)
+                w1, w1p = (1.0 if on and p.method != "obstacle_priority" else math.nan), math.nan
+                if on:
+                    if periods and periods[-1]["end"] == t - 1:
+                        periods[-1]["end"] = t
+                    else:
+                        periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
+                                        "w1": w1, "w1_prime": math.nan})
+        except np.linalg.LinAlgError:
+            singular, singular_step = True, t
+            break
         q_next = st.q + mo.dq
-        hit, _, _ = planner.field.swept_collision(st.q, q_next, st.hstar)
+        hit, _, h_contact = planner.field.swept_collision(st.q, q_next, st.hstar)
         st = planner.evaluate(q_next)
         commit(st, mo, w1, w1p)
         t += 1
         if hit:
-            collision, collision_step = True, t - 1
+            collision, collision_step, contact = True, t - 1, h_contact
             break
     T = len(gh)
-    task_completed = (not collision) and (not no_solution) and t0 + T >= N
+    task_completed = (not collision) and (not no_solution) and (not singular) and t0 + T >= N
     if track_error:
         pe, oe = np.array(pos_err), np.array(ori_err)
         success = task_completed and pe.max() <= tolerance[0] and oe.max() <= tolerance[1]
@@ -465,4 +533,5 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
         success = task_completed
     return RunResult(p.method, N, np.array(qs), np.array(ds), np.array(hs), np.array(gh), np.array(gs),
                      np.array(w1s), np.array(w1ps), np.array(near), pe, oe, periods, collision, collision_step,
-                     no_solution, no_solution_step, task_completed, limited, success, tolerance)
+                     no_solution, no_solution_step, task_completed, limited, success, tolerance, no_solution_reason,
+                     singular, singular_step, contact)
