@@ -2,7 +2,16 @@
 
     cts_sim SCENARIO [--method cts|gradient_projection|obstacle_priority] [--out DIR] [--json] [--set KEY=VALUE]
 
-Exit codes: 0 the task succeeded, 1 it did not (collision, no solution, task not completed), 2 bad usage or input.
+Exit codes: 0 the task succeeded, 1 it did not (collision, no solution, singular task Jacobian, task not
+completed or task error above tolerance: ``failure_reason`` says which), 2 bad usage or input.
+
+``--json`` prints one object: the run summary (``RunResult.summary``) plus ``scenario``. ``failure_reason`` is
+null on success, else one phrase ('collision at step k', 'no collision-free solution at step k: ...',
+'singular task Jacobian at step k', 'task error above tolerance (joint limits clipped N steps)', ...).
+``min_clearance`` is null when no obstacle is seen (then ``nearest_link`` is empty). Indexing:
+``self_motion`` periods count executed steps 0..T-1 (start/end inclusive), ``nearest_link`` periods count
+configurations 0..T (configuration i is the one after step i-1; 0 is the start), so the last ``nearest_link``
+period can end at T while no ``self_motion`` period ends after T-1.
 """
 from __future__ import annotations
 
@@ -102,7 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario", help=f"bundled name or YAML path (bundled: {', '.join(scenario_names())})")
     ap.add_argument("--method", default="cts", choices=METHODS)
     ap.add_argument("--out", type=Path, help="directory for metrics.json and PNG plots")
-    ap.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    ap.add_argument("--json", action="store_true",
+                    help="print exactly one JSON object on stdout (the summary; see the module docstring). "
+                         "self_motion periods count steps 0..T-1, nearest_link periods count configurations "
+                         "0..T (0 = the start); failure_reason is null on success")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a CTS parameter, e.g. --set lookahead=paper --set k=0.02")
     ap.add_argument("--no-progress", action="store_true")

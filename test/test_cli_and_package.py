@@ -149,6 +149,17 @@ def test_out_that_is_a_file_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(lines) == 1 and "--out" in lines[0]
 
 
+def test_json_help_documents_the_period_indexing(capsys):
+    from cts_ros import cts_sim as mod
+
+    with pytest.raises(SystemExit):
+        mod.main(["--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "self_motion periods count steps 0..T-1" in out and "nearest_link periods count configurations 0..T" in out
+    doc = " ".join(mod.__doc__.split())
+    assert "``nearest_link`` periods count configurations 0..T" in doc
+
+
 def test_bad_usage_exits_2():
     assert cts_sim("planar_point", "--method", "magic").returncode == 2
 
