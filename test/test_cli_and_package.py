@@ -160,6 +160,12 @@ def test_json_help_documents_the_period_indexing(capsys):
     assert "``nearest_link`` periods count configurations 0..T" in doc
 
 
+def test_package_xml_declares_directly_imported_dependencies():
+    deps = set(re.findall(r"<exec_depend>([^<]+)</exec_depend>", (ROOT / "package.xml").read_text()))
+    for key in ("coal", "pinocchio", "python3-numpy", "python3-yaml", "python3-can"):  # rosdep keys
+        assert key in deps, key
+
+
 def test_bad_usage_exits_2():
     assert cts_sim("planar_point", "--method", "magic").returncode == 2
 
