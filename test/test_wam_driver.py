@@ -482,6 +482,7 @@ def test_silent_puck_faults_to_safe_state(rig):
     last = [f for _, f in rig.torque_frames()][-2:]
     assert all(pr.decode_packed_torques(f.data)[1] == (0, 0, 0, 0) for f in last)
     assert all(p.props["MODE"] == 0 for p in rig.sim.pucks.values())
+    assert not d.diagnostics()["arm_active"] and d.diagnostics()["puck1_mode"] == 0
     n = len(rig.torque_frames())
     rig.sim.faults.silent = set()
     rig.run(100)
@@ -619,6 +620,22 @@ def test_estop_faults_and_reports_safety_state(rig):
     d = rig.drv.diagnostics()
     assert d["state"] == "FAULT" and "all pucks silent" in d["fault"]
     assert d["safety_mode"] == "ESTOP"
+    assert d["arm_active"] is False and d["puck1_mode"] == 0     # not the last values read before the fault
+    # the pendant's Shift+Idle powers the pucks up again, in monitor firmware (STAT 0, §3.1, §7.2): they do not
+    # answer position requests, so deactivate/activate is not enough ...
+    rig.sim.idle()
+    assert all(p.stat == 0 for p in rig.sim.pucks.values())
+    rig.drv.stop()
+    rig.drv.start(rig.t)
+    rig.run(rig.cfg.max_missed_ticks + 2)
+    assert "all pucks silent" in rig.drv.fault
+    # ... a new configure (lifecycle cleanup + configure) wakes them, and the driver runs again
+    rig.drv.stop()
+    rig.configure()
+    assert all(p.stat == 2 for p in rig.sim.pucks.values())
+    rig.start()
+    rig.run(50)
+    assert rig.drv.fault is None and rig.drv.active
 
 
 def test_overvelocity_is_caught(rig):

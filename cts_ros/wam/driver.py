@@ -532,8 +532,10 @@ class WamDriver:
         try:
             self._send_torques(np.zeros(arm.DOF, dtype=int))
             self._set(self.cfg.position_group, self.pucks[1].table.number("MODE"), MODE_IDLE, group=True)
+            self.puck_mode = MODE_IDLE      # as just set: the loop's status reads of it stop with a fault
         except Exception as e:  # noqa: BLE001 - the bus may be the thing that failed
             log.error("could not idle the WAM: %s", e)
+        self.active = False
 
     def trip(self, reason: str) -> None:
         """Latch a fault from outside the tick (e.g. the node's loop caught an unexpected exception)."""
@@ -548,6 +550,7 @@ class WamDriver:
         log.error("WAM driver fault: %s", reason)
         if not self.cfg.listen_only:
             self._safe_off()
+        self.active = False                 # no torque from here on (diagnostics arm_active had stayed true)
         self.effort = np.zeros(arm.DOF)
 
     # ------------------------------------------------------------------ commands
