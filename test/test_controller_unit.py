@@ -56,6 +56,8 @@ def test_defaults_are_valid(wam):
     ({"publish_at_deadline": "yes"}, "publish_at_deadline"),
     ({"worker_cpus": [-1]}, "worker_cpus"),
     ({"worker_cpus": "0"}, "worker_cpus"),
+    ({"weight_joint": -1}, "weight_joint"),  # a joint index: 0 <= weight_joint < n
+    ({"weight_joint": 7}, "weight_joint"),
 ])
 def test_bad_parameter_gives_one_line_reason(wam, values, word):
     with pytest.raises(ConfigError) as exc:
