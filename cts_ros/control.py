@@ -33,6 +33,7 @@ command jump.
 """
 from __future__ import annotations
 
+import collections
 import math
 import os
 import threading
@@ -644,6 +645,29 @@ class _WorkerBase:
                 self.frontier = frontier
             return True
 
+    def _fail(self, gen: int | None, reason: str) -> None:
+        """A job failed (``gen``: its generation; an older job's failure is void) or, gen None, the worker itself."""
+        with self._lock:
+            if gen is None or gen == self._gen:
+                self.error = reason
+
+    def recover(self) -> str | None:
+        """Before a new task: an earlier task's failure must not poison it. Voids the current job, clears the
+        error and restarts a worker that can no longer serve (its process or thread ended). Returns a line for
+        the log if something was wrong, else None."""
+        with self._lock:
+            self._gen += 1
+            self.results, self.frontier = {}, (-1, -1, -1)
+            err, self.error = self.error, None
+        restarted = self._restart_if_dead()
+        if err is None and not restarted:
+            return None
+        return (f"decision worker {'restarted' if restarted else 'reset'} for the new task"
+                + (f" (it had failed: {err})" if err else ""))
+
+    def _restart_if_dead(self) -> bool:
+        return False
+
 
 class DecisionWorker(_WorkerBase):
     """The anticipator in a thread of this process, with its own Robot/DistanceField/Planner (pinocchio Data is
@@ -664,6 +688,13 @@ class DecisionWorker(_WorkerBase):
 
     def start(self) -> None:
         self._thread.start()
+
+    def _restart_if_dead(self) -> bool:
+        if self._stop or self._thread.is_alive():
+            return False
+        self._thread = threading.Thread(target=self._run, name="cts-decision-worker", daemon=True)
+        self._thread.start()
+        return True
 
     def stop(self) -> None:
         with self._cv:
@@ -695,7 +726,7 @@ class DecisionWorker(_WorkerBase):
             try:
                 self._engine.run(job, gen)
             except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
-                self.error = f"{type(exc).__name__}: {exc}"
+                self._fail(gen, f"{type(exc).__name__}: {exc}")
 
 
 JOB_OVER = 2**62  # frontier value: the job's anticipation has ended
@@ -716,6 +747,10 @@ def _worker_main(fd: int) -> None:
         pass
     conn = Connection(fd)
     _, robot_args, params, max_step, rate_hz, nice = conn.recv()
+    try:  # normal scheduling even if started from the real-time loop thread (a restart after a failure)
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
     try:  # without a real-time loop, yield the CPU to the loop and DDS; with one, compete fairly (faster decisions)
         os.nice(nice)
     except OSError:
@@ -789,6 +824,8 @@ class ProcessDecisionWorker(_WorkerBase):
         self._tick = tick
         self._proc: Any = None
         self._conn: Any = None
+        self._rx: threading.Thread | None = None
+        self._epoch = 0  # one per started process: the threads of an earlier one stand down
         # jobs go out from a thread of their own: a socket write can block while the child is inside a long
         # rollout, and the loop must never wait for that; only the newest message is sent
         self._tx_cv = threading.Condition()
@@ -814,19 +851,52 @@ class ProcessDecisionWorker(_WorkerBase):
                 os.sched_setaffinity(self._proc.pid, self._cpus)
             except (AttributeError, OSError, ValueError) as exc:
                 self.setup_error = f"worker_cpus {self._cpus} not applied ({exc}): any CPU"
-        self._conn = Connection(mine.detach())
-        self._conn.send(self._init)
-        threading.Thread(target=self._receive, name="cts-decision-rx", daemon=True).start()
-        threading.Thread(target=self._send, name="cts-decision-tx", daemon=True).start()
+        conn = Connection(mine.detach())
+        conn.send(self._init)
+        with self._tx_cv:
+            self._epoch += 1
+            epoch = self._epoch
+            self._conn = conn
+            self._tx_cv.notify_all()  # an earlier process's sender stands down
+        self._rx = threading.Thread(target=self._receive, args=(conn, epoch), name="cts-decision-rx", daemon=True)
+        self._rx.start()
+        threading.Thread(target=self._send, args=(conn, epoch), name="cts-decision-tx", daemon=True).start()
 
-    def _send(self) -> None:
+    def _restart_if_dead(self) -> bool:
+        """A worker process that ended (or whose messages can no longer be read) is replaced by a new one. Its
+        threads start from the calling thread (the loop's real-time priority; the child resets its own)."""
+        if self._stopping or self._proc is None:
+            return False
+        if self._proc.poll() is None and self._rx is not None and self._rx.is_alive():
+            return False
+        old, old_conn = self._proc, self._conn
+        with self._tx_cv:
+            self._epoch += 1  # first: the old threads' view of its end (EOF once killed) is no failure of the new
+            self._tx_msg = None  # it was for the old process
+            self._tx_cv.notify_all()
+        if old.poll() is None:
+            old.kill()
+        try:
+            old.wait(timeout=1.0)
+        except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: left to the OS (it was killed)
+            pass
+        try:
+            old_conn.close()
+        except OSError:
+            pass
+        self.start()
+        return True
+
+    def _send(self, conn: Any, epoch: int) -> None:
         while True:
             with self._tx_cv:
-                while self._tx_msg is None:
+                while self._tx_msg is None and epoch == self._epoch:
                     self._tx_cv.wait()
+                if epoch != self._epoch:
+                    return
                 msg, self._tx_msg = self._tx_msg, None
             try:
-                self._conn.send(msg)
+                conn.send(msg)
             except (OSError, ValueError):
                 return
             if msg[0] == "stop":
@@ -864,16 +934,20 @@ class ProcessDecisionWorker(_WorkerBase):
             except Exception:  # noqa: BLE001
                 self._proc.kill()
 
-    def _receive(self) -> None:
+    def _receive(self, conn: Any, epoch: int) -> None:
+        proc = self._proc
         while True:
             try:
-                kind, gen, payload = self._conn.recv()
+                kind, gen, payload = conn.recv()
             except (EOFError, OSError):
-                if not self._stopping:
-                    self.error = f"decision worker process ended (exit code {self._proc.poll()})"
+                if not self._stopping and epoch == self._epoch:
+                    self._fail(None, f"decision worker process ended (exit code {proc.poll()})")
                 return
             except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable message: the loop must hear of it
-                self.error = f"decision worker message: {type(exc).__name__}: {exc}"
+                if epoch == self._epoch:
+                    self._fail(None, f"decision worker message: {type(exc).__name__}: {exc}")
+                return
+            if epoch != self._epoch:
                 return
             if kind == "result":
                 payload.latency_ticks = int(round(payload.latency_ticks))
@@ -881,8 +955,8 @@ class ProcessDecisionWorker(_WorkerBase):
                 self._accept(gen, res=payload)
             elif kind == "frontier":
                 self._accept(gen, frontier=payload)
-            elif kind == "error" and self._accept(gen):
-                self.error = payload
+            elif kind == "error":
+                self._fail(gen, payload)
 
 
 # --- the per-tick state machine ----------------------------------------------------------------------------
@@ -971,6 +1045,8 @@ class ControlCore:
                  start_goal: Any = None) -> None:
         self.cfg = cfg
         self.robot = robot
+        # things worth one log line (level, text), for the node to log off the loop thread
+        self.events: collections.deque[tuple[str, str]] = collections.deque(maxlen=100)
         p = cfg.params
         self.field = DistanceField(robot, [], p.delta, p.beta_gradient, p.collision_margin)
         self.lower, self.upper = robot.lower, robot.upper
@@ -1134,13 +1210,18 @@ class ControlCore:
         self._dirty = True
         self.status.obstacle_version = self.version
         self.status.obstacles = copy_obstacles(self.field.obstacles)
-        if self.mode in ("tracking", "self_motion"):
-            # anticipations made against the old set are void; an active self motion is checked again
+        if self.mode in ("tracking", "self_motion") and self._task_running():
+            # anticipations made against the old set are void; an active self motion is checked again (an
+            # approach checks each of its steps against the current set itself, and has no job)
             recheck = self.period is not None and self.period.start <= self.t <= self.period.end
             self._post(recheck=recheck)
 
+    def _task_running(self) -> bool:
+        """A CTS task (not an approach) is running."""
+        return self.traj is not None and self._approach is None
+
     def _post(self, recheck: bool = False) -> None:
-        if self.cfg.params.method != "cts":
+        if self.cfg.params.method != "cts" or not self._task_running():
             return
         self.worker.post(Job(self.task_id, self.version, copy_obstacles(self.field.obstacles), self.traj,
                              self.t, self.q_cmd.copy(), self.period if recheck else None, recheck))
@@ -1231,6 +1312,9 @@ class ControlCore:
             self._start_approach(goal)
             return
         self._approach = None
+        note = self.worker.recover()  # a failure during an earlier task must not fail this one
+        if note:
+            self.events.append(("warn", note))
         r = self.robot
         start = task_point(r, r.tip_pose(self.q_cmd))
         angle_path = "shortest" if r.task == "planar" else "as_given"

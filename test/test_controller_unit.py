@@ -422,3 +422,87 @@ def test_approach_waits_while_the_arm_does_not_follow():
         assert core.status.step > step_before and core.status.reason == ""
     finally:
         core.worker.stop()
+
+
+# --- a failed decision worker does not poison later tasks ----------------------------------------------------
+def _planar_start_core(worker: str, **overrides):
+    """planar_point from away: an approach (0.3 rad on joint 1), then the scenario's task, its knobs and
+    tolerance; 100 Hz as the scenario's dt."""
+    sc = load_scenario("planar_point")
+    knobs = {k: v for k, v in sc.params.__dict__.items() if k != "dt"}
+    sc, core = make_start_core("planar_point", rate_hz=1.0 / sc.params.dt,
+                               max_joint_velocity=float(np.min(sc.robot.velocity_limit)), decision_worker=worker,
+                               goal_position_tolerance=sc.tolerance[0], goal_orientation_tolerance=sc.tolerance[1],
+                               **{**knobs, **overrides})
+    return sc, core, Sim(core, sc.q0 + np.array([0.3, 0.0, 0.0, 0.0]))
+
+
+def _second_goal(core: ControlCore, sim: Sim) -> None:
+    """A short line from where the arm is; it must run to the goal."""
+    assert core.can_accept_goal() is None
+    tip = core.robot.task_vector(core.robot.tip_pose(core.q_cmd))
+    core.on_goal(TaskSpec(tip + np.array([0.0, -0.2, 0.0])))
+    sim.tick(2)
+    assert core.mode in ("tracking", "self_motion") and core.status.phase == "task"
+    sim.run_until(("done", "no_solution", "fault"), 100000)
+    assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
+
+
+@pytest.mark.parametrize("worker", ["thread", "process"])
+def test_obstacles_update_during_the_approach_then_the_task_and_a_second_goal_succeed(worker):
+    """An `obstacles` message while start_task approaches the scenario's start (no task trajectory yet) is used
+    by the approach's own checks and posts no decision job (the worker had crashed on it, and its error had
+    failed every later task: `no_solution: decision worker failed`)."""
+    sc, core, sim = _planar_start_core(worker)
+    try:
+        sim.tick(20)
+        assert core.status.phase == "approach" and core.mode == "tracking"
+        o = core.field.obstacles[0]
+        core.on_obstacles((o.position + [0.0, 0.01, 0.0]).reshape(1, 3), o.rotation.reshape(1, 3, 3))
+        sim.tick(5)
+        assert core.version == 1 and core.status.phase == "approach"
+        time.sleep(0.5)  # time for a (wrongly) posted job to fail in the worker
+        assert core.worker.error is None
+        sim.run_until(("done", "no_solution", "fault"), 100000)
+        assert core.status.phase == "task" and core.status.steps == sc.steps
+        assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
+        assert core.status.self_motion_periods > 0
+        _second_goal(core, sim)
+    finally:
+        core.worker.stop()
+
+
+@pytest.mark.parametrize("worker", ["thread", "process"])
+def test_a_failed_decision_worker_is_reset_for_the_next_task(worker):
+    """A worker failure fails its own task (no_solution, holding) but not the next: a new task clears the error
+    and, if the worker process died, starts a new one."""
+    import os
+    import signal
+
+    sc, core, sim = _planar_start_core(worker)
+    try:
+        sim.run_until(("done", "no_solution", "fault"), 100000)
+        assert core.mode == "done"
+        if worker == "process":
+            pid = core.worker._proc.pid
+            os.kill(pid, signal.SIGKILL)
+            for _ in range(100):
+                if core.worker.error:
+                    break
+                time.sleep(0.05)
+            assert "process ended" in core.worker.error
+        else:
+            core.worker.error = "RuntimeError: injected"  # what the worker records when a job raises
+        tip = core.robot.task_vector(core.robot.tip_pose(core.q_cmd))
+        core.on_goal(TaskSpec(tip + np.array([0.0, -0.2, 0.0])))
+        sim.tick(3)
+        assert core.worker.error is None and core.mode in ("tracking", "self_motion"), core.status.reason
+        if worker == "process":
+            assert core.worker._proc.pid != pid and core.worker._proc.poll() is None
+        assert any("decision worker" in text for _, text in core.events)
+        sim.run_until(("done", "no_solution", "fault"), 100000)
+        assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
+        _second_goal(core, sim)
+    finally:
+        core.worker.stop()
+

@@ -378,7 +378,16 @@ class ControllerNode(Node):
         return response
 
     # --- outputs ---------------------------------------------------------------------------------------
+    def _log_events(self) -> None:
+        """The core's notes for the log (ControlCore.events), logged here, off the loop thread."""
+        ev = self.core.events
+        log = self.get_logger()
+        while ev:
+            level, text = ev.popleft()
+            (log.error if level == "error" else log.warning if level == "warn" else log.info)(text)
+
     def _publish_diagnostics(self) -> None:
+        self._log_events()
         s = self.core.status
         mean, mx, cmax = self.stats.window()
         lat_mean, lat_max = self.stats.latency_window()
