@@ -27,9 +27,9 @@ N = ceil(max(distance / task_speed, angle / task_angular_speed) * rate_hz) steps
 6000 steps at 500 Hz) is task_speed = 0.05.
 
 The loop integrates the *commanded* position (the usual resolved-rate scheme for position-controlled arms): the
-first command is the measured position; measured states are then used for freshness (``state_timeout``) and to
-report the tracking error, not fed back into the integration, so a late or jittery state cannot make the
-command jump.
+first command is the measured position (clipped into the joint limits if it rests up to LIMIT_SLACK past them,
+reported); measured states are then used for freshness (``state_timeout``) and to report the tracking error, not
+fed back into the integration, so a late or jittery state cannot make the command jump.
 """
 from __future__ import annotations
 
@@ -1030,6 +1030,7 @@ class Status:
     goal_rejection: str = ""
     obstacle_version: int = 0
     tracking_error: float = math.nan  # max |q_measured - q_commanded|
+    first_command_clip: float = 0.0  # rad the first measured position was clipped by into the joint limits
     state_age: float = math.nan  # s, age of the newest joint state at the last command
     st: DistanceState | None = None
     traj: LineTrajectory | None = None
@@ -1138,13 +1139,21 @@ class ControlCore:
                 s.state = "waiting_for_state"
                 return None
             q0 = np.clip(q_meas, self.lower, self.upper)
-            if np.max(np.abs(q0 - q_meas)) > LIMIT_SLACK:
+            clip = float(np.max(np.abs(q0 - q_meas)))
+            if clip > LIMIT_SLACK:
                 s.state, s.reason = "waiting_for_state", "measured position is outside the joint limits"
                 return None
-            # the first command is the measured position, as measured; goals and obstacles from the next tick
+            # the first command is the measured position (clipped into the joint limits if it rests up to
+            # LIMIT_SLACK past them: commands always hold the limits); goals and obstacles from the next tick
             self.q_cmd = q0.copy()
             self.mode = s.state = "idle"
             s.reason = ""
+            if clip > 0:
+                joints = ", ".join(f"{self.cfg.joint_names[j]} {q_meas[j]:.4g} -> {q0[j]:.4g}"
+                                   for j in np.flatnonzero(q0 != q_meas))
+                s.first_command_clip = clip
+                s.reason = f"measured position clipped into the joint limits by {clip:.3g} rad ({joints})"
+                self.events.append(("warn", f"first command: {s.reason}; the arm is pulled in by that much"))
             return self.q_cmd.copy()
         with self._lock:
             obstacles, self._pending_obstacles = self._pending_obstacles, None

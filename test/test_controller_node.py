@@ -349,6 +349,30 @@ def test_no_command_before_a_valid_state_then_first_command_is_measured(ros):
     assert 1 <= len(warnings) < sent / 4, f"{len(warnings)} warnings for {sent} bad messages (not throttled?)"
 
 
+def test_first_command_clipped_into_the_limits_is_reported_once(ros):
+    """The WAM's home pose rests J4 = 3.13 past the model's 3.1 limit: the first command is the measured position
+    clipped into the limits (commands always hold them), said in diagnostics and in one log line."""
+    env, probe, start, tmp = ros
+    params = write_params(tmp / "c.yaml", rate_hz=RATE, state_timeout=0.5, obstacle_shapes=[])
+    ctl = start("controller", "--params-file", str(params))
+    wait_matched(probe, ctl)
+    home = [0.0, -2.0, 0.0, 3.13, 0.0, 0.0, 0.0]
+    start("ideal_arm", "-p", f"initial_positions:={home}")
+    probe.wait(lambda: len(probe.cmds) > 20 and probe.diag().get("state") == "idle", START_TIMEOUT,
+               "commands after the first state", ctl)
+    cmds = probe.commands()
+    expected = np.array(home)
+    expected[3] = 3.1
+    assert np.array_equal(cmds[0], expected), cmds[0]
+    d = probe.wait_fresh_diag()
+    assert float(d["first_command_clip"]) == pytest.approx(0.03)
+    assert d["reason"].startswith("measured position clipped into the joint limits by 0.03 rad"), d
+    time.sleep(1.0)
+    log = ctl.stop()
+    assert len([ln for ln in log.splitlines() if "clipped into the joint limits" in ln]) == 1, log[-3000:]
+    assert_safe(cmds, load_robot("wam7"), MAX_VEL / RATE)
+
+
 def test_stale_joint_states_fault_then_recover(ros):
     env, probe, start, tmp = ros
     params = write_params(tmp / "c.yaml", rate_hz=RATE, state_timeout=0.2, obstacle_shapes=[])

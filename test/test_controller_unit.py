@@ -506,3 +506,30 @@ def test_a_failed_decision_worker_is_reset_for_the_next_task(worker):
     finally:
         core.worker.stop()
 
+
+# --- the first command, clipped into the limits ---------------------------------------------------------------
+def test_first_command_clipped_into_the_limits_is_reported_and_logged_once():
+    """The WAM's home pose rests J4 = 3.13 past the 3.1 limit: the first command is the measured position
+    clipped (commands always hold the limits), and it says so: diagnostics reason and value, one log line."""
+    sc, core = make_core("wam_one_pole")  # no start_task: idle, the reason stays
+    sim = Sim(core, WAM_HOME)
+    try:
+        first = sim.tick()
+        assert first[3] == UPPER[3] == 3.1 and np.array_equal(np.delete(first, 3), np.delete(WAM_HOME, 3))
+        s = core.status
+        assert s.first_command_clip == pytest.approx(0.03)
+        assert s.reason.startswith("measured position clipped into the joint limits by 0.03 rad"), s.reason
+        assert "wam_j4" in s.reason
+        sim.tick(50)
+        assert s.state == "idle" and "clipped" in s.reason
+        assert [lvl for lvl, text in core.events if "clipped" in text] == ["warn"]
+    finally:
+        core.worker.stop()
+    sc, core = make_core("planar_point")
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick(3)
+        assert core.status.first_command_clip == 0.0 and "clipped" not in core.status.reason
+        assert not core.events
+    finally:
+        core.worker.stop()

@@ -406,6 +406,7 @@ class ControllerNode(Node):
             "loop_period_mean_ms": mean * 1e3, "loop_period_max_ms": mx * 1e3, "loop_compute_max_ms": cmax * 1e3,
             "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks, "rate_hz": self.cfg.rate_hz,
             "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error,
+            "first_command_clip": s.first_command_clip,
             "state_to_command_mean_ms": lat_mean * 1e3, "state_to_command_max_ms": lat_max * 1e3,
             "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
             "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
