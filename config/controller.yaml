@@ -34,11 +34,15 @@
 
     task_speed: 0.05            # m/s along the straight line
     task_angular_speed: 0.5     # rad/s
-    max_joint_velocity: 1.0     # rad/s per joint; no command step exceeds max_joint_velocity / rate_hz
+    # rad/s, one per joint (joint_names order; or one number for all): no command step exceeds
+    # max_joint_velocity / rate_hz, and the planner scales its steps (direction kept) to stay within it. These are
+    # wam.yaml's driver velocity_limits: the driver limits its reference to them per joint, so a command faster
+    # than that would leave the swept-collision-checked path
+    max_joint_velocity: [0.5, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0]
     approach_velocity: 0.3      # rad/s: start_task with the arm away from the scenario's start (e.g. at the WAM
                                 # home pose) first moves there on a swept-collision-checked joint line, its
-                                # fastest joint at this speed (<= max_joint_velocity; below wam.yaml's
-                                # velocity_limits so the driver tracks the line itself); diagnostics phase: approach
+                                # fastest joint at this speed (none above its max_joint_velocity, so the driver
+                                # tracks the line itself); diagnostics phase: approach
     state_timeout: 0.1          # s: older joint_states -> fault, hold until fresh states return
     goal_position_tolerance: 0.01      # m, for `goal_reached` in diagnostics
     goal_orientation_tolerance: 0.02   # rad

@@ -66,7 +66,7 @@ NODE_DEFAULTS: dict[str, Any] = {
     "obstacle_shapes": None,  # list of YAML mappings, one per PoseArray index
     "task_speed": 0.05,  # m/s along the line
     "task_angular_speed": 0.5,  # rad/s about the geodesic axis
-    "max_joint_velocity": 1.0,  # rad/s, every joint; the planner uses min(this, URDF limit)
+    "max_joint_velocity": 1.0,  # rad/s: one number (every joint) or one per joint; the planner uses min(this, URDF)
     "approach_velocity": 0.3,  # rad/s, fastest joint of the start_task approach line (capped by max_joint_velocity)
     "state_timeout": 0.1,  # s
     "start_task": "",  # scenario name or YAML path
@@ -137,6 +137,17 @@ def _cpus(name: str, v: Any) -> list[int]:
     return sorted(set(int(c) for c in v))
 
 
+def _per_joint(name: str, v: Any, n: int) -> np.ndarray:
+    """One number for every joint, or a list of n numbers (joint_names order); each finite and > 0."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return np.full(n, _float(name, v, 0.0))
+    if isinstance(v, (str, bytes, dict)) or not hasattr(v, "__len__"):
+        raise ConfigError(f"{name} must be a number or a list of {n} numbers, one per joint (got {v!r})")
+    if len(v) != n:
+        raise ConfigError(f"{name} must be one number or a list of {n} (one per joint; got {len(v)} values)")
+    return np.array([_float(f"{name}[{i}]", x, 0.0) for i, x in enumerate(v)])
+
+
 def _str(name: str, v: Any) -> str:
     if not isinstance(v, str):
         raise ConfigError(f"{name} must be a string (got {v!r})")
@@ -181,7 +192,7 @@ class ControllerConfig:
     shapes: list[dict]
     task_speed: float
     task_angular_speed: float
-    max_joint_velocity: float
+    max_joint_velocity: np.ndarray  # (n,) rad/s per joint
     approach_velocity: float
     state_timeout: float
     start_task: str
@@ -203,7 +214,8 @@ class ControllerConfig:
         return 1.0 / self.rate_hz
 
     @property
-    def max_step(self) -> float:
+    def max_step(self) -> np.ndarray:
+        """(n,) rad: the largest command step per tick of each joint."""
         return self.max_joint_velocity / self.rate_hz
 
     @classmethod
@@ -265,12 +277,12 @@ class ControllerConfig:
             else:
                 knobs[f.name] = _float(f.name, x)
         params = CTSParams(**{**knobs, "dt": 1.0 / rate})
-        vmax = _float("max_joint_velocity", v["max_joint_velocity"], 0.0)
-        # the planner's own velocity limit (URDF x scale) stays inside max_joint_velocity, so no planned step is
-        # ever clipped by the safety filter; through the params this also holds for the core's nested planners
-        urdf_max = float(np.max(robot.velocity_limit))
-        if math.isfinite(urdf_max) and urdf_max > 0:
-            params.velocity_limit_scale = min(params.velocity_limit_scale, 0.999 * vmax / urdf_max)
+        vmax = _per_joint("max_joint_velocity", v["max_joint_velocity"], robot.n)
+        # the planner's own velocity limit (model limit x scale) stays inside max_joint_velocity, so no planned
+        # step is ever clipped by the safety filter (clipping per joint would change the direction): the
+        # controller's models of the arm carry min(URDF, max_joint_velocity) per joint (velocity_limited), and
+        # through the params the scale also holds for the core's nested planners
+        params.velocity_limit_scale = min(params.velocity_limit_scale, 0.999)
         try:
             params.validate()
         except ValueError as exc:
@@ -283,8 +295,8 @@ class ControllerConfig:
             rate_hz=rate, shapes=shapes,
             task_speed=_float("task_speed", v["task_speed"], 0.0),
             task_angular_speed=_float("task_angular_speed", v["task_angular_speed"], 0.0),
-            max_joint_velocity=_float("max_joint_velocity", v["max_joint_velocity"], 0.0),
-            approach_velocity=min(_float("approach_velocity", v["approach_velocity"], 0.0), vmax),
+            max_joint_velocity=vmax,
+            approach_velocity=_float("approach_velocity", v["approach_velocity"], 0.0),
             state_timeout=_float("state_timeout", v["state_timeout"], 0.0),
             start_task=start_task,
             obstacle_tolerance=_float("obstacle_tolerance", v["obstacle_tolerance"], 0.0, lo_open=False),
@@ -387,6 +399,16 @@ def parse_goal(frame_id: str, base_frame: str, position: Sequence[float], xyzw: 
     except ValueError as exc:
         raise InputError(f"goal orientation: {exc}") from None
     return pin.SE3(R, p)
+
+
+def velocity_limited(robot: Robot, vmax: np.ndarray) -> Robot:
+    """``robot`` with its model's velocity limits set to min(URDF, vmax) per joint (vmax where the URDF gives none),
+    in place: every planner on it (the loop's, the decision worker's, the core's nested ones) then scales its
+    steps to the per-joint limits the arm's driver enforces."""
+    urdf = robot.velocity_limit
+    ok = np.isfinite(urdf) & (urdf > 0)
+    robot.model.velocityLimit = np.where(ok, np.minimum(urdf, vmax), vmax)
+    return robot
 
 
 def task_point(robot: Robot, pose: pin.SE3):
@@ -746,7 +768,7 @@ def _worker_main(fd: int) -> None:
     except (OSError, AttributeError):
         pass
     conn = Connection(fd)
-    _, robot_args, params, max_step, rate_hz, nice = conn.recv()
+    _, robot_args, params, max_step, rate_hz, nice, vmax = conn.recv()
     try:  # normal scheduling even if started from the real-time loop thread (a restart after a failure)
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):
@@ -755,7 +777,7 @@ def _worker_main(fd: int) -> None:
         os.nice(nice)
     except OSError:
         pass
-    robot = load_robot(robot_args[0], tip_frame=robot_args[1], task=robot_args[2])
+    robot = velocity_limited(load_robot(robot_args[0], tip_frame=robot_args[1], task=robot_args[2]), vmax)
     latest = {"gen": 0, "job": None, "stop": False}
     last_frontier = [0]
 
@@ -816,10 +838,12 @@ class ProcessDecisionWorker(_WorkerBase):
     or a joint-state callback. A superseded job stops at its next simulated step; a rollout already running
     finishes and its result is dropped."""
 
-    def __init__(self, robot_args: tuple, params: CTSParams, max_step: float, rate_hz: float,
-                 tick: Callable[[], int], nice: int = WORKER_NICE, cpus: Sequence[int] = ()) -> None:
+    def __init__(self, robot_args: tuple, params: CTSParams, max_step: np.ndarray, rate_hz: float,
+                 tick: Callable[[], int], nice: int = WORKER_NICE, cpus: Sequence[int] = (),
+                 vmax: np.ndarray | None = None) -> None:
         super().__init__()
-        self._init = ("init", robot_args, params, max_step, rate_hz, nice)
+        self._init = ("init", robot_args, params, max_step, rate_hz, nice,
+                      np.asarray(max_step, dtype=float) * rate_hz if vmax is None else np.asarray(vmax, dtype=float))
         self._cpus = list(cpus)
         self._tick = tick
         self._proc: Any = None
@@ -1045,7 +1069,10 @@ class ControlCore:
     def __init__(self, cfg: ControllerConfig, robot: Robot, robot_factory: Callable[[], Robot],
                  start_goal: Any = None) -> None:
         self.cfg = cfg
-        self.robot = robot
+        # every model the planners run on carries the per-joint limits (the worker's too, so both plan alike)
+        self.robot = robot = velocity_limited(robot, cfg.max_joint_velocity)
+        vmax = cfg.max_joint_velocity.copy()
+        factory = lambda: velocity_limited(robot_factory(), vmax)  # noqa: E731
         # things worth one log line (level, text), for the node to log off the loop thread
         self.events: collections.deque[tuple[str, str]] = collections.deque(maxlen=100)
         p = cfg.params
@@ -1088,9 +1115,9 @@ class ControlCore:
             self.worker: _WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, self.max_step,
                                                              cfg.rate_hz, lambda: self.ticks,
                                                              0 if cfg.loop_priority > 0 else WORKER_NICE,
-                                                             cfg.worker_cpus)
+                                                             cfg.worker_cpus, vmax)
         else:
-            self.worker = DecisionWorker(robot_factory, p, self.max_step, lambda: self.ticks)
+            self.worker = DecisionWorker(factory, p, self.max_step, lambda: self.ticks)
         self.worker.start()  # now, not in a tick: spawning a process takes a while
 
     # --- inputs (any thread) ---------------------------------------------------------------------------
@@ -1276,8 +1303,9 @@ class ControlCore:
             self._finish("no_solution", "approach: every joint path tried to the scenario's start (straight, "
                                         "or via the base joint turned aside) collides: holding")
             return
-        step = self.cfg.approach_velocity / self.cfg.rate_hz
-        segs = [(a, b, max(1, math.ceil(float(np.max(np.abs(b - a))) / step))) for a, b in zip(path, path[1:])]
+        # the fastest joint at approach_velocity, none above its own max_joint_velocity
+        step = np.minimum(self.cfg.approach_velocity, self.cfg.max_joint_velocity) / self.cfg.rate_hz
+        segs = [(a, b, max(1, math.ceil(float(np.max(np.abs(b - a) / step))))) for a, b in zip(path, path[1:])]
         self._approach = [segs, 0, ap.then]
         self.t = 0
         self.mode = "tracking"

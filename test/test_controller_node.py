@@ -48,6 +48,10 @@ TASK_TIMEOUT = 400.0  # s: a 12 s task plus Algorithm 2 decisions that may take 
 WAM = [f"wam_j{i}" for i in range(1, 8)]
 RATE = 500.0
 MAX_VEL = 1.0
+# the WAM driver's per-joint velocity limits (config/wam.yaml, the driver limits its reference to them): the WAM
+# scenarios run with these as max_joint_velocity, as the shipped config/controller.yaml does
+DRIVER_VEL = np.array(yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "wam.yaml").read_text())
+                      ["/**"]["ros__parameters"]["velocity_limits"], dtype=float)
 
 
 # --- environment and processes -------------------------------------------------------------------------
@@ -229,14 +233,17 @@ class Probe:
             return np.array([c for _, c in self.cmds]) if self.cmds else np.zeros((0, 7))
 
 
-def assert_safe(cmds: np.ndarray, robot, max_step: float, first: np.ndarray | None = None) -> None:
-    """Every command finite, within the joint limits, no step above max_step; the first = the measured q."""
+def assert_safe(cmds: np.ndarray, robot, max_step, first: np.ndarray | None = None) -> None:
+    """Every command finite, within the joint limits, no step above max_step (one for all joints or one per
+    joint); the first = the measured q."""
     assert len(cmds), "no commands"
     assert cmds.shape[1] == robot.n
     assert np.all(np.isfinite(cmds)), "non-finite command"
     assert np.all(cmds >= robot.lower - 1e-12) and np.all(cmds <= robot.upper + 1e-12), "joint limit violated"
-    steps = np.max(np.abs(np.diff(cmds, axis=0)), axis=1) if len(cmds) > 1 else np.zeros(1)
-    assert steps.max() <= max_step + 1e-9, f"step {steps.max():.3g} > {max_step:.3g} at {int(steps.argmax())}"
+    max_step = np.broadcast_to(np.asarray(max_step, dtype=float), (robot.n,))
+    excess = np.abs(np.diff(cmds, axis=0)) - max_step if len(cmds) > 1 else np.zeros((1, robot.n))
+    i, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    assert excess.max() <= 1e-9, f"step {excess[i, j] + max_step[j]:.3g} > {max_step[j]:.3g} on joint {j + 1} at {i}"
     if first is not None:
         assert np.allclose(cmds[0], first, atol=1e-12, rtol=0), f"first command {cmds[0]} != measured {first}"
 
@@ -343,7 +350,8 @@ def test_no_command_before_a_valid_state_then_first_command_is_measured(ros):
     start("ideal_arm", "-p", f"initial_positions:={q0}")
     probe.wait(lambda: len(probe.cmds) > 20, START_TIMEOUT, "commands after the first valid state", ctl)
     robot = load_robot("wam7")
-    assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=np.array(q0))
+    shipped = yaml.safe_load(cfg.read_text())["/**"]["ros__parameters"]
+    assert_safe(probe.commands(), robot, np.asarray(shipped["max_joint_velocity"]) / RATE, first=np.array(q0))
     log = ctl.stop()
     warnings = [ln for ln in log.splitlines() if "joint_states ignored" in ln]
     assert 1 <= len(warnings) < sent / 4, f"{len(warnings)} warnings for {sent} bad messages (not throttled?)"
@@ -400,7 +408,7 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     dist = float(np.linalg.norm(sc.goal.translation - sc.robot.tip_pose(sc.q0).translation))
     knobs = {k: v for k, v in sc.params.__dict__.items() if k not in ("dt",)}
     params = write_params(
-        tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=MAX_VEL, state_timeout=1.0,
+        tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=DRIVER_VEL.tolist(), state_timeout=1.0,
         obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
         task_speed=dist * RATE / sc.steps,  # the scenario's step count: one tick per step
         **knobs)
@@ -458,8 +466,13 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     assert "self_motion" in seen or periods > 0
     assert periods >= 1
     assert int(d["decision_latency_max_ticks"]) >= 0  # the decision latency is measured in ticks
-    assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=sc.q0)
+    cmds = probe.commands()
+    assert_safe(cmds, robot, DRIVER_VEL / RATE, first=sc.q0)
     assert np.isfinite(float(d["hstar"]))
+    peak = np.max(np.abs(np.diff(cmds, axis=0)), axis=0) * RATE
+    print(f"\n{scenario}: peak joint speed / driver limit {np.round(peak / DRIVER_VEL, 3).tolist()}, final tip "
+          f"error {e_p:.2e} m {e_o:.2e} rad, filtered commands "
+          f"{d['commands_filtered']}")
 
 
 def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ros):
@@ -474,7 +487,7 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
     dist = float(np.linalg.norm(sc.goal.translation - sc.robot.tip_pose(sc.q0).translation))
     knobs = {k: v for k, v in sc.params.__dict__.items() if k not in ("dt",)}
     params = write_params(
-        tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=MAX_VEL, state_timeout=1.0,
+        tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=DRIVER_VEL.tolist(), state_timeout=1.0,
         obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
         task_speed=dist * RATE / sc.steps, **knobs)
     ctl = start("controller", "--params-file", str(params))
@@ -550,7 +563,7 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
         checked += 1
         assert abs(float(v["hstar"]) - h_new) < abs(float(v["hstar"]) - h_old), (v["hstar"], h_new, h_old)
     assert checked >= 3, f"only {checked} diagnostics samples told the two obstacle sets apart"
-    assert_safe(probe.commands(), robot, MAX_VEL / RATE, first=sc.q0)
+    assert_safe(probe.commands(), robot, DRIVER_VEL / RATE, first=sc.q0)
 
 
 def test_start_task_runs_the_scenario_task(ros):

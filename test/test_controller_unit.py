@@ -58,12 +58,35 @@ def test_defaults_are_valid(wam):
     ({"worker_cpus": "0"}, "worker_cpus"),
     ({"weight_joint": -1}, "weight_joint"),  # a joint index: 0 <= weight_joint < n
     ({"weight_joint": 7}, "weight_joint"),
+    ({"max_joint_velocity": [0.5] * 6}, "max_joint_velocity"),  # one per joint: 7 for the WAM
+    ({"max_joint_velocity": [0.5, 0.5, 0.0, 0.6, 1.0, 1.0, 1.0]}, "max_joint_velocity[2]"),
+    ({"max_joint_velocity": "fast"}, "max_joint_velocity"),
 ])
 def test_bad_parameter_gives_one_line_reason(wam, values, word):
     with pytest.raises(ConfigError) as exc:
         ControllerConfig.from_params(values, wam)
     msg = str(exc.value)
     assert word in msg and "\n" not in msg
+
+
+def test_max_joint_velocity_per_joint_or_one_for_all(wam):
+    cfg, _ = ControllerConfig.from_params({"max_joint_velocity": [0.5, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0]}, wam)
+    assert np.allclose(cfg.max_step, np.array([0.5, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0]) / 500)
+    cfg, _ = ControllerConfig.from_params({"max_joint_velocity": 0.8}, wam)
+    assert np.allclose(cfg.max_step, np.full(7, 0.8 / 500))
+
+
+def test_shipped_config_is_valid_and_within_the_driver_limits(wam):
+    """config/controller.yaml as shipped: valid, and no joint faster than wam.yaml's driver velocity_limits (the
+    driver limits its reference per joint: a faster command would leave the swept-checked path)."""
+    import yaml
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "config"
+    ctl = yaml.safe_load((root / "controller.yaml").read_text())["/**"]["ros__parameters"]
+    drv = yaml.safe_load((root / "wam.yaml").read_text())["/**"]["ros__parameters"]
+    cfg, _ = ControllerConfig.from_params(ctl, wam)
+    assert np.all(cfg.max_joint_velocity <= np.array(drv["velocity_limits"]))
 
 
 def test_bad_robot_is_a_config_error():
@@ -503,6 +526,59 @@ def test_a_failed_decision_worker_is_reset_for_the_next_task(worker):
         sim.run_until(("done", "no_solution", "fault"), 100000)
         assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
         _second_goal(core, sim)
+    finally:
+        core.worker.stop()
+
+
+# --- per-joint velocity limits --------------------------------------------------------------------------------
+def assert_steps_within(cmds: np.ndarray, max_step: np.ndarray) -> None:
+    assert np.all(np.abs(np.diff(cmds, axis=0)) <= max_step + 1e-12)
+
+
+def test_per_joint_velocity_limits_keep_the_loop_equal_to_offline_algorithm_1():
+    """max_joint_velocity per joint (joint 3 slower than the task wants): the planner scales its steps to each
+    joint's limit (the safety filter has nothing to clip), in the loop and in the decision worker process alike,
+    so the loop still executes the offline Algorithm 1 run with those limits step for step, every decision
+    ready when its step comes (planned whole before moving)."""
+    vmax = np.array([10.0, 10.0, 2.0, 10.0])
+    sc, core = make_core("planar_point", max_joint_velocity=vmax.tolist(), start_lead_steps=10**6)
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.tick()
+        offline_pl = sc.planner()
+        offline_pl.step_limit = core.planner.step_limit.copy()
+        assert np.all(offline_pl.step_limit <= vmax * sc.params.dt) and offline_pl.step_limit[2] < 0.02
+        offline = run(offline_pl, sc.q0)
+        assert offline.limited_steps > 0  # the limit binds
+        sim.run_until(("done", "no_solution"), 400000)
+        cmds = np.array(sim.cmds)
+        assert_steps_within(cmds, vmax * sc.params.dt)
+        assert np.max(np.abs(np.diff(cmds, axis=0))[:, 2]) > 0.99 * 0.02  # joint 3 ran at its limit
+        moved = np.concatenate([[True], np.any(np.diff(cmds, axis=0) != 0, axis=1)])
+        executed = cmds[moved]
+        n = len(offline.q)
+        assert len(executed) >= n - 1
+        assert np.max(np.abs(executed[:n] - offline.q[:len(executed[:n])])) == 0.0
+        s = core.status
+        assert s.commands_filtered == 0 and s.decision_wait_ticks == 0
+        assert s.self_motion_periods == len(offline.self_motion) > 0
+    finally:
+        core.worker.stop()
+
+
+def test_approach_keeps_every_joint_within_its_own_velocity_limit():
+    sc, core = make_start_core("wam_one_pole", max_joint_velocity=[0.1, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0])
+    sim = Sim(core, WAM_HOME)
+    try:
+        sim.tick(2)
+        assert core.status.phase == "approach"
+        sim.tick(core.status.steps + 1)
+        assert np.max(np.abs(sim.q - sc.q0)) < 1e-12 and core.status.phase == "task"
+        steps = np.abs(np.diff(np.array(sim.cmds), axis=0))
+        assert np.all(steps <= np.array([0.1, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3]) / 500 + 1e-12)
+        assert np.max(steps[:, 0]) > 0.99 * 0.1 / 500  # joint 1 (it turns aside to pass the pole) at its limit
     finally:
         core.worker.stop()
 

@@ -179,7 +179,8 @@ class ControllerNode(Node):
         self._goal_thread = threading.Thread(target=self._goal_checker, name="cts-goal-check", daemon=True)
         self.get_logger().info(
             f"robot {robot.name} ({robot.n} joints, task {robot.task}), {cfg.rate_hz:g} Hz, method "
-            f"{cfg.params.method}, {len(cfg.shapes)} obstacle shape(s), max step {cfg.max_step:.3g} rad")
+            f"{cfg.params.method}, {len(cfg.shapes)} obstacle shape(s), max step "
+            f"{np.array2string(cfg.max_step, precision=4, separator=', ')} rad per joint")
 
     # --- the control loop ------------------------------------------------------------------------------
     def raise_priorities(self) -> None:
