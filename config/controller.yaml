@@ -43,8 +43,17 @@
                                 # home pose) first moves there on a swept-collision-checked joint line, its
                                 # fastest joint at this speed (none above its max_joint_velocity, so the driver
                                 # tracks the line itself); diagnostics phase: approach
+    # rad: a task (approach included) is aborted, the last command held and `fault` reported when the measured
+    # arm is farther than this from the command on any joint (a driver that rejects commands, e.g. the pendant
+    # not activated, or lags far behind). It does not resume by itself: once the arm follows again it moves at
+    # most this much to the held command; a new goal (accepted once the arm is back within this) or ~/stop.
+    # Measured: the simulated full stack (cts_demo, wam_driver's PID) lags at most 0.011-0.013 rad in the WAM
+    # tasks and 0.03 rad in the approach (the home pose's J4 clipped into its limit, see the README); ideal_arm
+    # 0.002-0.005 rad. States stalled at the tasks' joint speeds (<= 0.5 rad/s) trip state_timeout (0.1 s) first
+    max_tracking_error: 0.1
     state_timeout: 0.1          # s: older joint_states -> fault, hold until fresh states return
-    goal_position_tolerance: 0.01      # m, for `goal_reached` in diagnostics
+    goal_position_tolerance: 0.01      # m, for `goal_reached` in diagnostics: the measured tip after the last
+                                       # command (`done` once it is within, or 5 s after the last command)
     goal_orientation_tolerance: 0.02   # rad
     start_task: ""              # a scenario name or YAML: run its task when the first joint state arrives
     diagnostics_rate_hz: 10.0   # >= 5

@@ -28,8 +28,10 @@ N = ceil(max(distance / task_speed, angle / task_angular_speed) * rate_hz) steps
 
 The loop integrates the *commanded* position (the usual resolved-rate scheme for position-controlled arms): the
 first command is the measured position (clipped into the joint limits if it rests up to LIMIT_SLACK past them,
-reported); measured states are then used for freshness (``state_timeout``) and to report the tracking error, not
-fed back into the integration, so a late or jittery state cannot make the command jump.
+reported); measured states are then used for freshness (``state_timeout``), to check that the arm follows (a task
+is aborted, holding, beyond ``max_tracking_error``) and for ``goal_reached`` / ``done`` (the measured tip within
+the goal tolerance after the last command), not fed back into the integration, so a late or jittery state cannot
+make the command jump.
 """
 from __future__ import annotations
 
@@ -68,6 +70,7 @@ NODE_DEFAULTS: dict[str, Any] = {
     "task_angular_speed": 0.5,  # rad/s about the geodesic axis
     "max_joint_velocity": 1.0,  # rad/s: one number (every joint) or one per joint; the planner uses min(this, URDF)
     "approach_velocity": 0.3,  # rad/s, fastest joint of the start_task approach line (capped by max_joint_velocity)
+    "max_tracking_error": 0.1,  # rad: |q_measured - q_commanded| above this during a task aborts it (fault)
     "state_timeout": 0.1,  # s
     "start_task": "",  # scenario name or YAML path
     "start_lead_steps": 500,  # a task starts moving once this many steps are planned ahead (0: at once)
@@ -91,8 +94,11 @@ WORKER_NICE = 10
 LIMIT_SLACK = 0.05
 APPROACH_CLEARANCE = 0.01  # m: the start_task approach path keeps at least this H* (the driver tracks it closely)
 # rad: the approach advances only while the measured arm follows within this (a driver that rejects commands, e.g.
-# an arm not yet activated, must not let the command run ahead and then jump)
+# an arm not yet activated, must not let the command run ahead and then jump); at most max_tracking_error / 2
 APPROACH_FOLLOW = 0.03
+# s: after a task's last step the command holds until the measured tip is within the goal tolerance (goal_reached,
+# done); a driver's PID lags a few hundredths of a rad at speed and needs a moment to close the gap
+SETTLE_TIMEOUT = 5.0
 APPROACH_VIA_OFFSETS = (0.8, -0.8, 1.2, -1.2, 0.4, -0.4)  # rad on joint 1, tried in this order
 POSITION_LIMIT = 1e3  # m: poses farther than this are garbage, not obstacles or goals
 
@@ -194,6 +200,7 @@ class ControllerConfig:
     task_angular_speed: float
     max_joint_velocity: np.ndarray  # (n,) rad/s per joint
     approach_velocity: float
+    max_tracking_error: float
     state_timeout: float
     start_task: str
     obstacle_tolerance: float
@@ -297,6 +304,7 @@ class ControllerConfig:
             task_angular_speed=_float("task_angular_speed", v["task_angular_speed"], 0.0),
             max_joint_velocity=vmax,
             approach_velocity=_float("approach_velocity", v["approach_velocity"], 0.0),
+            max_tracking_error=_float("max_tracking_error", v["max_tracking_error"], 0.0),
             state_timeout=_float("state_timeout", v["state_timeout"], 0.0),
             start_task=start_task,
             obstacle_tolerance=_float("obstacle_tolerance", v["obstacle_tolerance"], 0.0, lo_open=False),
@@ -322,6 +330,10 @@ class ControllerConfig:
             raise ConfigError(f"switch_interval must be <= 0.1 s (got {cfg.switch_interval:g})")
         if cfg.diagnostics_rate_hz < 5.0:
             raise ConfigError(f"diagnostics_rate_hz must be >= 5 (got {cfg.diagnostics_rate_hz:g})")
+        if cfg.max_tracking_error <= float(np.max(cfg.max_step)):
+            raise ConfigError(f"max_tracking_error must be > one step of the fastest joint (max_joint_velocity / "
+                              f"rate_hz = {float(np.max(cfg.max_step)):.3g} rad: the measured arm lags the command "
+                              f"by a tick or more; got {cfg.max_tracking_error:g})")
         return cfg, robot
 
     def initial_obstacles(self) -> list[Obstacle] | None:
@@ -1054,6 +1066,7 @@ class Status:
     goal_rejection: str = ""
     obstacle_version: int = 0
     tracking_error: float = math.nan  # max |q_measured - q_commanded|
+    tracking_error_max: float = 0.0  # its largest value since the node's last diagnostics message (it resets it)
     first_command_clip: float = 0.0  # rad the first measured position was clipped by into the joint limits
     state_age: float = math.nan  # s, age of the newest joint state at the last command
     st: DistanceState | None = None
@@ -1104,6 +1117,9 @@ class ControlCore:
         self.mode = "idle"
         self.fault = False
         self._approach: tuple | None = None  # (q_from, q_target, steps, then) while approaching
+        self._settle_from: int | None = None  # tick the task's last step was sent; then waiting for the arm
+        self._q_now: np.ndarray | None = None  # the measured position this tick
+        self._abort_reason = ""  # mode 'fault': why the task was aborted
         self._requested: tuple | None = None  # (task_id, version, t) of the job posted for a decision at t
         self._recheck_pending = False
         self._started = False
@@ -1148,6 +1164,10 @@ class ControlCore:
             return "no valid joint state has arrived yet"
         if self.fault:
             return "joint states are stale (fault)"
+        te = self.status.tracking_error
+        if te > self.cfg.max_tracking_error:
+            return (f"the arm is not following the commands (tracking error {te:.3g} rad > max_tracking_error "
+                    f"{self.cfg.max_tracking_error:g} rad)")
         if not self.obstacles_known and self._pending_obstacles is None:
             return "no obstacles message yet (obstacle_shapes have no initial poses)"
         return None
@@ -1191,9 +1211,12 @@ class ControlCore:
             goal, self._start_goal = self._start_goal(self.q_cmd), None
         s.state_age = (wall - stamp) if (wall is not None and math.isfinite(stamp) and stamp > 0) else now - rx
         if q_meas is not None:
-            s.tracking_error = float(np.max(np.abs(q_meas - self.q_cmd)))
+            s.tracking_error = te = float(np.max(np.abs(q_meas - self.q_cmd)))
+            if te > s.tracking_error_max:
+                s.tracking_error_max = te
+        self._q_now = q_meas
         if self.fault and fresh:
-            s.reason = ""  # fresh states are back: the paused task (if any) resumes
+            s.reason = self._abort_reason if self.mode == "fault" else ""  # fresh states: a paused task resumes
         self.fault = not fresh
         if obstacles is not None:
             try:
@@ -1213,6 +1236,8 @@ class ControlCore:
         if self.fault:
             s.state, s.reason = "fault", f"joint_states older than state_timeout ({self.cfg.state_timeout:g} s)"
             return self.q_cmd  # hold; the task (if any) is paused and resumes when fresh states return
+        if self.mode in ("tracking", "self_motion") and s.tracking_error > self.cfg.max_tracking_error:
+            self._abort_not_following(s.tracking_error)
         q_next = self.q_cmd
         if self.mode not in ("tracking", "self_motion") and (self.ticks % self._idle_every == 0 or self._dirty):
             # holding: distances for diagnostics and markers only, at ~10 Hz
@@ -1233,6 +1258,18 @@ class ControlCore:
         return cmd
 
     # --- helpers ---------------------------------------------------------------------------------------
+    def _abort_not_following(self, te: float) -> None:
+        """The measured arm is more than max_tracking_error from the command (a driver that rejects commands,
+        e.g. an arm not activated, or lags far behind, or an arm held back): the task (approach, task or settle)
+        is aborted and the current command held. It does not resume by itself: the arm, once it follows again,
+        moves at most max_tracking_error (+ a step) to the held command, and nothing further without a new goal
+        (accepted once the tracking error is back within max_tracking_error) or ~/stop."""
+        self._abort_reason = (f"arm not following the commands (tracking error {te:.3g} rad > max_tracking_error "
+                              f"{self.cfg.max_tracking_error:g} rad): task aborted, holding the last command")
+        self._finish("fault", self._abort_reason)
+        self.status.goal_reached = False
+        self.events.append(("error", self._abort_reason))
+
     def _apply_obstacles(self, positions: np.ndarray, rotations: np.ndarray) -> None:
         obs = self.field.obstacles
         if self.obstacles_known and len(obs) == len(positions):
@@ -1253,8 +1290,8 @@ class ControlCore:
             self._post(recheck=recheck)
 
     def _task_running(self) -> bool:
-        """A CTS task (not an approach) is running."""
-        return self.traj is not None and self._approach is None
+        """A CTS task (not an approach, not the wait for the arm after its last step) is running."""
+        return self.traj is not None and self._approach is None and self._settle_from is None
 
     def _post(self, recheck: bool = False) -> None:
         if self.cfg.params.method != "cts" or not self._task_running():
@@ -1294,6 +1331,7 @@ class ControlCore:
         self.traj = self.planner = None
         self.period = None
         self._approach = None
+        self._settle_from = None
         q_from, q_to = self.q_cmd.copy(), np.asarray(ap.q_target, dtype=float)
         if np.any(q_to < self.lower) or np.any(q_to > self.upper):
             self._finish("no_solution", "approach: the scenario's start configuration is outside the joint limits")
@@ -1328,7 +1366,7 @@ class ControlCore:
                 self._approach = None
                 self._start_task(then(q))
                 return q
-        if not s.tracking_error <= APPROACH_FOLLOW:
+        if not s.tracking_error <= min(APPROACH_FOLLOW, 0.5 * self.cfg.max_tracking_error):
             s.reason = f"approach: waiting for the arm to follow (|q_measured - q_commanded| = {s.tracking_error:.3g} rad)"
             return q
         s.reason = ""
@@ -1349,6 +1387,7 @@ class ControlCore:
             self._start_approach(goal)
             return
         self._approach = None
+        self._settle_from = None
         note = self.worker.recover()  # a failure during an earlier task must not fail this one
         if note:
             self.events.append(("warn", note))
@@ -1383,6 +1422,7 @@ class ControlCore:
 
     def _cancel(self, reason: str) -> None:
         self._approach = None
+        self._settle_from = None
         self.worker.cancel()
         self.traj = self.planner = None
         self.period = None
@@ -1391,6 +1431,7 @@ class ControlCore:
 
     def _finish(self, mode: str, reason: str) -> None:
         self._approach = None
+        self._settle_from = None
         self.worker.cancel()
         self.period = None
         self.mode = mode
@@ -1404,6 +1445,8 @@ class ControlCore:
         s.st = st
         s.hstar = st.hstar
         s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
+        if self._settle_from is not None:
+            return self._settle()
         if self.worker.error:
             self._finish("no_solution", f"decision worker failed: {self.worker.error}")
             return q
@@ -1438,7 +1481,7 @@ class ControlCore:
             s.w1, s.w1_prime, s.behavior = res.w1, res.w1_prime, res.behavior
             out = plan_step(pl, st, self.t, self.period, self.max_step)
         if out.kind == "done":
-            self._done(st)
+            self._trajectory_sent(st.tip)
             return q
         if out.kind == "collision":
             self._finish("no_solution", "the next step would collide: holding")
@@ -1452,18 +1495,45 @@ class ControlCore:
         self.t += 1
         s.step = self.t
         if self.t >= pl.traj.steps:
-            self._done(None, out.q_next)
+            self._trajectory_sent(self.robot.tip_pose(out.q_next))
         return out.q_next
 
-    def _done(self, st: DistanceState | None, q: np.ndarray | None = None) -> None:
-        r = self.robot
-        tip = st.tip if st is not None else r.tip_pose(q)
-        e_p, e_o = error_norms(r.task, self.goal, task_point(r, tip))
+    def _goal_error(self, tip: pin.SE3) -> tuple[float, float, bool]:
+        e_p, e_o = error_norms(self.robot.task, self.goal, task_point(self.robot, tip))
+        return e_p, e_o, e_p <= self.cfg.goal_tolerance[0] and e_o <= self.cfg.goal_tolerance[1]
+
+    def _trajectory_sent(self, tip_cmd: pin.SE3) -> None:
+        """The task's last command is out: `done` once the measured arm is there (``_settle``), at once (not
+        reached) if the command itself ends outside the goal tolerance."""
         s = self.status
-        s.position_error, s.orientation_error = e_p, e_o
-        s.goal_reached = e_p <= self.cfg.goal_tolerance[0] and e_o <= self.cfg.goal_tolerance[1]
         s.step = self.t
-        self._finish("done", "goal reached" if s.goal_reached else "trajectory finished outside the goal tolerance")
+        self.worker.cancel()
+        self.period = None
+        e_p, e_o, ok = self._goal_error(tip_cmd)
+        if not ok:
+            s.position_error, s.orientation_error, s.goal_reached = e_p, e_o, False
+            self._finish("done", f"trajectory finished outside the goal tolerance (commanded tip {e_p:.3g} m, "
+                                 f"{e_o:.3g} rad from the goal)")
+            return
+        self._settle_from = self.ticks
+        self.mode = "tracking"
+        s.reason = "the last command is sent: waiting for the measured arm to reach the goal"
+
+    def _settle(self) -> np.ndarray:
+        """After the last step: hold until the measured tip is within the goal tolerance (``goal_reached``,
+        ``done``), or SETTLE_TIMEOUT (``done``, not reached; the tracking error check aborts a stuck arm first)."""
+        s = self.status
+        e_p, e_o, ok = self._goal_error(self.robot.tip_pose(self._q_now))
+        s.position_error, s.orientation_error = e_p, e_o
+        if ok:
+            s.goal_reached = True
+            self._finish("done", "goal reached")
+        elif self.ticks - self._settle_from > SETTLE_TIMEOUT * self.cfg.rate_hz:
+            self._finish("done", f"trajectory finished, but the measured tip is {e_p:.3g} m, {e_o:.3g} rad from the "
+                                 f"goal after {SETTLE_TIMEOUT:g} s (outside the goal tolerance)")
+        else:
+            s.reason = f"the last command is sent: waiting for the measured arm ({e_p:.3g} m, {e_o:.3g} rad from the goal)"
+        return self.q_cmd
 
     def _decision(self) -> DecisionResult | None:
         """The decision for (t, q_cmd): the anticipated one if ready, else ask for it and hold (never block)."""

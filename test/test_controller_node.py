@@ -52,6 +52,9 @@ MAX_VEL = 1.0
 # scenarios run with these as max_joint_velocity, as the shipped config/controller.yaml does
 DRIVER_VEL = np.array(yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "wam.yaml").read_text())
                       ["/**"]["ros__parameters"]["velocity_limits"], dtype=float)
+# rad: tests that allow the arm process to stall up to state_timeout (a loaded machine) allow the tracking error
+# such a stall makes (the commands go on meanwhile) too; the default 0.1 rad is tested on its own
+LOAD_TOLERANT_TRACKING = 0.6
 
 
 # --- environment and processes -------------------------------------------------------------------------
@@ -293,6 +296,7 @@ def idle_pair(request, tmp_path_factory):
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     q0 = [0.0, 0.6, 0.0, 1.8, 0.0, 0.3, 0.0]
     params = write_params(tmp / "c.yaml", rate_hz=RATE, max_joint_velocity=MAX_VEL, state_timeout=0.5,
+                          max_tracking_error=LOAD_TOLERANT_TRACKING,
                           obstacle_shapes=["{shape: sphere, radius: 0.05}"], task_speed=0.2,
                           lookahead="paper", lookahead_steps=200)
     ctl = Proc(env, "controller", ["--params-file", str(params)], tmp / "controller.log")
@@ -381,6 +385,60 @@ def test_first_command_clipped_into_the_limits_is_reported_once(ros):
     assert_safe(cmds, load_robot("wam7"), MAX_VEL / RATE)
 
 
+def test_arm_not_following_the_commands_aborts_the_task(ros):
+    """The arm's driver rejects every command (say the pendant is not activated): its joint states stay where
+    the arm is. The controller must not run the task on its own commands and report done: once the commands are
+    max_tracking_error ahead of the measured arm it aborts the task (fault, with the reason) and holds; it does
+    not take a new goal while the arm lags. This test is that arm: it publishes the same joint state at 200 Hz."""
+    env, probe, start, tmp = ros
+    params = write_params(tmp / "c.yaml", rate_hz=RATE, state_timeout=0.5, obstacle_shapes=[],
+                          max_joint_velocity=DRIVER_VEL.tolist(), task_speed=0.2)
+    ctl = start("controller", "--params-file", str(params))
+    wait_matched(probe, ctl)
+    q0 = [0.0, 0.6, 0.0, 1.8, 0.0, 0.3, 0.0]
+    running = threading.Event()
+    running.set()
+
+    def frozen_arm() -> None:
+        msg = JointState(name=WAM, position=[float(x) for x in q0])
+        while running.is_set():
+            msg.header.stamp = probe.node.get_clock().now().to_msg()
+            probe.garbage_states.publish(msg)
+            time.sleep(0.005)
+
+    arm = threading.Thread(target=frozen_arm, daemon=True)
+    arm.start()
+    try:
+        probe.wait_state(("idle",), START_TIMEOUT, ctl)
+        robot = load_robot("wam7")
+        tip = robot.tip_pose(np.array(q0))
+        probe.send_goal(tip.translation + np.array([0.0, -0.3, 0.0]), quat_xyzw(tip.rotation))
+        d = probe.wait_state(("fault", "done", "no_solution"), TASK_TIMEOUT, ctl)
+        assert d["state"] == "fault" and "not following" in d["reason"], d
+        assert int(d["goals_accepted"]) == 1 and d["goal_reached"] == "false"
+        n = len(probe.cmds)
+        probe.wait(lambda: len(probe.cmds) > n + 200, 30.0, "held commands", ctl)
+        cmds = probe.commands()
+        held = cmds[n:]
+        assert np.all(held == held[0]), "commands moved after the abort"
+        lead = np.max(np.abs(cmds - np.array(q0)), axis=1)
+        limit = float(d["max_tracking_error"])
+        assert limit == 0.1  # the default
+        assert limit < lead.max() <= limit + DRIVER_VEL.max() / RATE + 1e-9, lead.max()  # never further ahead
+        # a new goal is refused while the arm is that far from the command
+        before = int(probe.diag()["rejected_goals"])
+        probe.send_goal(tip.translation + np.array([0.0, 0.0, -0.1]), quat_xyzw(tip.rotation))
+        probe.wait(lambda: int(probe.diag().get("rejected_goals", 0)) > before, 30.0, "goal rejection", ctl)
+        assert "not following" in probe.diag()["goal_rejection"]
+        assert probe.wait_fresh_diag()["state"] == "fault"
+        assert_safe(cmds, robot, DRIVER_VEL / RATE, first=np.array(q0))
+    finally:
+        running.clear()
+        arm.join(timeout=5)
+    log = ctl.stop()
+    assert len([ln for ln in log.splitlines() if "not following" in ln and "ERROR" in ln]) == 1, log[-3000:]
+
+
 def test_stale_joint_states_fault_then_recover(ros):
     env, probe, start, tmp = ros
     params = write_params(tmp / "c.yaml", rate_hz=RATE, state_timeout=0.2, obstacle_shapes=[])
@@ -409,6 +467,7 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     knobs = {k: v for k, v in sc.params.__dict__.items() if k not in ("dt",)}
     params = write_params(
         tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=DRIVER_VEL.tolist(), state_timeout=1.0,
+        max_tracking_error=LOAD_TOLERANT_TRACKING,
         obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
         task_speed=dist * RATE / sc.steps,  # the scenario's step count: one tick per step
         **knobs)
@@ -469,9 +528,11 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     cmds = probe.commands()
     assert_safe(cmds, robot, DRIVER_VEL / RATE, first=sc.q0)
     assert np.isfinite(float(d["hstar"]))
+    with probe.lock:
+        te = max(float(v.get("tracking_error_max", "nan")) for _, _, v in probe.diags)
     peak = np.max(np.abs(np.diff(cmds, axis=0)), axis=0) * RATE
     print(f"\n{scenario}: peak joint speed / driver limit {np.round(peak / DRIVER_VEL, 3).tolist()}, final tip "
-          f"error {e_p:.2e} m {e_o:.2e} rad, filtered commands "
+          f"error {e_p:.2e} m {e_o:.2e} rad, largest tracking error {te:.4f} rad, filtered commands "
           f"{d['commands_filtered']}")
 
 
@@ -488,6 +549,7 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
     knobs = {k: v for k, v in sc.params.__dict__.items() if k not in ("dt",)}
     params = write_params(
         tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=DRIVER_VEL.tolist(), state_timeout=1.0,
+        max_tracking_error=LOAD_TOLERANT_TRACKING,
         obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
         task_speed=dist * RATE / sc.steps, **knobs)
     ctl = start("controller", "--params-file", str(params))
@@ -572,7 +634,7 @@ def test_start_task_runs_the_scenario_task(ros):
     sc = load_scenario("planar_point")
     rate, vmax = 1.0 / sc.params.dt, float(np.min(sc.robot.velocity_limit))
     ctl = start("controller", "-p", "start_task:=planar_point", "-p", "robot:=planar4", "-p", f"rate_hz:={rate}",
-                "-p", f"max_joint_velocity:={vmax}", "-p", "state_timeout:=1.0")
+                "-p", f"max_joint_velocity:={vmax}", "-p", "state_timeout:=1.0", "-p", "max_tracking_error:=1.0")
     wait_matched(probe, ctl)
     start("ideal_arm", "-p", "start_scenario:=planar_point", "-p", f"rate_hz:={rate}")
     probe.wait(lambda: int(probe.diag().get("task_steps", 0)) == sc.steps, START_TIMEOUT, "the scenario's task",

@@ -17,6 +17,7 @@ from cts_ros.control import (ConfigError, ControlCore, ControllerConfig, InputEr
 from cts_ros.core.model import load_robot
 from cts_ros.core.scenario import load_scenario
 from cts_ros.core.strategy import run
+from cts_ros.core.trajectory import error_norms
 
 WAM = [f"wam_j{i}" for i in range(1, 8)]
 _wam = load_robot("wam7")
@@ -61,6 +62,8 @@ def test_defaults_are_valid(wam):
     ({"max_joint_velocity": [0.5] * 6}, "max_joint_velocity"),  # one per joint: 7 for the WAM
     ({"max_joint_velocity": [0.5, 0.5, 0.0, 0.6, 1.0, 1.0, 1.0]}, "max_joint_velocity[2]"),
     ({"max_joint_velocity": "fast"}, "max_joint_velocity"),
+    ({"max_tracking_error": 0.0}, "max_tracking_error"),
+    ({"max_tracking_error": 0.001}, "max_tracking_error"),  # below one step (1 rad/s at 500 Hz: 0.002 rad)
 ])
 def test_bad_parameter_gives_one_line_reason(wam, values, word):
     with pytest.raises(ConfigError) as exc:
@@ -87,6 +90,7 @@ def test_shipped_config_is_valid_and_within_the_driver_limits(wam):
     drv = yaml.safe_load((root / "wam.yaml").read_text())["/**"]["ros__parameters"]
     cfg, _ = ControllerConfig.from_params(ctl, wam)
     assert np.all(cfg.max_joint_velocity <= np.array(drv["velocity_limits"]))
+    assert cfg.max_tracking_error < drv["max_joint_step"]
 
 
 def test_bad_robot_is_a_config_error():
@@ -189,8 +193,10 @@ def make_core(scenario: str, **overrides):
     knobs = {k: v for k, v in sc.params.__dict__.items() if k != "dt"}
     rate = 1.0 / sc.params.dt
     shapes = [{**o.shape_dict(), "position": o.position.tolist()} for o in sc.obstacles]
-    values = {"robot": sc.robot.name, "rate_hz": rate, "obstacle_shapes": shapes,
-              "max_joint_velocity": float(np.min(sc.robot.velocity_limit)), **knobs, **overrides}
+    vmax = float(np.min(sc.robot.velocity_limit))
+    values = {"robot": sc.robot.name, "rate_hz": rate, "obstacle_shapes": shapes, "max_joint_velocity": vmax,
+              # the default where valid; the planar arm's 10 rad/s at 100 Hz makes 0.1 rad a step per tick
+              "max_tracking_error": max(0.1, 3 * vmax / rate), **knobs, **overrides}
     cfg, robot = ControllerConfig.from_params(values)
     core = ControlCore(cfg, robot, lambda: load_robot(sc.robot.name))
     return sc, core
@@ -456,7 +462,7 @@ def _planar_start_core(worker: str, **overrides):
     sc, core = make_start_core("planar_point", rate_hz=1.0 / sc.params.dt,
                                max_joint_velocity=float(np.min(sc.robot.velocity_limit)), decision_worker=worker,
                                goal_position_tolerance=sc.tolerance[0], goal_orientation_tolerance=sc.tolerance[1],
-                               **{**knobs, **overrides})
+                               max_tracking_error=0.3, **{**knobs, **overrides})
     return sc, core, Sim(core, sc.q0 + np.array([0.3, 0.0, 0.0, 0.0]))
 
 
@@ -526,6 +532,106 @@ def test_a_failed_decision_worker_is_reset_for_the_next_task(worker):
         sim.run_until(("done", "no_solution", "fault"), 100000)
         assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
         _second_goal(core, sim)
+    finally:
+        core.worker.stop()
+
+
+# --- the measured arm: tracking error, goal_reached ---------------------------------------------------------
+class LaggingSim(Sim):
+    """An arm whose measured position is the command ``lag`` ticks ago plus ``offset`` (a driver's PID lag and a
+    steady-state error); ``frozen``: it rejects every command (e.g. the pendant not activated) and stays put."""
+
+    def __init__(self, core: ControlCore, q0: np.ndarray, lag: int = 0, offset=0.0) -> None:
+        super().__init__(core, q0)
+        self.lag, self.offset, self.frozen, self.sent = lag, np.asarray(offset, dtype=float), False, [q0.copy()]
+
+    def tick(self, n: int = 1, fresh: bool = True) -> np.ndarray | None:
+        out = None
+        for _ in range(n):
+            self.now += self.core.cfg.dt
+            if not self.frozen:
+                self.q = self.sent[max(0, len(self.sent) - 1 - self.lag)] + self.offset
+            self.core.on_joint_state(self.q.copy(), self.now, self.now)
+            out = self.core.tick(self.now, self.now)
+            if out is not None:
+                self.sent.append(out.copy())
+                self.cmds.append(out.copy())
+        return out
+
+
+def _wam_task_core(**overrides):
+    sc, core = make_core("wam_one_pole", decision_worker="thread", start_lead_steps=0, max_joint_velocity=1.0,
+                         **overrides)
+    return sc, core
+
+
+def test_task_aborted_when_the_arm_does_not_follow_the_commands():
+    """The driver rejects every command (the arm stays where it was): the controller must not run the task on
+    its own commands and report done; beyond max_tracking_error it aborts the task (fault, reason), holds the
+    last command, and does not resume by itself once the arm follows again; a new goal is accepted then."""
+    sc, core = _wam_task_core()
+    sim = LaggingSim(core, sc.q0)
+    try:
+        sim.tick()
+        sim.frozen = True
+        stuck = sim.q.copy()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.run_until(("done", "no_solution", "fault", "idle"), 400000)
+        s = core.status
+        assert s.state == "fault" and "not following" in s.reason and "tracking error" in s.reason, s.reason
+        assert not s.goal_reached and s.step < sc.steps
+        held = sim.cmds[-1].copy()
+        limit = core.cfg.max_tracking_error
+        assert limit < np.max(np.abs(held - stuck)) <= limit + float(np.max(core.max_step)) + 1e-12
+        assert [lvl for lvl, text in core.events if "not following" in text] == ["error"]  # logged once
+        assert core.can_accept_goal() and "not following" in core.can_accept_goal()  # no goal while it lags
+        sim.tick(200)
+        assert s.state == "fault" and np.array_equal(sim.cmds[-1], held)
+        # the arm follows again (activated): it reaches the held command, and the task does not resume
+        sim.frozen = False
+        sim.tick(200)
+        assert s.state == "fault" and np.array_equal(sim.cmds[-1], held) and np.array_equal(sim.q, held)
+        assert core.can_accept_goal() is None
+        assert_steps_within(np.array(sim.cmds), core.max_step)
+        # a new goal runs (from the held pose, where the arm now is)
+        core.on_goal(TaskSpec(core.robot.tip_pose(held) * pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.02]))))
+        sim.tick(2)
+        assert core.mode in ("tracking", "self_motion")
+        sim.run_until(("done", "no_solution", "fault"), 20000)
+        assert (core.mode, s.goal_reached) == ("done", True), s.reason
+    finally:
+        core.worker.stop()
+
+
+def test_goal_reached_and_done_come_from_the_measured_arm():
+    """`done` and `goal_reached` say where the measured arm is, not where the last command is: a lagging arm
+    (100 ticks behind) is waited for; an arm that settles outside the goal tolerance (a 0.02 rad steady-state error
+    on joint 1, within max_tracking_error) is `done` but not `goal_reached`, with the measured error."""
+    sc, core = _wam_task_core(goal_position_tolerance=0.005)
+    sim = LaggingSim(core, sc.q0, lag=100)
+    try:
+        sim.tick()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.run_until(("done", "no_solution", "fault"), 400000)
+        assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
+        n_last = next(i for i in range(len(sim.cmds) - 1, 0, -1) if np.any(sim.cmds[i] != sim.cmds[i - 1]))
+        waited = len(sim.cmds) - 1 - n_last
+        assert 20 <= waited <= 101, waited  # until the measured arm was within the tolerance of the goal
+        e_p, _ = error_norms("pose", sc.goal, core.robot.tip_pose(sim.q))
+        assert e_p <= 0.005 and core.status.position_error == pytest.approx(e_p)
+    finally:
+        core.worker.stop()
+    sc, core = _wam_task_core(goal_position_tolerance=0.005)
+    sim = LaggingSim(core, sc.q0)
+    try:
+        sim.tick()
+        sim.offset = np.array([0.02, 0, 0, 0, 0, 0, 0])
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.run_until(("done", "no_solution", "fault"), 400000)
+        s = core.status
+        assert s.state == "done" and not s.goal_reached, s.reason
+        assert "measured tip" in s.reason and s.position_error > 0.005
+        assert len(sim.cmds) > sc.steps + 5.0 * core.cfg.rate_hz  # it waited SETTLE_TIMEOUT for the arm
     finally:
         core.worker.stop()
 

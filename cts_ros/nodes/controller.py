@@ -180,7 +180,8 @@ class ControllerNode(Node):
         self.get_logger().info(
             f"robot {robot.name} ({robot.n} joints, task {robot.task}), {cfg.rate_hz:g} Hz, method "
             f"{cfg.params.method}, {len(cfg.shapes)} obstacle shape(s), max step "
-            f"{np.array2string(cfg.max_step, precision=4, separator=', ')} rad per joint")
+            f"{np.array2string(cfg.max_step, precision=4, separator=', ')} rad per joint, max tracking error "
+            f"{cfg.max_tracking_error:g} rad")
 
     # --- the control loop ------------------------------------------------------------------------------
     def raise_priorities(self) -> None:
@@ -390,6 +391,7 @@ class ControllerNode(Node):
     def _publish_diagnostics(self) -> None:
         self._log_events()
         s = self.core.status
+        te_max, s.tracking_error_max = s.tracking_error_max, 0.0  # the window's largest, then a new window
         mean, mx, cmax = self.stats.window()
         lat_mean, lat_max = self.stats.latency_window()
         kv = {
@@ -406,8 +408,8 @@ class ControllerNode(Node):
             "start_wait_ticks": s.start_wait_ticks,
             "loop_period_mean_ms": mean * 1e3, "loop_period_max_ms": mx * 1e3, "loop_compute_max_ms": cmax * 1e3,
             "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks, "rate_hz": self.cfg.rate_hz,
-            "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error,
-            "first_command_clip": s.first_command_clip,
+            "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error, "tracking_error_max": te_max,
+            "max_tracking_error": self.cfg.max_tracking_error, "first_command_clip": s.first_command_clip,
             "state_to_command_mean_ms": lat_mean * 1e3, "state_to_command_max_ms": lat_max * 1e3,
             "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
             "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
