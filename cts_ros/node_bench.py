@@ -76,8 +76,10 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
+    # generous staleness and tracking bounds: a stall of the test arm on a loaded machine must show up as a
+    # timing figure, not end the run as a safety fault
     params: dict = {"rate_hz": float(rate), "loop_priority": int(loop_priority), "state_timeout": 0.5,
-                    "decision_worker": decision_worker}
+                    "max_tracking_error": 0.6, "decision_worker": decision_worker}
     sc = load_scenario(scenario) if scenario else None
     if sc is not None:
         knobs = {k: v for k, v in sc.params.__dict__.items() if k != "dt"}
