@@ -187,7 +187,8 @@ class _BadObstacles:
         rclpy.try_shutdown(context=self.ctx)
 
 
-@pytest.mark.parametrize("scenario", ["wam_one_pole", "wam_two_poles"])
+# wam_two_poles_swivel: the start from which task motion alone collides (note 12), where CTS must do the work
+@pytest.mark.parametrize("scenario", ["wam_one_pole", "wam_two_poles", "wam_two_poles_swivel"])
 def test_full_stack_task_completes_without_collision(installed, tmp_path, scenario):
     """Full stack on the driver's in-process simulated bus: the arm starts at the WAM home pose, the controller
     approaches the scenario's start, runs the task to the goal with self motion; a burst of malformed obstacle
