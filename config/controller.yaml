@@ -51,6 +51,11 @@
     # tasks and 0.03 rad in the approach (the home pose's J4 clipped into its limit, see the README); ideal_arm
     # 0.002-0.005 rad. States stalled at the tasks' joint speeds (<= 0.5 rad/s) trip state_timeout (0.1 s) first
     max_tracking_error: 0.1
+    # m: a step whose swept path comes within collision_margin + this of an obstacle is not sent (hold,
+    # no_solution). A real arm overshoots a command that stops right at an obstacle: measured through the full
+    # stack, gradient projection held at the pole with stop_clearance 0 and the simulated arm went on 0.5-0.6 mm
+    # into it. 0 turns it off. The planner (rollouts, decisions) still works with collision_margin.
+    stop_clearance: 0.005
     state_timeout: 0.1          # s: older joint_states -> fault, hold until fresh states return
     goal_position_tolerance: 0.01      # m, for `goal_reached` in diagnostics: the measured tip after the last
                                        # command (`done` once it is within, or 5 s after the last command)

@@ -71,6 +71,9 @@ NODE_DEFAULTS: dict[str, Any] = {
     "max_joint_velocity": 1.0,  # rad/s: one number (every joint) or one per joint; the planner uses min(this, URDF)
     "approach_velocity": 0.3,  # rad/s, fastest joint of the start_task approach line (capped by max_joint_velocity)
     "max_tracking_error": 0.1,  # rad: |q_measured - q_commanded| above this during a task aborts it (fault)
+    # m: a step whose swept path comes within collision_margin + this of an obstacle is not sent (hold,
+    # no_solution): room for a real arm's tracking overshoot when the command stops at the obstacle; 0: off
+    "stop_clearance": 0.005,
     "state_timeout": 0.1,  # s
     "start_task": "",  # scenario name or YAML path
     "start_lead_steps": 500,  # a task starts moving once this many steps are planned ahead (0: at once)
@@ -201,6 +204,7 @@ class ControllerConfig:
     max_joint_velocity: np.ndarray  # (n,) rad/s per joint
     approach_velocity: float
     max_tracking_error: float
+    stop_clearance: float
     state_timeout: float
     start_task: str
     obstacle_tolerance: float
@@ -305,6 +309,7 @@ class ControllerConfig:
             max_joint_velocity=vmax,
             approach_velocity=_float("approach_velocity", v["approach_velocity"], 0.0),
             max_tracking_error=_float("max_tracking_error", v["max_tracking_error"], 0.0),
+            stop_clearance=_float("stop_clearance", v["stop_clearance"], 0.0, lo_open=False),
             state_timeout=_float("state_timeout", v["state_timeout"], 0.0),
             start_task=start_task,
             obstacle_tolerance=_float("obstacle_tolerance", v["obstacle_tolerance"], 0.0, lo_open=False),
@@ -1486,6 +1491,15 @@ class ControlCore:
         if out.kind == "collision":
             self._finish("no_solution", "the next step would collide: holding")
             return q
+        if self.cfg.stop_clearance > 0:
+            # the planner's own check (plan_step) is against collision_margin; what is sent keeps stop_clearance
+            # more, since a real arm overshoots a command that stops short of an obstacle
+            hit, _, h = pl.field.swept_collision(q, out.q_next, st.hstar,
+                                                 margin=pl.p.collision_margin + self.cfg.stop_clearance)
+            if hit:
+                self._finish("no_solution", f"the next step would come within stop_clearance "
+                                            f"{self.cfg.stop_clearance:g} m of an obstacle (H* = {h:.3g} m): holding")
+                return q
         mo = out.motion
         s.gamma_h, s.gamma_s = mo.gamma_h, mo.gamma_s
         if not out.self_motion:

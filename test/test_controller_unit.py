@@ -316,6 +316,28 @@ def test_obstacle_moved_onto_the_path_stops_without_collision():
         core.worker.stop()
 
 
+@pytest.mark.parametrize("stop_clearance", [0.0, 0.005])
+def test_commands_keep_stop_clearance_from_obstacles(stop_clearance):
+    # gradient projection drives the WAM into the pole (offline it collides at step ~3619): the loop holds before
+    # the step that would collide, and with stop_clearance it holds that much earlier, leaving a real arm room
+    # to overshoot the stopping command
+    sc, core = make_core("wam_one_pole", method="gradient_projection", stop_clearance=stop_clearance)
+    sim = Sim(core, sc.q0)
+    try:
+        sim.tick()
+        core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
+        sim.run_until(("done", "no_solution"), 20000)
+        assert core.mode == "no_solution"
+        h = [core.field.hstar(q) for q in sim.cmds[-300:]]
+        assert min(h) > stop_clearance  # every command sent keeps the clearance
+        if stop_clearance > 0:
+            assert "stop_clearance" in core.status.reason
+        else:
+            assert min(h) < 0.005  # without it the arm is commanded right up to the pole
+    finally:
+        core.worker.stop()
+
+
 def test_obstacle_change_during_self_motion_is_rechecked():
     sc, core = make_core("planar_point")
     sim = Sim(core, sc.q0)

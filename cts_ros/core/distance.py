@@ -384,8 +384,9 @@ class DistanceField:
 
     # --- swept collision --------------------------------------------------------------------------------
     def swept_collision(self, q0: np.ndarray, q1: np.ndarray, hstar0: float | None = None,
-                        tol: float = 1e-6, max_iter: int = 500) -> tuple[bool, float, float]:
-        """Is H* <= margin anywhere on the straight joint-space segment q0 -> q1?
+                        tol: float = 1e-6, max_iter: int = 500,
+                        margin: float | None = None) -> tuple[bool, float, float]:
+        """Is H* <= margin (the field's, unless given) anywhere on the straight joint-space segment q0 -> q1?
 
         Conservative advancement: any arm point moves at most L = sum_j reach_j |dq_j| over the segment, so
         from a configuration with clearance c above the margin we may advance c / L of it without contact.
@@ -393,17 +394,18 @@ class DistanceField:
         """
         if not self.obstacles:
             return False, 1.0, np.inf
+        m = self.margin if margin is None else float(margin)
         dq = np.asarray(q1, dtype=float) - q0
         L = float(self.robot.reach.dot(np.abs(dq)))
         c = self.hstar(q0) if hstar0 is None else hstar0
         s = 0.0
         for _ in range(max_iter):
-            if c <= self.margin + tol:
+            if c <= m + tol:
                 return True, s, c
-            if L * (1.0 - s) < c - self.margin:
+            if L * (1.0 - s) < c - m:
                 return False, 1.0, c if s == 0.0 else self.hstar(q1)
-            s = min(1.0, s + (c - self.margin) / L)
+            s = min(1.0, s + (c - m) / L)
             c = self.hstar(q0 + s * dq)
             if s >= 1.0:
-                return (c <= self.margin + tol), 1.0, c
+                return (c <= m + tol), 1.0, c
         return True, s, c  # could not certify clearance: treat as contact
