@@ -1143,7 +1143,12 @@ class ControlCore:
 
     # --- inputs (any thread) ---------------------------------------------------------------------------
     def on_joint_state(self, q: np.ndarray, rx_time: float, stamp: float) -> None:
+        """A joint state received at ``rx_time`` (monotonic), stamped ``stamp`` (0: unstamped). A state whose
+        nonzero stamp is not newer than the last one is the same (or an older) measurement again, e.g. a stuck
+        publisher re-sending it: it does not count as fresh, so a frozen arm state ends in ``fault``."""
         with self._lock:
+            if stamp > 0 and self._stamp > 0 and not stamp > self._stamp:
+                return
             self._q_meas, self._rx_time, self._stamp = q, rx_time, stamp
 
     def on_obstacles(self, positions: np.ndarray, rotations: np.ndarray) -> None:

@@ -248,6 +248,24 @@ def test_no_command_before_state_then_first_command_is_measured():
         del sim
 
 
+def test_a_state_re_sent_with_the_same_stamp_is_not_fresh():
+    # a stuck publisher re-sending its last state (same header stamp) must not keep the controller going
+    sc, core = make_core("planar_point")
+    try:
+        core.on_joint_state(sc.q0, 1.0, 1.0)
+        core.tick(1.001)
+        assert core.status.state == "idle"
+        for k in range(1, 30):  # arrives every tick, always stamped 1.0
+            core.on_joint_state(sc.q0, 1.0 + 0.01 * k, 1.0)
+            core.tick(1.001 + 0.01 * k)
+        assert core.status.state == "fault"
+        core.on_joint_state(sc.q0, 1.3, 1.3)  # a new measurement: fresh again
+        core.tick(1.301)
+        assert core.status.state == "idle"
+    finally:
+        core.worker.stop()
+
+
 @pytest.mark.parametrize("scenario, worker, lead", [("planar_point", "process", 500), ("planar_point", "thread", 0),
                                                      ("planar_point", "process", 0),
                                                      ("wam_two_poles", "process", 10**6)])
