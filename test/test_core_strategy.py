@@ -131,6 +131,14 @@ def test_wam_one_pole_swivel_as_measured(one_pole_swivel):
         cts = run(sc.planner("cts", **overrides), sc.q0, sc.tolerance)
         assert cts.no_solution and not cts.collision and cts.hstar.min() > 0, overrides
         assert all(p["behavior"] == 1 for p in cts.self_motion), overrides
+    # a look-ahead over the whole rest of the task (note 5) instead of Delta = 1000 steps finds it, through a
+    # behaviour (2) period; the paper's own Algorithm 2 with that look-ahead still does not
+    to_end = run(sc.planner("cts", lookahead_steps=sc.steps), sc.q0, sc.tolerance)
+    assert to_end.success and to_end.hstar.min() > 0
+    assert any(p["behavior"] == 2 for p in to_end.self_motion)
+    printed = run(sc.planner("cts", lookahead_steps=sc.steps, self_motion_stop="threshold", lookahead="paper"),
+                  sc.q0, sc.tolerance)
+    assert printed.no_solution and not printed.collision
     gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
     assert gp.collision
     op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)

@@ -26,6 +26,8 @@ VARIANTS = [
     ("cts", {"h_threshold": 1e-12}, "task motion only"),  # self motion never on: is the scenario trivial (note 12)?
     ("cts", {}, "cts (scenario defaults)"),
     ("cts", PAPER, "cts, paper as printed"),
+    # note 5 (Delta not given): look ahead over the whole rest of the task instead of the scenario's Delta
+    ("cts", {"lookahead_steps": "rest of the task"}, "cts, scenario defaults with Δ = rest of the task"),
     ("gradient_projection", {}, "gradient_projection"),
     ("gradient_projection_threshold", {}, "gradient_projection_threshold"),
     ("obstacle_priority", {}, "obstacle_priority"),
@@ -112,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         for method, overrides, label in VARIANTS:
             if method == "cts" and overrides is PAPER and all(getattr(sc.params, k) == v for k, v in overrides.items()):
                 continue  # the scenario already runs the paper variant
-            res = run(sc.planner(method, **overrides), sc.q0, sc.tolerance)
+            ov = {k: (sc.steps if v == "rest of the task" else v) for k, v in overrides.items()}
+            res = run(sc.planner(method, **ov), sc.q0, sc.tolerance)
             s = res.summary()
             raw.append({"scenario": name, "variant": label, **s})
             rows.append(f"| {name} | {label} | {describe(res)} | {s['min_clearance']:.3g}{unit} | "
