@@ -59,6 +59,17 @@ def ros_env(domain_id: int | None = None, base: dict | None = None) -> dict:
     return env
 
 
+def first_trigger(planner, q0):
+    """Advance with task motion only until Algorithm 1's line 3 fires; return (t, state)."""
+    st = planner.evaluate(q0)
+    for t in range(planner.traj.steps):
+        mo = planner.motion(st, t)
+        if planner.self_motion_wanted(st, mo.gamma_h):
+            return t, st
+        st = planner.evaluate(st.q + mo.dq)
+    raise AssertionError("never triggered")
+
+
 @pytest.fixture(scope="session")
 def installed() -> Path:
     if not (INSTALL / "cts_ros" / "share" / "ament_index").exists():

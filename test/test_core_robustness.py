@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import first_trigger
 import yaml
 
 from cts_ros.core import cts
@@ -20,17 +21,6 @@ from cts_ros.core.trajectory import LineTrajectory
 @pytest.fixture(scope="module")
 def planar():
     return load_scenario("planar_point")
-
-
-def first_trigger(planner, q0):
-    """Advance with task motion only until Algorithm 1's line 3 fires; return (t, state)."""
-    st = planner.evaluate(q0)
-    for t in range(planner.traj.steps):
-        mo = planner.motion(st, t)
-        if planner.self_motion_wanted(st, mo.gamma_h):
-            return t, st
-        st = planner.evaluate(st.q + mo.dq)
-    raise AssertionError("never triggered")
 
 
 # --- Algorithm 1: "no solution" and why ---------------------------------------------------------------------

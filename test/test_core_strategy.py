@@ -5,6 +5,7 @@ claims the README says so. They are not tuned to pass.
 """
 import numpy as np
 import pytest
+from conftest import first_trigger
 
 from cts_ros.core.distance import Obstacle
 from cts_ros.core.scenario import load_scenario
@@ -15,17 +16,6 @@ from cts_ros.core.cts import weighted_pinv
 @pytest.fixture(scope="module")
 def planar():
     return load_scenario("planar_point")
-
-
-def first_trigger(planner, q0):
-    """Advance with task motion only until Algorithm 1's line 3 fires; return (t, state)."""
-    st = planner.evaluate(q0)
-    for t in range(planner.traj.steps):
-        mo = planner.motion(st, t)
-        if planner.self_motion_wanted(st, mo.gamma_h):
-            return t, st
-        st = planner.evaluate(st.q + mo.dq)
-    raise AssertionError("never triggered")
 
 
 def test_algorithm2_behaviour1_collides_then_behaviour2(planar):

@@ -900,13 +900,15 @@ def test_node_simulated_closed_loop():
             out["effort"] = list(js[-1].effort)
             pub.publish(Float64MultiArray(data=[float("nan")] * 7))
             spin(0.2)
-            cli = node.create_client(Trigger, "/wam_driver/hold")
-            cli.wait_for_service(timeout_sec=5)
-            fut = cli.call_async(Trigger.Request())
-            t = time.time()
-            while not fut.done() and time.time() - t < 5:
-                spin(0.05)
-            out["hold"] = [fut.result().success, fut.result().message] if fut.done() else None
+            def call(srv):
+                cli = node.create_client(Trigger, srv)
+                cli.wait_for_service(timeout_sec=5)
+                fut = cli.call_async(Trigger.Request())
+                t = time.time()
+                while not fut.done() and time.time() - t < 5:
+                    spin(0.05)
+                return [fut.result().success, fut.result().message] if fut.done() else None
+            out["hold"] = call("/wam_driver/hold")
             def driver_diag():
                 return {kv.key: kv.value for s in diag[-1].status if s.name == "wam_driver: driver" for kv in s.values}
             # latched: the commands are ignored until ~/release
@@ -915,13 +917,7 @@ def test_node_simulated_closed_loop():
                 spin(0.02)
             spin(1.0)
             out["diag_held"] = driver_diag()
-            cli = node.create_client(Trigger, "/wam_driver/release")
-            cli.wait_for_service(timeout_sec=5)
-            fut = cli.call_async(Trigger.Request())
-            t = time.time()
-            while not fut.done() and time.time() - t < 5:
-                spin(0.05)
-            out["release"] = [fut.result().success, fut.result().message] if fut.done() else None
+            out["release"] = call("/wam_driver/release")
             for k in range(20):
                 pub.publish(Float64MultiArray(data=cmd))
                 spin(0.02)
