@@ -295,11 +295,9 @@ class ControllerConfig:
         # through the params the scale also holds for the core's nested planners
         params.velocity_limit_scale = min(params.velocity_limit_scale, 0.999)
         try:
-            params.validate()
+            params.validate(robot.n)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if not 0 <= params.weight_joint < robot.n:
-            raise ConfigError(f"weight_joint must be a joint index in [0, {robot.n - 1}] (got {params.weight_joint})")
         start_task = _str("start_task", v["start_task"] or "")
         cfg = cls(
             robot=robot_name, task=task, base_frame=base, tip_frame=robot.tip_frame, joint_names=names,

@@ -121,8 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         sc = load_scenario(args.scenario)
-        planner = sc.planner(args.method, **parse_overrides(args.set))
-        planner.p.validate()
+        planner = sc.planner(args.method, **parse_overrides(args.set))  # Planner validates the overrides
     except (ScenarioError, ValueError) as exc:
         print(f"cts_sim: error: {exc}", file=sys.stderr)
         return 2

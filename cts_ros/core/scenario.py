@@ -160,13 +160,9 @@ def _build(doc: dict, path: Path) -> Scenario:
         raise ScenarioError(f"{path.name}: unknown cts keys {sorted(bad)}")
     params = CTSParams(**cts)
     try:
-        params.validate()
+        params.validate(robot.n)
     except ValueError as exc:
         raise ScenarioError(f"{path.name}: {exc}") from None
-    w = params.weight_joint
-    if isinstance(w, bool) or not isinstance(w, int) or not 0 <= w < robot.n:
-        raise ScenarioError(f"{path.name}: cts.weight_joint must be an integer in [0, {robot.n - 1}] "
-                            f"({robot.name} has {robot.n} joints), got {w!r}")
     obs_doc = doc.get("obstacles") or []
     if not isinstance(obs_doc, list):
         raise ScenarioError(f"{path.name}: obstacles must be a list")

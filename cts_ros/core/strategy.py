@@ -58,7 +58,8 @@ class CTSParams:
     velocity_limit_scale: float = 1.0
     lookahead: str = "paper"  # or 'trajectory' (extension for note 9, see Planner.decide)
 
-    def validate(self) -> None:
+    def validate(self, n_joints: int | None = None) -> None:
+        """ValueError (one line) on a bad value; with ``n_joints`` also checks that weight_joint is a joint."""
         if self.method not in METHODS:
             raise ValueError(f"unknown method '{self.method}' (one of {', '.join(METHODS)})")
         checks = [
@@ -85,6 +86,11 @@ class CTSParams:
                      "obstacle_gain", "dt"):
             if not math.isfinite(float(getattr(self, name))):
                 raise ValueError(f"{name} must be finite")
+        w = self.weight_joint
+        if n_joints is not None and (isinstance(w, bool) or not isinstance(w, (int, np.integer))
+                                     or not 0 <= w < n_joints):
+            raise ValueError(f"weight_joint must be an integer in [0, {n_joints - 1}] (the robot has {n_joints} "
+                             f"joints), got {w!r}")
 
 
 @dataclass
@@ -156,11 +162,7 @@ class Planner:
 
     def __init__(self, robot: Robot, field_: DistanceField, params: CTSParams,
                  trajectory: LineTrajectory) -> None:
-        params.validate()
-        w = params.weight_joint
-        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or not 0 <= w < robot.n:
-            raise ValueError(f"weight_joint must be an integer in [0, {robot.n - 1}] ({robot.name} has {robot.n} "
-                             f"joints), got {w!r}")
+        params.validate(robot.n)
         self.robot = robot
         self.field = field_
         self.p = params
