@@ -494,7 +494,6 @@ class StepOutcome:
     motion: Motion | None = None
     gamma_h: float = math.nan
     self_motion: bool = False
-    contact_hstar: float = math.nan  # 'collision': H* where the swept check found contact
 
 
 def make_planner(robot: Robot, field_: DistanceField, params: CTSParams, traj: LineTrajectory,
@@ -506,10 +505,8 @@ def make_planner(robot: Robot, field_: DistanceField, params: CTSParams, traj: L
     return pl
 
 
-def plan_step(pl: Planner, st: DistanceState, t: int, period: Period | None, max_step: float,
-              margin: float | None = None) -> StepOutcome:
-    """Algorithm 1 at step t from state ``st``; mirrors core.strategy.run. Used by loop and worker alike.
-    ``margin``: the clearance the step's swept path must keep (default the field's collision_margin)."""
+def plan_step(pl: Planner, st: DistanceState, t: int, period: Period | None, max_step: float) -> StepOutcome:
+    """Algorithm 1 at step t from state ``st``; mirrors core.strategy.run. Used by loop and worker alike."""
     if t >= pl.traj.steps:
         return StepOutcome("done")
     p = pl.p
@@ -530,9 +527,9 @@ def plan_step(pl: Planner, st: DistanceState, t: int, period: Period | None, max
         mo = pl.motion(st, t, None, self_motion=sm)
         gamma_h = mo.gamma_h
     q_next, _ = safe_command(st.q, st.q + mo.dq, pl.lower, pl.upper, max_step)
-    hit, _, h = pl.field.swept_collision(st.q, q_next, st.hstar, margin=margin)
+    hit, _, _ = pl.field.swept_collision(st.q, q_next, st.hstar)
     if hit:
-        return StepOutcome("collision", None, mo, gamma_h, sm, h)
+        return StepOutcome("collision", None, mo, gamma_h, sm)
     return StepOutcome("move", q_next, mo, gamma_h, sm)
 
 
@@ -1474,10 +1471,7 @@ class ControlCore:
             s.reason = ""
         if self.period is not None and self.t > self.period.end:
             self.period = None
-        # what is sent keeps stop_clearance more than the planner's collision_margin (the worker plans with the
-        # margin alone): a real arm overshoots a command that stops short of an obstacle
-        margin = pl.p.collision_margin + self.cfg.stop_clearance
-        out = plan_step(pl, st, self.t, self.period, self.max_step, margin)
+        out = plan_step(pl, st, self.t, self.period, self.max_step)
         if self._recheck_pending and out.kind != "decide":
             # with the new obstacles no self motion is wanted here: the recheck is moot, re-anticipate from here
             self._post()
@@ -1493,15 +1487,22 @@ class ControlCore:
             self.period = res.period()
             s.self_motion_periods += 1
             s.w1, s.w1_prime, s.behavior = res.w1, res.w1_prime, res.behavior
-            out = plan_step(pl, st, self.t, self.period, self.max_step, margin)
+            out = plan_step(pl, st, self.t, self.period, self.max_step)
         if out.kind == "done":
             self._trajectory_sent(st.tip)
             return q
         if out.kind == "collision":
-            self._finish("no_solution", "the next step would collide: holding" if self.cfg.stop_clearance <= 0 else
-                         f"the next step would come within stop_clearance {self.cfg.stop_clearance:g} m of an "
-                         f"obstacle (H* = {out.contact_hstar:.3g} m): holding")
+            self._finish("no_solution", "the next step would collide: holding")
             return q
+        if self.cfg.stop_clearance > 0:
+            # the planner's own check (plan_step) is against collision_margin; what is sent keeps stop_clearance
+            # more, since a real arm overshoots a command that stops short of an obstacle
+            hit, _, h = pl.field.swept_collision(q, out.q_next, st.hstar,
+                                                 margin=pl.p.collision_margin + self.cfg.stop_clearance)
+            if hit:
+                self._finish("no_solution", f"the next step would come within stop_clearance "
+                                            f"{self.cfg.stop_clearance:g} m of an obstacle (H* = {h:.3g} m): holding")
+                return q
         mo = out.motion
         s.gamma_h, s.gamma_s = mo.gamma_h, mo.gamma_s
         if not out.self_motion:
