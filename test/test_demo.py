@@ -192,8 +192,8 @@ class _BadObstacles:
 def test_full_stack_task_completes_without_collision(installed, tmp_path, scenario):
     """Full stack on the driver's in-process simulated bus: the arm starts at the WAM home pose, the controller
     approaches the scenario's start, runs the task to the goal with self motion; a burst of malformed obstacle
-    messages mid-task is rejected and the task goes on; commands and states flow at the configured 500 Hz (the
-    nodes' own counts, which the recorder cannot distort by dropping messages on a loaded machine)."""
+    messages mid-task is rejected and the task goes on; commands and states flow through the whole chain (the
+    nodes' own counters, which the recorder cannot distort by dropping messages on a loaded machine)."""
     from cts_ros.core.scenario import load_scenario
 
     domain = new_domain_id()
@@ -233,14 +233,14 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
     assert last["state"] == "done" and last["goal_reached"] == "true"
     assert int(last["self_motion_periods"]) >= 1
     assert int(last["rejected_obstacles"]) > 0  # the malformed messages were refused (and the task still finished)
-    # rates: the controller publishes one command per tick (loop period mean over its last diagnostics window),
-    # the driver one joint state per tick (its measured tick rate), both configured at 500 Hz
+    # no wall-clock rates here (CI machines differ; cts_demo prints them, node_bench and wam_bench measure them):
+    # both nodes ran at the configured 500 Hz and counted their ticks, and the driver never published a joint state
+    # that no tick measured
     task = [d for d in bag["controller"] if d.get("phase") == "task" and d.get("state") != "done"]
-    periods = [float(d["loop_period_mean_ms"]) for d in task if float(d["loop_period_mean_ms"]) > 0]
-    assert periods and abs(np.median(periods) - 2.0) <= 0.2, periods
-    assert all(float(d["rate_hz"]) == 500.0 for d in task)
-    rates = [float(d["rate_measured_hz"]) for d in bag["driver"] if float(d.get("rate_measured_hz", 0)) > 0]
-    assert rates and abs(np.median(rates) - 500.0) <= 50.0, rates
+    assert task and all(float(d["rate_hz"]) == 500.0 for d in task)
+    assert int(last["ticks"]) > 1000
+    drv = bag["driver"][-1]
+    assert 500 < int(drv["joint_states_published"]) <= int(drv["ticks"]), drv
     assert bag["driver"] and all(d.get("state") != "FAULT" for d in bag["driver"])
     for png in ("distances.png", "indicators.png", "joints.png", "snapshots.png"):
         assert (tmp_path / "out" / png).stat().st_size > 1000
