@@ -650,6 +650,56 @@ def test_overvelocity_is_caught(rig):
     assert rig.sim.safety.mode == pk.SAFETY_ACTIVE    # the safety module saw nothing wrong
 
 
+def test_preempted_tick_does_not_fake_an_overvelocity(model):
+    """The node's loop thread can be preempted between the start of its tick and the position request (a
+    busy 2-core machine, real-time threads of another process). The pucks sample when the request arrives,
+    so the velocity estimate must use that instant. Here J2 moves at 0.45 rad/s (its limit 0.5, fault at 1.0)
+    and one tick is held up 10 ms right after it starts: stamped at the tick's start, that sample would read
+    ~6x the speed and fault the arm."""
+    clock = {"t": 0.0, "preempt": 0.0}
+
+    def now():
+        t = clock["t"]
+        clock["t"] += clock["preempt"]     # the thread loses the CPU right after this read
+        clock["preempt"] = 0.0
+        return t
+
+    r = Rig(model)
+    try:
+        r.drv.clock = now
+        r.drv.after_send = lambda: r.fake.poll(clock["t"])   # a puck answers at the instant the request arrives
+        clock["t"] = r.t
+        r.drv.start(r.t)
+        for _ in range(5):
+            r.drv.tick()
+            clock["t"] += r.cfg.period
+        assert r.sim.activate()
+        for _ in range(r.cfg.status_poll_ticks * 2 + 1):   # the driver sees ACTIVE at its next status reads
+            r.drv.tick()
+            clock["t"] += r.cfg.period
+        assert r.drv.active
+        start = np.clip(r.drv.q, arm.JOINT_LOWER + 0.01, arm.JOINT_UPPER - 0.01)
+        cmd = start.copy()
+        vmax = []
+        for k in range(1000):                          # 2 s: J2 at a steady 0.45 rad/s
+            if k < 100:
+                cmd[1] = start[1] + 0.45 * r.cfg.period * k * k / 200.0   # ease in over 0.2 s
+            else:
+                cmd[1] += 0.45 * r.cfg.period
+            ok, why = r.drv.set_command(cmd, clock["t"])
+            assert ok, why
+            if k == 800:
+                clock["preempt"] = 0.010
+            res = r.drv.tick()
+            assert r.drv.fault is None, r.drv.fault
+            vmax.append(abs(float(res.v[1])) if k >= 700 else 0.0)
+            clock["t"] += r.cfg.period
+        assert 0.35 < vmax[799] < 0.55, vmax[799]     # steady before the preempted tick
+        assert max(vmax) < 0.6, max(vmax)              # and no spike from it
+    finally:
+        r.close()
+
+
 def test_torque_saturation_on_the_bus(model):
     # gains far too high for a small step: the PID output saturates; what is sent stays within the limits
     cfg = DriverConfig(wake_wait=0.4, kp=tuple(arm.KP * [10, 1, 1, 1, 1, 1, 1]))

@@ -245,9 +245,8 @@ class WamDriverNode(LifecycleNode):
         crashed = False
         overspeed = core.overspeed_warnings
         while not self._stop.is_set():
-            now = time.monotonic()
             try:
-                res = core.tick(now)
+                res = core.tick()   # stamped by the core when the position request goes out
                 if res.fresh:
                     self._publish_js(res)
             except Exception as e:  # noqa: BLE001 - the loop must never die with the pucks on the last torque

@@ -263,6 +263,7 @@ class WamDriver:
         self.last_overspeed = ""
         self._overspeed_logged: Optional[float] = None
         self.ticks = 0
+        self._t_sample = 0.0           # tick(): when this tick's position request went out
         self.frames_sent = 0
         self.bits_sent = 0
         self.frames_received = 0
@@ -625,13 +626,21 @@ class WamDriver:
     # ------------------------------------------------------------------ the cycle
 
     def tick(self, now: Optional[float] = None) -> TickResult:
-        """One full cycle in real time: request, wait for the replies up to the deadline, control, send."""
-        now = self.clock() if now is None else now
+        """One full cycle in real time: request, wait for the replies up to the deadline, control, send.
+
+        Without ``now`` (the node's loop) the tick's time is the clock read just before the position request
+        goes out, the instant the pucks sample their encoders. A time read earlier, then a thread preempted
+        before the send, would stamp a late sample early and inflate the velocity estimate (a false
+        over-velocity fault). Given ``now``, that time is used throughout (stepped use)."""
+        live = now is None
+        now = self.clock() if live else now
         # begin_tick + collect + end_tick, with one CPU-time reading around the three (not one per phase)
         c0 = time.thread_time()
         self._cpu = 0.0
         self._got = {}
-        self._begin(True)
+        self._t_sample = now
+        self._begin(True, live)
+        now = self._t_sample
         self._collect_loop(now + self.cfg.reply_deadline * self.cfg.period)
         return self._finish(self._end(now), time.thread_time() - c0)
 
@@ -645,7 +654,7 @@ class WamDriver:
         finally:
             self._cpu += time.thread_time() - c0
 
-    def _begin(self, poll: bool) -> None:
+    def _begin(self, poll: bool, live: bool = False) -> None:
         if self.fault is not None and poll:
             # after a fault only the safety module's state is still read, for the diagnostics
             if self.ticks % max(1, self.cfg.status_poll_ticks) == 0:
@@ -657,6 +666,8 @@ class WamDriver:
             self._preq, self._preq_key = pr.position_request(*key), key
         # the request and the occasional status read go out back to back; an in-process simulation
         # (after_send) then answers both at once
+        if live:
+            self._t_sample = self.clock()
         if not self._try_send(self._preq, pump=False):
             return
         if poll and self.cfg.status_poll_ticks > 0 and self.ticks % self.cfg.status_poll_ticks == 0:
