@@ -11,6 +11,8 @@ deterministic tests) or in its own thread (:meth:`FakeWam.start`).
 from __future__ import annotations
 
 import logging
+import math
+import operator
 import random
 import threading
 import time
@@ -294,6 +296,9 @@ class SimWam:
         if sorted(self.pucks) != list(range(1, 8)):
             raise ValueError("the WAM needs pucks 1..7")
         self.safety = SimSafety(safety or SafetySpec())
+        self._devices = [*self.pucks.values(), self.safety]
+        self._booting = False      # some device has a boot_done_at pending (_timers looks only then)
+        self._p_raw: Optional[list] = None   # raw counts while a position request is handled
         self.violations: list[Violation] = []
         self.received = FrameLog(maxlen=200000)   # (t, Frame) of every host frame, for tests
         self.lock = threading.RLock()
@@ -304,6 +309,7 @@ class SimWam:
         if self.model.nv != arm.DOF:
             raise ValueError(f"the WAM model needs 7 DOF, got {self.model.nv}")
         self.j2mp = arm.j2mp(self.params.n56)
+        self._j2mpT = np.ascontiguousarray(self.j2mp.T)
         self._m2jp = np.linalg.inv(self.j2mp)
         jm = np.asarray(self.params.rotor_inertia, dtype=float)
         self.model.armature = np.diag(self.j2mp.T @ np.diag(jm) @ self.j2mp).copy()
@@ -330,6 +336,10 @@ class SimWam:
         if dt > 0.8 * dt_max:
             raise ValueError(f"sim_dt {dt} too large for the friction/brake model (stable below {dt_max:.4f} s)")
         self.applied_joint_torque = np.zeros(arm.DOF)
+        # the same per-joint constants as lists, for _step's plain-float arithmetic
+        self._visc_l, self._coul_l = self._visc.tolist(), self._coul.tolist()
+        self._upper_l, self._lower_l = self.upper.tolist(), self.lower.tolist()
+        self._stop_k_l, self._stop_d_l = self.stop_k.tolist(), self.stop_d.tolist()
         self._vel_frames = [self.model.getJointId(n) for n in self.safety.spec.velocity_joints
                             if self.model.existJointName(n)]
         self._last_points: Optional[tuple] = None
@@ -442,12 +452,18 @@ class SimWam:
             if len(frame.data) == 8:
                 self._packed_torque(frame, targets)
                 return []
-            if len(frame.data) == 1 and self._is_p_get(frame, cid):
+            p_get = len(frame.data) == 1 and self._is_p_get(frame, cid)
+            if p_get:
                 self._note_position_request()
-            for dev in targets:
-                out.extend(self._device_frame(dev, frame, cid))
-            if len(frame.data) == 1 and self._is_p_get(frame, cid):
-                self._check_velocity()
+                # every puck's reading at this instant, once for the replies and the safety module's check
+                self._p_raw = self._all_raw_counts()
+            try:
+                for dev in targets:
+                    out.extend(self._device_frame(dev, frame, cid))
+                if p_get:
+                    self._check_velocity()
+            finally:
+                self._p_raw = None
             return self._apply_reply_faults(out)
 
     def _rules(self) -> pr.HostFrameRules:
@@ -501,6 +517,7 @@ class SimWam:
         if name == "STAT":
             if value == STAT_READY and p.stat == STAT_RESET:
                 p.boot_done_at = self.t + self.params.boot_time   # wake (§3.1); silent while it boots
+                self._booting = True
             elif value == STAT_RESET:
                 self._reset_puck(p)
             return
@@ -541,6 +558,7 @@ class SimWam:
         if name == "STAT":
             if value == STAT_READY and s.stat == STAT_RESET:
                 s.boot_done_at = self.t + self.params.boot_time
+                self._booting = True
             return
         if name in ("SAVE", "DEF", "ID", "VERS", "ROLE", "PEN"):
             return
@@ -578,9 +596,14 @@ class SimWam:
 
     # ------------------------------------------------------------------ frames out
 
+    def _all_raw_counts(self) -> list[int]:
+        """Each puck's motor encoder count now, before its offset: round(motor angle · CTS / 2π)."""
+        motor = self.j2mp @ self.q
+        return np.rint(motor * self._cts() / arm.TWO_PI).astype(int).tolist()
+
     def _raw_counts(self, p: SimPuck) -> int:
-        motor = float(self.j2mp[p.node_id - 1] @ self.q)
-        return int(round(motor * p.props["CTS"] / arm.TWO_PI))
+        raw = self._p_raw if self._p_raw is not None else self._all_raw_counts()
+        return raw[p.node_id - 1]
 
     def counts(self) -> np.ndarray:
         """What each puck's P currently reads (before the 22-bit packing)."""
@@ -617,10 +640,15 @@ class SimWam:
         """Integrate the arm up to time t (semi-implicit Euler at ``sim_dt``) and run the timed checks."""
         with self.lock:
             dt = self.params.sim_dt
+            inputs = None
             while self.t + dt <= t + 1e-12:
-                self._step(dt)
+                # the pucks' state changes only when a frame arrives (never inside this loop) or a timer fires
+                if inputs is None:
+                    inputs = self._motor_inputs()
+                self._step(dt, inputs)
                 self.t += dt
-                self._timers()
+                if self._timers():
+                    inputs = None
             if t > self.t:   # keep the clock exact; the remainder is integrated on the next call
                 self._timers(t)
 
@@ -632,23 +660,35 @@ class SimWam:
                 self.t = t
                 self._last_points = None
 
-    def _timers(self, now: Optional[float] = None) -> None:
+    def _timers(self, now: Optional[float] = None) -> bool:
+        """Boot completions, the heartbeat and the velocity escalation; True when any of them acted (the pucks'
+        state may have changed)."""
         now = self.t if now is None else now
-        for dev in [*self.pucks.values(), self.safety]:
-            if dev.boot_done_at is not None and now >= dev.boot_done_at:
-                dev.boot_done_at = None
-                dev.stat = STAT_READY
-                if isinstance(dev, SimPuck):
-                    dev.props["MODE"] = MODE_IDLE
+        acted = False
+        if self._booting:
+            self._booting = False
+            for dev in self._devices:
+                if dev.boot_done_at is not None:
+                    if now >= dev.boot_done_at:
+                        dev.boot_done_at = None
+                        dev.stat = STAT_READY
+                        if isinstance(dev, SimPuck):
+                            dev.props["MODE"] = MODE_IDLE
+                        acted = True
+                    else:
+                        self._booting = True
         s = self.safety
         if s.mode == SAFETY_ACTIVE and self._last_position_request is not None:
             if now - self._last_position_request > s.spec.heartbeat_timeout:
                 self._fault("HEARTBEAT")
+                acted = True
         if self._overspeed_since is not None and s.mode != SAFETY_ESTOP:
             if now - self._overspeed_since >= s.spec.velocity_escalation:
                 log.info("safety: still over VL2 %.2f s after the fall-back -> E-STOP", s.spec.velocity_escalation)
                 self.estop()
                 self._overspeed_since = None
+                acted = True
+        return acted
 
     def _check_velocity(self) -> None:
         """Cartesian speed of the elbow and wrist centre from the positions just reported (§7.1)."""
@@ -656,7 +696,8 @@ class SimWam:
             return
         pin = self._pin
         # what the module overhears: counts, turned back into joint angles
-        q_seen = self._m2jp @ (arm.TWO_PI * (self.counts() - self._offsets()) / self._cts())
+        raw = np.array(self._p_raw if self._p_raw is not None else self._all_raw_counts(), dtype=float)
+        q_seen = self._m2jp @ (arm.TWO_PI * raw / self._cts())
         pin.forwardKinematics(self.model, self.data, q_seen)
         pts = np.array([self.data.oMi[j].translation.copy() for j in self._vel_frames])
         if self._last_points is not None:
@@ -696,32 +737,49 @@ class SimWam:
                 out[i] = max(-mt, min(mt, p.torque_cmd)) / p.props["IPNM"]
         return out
 
-    def _step(self, dt: float) -> None:
-        # the puck state only changes when a frame arrives, so one look per step at the pucks is enough
-        tm = np.zeros(arm.DOF)
-        braking = np.zeros(arm.DOF)
+    def _motor_inputs(self) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """(joint torque from the pucks' motor torques, the idle brake's joint damping matrix or None) as the
+        pucks are now: a puck in TORQUE mode applies its packed command clamped to MT; in IDLE/E-stop its motor
+        windings brake resistively (§5 "Idle behaviour")."""
+        tm = [0.0] * arm.DOF
+        braking = [0.0] * arm.DOF
         for i, p in enumerate(self.pucks.values()):
-            if p.powered and p.stat == STAT_READY and p.props["MODE"] == MODE_TORQUE:
-                mt = abs(p.props["MT"])
-                tm[i] = max(-mt, min(mt, p.torque_cmd)) / p.props["IPNM"]
+            props = p.props
+            if p.powered and p.stat == STAT_READY and props["MODE"] == MODE_TORQUE:
+                mt = abs(props["MT"])
+                tm[i] = max(-mt, min(mt, p.torque_cmd)) / props["IPNM"]
             else:
-                braking[i] = 1.0   # in IDLE/E-stop the motor windings brake resistively (§5 "Idle behaviour")
-        tau = self.j2mp.T @ tm
-        self.applied_joint_torque = tau
-        v = self.v
-        tau = tau - self._visc * v - self._coul * np.tanh(v * self._inv_eps)
-        if braking.any():
-            tau = tau - (self.j2mp.T @ ((self._brake_m * braking) * (self.j2mp @ v)))
+                braking[i] = 1.0
+        tau = self._j2mpT @ np.array(tm)
+        brake = None
+        if any(braking):
+            brake = self._j2mpT @ ((self._brake_m * np.array(braking))[:, None] * self.j2mp)
+        return tau, brake
+
+    def _step(self, dt: float, inputs: Optional[tuple] = None) -> None:
+        tau_m, brake = self._motor_inputs() if inputs is None else inputs
+        self.applied_joint_torque = tau_m
+        v, q = self.v, self.q
+        # the 7-element friction and stop terms in Python floats (cheaper than a dozen numpy calls); ABA in C++
+        vl, ql = v.tolist(), q.tolist()
+        inv_eps, tanh = self._inv_eps, math.tanh
+        tau = [t - c * x - k * tanh(x * inv_eps) for t, c, k, x in zip(tau_m.tolist(), self._visc_l, self._coul_l, vl)]
+        if brake is not None:
+            tau = [t - b for t, b in zip(tau, (brake @ v).tolist())]
         # mechanical stops: a stiff spring-damper outside the limits
-        over = self.q - self.upper
-        under = self.q - self.lower
-        if (over > 0).any() or (under < 0).any():
-            tau = tau - np.where(over > 0, self.stop_k * over + self.stop_d * np.maximum(v, 0), 0.0)
-            tau = tau - np.where(under < 0, self.stop_k * under + self.stop_d * np.minimum(v, 0), 0.0)
-        a = self._pin.aba(self.model, self.data, self.q, v, tau)
-        self.v = v + dt * a               # semi-implicit Euler: velocity first, then position with the new velocity
-        self.q = self.q + dt * self.v
-        if not (np.isfinite(self.v).all() and np.isfinite(self.q).all()):
+        up, lo = self._upper_l, self._lower_l
+        if any(map(operator.gt, ql, up)) or any(map(operator.lt, ql, lo)):
+            k, d = self._stop_k_l, self._stop_d_l
+            for j, (qj, vj) in enumerate(zip(ql, vl)):
+                if qj > up[j]:
+                    tau[j] -= k[j] * (qj - up[j]) + d[j] * max(vj, 0.0)
+                elif qj < lo[j]:
+                    tau[j] -= k[j] * (qj - lo[j]) + d[j] * min(vj, 0.0)
+        a = self._pin.aba(self.model, self.data, q, v, np.array(tau))
+        v = v + dt * a               # semi-implicit Euler: velocity first, then position with the new velocity
+        q = q + dt * v
+        self.v, self.q = v, q
+        if not math.isfinite(float(v.sum()) + float(q.sum())):   # NaN or inf anywhere (inf - inf is NaN)
             raise FloatingPointError("the simulated arm diverged: reduce sim_dt")
 
 
