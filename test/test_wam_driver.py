@@ -700,6 +700,70 @@ def test_preempted_tick_does_not_fake_an_overvelocity(model):
         r.close()
 
 
+def _j2_ramp_on_a_slow_host(model, late_periods: float) -> tuple[float, float]:
+    """simulate: true pucks (pumped inside the driver's sends, max_catchup as the node sets it) and the driver on
+    one injected clock; the loop runs every ``late_periods`` periods while J2 is commanded along a ramp eased
+    in to 0.45 rad/s. Returns (peak measured J2 speed, final J2 lag behind the command)."""
+    from cts_ros.nodes.wam_driver import sim_max_catchup
+
+    clock = {"t": 1000.0}
+    cfg = DriverConfig(wake_wait=0.4)
+    chan = f"wam-slow-{uuid.uuid4().hex}"
+    fake = pk.FakeWam(can.Bus(interface="virtual", channel=chan), pk.SimWam(model),
+                      max_catchup=sim_max_catchup(cfg.rate_hz), clock=lambda: clock["t"])
+
+    def sleep(s):
+        clock["t"] += s
+
+    bus = can.Bus(interface="virtual", channel=chan)
+    drv = WamDriver(bus, cfg, model=model, clock=lambda: clock["t"], sleep=sleep, after_send=fake.pump)
+    try:
+        fake.attach_clock()
+        drv.configure()
+        drv.start()
+        for _ in range(5):
+            drv.tick()
+            clock["t"] += cfg.period
+        assert fake.sim.activate()
+        for _ in range(cfg.status_poll_ticks * 2 + 1):
+            drv.tick()
+            clock["t"] += cfg.period
+        assert drv.active
+        cmd = np.clip(drv.q, arm.JOINT_LOWER + 0.01, arm.JOINT_UPPER - 0.01)
+        for _ in range(100):
+            ok, why = drv.set_command(cmd)
+            assert ok, why
+            drv.tick()
+            clock["t"] += cfg.period
+        dt = late_periods * cfg.period        # the loop's real period on this host
+        vmax = 0.0
+        t0 = clock["t"]
+        while clock["t"] < t0 + 1.5:
+            cmd[1] += 0.45 * dt * min(1.0, (clock["t"] - t0) / 0.3)
+            ok, why = drv.set_command(cmd)
+            assert ok, why
+            res = drv.tick()
+            assert drv.fault is None, drv.fault
+            vmax = max(vmax, abs(float(res.v[1])))
+            clock["t"] += dt
+        return vmax, float(cmd[1] - drv.q[1])
+    finally:
+        bus.shutdown()
+        fake.bus.shutdown()
+
+
+@pytest.mark.parametrize("late_periods", [2.0, 3.0])
+def test_simulate_mode_on_a_slow_host_moves_the_arm_as_an_on_time_one(model, late_periods):
+    """A host that runs the loop only every 2 or 3 periods (CI's machine ran the simulate-mode driver at ~200 Hz).
+    The driver's reference advances by the time that passed, up to 3 periods; the in-process pucks must
+    integrate that same time, or the reference outruns a frozen arm and the PID drives it faster (with the
+    simulation capped at 1.2 periods: J2's peak 0.60 rad/s at 3 periods late against 0.47 on time)."""
+    v_on_time, _ = _j2_ramp_on_a_slow_host(model, 1.0)
+    v_late, lag = _j2_ramp_on_a_slow_host(model, late_periods)
+    assert v_late <= 1.1 * v_on_time, (v_late, v_on_time)
+    assert abs(lag) < 0.01, lag          # and the arm kept up with the command
+
+
 def test_torque_saturation_on_the_bus(model):
     # gains far too high for a small step: the PID output saturates; what is sent stays within the limits
     cfg = DriverConfig(wake_wait=0.4, kp=tuple(arm.KP * [10, 1, 1, 1, 1, 1, 1]))

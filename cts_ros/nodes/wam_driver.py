@@ -47,7 +47,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from ._cli import help_requested, print_help
 from ..wam import arm
-from ..wam.driver import ConfigureError, DriverConfig, WamDriver
+from ..wam.driver import MAX_LATE_PERIODS, ConfigureError, DriverConfig, WamDriver
 
 # node parameter -> default; per-joint lists are the driver's DriverConfig fields of the same name
 _D = DriverConfig()
@@ -86,6 +86,14 @@ _CFG_KEYS = ("rate_hz", "kp", "ki", "kd", "control_signal_limit", "integrator_li
              "velocity_limits", "velocity_fault_factor", "joint_lower", "joint_upper", "command_timeout",
              "max_joint_step", "gravity_compensation", "listen_only", "n56", "max_missed_ticks", "reply_deadline",
              "wake_wait", "reply_timeout", "fix_groups", "define_home_if_unzeroed")
+
+
+def sim_max_catchup(rate_hz: float) -> float:
+    """simulate: true: the most the in-process pucks integrate at once after a late tick: the span the driver's
+    PID and reference advance by (MAX_LATE_PERIODS). Less, and on a slow host the reference outruns a frozen
+    arm and the PID drives it faster than commanded; more, and a stalled loop lets the arm run on its last torque
+    for longer than the driver accounts for."""
+    return MAX_LATE_PERIODS / rate_hz
 
 
 def _f(x):
@@ -171,10 +179,10 @@ class WamDriverNode(LifecycleNode):
             channel = f"wam_sim_{os.getpid()}_{channel}"
             # the pucks answer inside the driver's own sends (FakeWam.pump): no second thread, no GIL hand-over
             safety = SafetySpec(heartbeat_timeout=float(self.p("sim_heartbeat_timeout")))
-            # when this machine stalls the loop, the simulated arm waits (about one period is integrated at
-            # once) instead of running on the last torque: host load must not look like arm motion
+            # when this machine stalls the loop, the simulated arm waits beyond the span the driver accounts for
+            # (sim_max_catchup) instead of running on the last torque: host load must not look like arm motion
             self.sim_runner = FakeWam(open_bus(interface, channel), SimWam(model, safety=safety),
-                                      max_catchup=1.2 / float(self.p("rate_hz")))
+                                      max_catchup=sim_max_catchup(float(self.p("rate_hz"))))
             self.sim_runner.attach_clock()
         self.bus = open_bus(interface, channel)
 

@@ -186,6 +186,11 @@ class PuckInfo:
     jump_candidate: Optional[int] = None
 
 
+# the PID takes a late tick's measured period as its time step, up to this many periods (the reference moves by
+# velocity limit × that step); a simulation must integrate the same span (wam_driver.sim_max_catchup)
+MAX_LATE_PERIODS = 3.0
+
+
 @dataclass
 class TickResult:
     fresh: bool                       # all 7 positions arrived this tick and the driver is healthy
@@ -892,7 +897,7 @@ class WamDriver:
         # libbarrett uses the nominal period; the measured one (bounded) keeps the D term right when a tick is late
         ts = cfg.period
         if self._prev_control_now is not None:
-            ts = min(3.0 * cfg.period, max(0.5 * cfg.period, now - self._prev_control_now))
+            ts = min(MAX_LATE_PERIODS * cfg.period, max(0.5 * cfg.period, now - self._prev_control_now))
         self._prev_control_now = now
         self.active = self.safety_mode == 2 and self.puck_mode in (None, MODE_TORQUE)
         if not self.active:

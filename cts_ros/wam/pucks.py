@@ -803,8 +803,9 @@ class FakeWam:
     which maps wall-clock time onto the simulation clock.
     """
 
-    def __init__(self, bus, sim: SimWam, max_catchup: float = 0.05):
+    def __init__(self, bus, sim: SimWam, max_catchup: float = 0.05, clock: Callable[[], float] = time.monotonic):
         self.bus = bus
+        self.clock = clock               # the wall clock that threaded and pumped use map onto simulation time
         self.max_catchup = max_catchup   # threaded use: never integrate more than this much backlog at once
         self.sim = sim
         self._pending: list[tuple[float, pr.Frame]] = []
@@ -854,7 +855,7 @@ class FakeWam:
 
     def attach_clock(self) -> None:
         """Map the wall clock onto the simulation clock from now on, without a thread (see :meth:`pump`)."""
-        self._clock_base = (time.monotonic(), self.sim.t)
+        self._clock_base = (self.clock(), self.sim.t)
 
     def pump(self) -> None:
         """Answer whatever is on the bus now, at wall-clock time: called by the host right after each send,
@@ -873,13 +874,13 @@ class FakeWam:
         base = self._clock_base
         if base is None:
             return self.sim.t
-        return base[1] + (time.monotonic() - base[0])
+        return base[1] + (self.clock() - base[0])
 
     def start(self, idle_wait: float = 0.0005) -> None:
         if self._thread is not None:
             return
         self._stop.clear()
-        self._clock_base = (time.monotonic(), self.sim.t)
+        self._clock_base = (self.clock(), self.sim.t)
         self._thread = threading.Thread(target=self._run, args=(idle_wait,), name="fake_wam", daemon=True)
         self._thread.start()
 
