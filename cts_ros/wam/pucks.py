@@ -296,7 +296,7 @@ class SimWam:
         if sorted(self.pucks) != list(range(1, 8)):
             raise ValueError("the WAM needs pucks 1..7")
         self.safety = SimSafety(safety or SafetySpec())
-        self._devices = [*self.pucks.values(), self.safety]
+        self._devices = [*self.pucks.values(), self.safety]   # the motor pucks, then the safety module
         self._booting = False      # some device has a boot_done_at pending (_timers looks only then)
         self._p_raw: Optional[list] = None   # raw counts while a position request is handled
         self.violations: list[Violation] = []
@@ -442,7 +442,7 @@ class SimWam:
             cid = pr.parse_id(frame.arbitration_id)
             out: list[tuple[float, pr.Frame]] = []
             targets: list[_Device] = []
-            for dev in [*self.pucks.values(), self.safety]:
+            for dev in self._devices:
                 if cid.group:
                     # group 0 is the whole bus except the safety puck (§1.4)
                     if (cid.dst in dev.groups() and not (cid.dst == pr.GROUP_ALL and dev is self.safety)):
@@ -721,9 +721,6 @@ class SimWam:
             self._overspeed_since = None
             if self.cartesian_speed > vl1 and s.fields["VELOCITY"] == PEN_SAFE:
                 s.fields["VELOCITY"] = PEN_WARNING
-
-    def _offsets(self) -> np.ndarray:
-        return np.array([p.offset for p in self.pucks.values()])
 
     def _cts(self) -> np.ndarray:
         return np.array([p.props["CTS"] for p in self.pucks.values()], dtype=float)
