@@ -70,6 +70,17 @@ def one_pole():
     return load_scenario("wam_one_pole")
 
 
+def _baselines_as_measured(sc, op_error: float | None = None) -> None:
+    """As the paper says of its WAM set-ups: gradient projection collides; obstacle priority avoids the obstacle
+    but loses the task (and, with ``op_error``, ends more than that far off the line)."""
+    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
+    assert gp.collision
+    op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
+    assert not op.success and not op.collision
+    if op_error is not None:
+        assert op.position_error.max() > op_error
+
+
 def test_wam_one_pole_as_measured(one_pole):
     sc = one_pole
     cts = run(sc.planner("cts"), sc.q0, sc.tolerance)
@@ -78,10 +89,7 @@ def test_wam_one_pole_as_measured(one_pole):
     # the paper's own look-ahead (note 9) ends in "no solution" here
     paper = run(sc.planner("cts", lookahead="paper"), sc.q0, sc.tolerance)
     assert paper.no_solution and not paper.collision
-    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
-    assert gp.collision
-    op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
-    assert not op.success and not op.collision and op.position_error.max() > 0.1
+    _baselines_as_measured(sc, op_error=0.1)
 
 
 def test_wam_two_poles_as_measured():
@@ -129,10 +137,7 @@ def test_wam_one_pole_swivel_as_measured(one_pole_swivel):
     printed = run(sc.planner("cts", lookahead_steps=sc.steps, self_motion_stop="threshold", lookahead="paper"),
                   sc.q0, sc.tolerance)
     assert printed.no_solution and not printed.collision
-    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
-    assert gp.collision
-    op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
-    assert not op.success and not op.collision and op.position_error.max() > 0.1
+    _baselines_as_measured(sc, op_error=0.1)
 
 
 def test_wam_two_poles_swivel_as_measured():
@@ -143,10 +148,7 @@ def test_wam_two_poles_swivel_as_measured():
         cts = run(sc.planner("cts", **overrides), sc.q0, sc.tolerance)
         assert cts.success and cts.hstar.min() > 0, overrides
         assert any(p["behavior"] == 2 for p in cts.self_motion), overrides
-    gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
-    assert gp.collision
-    op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
-    assert not op.success and not op.collision
+    _baselines_as_measured(sc)
 
 
 def test_joint_limits_hold_and_infeasible_task_is_reported(one_pole):
