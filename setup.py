@@ -37,5 +37,6 @@ setup(
     description="CTS obstacle-avoiding redundancy resolution and a Barrett WAM CAN driver",
     license="BSD-3-Clause",
     tests_require=["pytest"],
-    entry_points={"console_scripts": ENTRY_POINTS},
+    # python-can finds backends by this group: can.Bus(interface="sim", ...) is the simulated WAM (cts_ros.wam.bus)
+    entry_points={"console_scripts": ENTRY_POINTS, "can.interface": ["sim = cts_ros.wam.bus:SimBus"]},
 )

@@ -153,6 +153,7 @@ class DemoNode:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import Pose, PoseArray
         from rclpy.node import Node
+        from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message, serialize_message
         from sensor_msgs.msg import JointState
@@ -160,14 +161,16 @@ class DemoNode:
 
         from .nodes.controller import _quat_xyzw
 
-        self.node = Node("cts_demo")
+        # the stack runs on the simulation's clock (/clock): so does the demo; its time axis is simulated time,
+        # stamped messages placed on it by their header stamps, not by when a (possibly backlogged) queue
+        # delivered them
+        self.node = Node("cts_demo", parameter_overrides=[Parameter("use_sim_time", value=True)])
+        self._clock = self.node.get_clock()
         self.rec = Recording()
-        self.t0 = t0
-        # the same instant on the wall clock: stamped messages are placed on the demo's time axis by their
-        # header stamps, not by when a (possibly backlogged) queue delivered them
-        self.wall0 = time.time() - (time.monotonic() - t0)
+        self.t0 = 0.0
+        self.wall0 = 0.0
         self.rec.wall0 = self.wall0
-        self.rec.t0 = t0
+        self.rec.t0 = self.t0
         self._deser, self._ser, self._Diag = deserialize_message, serialize_message, DiagnosticArray
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         for topic, typ in (("joint_states", JointState), ("joint_commands", Float64MultiArray)):
@@ -185,9 +188,14 @@ class DemoNode:
             p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = _quat_xyzw(o.rotation)
             self.obstacles.poses.append(p)
         self.node.create_timer(0.5, self.publish_obstacles)
+        self.cost = CostMeter(self)
 
     def now_ns(self) -> int:
-        return time.monotonic_ns()
+        """Simulated time, ns (0 before the simulation's first /clock)."""
+        return self._clock.now().nanoseconds
+
+    def sim_now(self) -> float:
+        return self.now_ns() * 1e-9
 
     def publish_obstacles(self) -> None:
         self.obstacles.header.stamp = self.node.get_clock().now().to_msg()
@@ -196,10 +204,11 @@ class DemoNode:
 
     def _recorder(self, topic: str):
         buf = self.rec.raw[topic]
-        return lambda data: buf.append((time.monotonic_ns(), bytes(data)))
+        clock = self._clock
+        return lambda data: buf.append((clock.now().nanoseconds, bytes(data)))
 
     def _on_diag(self, data: bytes) -> None:
-        now = time.monotonic_ns()
+        now = self.now_ns()
         self.rec.raw["/diagnostics"].append((now, bytes(data)))
         msg = self._deser(data, self._Diag)
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
@@ -209,6 +218,81 @@ class DemoNode:
                 self.rec.ctl.append((t, _kv(st)))
             elif st.name == DRV_STATUS:
                 self.rec.drv.append((t, {**_kv(st), "message": st.message}))
+
+
+# --- what the stack costs ------------------------------------------------------------------------------------
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _descendants(pid: int) -> list[int]:
+    """pid's child processes, recursively (Linux /proc; [] where it is not there)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            tasks = os.listdir(f"/proc/{p}/task")
+        except OSError:
+            continue
+        for tid in tasks:
+            try:
+                kids = [int(x) for x in Path(f"/proc/{p}/task/{tid}/children").read_text().split()]
+            except (OSError, ValueError):
+                continue
+            out += kids
+            todo += kids
+    return out
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of one process (nan if it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
+class CostMeter:
+    """CPU seconds per second of simulated time, per process of the stack, and the real-time factor (simulated
+    seconds per wall second), over a window of the run (from the controller's first diagnostics to the end)."""
+
+    def __init__(self, demo: "DemoNode") -> None:
+        self.demo = demo
+        self._start: dict | None = None
+        self._end: dict | None = None
+
+    def _sample(self, children: list["Child"]) -> dict:
+        cpu: dict[str, float] = {}
+        for c in children:
+            if c.name == "controller":
+                cpu["controller"] = _cpu_s(c.p.pid)
+                # the decision worker is the controller's child process
+                cpu["decision_worker"] = sum(_cpu_s(k) for k in _descendants(c.p.pid)) or 0.0
+            else:
+                key = "wam_driver_with_simulation" if c.name == "wam_driver" else c.name
+                cpu[key] = _cpu_s(c.p.pid) + sum(_cpu_s(k) for k in _descendants(c.p.pid))
+        t = os.times()
+        cpu["recorder"] = t.user + t.system  # this process: the recorder and supervisor
+        return {"cpu": cpu, "sim": self.demo.sim_now(), "wall": time.monotonic()}
+
+    def start(self, children: list["Child"]) -> None:
+        if self._start is None:
+            self._start = self._sample(children)
+
+    def stop(self, children: list["Child"]) -> None:
+        if self._start is not None and self._end is None:
+            self._end = self._sample(children)
+
+    def figures(self) -> dict:
+        if self._start is None or self._end is None:
+            return {}
+        a, b = self._start, self._end
+        sim, wall = b["sim"] - a["sim"], b["wall"] - a["wall"]
+        out: dict = {"sim_seconds": sim, "wall_seconds": wall,
+                     "real_time_factor": sim / wall if wall > 0 else math.nan}
+        out["cpu_per_sim_second"] = {k: (b["cpu"][k] - a["cpu"].get(k, 0.0)) / sim if sim > 0 else math.nan
+                                     for k in b["cpu"]}
+        return out
 
 
 # --- analysis ------------------------------------------------------------------------------------------------
@@ -434,6 +518,11 @@ def print_summary(res: dict, success: bool, why: str, out: Path, part: str = "")
     p(f"wam_driver:           {res.get('driver_state')}, {_fmt(res.get('driver_rate_hz', math.nan), ' Hz')}, cycle p99 "
       f"{_fmt(res.get('driver_cycle_p99_us', math.nan), ' us')}, rejected commands {res.get('driver_rejected_commands', 0)}, "
       f"missed replies {res.get('driver_missed_replies', 0)}")
+    if "real_time_factor" in res:
+        cpu = ", ".join(f"{k} {v:.3g}" for k, v in res.get("cpu_per_sim_second", {}).items())
+        p(f"simulated time:       real-time factor {_fmt(res['real_time_factor'], '', 3)} "
+          f"({_fmt(res['sim_seconds'], ' s', 4)} simulated in {_fmt(res['wall_seconds'], ' s', 4)} wall)")
+        p(f"CPU per simulated s:  {cpu}")
     p(f"inputs refused:       obstacles {res.get('rejected_obstacles', 0)} (controller), commands "
       f"{res.get('driver_rejected_commands', 0)} (wam_driver)")
     p(f"output:               {out}")
@@ -547,6 +636,7 @@ def run(args: argparse.Namespace) -> int:
                         raise RuntimeError(f"interrupted ({stop['signal']}) while waiting for fake_wam")
                     time.sleep(0.1)
         outcome = supervise(ex, demo, children, stop, args.timeout, t0, driver_verdict_wait(specs))
+        demo.cost.stop(children)
     except PartFailed as exc:
         outcome = Outcome(False, exc.why, exc.part)
     except RuntimeError as exc:
@@ -562,7 +652,8 @@ def run(args: argparse.Namespace) -> int:
         ex.shutdown(timeout_sec=1.0)
         demo.node.destroy_node()
         rclpy.try_shutdown()
-    res = analyse(demo.rec, t0, scenario, out, plots=not args.no_plots)
+    res = analyse(demo.rec, demo.rec.t0, scenario, out, plots=not args.no_plots)
+    res.update(demo.cost.figures())
     clear = res.get("min_clearance", math.nan)
     collided = not (clear > scenario.params.collision_margin)
     arrived = (res.get("measured_final_position_error", math.inf) <= GOAL_TOL[0]
@@ -737,6 +828,8 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
     while True:
         ex.spin_once(timeout_sec=0.05)
         now = time.monotonic() - t0
+        if demo.rec.ctl:
+            demo.cost.start(children)   # the stack is up: its running cost counts from here
         if stop["signal"]:
             return Outcome(False, f"interrupted ({stop['signal']})")
         for c in children:

@@ -11,11 +11,12 @@ from pathlib import Path
 from typing import Any
 
 PACKAGE = "cts_ros"
-# The driver's 500 Hz loop keeps the safety module's heartbeat (100 ms) alive: above the controller's own
-# SCHED_FIFO threads (loop_priority 50), so a busy machine (the decision worker, the demo's recorder) cannot
-# starve it and idle the arm.
-SIM_HEARTBEAT_TIMEOUT = 0.5  # s, simulate mode only
+# A real arm's driver runs SCHED_FIFO above the controller's loop (loop_priority 50), as libbarrett does. A
+# simulated arm runs on simulated time instead: every node of the stack on the simulation's /clock, nothing
+# real-time (a simulation must not take the CPU from the processes it simulates for), and a slow host only
+# makes the run take longer.
 DRIVER_RT_PRIORITY = 60
+DRIVER_RATE_HZ = 500.0  # config/wam.yaml's rate_hz: fake_wam's tick clock must match the driver's rate
 
 
 @dataclass(frozen=True)
@@ -51,28 +52,27 @@ def scenario_obstacle_shapes(scenario: str) -> list[str]:
 
 def stack_nodes(scenario: str, method: str | None = None, bus: str | None = None,
                 activate_after: float = 2.0) -> list[NodeSpec]:
-    """The stack for a scenario (bundled name or YAML path). ``bus`` None: the driver's in-process simulated
-    pucks on a python-can virtual bus; a SocketCAN channel (e.g. ``vcan0``): the driver on it and ``fake_wam``
-    as its own process there, pressing its simulated Shift+Activate once the driver's control loop has polled
-    it for ``activate_after`` s (pressed earlier, the heartbeat check would idle the arm before the driver runs)."""
-    ctl: dict[str, Any] = {"start_task": str(scenario), "obstacle_shapes": scenario_obstacle_shapes(scenario)}
+    """The stack for a scenario (bundled name or YAML path), on simulated time. ``bus`` None: the driver's
+    in-process simulated WAM (``can_interface: sim``); a SocketCAN channel (e.g. ``vcan0``): the driver on it and
+    ``fake_wam`` as its own process there, its clock the driver's position requests (``--tick-rate``), pressing
+    its simulated Shift+Activate once the driver's control loop has polled it for ``activate_after`` s (pressed
+    earlier, the heartbeat check would idle the arm before the driver runs)."""
+    # every node on the simulation's clock, normal scheduling
+    ctl: dict[str, Any] = {"start_task": str(scenario), "obstacle_shapes": scenario_obstacle_shapes(scenario),
+                           "use_sim_time": True, "loop_priority": 0}
     if method:
         ctl["method"] = method
     # the driver first: cts_demo starts the controller once the arm is active
     nodes = []
     if bus is None:
-        # the simulated safety module's heartbeat check runs in the driver's process: on a shared host a stall of
-        # that process looks like lost position traffic, so the simulation allows 0.5 s (a real module: <= 0.1 s)
-        nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
-                              {"simulate": True, "sim_heartbeat_timeout": SIM_HEARTBEAT_TIMEOUT},
-                              rt_priority=DRIVER_RT_PRIORITY))
+        nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",), {"can_interface": "sim"}))
     else:
         # the fake arm first: the driver looks for pucks when it configures
         nodes.insert(0, NodeSpec("fake_wam", "fake_wam", arguments=(
-            "--interface", "socketcan", "--channel", bus, "--activate-when-polled", f"{activate_after:g}"), ros=False))
+            "--interface", "socketcan", "--channel", bus, "--activate-when-polled", f"{activate_after:g}",
+            "--tick-rate", f"{DRIVER_RATE_HZ:g}"), ros=False))
         nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
-                              {"simulate": False, "can_interface": "socketcan", "can_channel": bus},
-                              rt_priority=DRIVER_RT_PRIORITY))
+                              {"can_interface": "socketcan", "can_channel": bus, "sim_time": True}))
     nodes.append(NodeSpec("controller", "controller", ("config/controller.yaml",), ctl))
     return nodes
 
@@ -103,6 +103,12 @@ def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
         else:
             spec = dataclasses.replace(spec, arguments=(*spec.arguments, "--" + name.replace("_", "-"), raw))
         by_name[node] = spec
+    fake, drv = by_name.get("fake_wam"), by_name.get("wam_driver")
+    if fake is not None and drv is not None and "rate_hz" in drv.parameters and "--tick-rate" in fake.arguments:
+        # fake_wam's clock moves one driver period per position request: it follows the driver's rate
+        args = list(fake.arguments)
+        args[args.index("--tick-rate") + 1] = f"{float(drv.parameters['rate_hz']):g}"
+        by_name["fake_wam"] = dataclasses.replace(fake, arguments=tuple(args))
     return [by_name[s.name] for s in specs]
 
 

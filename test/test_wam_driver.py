@@ -1,11 +1,13 @@
-"""The WAM driver core against in-process simulated pucks on a python-can ``virtual`` bus.
+"""The WAM driver core against the simulated WAM (the python-can backend ``sim``), and against ``fake_wam`` on a
+python-can ``virtual`` bus.
 
-Configuration runs against the fake in its own thread (real time, as on a real bus); the control tests then
-step driver and fake in lockstep on the simulated clock, so results do not depend on this machine's load.
+The Rig steps the driver and the simulated bus on one simulated clock (start-up included), so results do not
+depend on this machine's speed or load.
 Every test ends by checking the fake's violation log: the driver never sent an invalid or out-of-limit frame.
-Sections (§) refer to /work/shared/reference/barrett-wam-can.md.
+Sections (§) refer to the WAM CAN fact sheet (barrett-wam-can.md).
 """
 
+import math
 import threading
 import time
 import uuid
@@ -19,7 +21,11 @@ from cts_ros.wam import arm, protocol as pr
 from cts_ros.wam import pucks as pk
 from cts_ros.wam.driver import ConfigureError, DriverConfig, WamDriver
 
-URDF = "/work/main/urdf/wam7.urdf"
+from conftest import ROOT, new_domain_id
+from cts_ros.wam.bus import SimBus
+from cts_ros.wam.simtime import SimClock
+
+URDF = str(ROOT / "urdf" / "wam7.urdf")
 
 
 @pytest.fixture(scope="module")
@@ -28,26 +34,24 @@ def model():
 
 
 class Rig:
+    """The driver core on the simulated WAM bus (can_interface: sim), both on one simulated clock: start-up and
+    every tick are stepped in simulated time, so nothing depends on this machine's speed or load."""
+
     def __init__(self, model, cfg=None, configure=True, **sim_kw):
-        chan = f"wam-drv-{uuid.uuid4().hex}"
         self.sim = pk.SimWam(model, **sim_kw)
-        self.fake = pk.FakeWam(can.Bus(interface="virtual", channel=chan), self.sim)
+        self.clock = SimClock(real_time=False)
+        self.bus = SimBus(f"wam-drv-{uuid.uuid4().hex}", sim=self.sim, clock=self.clock.now)
         self.cfg = cfg or DriverConfig(wake_wait=0.4)
-        self.bus = can.Bus(interface="virtual", channel=chan)
-        self.drv = WamDriver(self.bus, self.cfg, model=model)
-        self.t = 0.0
+        self.drv = WamDriver(self.bus, self.cfg, model=model, clock=self.clock.now, sleep=self.clock.sleep)
         if configure:
             self.configure()
 
+    @property
+    def t(self) -> float:
+        return self.clock.now()
+
     def configure(self):
-        # the fake answers inside the driver's sends (no thread): start-up does not depend on this machine's load
-        self.drv.after_send = self.fake.pump
-        try:
-            self.drv.configure()
-        finally:
-            self.drv.after_send = None
-            self.fake._clock_base = None
-        self.t = self.sim.t
+        self.drv.configure()
 
     def start(self, activate=True):
         self.drv.start(self.t)
@@ -58,13 +62,11 @@ class Rig:
             assert self.drv.active
 
     def tick(self):
-        d, f = self.drv, self.fake
-        d.begin_tick(self.t)
-        f.poll(self.t)
+        d, t = self.drv, self.t
+        d.begin_tick(t)
         d.collect(None)
-        r = d.end_tick(self.t)
-        f.poll(self.t)
-        self.t += self.cfg.period
+        r = d.end_tick(t)
+        self.clock.advance(self.cfg.period)
         return r
 
     def run(self, n, command=None):
@@ -90,9 +92,7 @@ class Rig:
             assert all(abs(v) <= min(l, arm.TL2_DEFAULT - 1) for v, l in zip(vals, lims)), (f, vals)
 
     def close(self):
-        self.fake.stop()
         self.bus.shutdown()
-        self.fake.bus.shutdown()
 
 
 @pytest.fixture
@@ -561,7 +561,7 @@ def test_bus_off_faults(rig):
     rig.start()
     rig.run(20)
     # SocketCAN reports bus-off as an error frame with class 0x40 in its ID
-    rig.fake.bus.send(can.Message(is_error_frame=True, arbitration_id=0x40, is_extended_id=False))
+    rig.bus.deliver(can.Message(is_error_frame=True, arbitration_id=0x40, is_extended_id=False))
     rig.run(2)
     assert rig.drv.fault == "CAN bus-off"
     assert rig.drv.diagnostics()["bus"] == "bus-off"
@@ -666,9 +666,9 @@ def test_preempted_tick_does_not_fake_an_overvelocity(model):
 
     r = Rig(model)
     try:
-        r.drv.clock = now
-        r.drv.after_send = lambda: r.fake.poll(clock["t"])   # a puck answers at the instant the request arrives
         clock["t"] = r.t
+        r.drv.clock = now
+        r.bus.clock = lambda: clock["t"]       # a puck answers (and samples) at the instant the request arrives
         r.drv.start(r.t)
         for _ in range(5):
             r.drv.tick()
@@ -700,68 +700,54 @@ def test_preempted_tick_does_not_fake_an_overvelocity(model):
         r.close()
 
 
-def _j2_ramp_on_a_slow_host(model, late_periods: float) -> tuple[float, float]:
-    """simulate: true pucks (pumped inside the driver's sends, max_catchup as the node sets it) and the driver on
-    one injected clock; the loop runs every ``late_periods`` periods while J2 is commanded along a ramp eased
-    in to 0.45 rad/s. Returns (peak measured J2 speed, final J2 lag behind the command)."""
-    from cts_ros.nodes.wam_driver import sim_max_catchup
-
-    clock = {"t": 1000.0}
+def _driven_trajectory(model, tick_delay: float) -> tuple[np.ndarray, np.ndarray]:
+    """The driver on the simulated WAM, as the wam_driver node runs it in simulate mode (simulated clock, paced
+    to real time), tracking one fixed command stream: J2 eased in to 0.45 rad/s, J5 back and forth. Every tick
+    is held up ``tick_delay`` wall seconds (a slow or busy host). Returns (simulated times, measured joints)."""
+    clock = SimClock(real_time=True)
+    sim = pk.SimWam(model)
+    bus = SimBus(f"wam-speed-{uuid.uuid4().hex}", sim=sim, clock=clock.now)
     cfg = DriverConfig(wake_wait=0.4)
-    chan = f"wam-slow-{uuid.uuid4().hex}"
-    fake = pk.FakeWam(can.Bus(interface="virtual", channel=chan), pk.SimWam(model),
-                      max_catchup=sim_max_catchup(cfg.rate_hz), clock=lambda: clock["t"])
-
-    def sleep(s):
-        clock["t"] += s
-
-    bus = can.Bus(interface="virtual", channel=chan)
-    drv = WamDriver(bus, cfg, model=model, clock=lambda: clock["t"], sleep=sleep, after_send=fake.pump)
+    drv = WamDriver(bus, cfg, model=model, clock=clock.now, sleep=clock.sleep)
+    ts, qs = [], []
     try:
-        fake.attach_clock()
         drv.configure()
-        drv.start()
-        for _ in range(5):
-            drv.tick()
-            clock["t"] += cfg.period
-        assert fake.sim.activate()
-        for _ in range(cfg.status_poll_ticks * 2 + 1):
-            drv.tick()
-            clock["t"] += cfg.period
-        assert drv.active
-        cmd = np.clip(drv.q, arm.JOINT_LOWER + 0.01, arm.JOINT_UPPER - 0.01)
-        for _ in range(100):
-            ok, why = drv.set_command(cmd)
-            assert ok, why
-            drv.tick()
-            clock["t"] += cfg.period
-        dt = late_periods * cfg.period        # the loop's real period on this host
-        vmax = 0.0
-        t0 = clock["t"]
-        while clock["t"] < t0 + 1.5:
-            cmd[1] += 0.45 * dt * min(1.0, (clock["t"] - t0) / 0.3)
-            ok, why = drv.set_command(cmd)
-            assert ok, why
-            res = drv.tick()
+        drv.start(clock.now())
+        start = None
+        for k in range(400):
+            if k == 5:
+                assert sim.activate()
+            if k == 60:
+                assert drv.active
+                start = np.clip(drv.q, arm.JOINT_LOWER + 0.05, arm.JOINT_UPPER - 0.05)
+            if start is not None:
+                s = (k - 60) * cfg.period
+                cmd = start.copy()
+                cmd[1] += 0.45 * (s * s / 0.4 if s < 0.2 else s - 0.1)
+                cmd[4] += 0.05 * math.sin(8.0 * s)
+                ok, why = drv.set_command(cmd, clock.now())
+                assert ok, why
+            if tick_delay:
+                time.sleep(tick_delay)
+            res = drv.tick(clock.now())
             assert drv.fault is None, drv.fault
-            vmax = max(vmax, abs(float(res.v[1])))
-            clock["t"] += dt
-        return vmax, float(cmd[1] - drv.q[1])
+            ts.append(clock.now())
+            qs.append(res.q)
+            clock.advance(cfg.period)
     finally:
         bus.shutdown()
-        fake.bus.shutdown()
+    return np.array(ts), np.array(qs)
 
 
-@pytest.mark.parametrize("late_periods", [2.0, 3.0])
-def test_simulate_mode_on_a_slow_host_moves_the_arm_as_an_on_time_one(model, late_periods):
-    """A host that runs the loop only every 2 or 3 periods (CI's machine ran the simulate-mode driver at ~200 Hz).
-    The driver's reference advances by the time that passed, up to 3 periods; the in-process pucks must
-    integrate that same time, or the reference outruns a frozen arm and the PID drives it faster (with the
-    simulation capped at 1.2 periods: J2's peak 0.60 rad/s at 3 periods late against 0.47 on time)."""
-    v_on_time, _ = _j2_ramp_on_a_slow_host(model, 1.0)
-    v_late, lag = _j2_ramp_on_a_slow_host(model, late_periods)
-    assert v_late <= 1.1 * v_on_time, (v_late, v_on_time)
-    assert abs(lag) < 0.01, lag          # and the arm kept up with the command
+def test_simulated_trajectory_does_not_depend_on_host_speed(model):
+    """The same command stream through the driver and the simulated WAM twice: once at real time, once with every
+    tick held up 3 periods in wall time (a host 4x too slow). Indexed by simulated time, the joint trajectories
+    are identical, bit for bit: the simulation is the clock."""
+    t_fast, q_fast = _driven_trajectory(model, 0.0)
+    t_slow, q_slow = _driven_trajectory(model, 3 * DriverConfig().period)
+    assert np.array_equal(t_fast, t_slow)
+    assert np.abs(q_fast[-1] - q_fast[60]).max() > 0.1      # the arm did move (J2 ~0.13 rad)
+    assert np.array_equal(q_fast, q_slow), np.abs(q_fast - q_slow).max()
 
 
 def test_torque_saturation_on_the_bus(model):
@@ -787,9 +773,17 @@ def test_torque_saturation_on_the_bus(model):
 
 def test_realtime_threads(model):
     """Driver loop and fake each in their own thread on wall-clock time (no timing asserted)."""
-    r = Rig(model, cfg=DriverConfig(wake_wait=0.4, max_missed_ticks=100))   # tolerant: this machine may be busy
+    chan = f"wam-rt-{uuid.uuid4().hex}"
+    sim = pk.SimWam(model)
+    fake = pk.FakeWam(can.Bus(interface="virtual", channel=chan), sim)
+    bus = can.Bus(interface="virtual", channel=chan)
+    cfg = DriverConfig(wake_wait=0.4, reply_timeout=0.5, max_missed_ticks=100)   # tolerant: this machine may be busy
+    r = type("R", (), {})()
+    r.cfg, r.sim, r.fake = cfg, sim, fake
+    r.drv = WamDriver(bus, cfg, model=model)
     try:
         r.fake.start()
+        r.drv.configure()
         r.drv.start()
         stop = threading.Event()
         results = []
@@ -804,17 +798,51 @@ def test_realtime_threads(model):
 
         th = threading.Thread(target=loop, daemon=True)
         th.start()
-        time.sleep(0.3)
+        _wait_for(lambda: len(results) >= 100, 60.0)     # events, not wall-clock windows: a slow host only waits
         r.sim.activate()
-        time.sleep(0.7)
+        _wait_for(lambda: sum(x.fresh for x in results) >= 200, 120.0)
         stop.set()
-        th.join(2.0)
+        th.join(5.0)
         r.fake.stop()
         assert sum(x.fresh for x in results) > 50
         assert r.sim.position_requests > 50
-        r.check_bus_clean()
+        assert sim.violations == [], "\n".join(map(str, sim.violations[:10]))
     finally:
-        r.close()
+        fake.stop()
+        bus.shutdown()
+        fake.bus.shutdown()
+
+
+def _wait_for(cond, timeout: float, step: float = 0.02) -> bool:
+    """Poll ``cond`` until it holds or ``timeout`` wall seconds pass (a slow host waits longer, never fails sooner)."""
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            return False
+        time.sleep(step)
+    return True
+
+
+def _configure_when_up(drv, timeout: float = 120.0) -> None:
+    """Configure once the fake answers (its model load takes a while on a slow host)."""
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            drv.configure()
+            return
+        except ConfigureError:
+            if time.monotonic() > end:
+                raise
+
+
+def _ticks_in_real_time(drv, n: int) -> int:
+    """n ticks at the driver's rate on the wall clock; returns how many were fresh."""
+    nxt, fresh = time.monotonic(), 0
+    for _ in range(n):
+        fresh += drv.tick().fresh
+        nxt += drv.cfg.period
+        time.sleep(max(0.0, nxt - time.monotonic()))
+    return fresh
 
 
 # --------------------------------------------------------------------------- fake_wam as a program
@@ -825,30 +853,30 @@ def test_fake_wam_main_with_driver_core(model, tmp_path):
 
     from cts_ros.nodes import fake_wam
 
+    import os
+
     chan = f"wam-fake-main-{uuid.uuid4().hex}"
     rep = tmp_path / "report.json"
-    th = threading.Thread(target=fake_wam.main, args=([
-        # the fake's lifetime is wall-clock: generous, so a slow model load or configure on a loaded machine
-        # cannot make the fake exit under the driver's feet
-        "--interface", "virtual", "--channel", chan, "--duration", "15.0", "--activate-after", "1.2",
-        "--boot-time", "0.1", "--report", str(rep)],), daemon=True)
+    r_fd, w_fd = os.pipe()
+    stdin, commands = os.fdopen(r_fd, "r"), os.fdopen(w_fd, "w")
+    # ended by "quit" on its stdin once the driver is done; --duration only as a last resort
+    th = threading.Thread(target=fake_wam.main, kwargs=dict(argv=[
+        "--interface", "virtual", "--channel", chan, "--duration", "600", "--activate-after", "1.2",
+        "--boot-time", "0.1", "--stdin", "--report", str(rep)], stdin=stdin), daemon=True)
     th.start()
-    time.sleep(0.5)      # model load
     bus = can.Bus(interface="virtual", channel=chan)
-    drv = WamDriver(bus, DriverConfig(wake_wait=0.3, reply_timeout=0.5), model=model)
+    drv = WamDriver(bus, DriverConfig(wake_wait=0.3, reply_timeout=0.5, max_missed_ticks=100), model=model)
     try:
-        drv.configure()
+        _configure_when_up(drv)
         drv.start()
-        t_end = time.monotonic() + 1.2
-        nxt = time.monotonic()
-        while time.monotonic() < t_end:
-            drv.tick()
-            nxt += drv.cfg.period
-            time.sleep(max(0.0, nxt - time.monotonic()))
+        _ticks_in_real_time(drv, 200)
         drv.stop()
     finally:
+        commands.write("quit\n")
+        commands.flush()
         th.join(30.0)
         bus.shutdown()
+        commands.close()
     summary = json.loads(rep.read_text())
     assert summary["violations"] == []
     assert summary["position_requests"] > 50 and summary["torque_frames"] > 100
@@ -870,33 +898,30 @@ def test_fake_wam_corrupt_flag_and_stdin_command(model, tmp_path):
     r_fd, w_fd = os.pipe()
     stdin, commands = os.fdopen(r_fd, "r"), os.fdopen(w_fd, "w")
     th = threading.Thread(target=fake_wam.main, kwargs=dict(argv=[
-        "--interface", "virtual", "--channel", chan, "--duration", "30.0", "--activate-after", "0.5",
+        "--interface", "virtual", "--channel", chan, "--duration", "600", "--activate-after", "0.5",
         "--boot-time", "0.1", "--corrupt", "2", "--stdin", "--report", str(rep)], stdin=stdin), daemon=True)
     th.start()
-    time.sleep(0.5)      # model load
     bus = can.Bus(interface="virtual", channel=chan)
     # the first two replies (puck 1's STAT) arrive corrupted: start-up reads them again
     drv = WamDriver(bus, DriverConfig(wake_wait=0.3, reply_timeout=0.3, max_missed_ticks=100), model=model)
 
-    def run(seconds):
-        t_end = time.monotonic() + seconds
-        nxt = time.monotonic()
-        fresh = 0
-        while time.monotonic() < t_end:
-            fresh += drv.tick().fresh
-            nxt += drv.cfg.period
-            time.sleep(max(0.0, nxt - time.monotonic()))
-        return fresh
-
     try:
-        drv.configure()
+        _configure_when_up(drv)
         drv.start()
-        assert run(0.5) > 20
+        assert _ticks_in_real_time(drv, 250) > 20
         before = drv.diagnostics()
         assert before["corrupt_replies"] == 0
         commands.write("corrupt 3\n")
         commands.flush()
-        assert run(0.8) > 20
+
+        def seen(d):
+            return d["corrupt_replies"] + d["unexpected_frames"]
+
+        for _ in range(40):      # until the fake's reader thread has taken the command and the three went out
+            assert _ticks_in_real_time(drv, 50) > 20
+            if seen(drv.diagnostics()) - seen(before) >= 3:
+                break
+        _ticks_in_real_time(drv, 50)
         after = drv.diagnostics()
         drv.stop()
         commands.write("quit\n")
@@ -923,8 +948,9 @@ def _ros_env(offset):
 
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(100 + (os.getpid() * 13 + offset) % 100)
-    env["PYTHONPATH"] = "/work/main" + (":" + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["ROS_DOMAIN_ID"] = str(new_domain_id())     # 1..100: safe from ephemeral-port clashes
+    # this checkout's code, wherever it is
+    env["PYTHONPATH"] = str(ROOT) + (":" + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
@@ -1007,7 +1033,9 @@ def test_node_simulated_closed_loop():
                 cmd = list(start); cmd[0] = start[0] + 0.2 * k / 100
                 pub.publish(Float64MultiArray(data=cmd))
                 spin(0.01)
-            for k in range(100):
+            # hold it until the arm is there (simulated time: a slow host only takes longer)
+            t1 = time.time()
+            while time.time() - t1 < 120 and abs(js[-1].position[0] - cmd[0]) > 0.005:
                 pub.publish(Float64MultiArray(data=cmd))
                 spin(0.01)
             out["q_end"] = list(js[-1].position)
@@ -1025,17 +1053,22 @@ def test_node_simulated_closed_loop():
             out["hold"] = call("/wam_driver/hold")
             def driver_diag():
                 return {kv.key: kv.value for s in diag[-1].status if s.name == "wam_driver: driver" for kv in s.values}
+            def wait_diag(pred, timeout=120):
+                # diagnostics come at 2 Hz of simulated time: wait for the one that shows it
+                n0, t = len(diag), time.time()
+                while time.time() - t < timeout and not (len(diag) > n0 and pred(driver_diag())):
+                    spin(0.05)
             # latched: the commands are ignored until ~/release
             for k in range(20):
                 pub.publish(Float64MultiArray(data=cmd))
                 spin(0.02)
-            spin(1.0)
+            wait_diag(lambda d: d.get("held") == "True" and int(d.get("commands_ignored_holding", 0)) > 0)
             out["diag_held"] = driver_diag()
             out["release"] = call("/wam_driver/release")
             for k in range(20):
                 pub.publish(Float64MultiArray(data=cmd))
                 spin(0.02)
-            spin(1.0)
+            wait_diag(lambda d: d.get("held") == "False")
             st = {s.name: [int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level), s.message,
                            {kv.key: kv.value for kv in s.values}] for s in diag[-1].status}
             out["diag"] = st
@@ -1117,7 +1150,7 @@ def test_node_loop_exception_latches_a_fault(monkeypatch, capfd):
     try:
         n = h.node
         h.wait(lambda: n.core.active and n.js_published > 50)
-        sim = n.sim_runner.sim
+        sim = n.sim
         assert all(p.props["MODE"] == 2 for p in sim.pucks.values())
         n.destroy_publisher(n.js_pub)
         h.wait(lambda: n.core.fault is not None)

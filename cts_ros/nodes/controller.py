@@ -9,6 +9,10 @@ Topics (relative names, so they follow the node's namespace and remappings):
   pub  ~/markers       visualization_msgs/MarkerArray obstacles, nearest-point segments, the task path
   srv  ~/stop          std_srvs/Trigger               cancel the task and hold the current pose
 
+Time: the wall clock on a real arm; with ``use_sim_time`` (a simulated arm publishing ``/clock``) the loop ticks on
+the simulation's clock and every timeout, age and stamp is in simulated time, so a slow host changes how long a
+run takes, not what the arm does.
+
 Threads: the control loop (its own thread with absolute deadlines: a tick never waits for a callback; it takes
 the joint states itself and, with publish_at_deadline, publishes at each deadline the command the tick before
 computed), the executor (obstacles, goals, timers, the service), the goal checker (IK), and the decision worker
@@ -32,6 +36,8 @@ from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray
@@ -171,6 +177,20 @@ class ControllerNode(Node):
         self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics)
         if cfg.markers_rate_hz > 0:
             self.create_timer(1.0 / cfg.markers_rate_hz, self._publish_markers)
+        # simulated time (use_sim_time: the simulated arm's /clock): the loop ticks on it, and every freshness,
+        # age and latency is measured in it; the wall clock otherwise
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._time_cv = threading.Condition()
+        if self.sim_time:
+            ros_clock = self.get_clock()
+            self._now = lambda: ros_clock.now().nanoseconds * 1e-9  # noqa: E731
+            self._wall = self._now
+            # one jump callback for the node's life: each /clock update wakes a loop waiting for its deadline
+            self._jump_handle = ros_clock.create_jump_callback(
+                JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None, on_clock_change=True),
+                post_callback=self._on_time_jump)
+        else:
+            self._now, self._wall = time.monotonic, time.time
         self._running = False
         self._loop_thread = threading.Thread(target=self._loop, name="cts-control-loop", daemon=True)
         # goal checks (IK, tens of ms for an unreachable goal) run off the executor, so state callbacks keep up
@@ -214,6 +234,17 @@ class ControllerNode(Node):
             self._loop_thread.join(timeout=2.0)
         self.core.worker.stop()
 
+    def _on_time_jump(self, _jump) -> None:
+        with self._time_cv:
+            self._time_cv.notify_all()
+
+    def _wait_until(self, deadline: float) -> None:
+        """Simulated time: block until the clock reaches ``deadline`` (or the node stops)."""
+        now = self._now
+        with self._time_cv:
+            while self._running and now() < deadline:
+                self._time_cv.wait(0.1)
+
     def _loop(self) -> None:
         cfg = self.cfg
         if cfg.loop_priority > 0:
@@ -226,18 +257,23 @@ class ControllerNode(Node):
         period = 1.0 / cfg.rate_hz
         ahead = cfg.loop_wake_ahead
         at_deadline = cfg.publish_at_deadline
-        clock = time.monotonic
+        clock, wall_clock, sim = self._now, self._wall, self.sim_time
         msg = Float64MultiArray()
         stats = self.stats
         pending = None  # publish_at_deadline: (command, state age, wall time) computed by the tick before
+        if sim:
+            self._wait_until(1e-9)  # the first /clock: simulated time starts when the simulation runs
         deadline = clock() + period
         last = None
         while self._running and rclpy.ok(context=self.context):
-            delay = deadline - clock() - ahead
-            if delay > 0:
-                time.sleep(delay)  # releases the GIL
-            while clock() < deadline:
-                pass  # the last loop_wake_ahead on the clock: waking up (and getting the GIL) is not in the period
+            if sim:
+                self._wait_until(deadline)  # the simulation's clock: no wall-clock deadline, no busy wait
+            else:
+                delay = deadline - clock() - ahead
+                if delay > 0:
+                    time.sleep(delay)  # releases the GIL
+                while clock() < deadline:
+                    pass  # the last loop_wake_ahead on the clock: waking up (and getting the GIL) is not in the period
             start = clock()
             late = start - deadline
             if late > period:  # later than one period: an overrun
@@ -257,7 +293,7 @@ class ControllerNode(Node):
                 pending = None
             if self._states_in_loop:
                 self._take_joint_states()
-            wall = time.time()
+            wall = wall_clock()
             try:
                 cmd = self.core.tick(start, wall)
             except Exception as exc:  # noqa: BLE001 - the core already holds on errors; this is the last net
@@ -285,7 +321,7 @@ class ControllerNode(Node):
                 return False
             raise
         if math.isfinite(age):
-            self.stats.add_latency(age + time.time() - wall)
+            self.stats.add_latency(age + self._wall() - wall)
         return True
 
     # --- inputs ----------------------------------------------------------------------------------------
@@ -296,7 +332,11 @@ class ControllerNode(Node):
 
     def _take_joint_states(self) -> None:
         """Every joint state received since the last tick, in order (the loop thread; see take_from_executor)."""
+        sim = self.sim_time
         for msg, info in take_messages(self._state_sub):
+            if sim:
+                self._on_joint_state(msg)  # its stamp is the simulated instant it was measured
+                continue
             now, wall = time.monotonic(), time.time()
             received = info.get("received_timestamp", 0) * 1e-9 if isinstance(info, dict) else 0.0
             # its reception time on the monotonic clock (it waited in the reader's queue since)
@@ -304,7 +344,10 @@ class ControllerNode(Node):
             self._on_joint_state(msg, rx)
 
     def _on_joint_state(self, msg: JointState, rx: float | None = None) -> None:
-        rx = time.monotonic() if rx is None else rx
+        if rx is None:
+            st = msg.header.stamp
+            # simulated time: a state is as old as its stamp says (the simulation stamps the instant it measured)
+            rx = (st.sec + 1e-9 * st.nanosec) if self.sim_time and (st.sec or st.nanosec) else self._now()
         try:
             q = parse_joint_state(msg.name, msg.position, self.cfg.joint_names, self._index_cache)
         except InputError as exc:

@@ -3,11 +3,15 @@
 Seven motor pucks and the safety module answer as the puck protocol says (cts_ros.wam.pucks); the arm moves by
 pinocchio ABA on the wam7 model plus joint friction. Typical use, on a SocketCAN bus:
 
-    fake_wam --interface socketcan --channel vcan0 --activate-when-polled 1.0
+    fake_wam --interface socketcan --channel vcan0 --activate-when-polled 1.0 [--tick-rate 500]
+
+``--tick-rate HZ``: simulated time. Each position request advances the simulation by exactly 1/HZ s, so a reply
+that is late in wall time is still on time in simulated time and a slow host changes nothing the arm does (the
+driver runs with ``sim_time: true`` and publishes that time on /clock).
 
 The pendant: ``--activate-after S`` presses Shift+Activate S seconds after start (negative: never);
 ``--activate-when-polled S`` presses it once a host (the driver's control loop) has sent position requests
-without a gap for S seconds, as the person at the arm does once the driver runs (pressed before that, the safety
+without a gap for S seconds (simulated seconds with ``--tick-rate``), as the person at the arm does once the driver runs (pressed before that, the safety
 module's heartbeat check idles the arm again at once); at run time
 SIGUSR1 = Shift+Activate, SIGUSR2 = Shift+Idle, or, with ``--stdin``, the lines ``activate``, ``idle``,
 ``estop``, ``reset N``, ``silent N…``, ``corrupt N`` (the next N motor-puck replies corrupted: a position reply
@@ -29,6 +33,7 @@ from collections import Counter
 from typing import Optional
 
 from ..wam import pucks as pk
+from ..wam.bus import open_bus
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,6 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--activate-after", type=float, default=-1.0, help="simulated Shift+Activate after S s")
     ap.add_argument("--activate-when-polled", type=float, default=-1.0,
                     help="simulated Shift+Activate once position requests have kept coming for S s")
+    ap.add_argument("--tick-rate", type=float, default=0.0, metavar="HZ",
+                    help="simulated time: each position request of the host advances the simulation by 1/HZ s, "
+                         "however late it arrives in wall time (the host's loop at HZ, wam_driver sim_time: true); "
+                         "0: the simulation follows the wall clock")
     ap.add_argument("--heartbeat-timeout", type=float, default=0.100)
     ap.add_argument("--velocity-escalation", type=float, default=0.5)
     ap.add_argument("--boot-time", type=float, default=0.3)
@@ -143,11 +152,17 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
                     faults=pk.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent),
                                              corrupt_next=args.corrupt))
     try:
-        bus = pk.open_bus(args.interface, args.channel)
+        bus = open_bus(args.interface, args.channel)
     except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
         print(f"fake_wam: cannot open {args.interface}:{args.channel}: {e}", file=sys.stderr, flush=True)
         return 2
-    fake = pk.FakeWam(bus, sim, max_catchup=args.max_catchup)
+    if args.tick_rate < 0:
+        print("fake_wam: --tick-rate needs HZ >= 0", file=sys.stderr, flush=True)
+        return 2
+    fake = pk.FakeWam(bus, sim, max_catchup=args.max_catchup,
+                      tick_period=1.0 / args.tick_rate if args.tick_rate > 0 else None)
+    # the pendant's timing is in the simulation's time (with --tick-rate: the host's ticks)
+    sim_now = (lambda: sim.t) if args.tick_rate > 0 else time.monotonic
     stop = threading.Event()
     in_main = threading.current_thread() is threading.main_thread()
     if in_main:
@@ -168,6 +183,7 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
              args.vers, args.safety_vers)
     print("fake_wam: ready", flush=True)
     t0 = time.monotonic()
+    s0 = sim_now()
     activated = args.activate_after < 0
     on_poll = args.activate_when_polled >= 0
     polled_since = last_poll = None
@@ -176,9 +192,9 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
     try:
         while not stop.is_set():
             stop.wait(0.05)
-            now = time.monotonic()
-            el = now - t0
-            if not activated and el >= args.activate_after:
+            now = sim_now()
+            el = time.monotonic() - t0
+            if not activated and now - s0 >= args.activate_after:
                 activated = True
                 log.info("simulated pendant: Shift+Activate %s", "ok" if sim.activate() else "refused")
             if on_poll:

@@ -2,10 +2,15 @@
 
 A thin rclpy adapter over :class:`cts_ros.wam.driver.WamDriver`:
 
-* configure: open the bus (``can_interface`` socketcan | virtual, ``can_channel``), find and wake pucks 1-7 and
-  the safety module, read their firmware tables and constants. With ``simulate: true`` the pucks are simulated
-  in-process (:mod:`cts_ros.wam.pucks`) on a python-can virtual bus, and the pendant is activated
-  automatically ``sim_activate_delay`` s after activation unless ``sim_auto_activate`` is false.
+* configure: open the bus (``can_interface`` socketcan | virtual | sim, ``can_channel``), find and wake pucks 1-7
+  and the safety module, read their firmware tables and constants. ``can_interface: sim`` (or ``simulate: true``)
+  is the simulated WAM as a python-can bus backend (:mod:`cts_ros.wam.bus`); the pendant is then activated
+  automatically ``sim_activate_delay`` s (simulated) after activation unless ``sim_auto_activate`` is false.
+* simulated time: with a simulated arm (``can_interface: sim``, or ``sim_time: true`` with ``fake_wam`` on a vcan
+  bus) the simulation is the clock. Each tick advances it by exactly one period, it is published on ``/clock``
+  (rosgraph_msgs/Clock), every stamp and timeout of this node is in it, and the loop never runs ahead of real
+  time (on a slow host it runs behind: ``real_time_factor`` in diagnostics). The loop then runs with normal
+  scheduling. A real arm keeps the wall clock.
 * activate: a control thread at ``rate_hz`` publishes ``joint_states`` (wam_j1..wam_j7: position, velocity,
   effort) and tracks ``joint_commands`` (std_msgs/Float64MultiArray, 7 positions) with libbarrett's PID plus
   gravity compensation. ``listen_only: true`` only reads and publishes.
@@ -27,7 +32,7 @@ The driver never activates the arm: only Shift+Activate on the pendant does. Par
 """
 from __future__ import annotations
 
-import os
+import math
 import sys
 import threading
 import time
@@ -41,13 +46,17 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from ._cli import help_requested, print_help
 from ..wam import arm
-from ..wam.driver import MAX_LATE_PERIODS, ConfigureError, DriverConfig, WamDriver
+from ..wam.bus import SIM_INTERFACE, open_bus
+from ..wam.driver import ConfigureError, DriverConfig, WamDriver
+from ..wam.simtime import SimClock
 
 # node parameter -> default; per-joint lists are the driver's DriverConfig fields of the same name
 _D = DriverConfig()
@@ -66,10 +75,13 @@ DEFAULTS = {
     "max_joint_step": _D.max_joint_step,
     "gravity_compensation": _D.gravity_compensation,
     "listen_only": _D.listen_only,
-    "simulate": False,
+    "simulate": False,              # the same as can_interface: sim
+    "sim_time": False,              # the arm is simulated (fake_wam on vcan): its ticks are the clock, on /clock
+    "sim_real_time": True,          # simulated time never runs ahead of real time (false: as fast as it can)
+    "sim_reply_wall_wait": 1.0,     # sim_time on a CAN bus: wall s a tick waits for replies due in simulated time
     "sim_auto_activate": True,
     "sim_activate_delay": 0.5,
-    "sim_heartbeat_timeout": 0.1,   # simulated safety module's heartbeat (§7.1); raise it on a loaded machine
+    "sim_heartbeat_timeout": 0.1,   # simulated safety module's heartbeat (§7.1), in simulated time
     "autostart": True,
     "robot": "wam7",
     "n56": _D.n56,
@@ -88,14 +100,6 @@ _CFG_KEYS = ("rate_hz", "kp", "ki", "kd", "control_signal_limit", "integrator_li
              "wake_wait", "reply_timeout", "fix_groups", "define_home_if_unzeroed")
 
 
-def sim_max_catchup(rate_hz: float) -> float:
-    """simulate: true: the most the in-process pucks integrate at once after a late tick: the span the driver's
-    PID and reference advance by (MAX_LATE_PERIODS). Less, and on a slow host the reference outruns a frozen
-    arm and the PID drives it faster than commanded; more, and a stalled loop lets the arm run on its last torque
-    for longer than the driver accounts for."""
-    return MAX_LATE_PERIODS / rate_hz
-
-
 def _f(x):
     return tuple(float(v) for v in x) if isinstance(x, (list, tuple)) else x
 
@@ -108,22 +112,29 @@ class WamDriverNode(LifecycleNode):
             self.declare_parameter(k, v, dyn)
         self.core: Optional[WamDriver] = None
         self.bus = None
-        self.sim_runner = None
+        self.sim = None                      # the simulated arm (SimWam) behind can_interface: sim
+        self.sim_clock: Optional[SimClock] = None
+        self._activate_at: Optional[float] = None   # simulated pendant: Shift+Activate at this simulated time
         self._loop: Optional[threading.Thread] = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.overruns = 0
         self.rate_measured = 0.0
+        self.rtf = math.nan               # simulated seconds per wall second (sim time only)
         self.js_published = 0
         self.loop_exceptions = 0
-        self.fault_stamp: Optional[float] = None  # wall-clock s (as header stamps) when the loop saw the fault
+        self.fault_stamp: Optional[float] = None  # s, on the clock of the header stamps, when the loop saw the fault
+        self.tick_cost_warned = False
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # /clock as rclcpp's ClockQoS: only the latest time matters
+        self.clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=1,
+                                                                           reliability=ReliabilityPolicy.BEST_EFFORT))
         self.js_pub = self.create_publisher(JointState, "joint_states", qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
         self.create_service(Trigger, "~/hold", self._on_hold)
         self.create_service(Trigger, "~/release", self._on_release)
-        if self.p("simulate"):
+        if self.simulated():
             # fault injection into the in-process simulation: simulate mode only (a real arm has no such service)
             self.create_service(SetBool, "~/sim/silence", self._on_sim_silence)
             self.create_service(Trigger, "~/sim/estop", self._on_sim_estop)
@@ -133,6 +144,16 @@ class WamDriverNode(LifecycleNode):
     def p(self, name):
         return self.get_parameter(name).value
 
+    def simulated(self) -> bool:
+        """The arm is simulated in this process (can_interface: sim)."""
+        return bool(self.p("simulate")) or str(self.p("can_interface")) == SIM_INTERFACE
+
+    def _stamp(self):
+        """Now, as a message stamp, on this node's clock (simulated time when the simulation is the clock)."""
+        return self.get_clock().now().to_msg()
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
     # ------------------------------------------------------------------ lifecycle
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
@@ -144,14 +165,13 @@ class WamDriverNode(LifecycleNode):
             self.get_logger().error(f"bad parameter: {e}")
             return TransitionCallbackReturn.FAILURE
         model = None
-        if cfg.gravity_compensation or self.p("simulate"):
+        if cfg.gravity_compensation or self.simulated():
             from ..core.model import load_robot
 
             model = load_robot(str(self.p("robot"))).model
         try:
-            self._open_bus(model)
-            pump = self.sim_runner.pump if self.sim_runner is not None else None
-            self.core = WamDriver(self.bus, cfg, model=model, after_send=pump)
+            kw = self._open_bus(model)
+            self.core = WamDriver(self.bus, cfg, model=model, **kw)
             self.core.configure()
         except (ConfigureError, ValueError, OSError) as e:
             self.get_logger().error(f"configure failed: {e}")
@@ -167,30 +187,48 @@ class WamDriverNode(LifecycleNode):
             f"safety {d['safety_mode']}, q = {np.round(self.core.q, 3).tolist()}")
         return TransitionCallbackReturn.SUCCESS
 
-    def _open_bus(self, model) -> None:
-        from ..wam.pucks import open_bus
-
+    def _open_bus(self, model) -> dict:
+        """Open the bus; returns the driver core's time keywords (clock, sleep, reply_wall_wait)."""
         interface, channel = str(self.p("can_interface")), str(self.p("can_channel"))
-        if self.p("simulate"):
-            from ..wam.pucks import FakeWam, SafetySpec, SimWam
+        if self.simulated():
+            from ..wam.pucks import SafetySpec, SimWam
 
-            # the embedded default where no CAN bus exists: same codec, an in-process virtual bus
-            interface = "virtual"
-            channel = f"wam_sim_{os.getpid()}_{channel}"
-            # the pucks answer inside the driver's own sends (FakeWam.pump): no second thread, no GIL hand-over
+            # the simulation is the clock: it starts at 0 and moves only with this node (start-up waits, ticks)
+            self.sim_clock = SimClock(real_time=bool(self.p("sim_real_time")))
             safety = SafetySpec(heartbeat_timeout=float(self.p("sim_heartbeat_timeout")))
-            # when this machine stalls the loop, the simulated arm waits beyond the span the driver accounts for
-            # (sim_max_catchup) instead of running on the last torque: host load must not look like arm motion
-            self.sim_runner = FakeWam(open_bus(interface, channel), SimWam(model, safety=safety),
-                                      max_catchup=sim_max_catchup(float(self.p("rate_hz"))))
-            self.sim_runner.attach_clock()
+            self.sim = SimWam(model, safety=safety, t0=self.sim_clock.now())
+            self._use_sim_clock()
+            self.bus = open_bus(SIM_INTERFACE, channel, sim=self.sim, clock=self.sim_clock.now)
+            return {"clock": self.sim_clock.now, "sleep": self.sim_clock.sleep}
+        if self.p("sim_time"):
+            # the arm is simulated by fake_wam on this bus, its clock moved on by each of our position requests;
+            # never on a real arm (a real arm's physics run on the wall clock)
+            if interface != "socketcan" or not channel.startswith("vcan"):
+                raise ValueError(f"sim_time: true needs a simulated arm (can_interface: sim, or fake_wam on a vcan "
+                                 f"channel), not {interface}:{channel}")
+            self.sim_clock = clock = SimClock(real_time=bool(self.p("sim_real_time")))
+            self._use_sim_clock()
+
+            def sleep(dt: float) -> None:      # start-up waits: the fake's clock follows the wall clock then
+                time.sleep(dt)
+                clock.sleep(dt)
+            self.bus = open_bus(interface, channel)
+            return {"clock": clock.now, "sleep": sleep, "reply_wall_wait": float(self.p("sim_reply_wall_wait"))}
         self.bus = open_bus(interface, channel)
+        return {}
+
+    def _use_sim_clock(self) -> None:
+        """This node's own clock is the simulation's: stamps, timers and throttled logs run on it (as they would
+        with use_sim_time, without subscribing to the /clock this node publishes)."""
+        c = self.get_clock()
+        c._set_ros_time_is_active(True)   # rclpy's TimeSource does the same for use_sim_time
+        self._set_time(self.sim_clock.now())
+
+    def _set_time(self, t: float) -> None:
+        self.get_clock().set_ros_time_override(Time(nanoseconds=int(round(t * 1e9))))
 
     def _close_bus(self) -> None:
-        if self.sim_runner is not None:
-            self.sim_runner.stop()
-            self.sim_runner.bus.shutdown()
-            self.sim_runner = None
+        self.sim = None
         if self.bus is not None:
             try:
                 self.bus.shutdown()
@@ -202,20 +240,22 @@ class WamDriverNode(LifecycleNode):
         self.core.start()
         self.fault_stamp = None
         self._stop.clear()
-        self._loop = threading.Thread(target=self._run, name="wam_loop", daemon=True)
+        self._activate_at = None
+        if self.sim is not None and self.p("sim_auto_activate"):
+            # the person at the arm presses Shift+Activate this long (simulated) after the loop starts
+            self._activate_at = self.sim_clock.now() + float(self.p("sim_activate_delay"))
+        target = self._run if self.sim_clock is None else self._run_sim
+        self._loop = threading.Thread(target=target, name="wam_loop", daemon=True)
         self._loop.start()
-        if self.sim_runner is not None and self.p("sim_auto_activate"):
-            delay = float(self.p("sim_activate_delay"))
-            t = threading.Timer(delay, self._sim_pendant_activate)
-            t.daemon = True
-            t.start()
         self.get_logger().info(f"control loop at {self.core.cfg.rate_hz:g} Hz"
-                               + (" (listen only: no torque is ever sent)" if self.core.cfg.listen_only else ""))
+                               + (" (listen only: no torque is ever sent)" if self.core.cfg.listen_only else "")
+                               + (" on simulated time (published on /clock)" if self.sim_clock is not None else ""))
         return super().on_activate(state)
 
-    def _sim_pendant_activate(self) -> None:
-        if self.sim_runner is not None and not self._stop.is_set():
-            ok = self.sim_runner.sim.activate()
+    def _sim_pendant(self, now: float) -> None:
+        if self._activate_at is not None and now >= self._activate_at and self.sim is not None:
+            self._activate_at = None
+            ok = self.sim.activate()
             self.get_logger().info("simulated pendant: Shift+Activate" + ("" if ok else " refused (not idle)"))
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
@@ -244,38 +284,79 @@ class WamDriverNode(LifecycleNode):
 
     # ------------------------------------------------------------------ loop
 
+    def _tick_body(self, core: WamDriver, now: Optional[float] = None):
+        """One cycle and what follows it (joint states, the fault's first report); shared by both loops."""
+        try:
+            res = core.tick(now)   # without now: stamped by the core when the position request goes out
+            if res.fresh:
+                self._publish_js(res)
+        except Exception as e:  # noqa: BLE001 - the loop must never die with the pucks on the last torque
+            self.loop_exceptions += 1
+            if not self._crashed:     # once per activation, with the traceback; the loop then runs on, faulted
+                self._crashed = True
+                self.get_logger().error(f"unexpected exception in the control loop:\n{traceback.format_exc()}")
+            core.trip(f"loop exception: {type(e).__name__}: {e}")
+        if core.overspeed_warnings != self._overspeed:    # listen_only: a warning, never a fault
+            self._overspeed = core.overspeed_warnings
+            self.get_logger().warning(f"listen_only: {core.last_overspeed} (no fault: no torque is sent; "
+                                      f"{self._overspeed} such readings)", throttle_duration_sec=1.0)
+        if core.fault and not self._was_fault:
+            # every joint state published before this instant was measured before the fault; none follows
+            self.fault_stamp = self._now()
+            self.get_logger().error(f"FAULT: {core.fault} (torque zeroed, pucks idled; deactivate/activate "
+                                    f"to recover)")
+            self._was_fault = True
+
+    def _run_sim(self) -> None:
+        """The simulation is the clock: each tick is stamped with the simulated time, then the clock moves one
+        period on (waiting out the rest of it in wall time on a fast host) and is published on /clock. No
+        real-time priority: the simulation must not take the CPU from the processes it simulates for."""
+        core, clock = self.core, self.sim_clock
+        period = core.cfg.period
+        self._crashed, self._was_fault, self._overspeed = False, False, core.overspeed_warnings
+        msg = Clock()
+        n, w0, s0 = 0, time.monotonic(), clock.now()
+        while not self._stop.is_set():
+            now = clock.now()
+            self._sim_pendant(now)
+            self._tick_body(core, now)
+            self._set_time(clock.advance(period))
+            msg.clock = self.get_clock().now().to_msg()
+            self.clock_pub.publish(msg)
+            n += 1
+            if n % 500 == 0:
+                w = time.monotonic()
+                self.rate_measured = n / (w - w0)            # ticks per wall second
+                self.rtf = (clock.now() - s0) / (w - w0)
+                self.overruns = clock.behind    # ticks that ran more than a period behind real time
+                self._check_tick_cost(core)
+
+    def _check_tick_cost(self, core: WamDriver) -> None:
+        """Warn (once per activation) when this host cannot hold the configured rate: the tick's own CPU time
+        (median over the last 500) exceeds the period."""
+        tt = core.tick_times[-500:]
+        if self.tick_cost_warned or len(tt) < 100:
+            return
+        med = float(np.median(tt))
+        if med > core.cfg.period:
+            self.tick_cost_warned = True
+            self.get_logger().warning(
+                f"this host cannot hold {core.cfg.rate_hz:g} Hz: a tick costs {med * 1e3:.2f} ms of CPU (median), "
+                f"over the {core.cfg.period * 1e3:.2f} ms period; it holds about {0.9 / med:.0f} Hz"
+                + (" (simulated time runs slower than real time)" if self.sim_clock is not None else ""))
+
     def _run(self) -> None:
         core = self.core
         period = core.cfg.period
         nxt = time.monotonic()
         n, t_start = 0, time.monotonic()
-        was_fault = False
-        crashed = False
-        overspeed = core.overspeed_warnings
+        self._crashed, self._was_fault, self._overspeed = False, False, core.overspeed_warnings
         while not self._stop.is_set():
-            try:
-                res = core.tick()   # stamped by the core when the position request goes out
-                if res.fresh:
-                    self._publish_js(res)
-            except Exception as e:  # noqa: BLE001 - the loop must never die with the pucks on the last torque
-                self.loop_exceptions += 1
-                if not crashed:     # once per activation, with the traceback; the loop then runs on, faulted
-                    crashed = True
-                    self.get_logger().error(f"unexpected exception in the control loop:\n{traceback.format_exc()}")
-                core.trip(f"loop exception: {type(e).__name__}: {e}")
-            if core.overspeed_warnings != overspeed:    # listen_only: a warning, never a fault
-                overspeed = core.overspeed_warnings
-                self.get_logger().warning(f"listen_only: {core.last_overspeed} (no fault: no torque is sent; "
-                                          f"{overspeed} such readings)", throttle_duration_sec=1.0)
-            if core.fault and not was_fault:
-                # every joint state published before this instant was measured before the fault; none follows
-                self.fault_stamp = self.get_clock().now().nanoseconds * 1e-9
-                self.get_logger().error(f"FAULT: {core.fault} (torque zeroed, pucks idled; deactivate/activate "
-                                        f"to recover)")
-                was_fault = True
+            self._tick_body(core)
             n += 1
             if n % 500 == 0:
                 self.rate_measured = n / (time.monotonic() - t_start)
+                self._check_tick_cost(core)
             nxt += period
             delay = nxt - time.monotonic()
             if delay > 0:
@@ -286,7 +367,7 @@ class WamDriverNode(LifecycleNode):
 
     def _publish_js(self, res) -> None:
         msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self._stamp()
         msg.header.frame_id = str(self.p("frame_id"))
         msg.name = self.names
         msg.position = res.q.tolist()
@@ -331,7 +412,7 @@ class WamDriverNode(LifecycleNode):
         return response
 
     def _on_sim_silence(self, request, response):
-        sim = self.sim_runner.sim if self.sim_runner is not None else None
+        sim = self.sim
         if sim is None:
             response.success, response.message = False, "no simulation running (not configured)"
             return response
@@ -345,11 +426,12 @@ class WamDriverNode(LifecycleNode):
         return response
 
     def _on_sim_estop(self, request, response):
-        sim = self.sim_runner.sim if self.sim_runner is not None else None
+        sim = self.sim
         if sim is None:
             response.success, response.message = False, "no simulation running (not configured)"
             return response
-        sim.estop()
+        with sim.lock:       # the loop thread drives the simulation through the bus
+            sim.estop()
         response.success, response.message = True, "simulation: E-STOP pressed (fault injection)"
         self.get_logger().warning(response.message)
         return response
@@ -359,7 +441,7 @@ class WamDriverNode(LifecycleNode):
 
     def diagnostics_msg(self) -> DiagnosticArray:
         arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.header.stamp = self._stamp()
         if self.core is None:
             arr.status.append(DiagnosticStatus(level=DiagnosticStatus.STALE, name="wam_driver: driver",
                                                message="unconfigured", hardware_id="wam"))
@@ -371,7 +453,15 @@ class WamDriverNode(LifecycleNode):
         def kv(dct):
             return [KeyValue(key=k, value=str(v)) for k, v in dct.items() if k != "pucks"]
 
+        tt = self.core.tick_times[-500:]
+        cost = float(np.median(tt)) if tt else math.nan
         extra = {"rate_measured_hz": round(self.rate_measured, 1), "overruns": self.overruns,
+                 "sim_time": self.sim_clock is not None,
+                 "real_time_factor": round(self.rtf, 3) if self.sim_clock is not None else 1.0,
+                 "sim_time_s": round(self.sim_clock.now(), 4) if self.sim_clock is not None else "",
+                 "tick_cost_median_us": round(cost * 1e6, 1),
+                 "holdable_rate_hz": round(min(1000.0, 0.9 / cost), 0) if cost > 0 else "",
+                 "rate_held": bool(cost <= self.core.cfg.period) if cost > 0 else True,
                  "joint_states_published": self.js_published, "loop_exceptions": self.loop_exceptions,
                  "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}"}
         arr.status.append(DiagnosticStatus(level=level, name="wam_driver: driver", hardware_id="wam",

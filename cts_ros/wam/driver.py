@@ -1,10 +1,16 @@
 """The WAM driver core: start-up over the puck protocol and the PC-side joint control loop. No ROS.
 
 One :class:`WamDriver` owns a python-can bus. :meth:`WamDriver.configure` finds, wakes and reads the pucks
-(libbarrett's sequence, §3.2 of /work/shared/reference/barrett-wam-can.md); :meth:`WamDriver.tick` runs one
+(libbarrett's sequence, §3.2 of the WAM CAN fact sheet, barrett-wam-can.md); :meth:`WamDriver.tick` runs one
 control cycle (§9): request positions on group 4, collect the replies by a deadline, estimate velocity,
 PID + gravity, and send the two packed torque frames. A tick can also be split into
 :meth:`begin_tick` / :meth:`end_tick` so that tests can step the driver and the simulated arm in lockstep.
+
+The bus is any python-can bus: a real one (socketcan), or the simulated WAM (``sim``, :mod:`cts_ros.wam.bus`),
+driven the same way. ``clock`` and ``sleep`` are the driver's time: the wall clock on a real arm, the
+simulation's clock (:mod:`cts_ros.wam.simtime`) on a simulated one. With a simulated clock on a real bus (vcan and
+``fake_wam``), ``reply_wall_wait`` bounds in wall time how long a tick waits for replies that are due in
+simulated time.
 
 Safety rules (issue 4): the driver never activates the arm (only the pendant does); commands are checked
 before use; a fault zeroes the torque, idles the pucks and stays latched until :meth:`stop`/:meth:`start`.
@@ -206,11 +212,13 @@ class WamDriver:
 
     def __init__(self, bus, config: Optional[DriverConfig] = None, model=None,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
-                 after_send: Optional[Callable[[], None]] = None):
+                 reply_wall_wait: Optional[float] = None):
         self.bus = bus
-        # called after each send, or once after a burst (request + status read, the two torque frames): e.g. an
-        # in-process simulation's pump (simulate: true)
-        self.after_send = after_send
+        # None: replies are waited for until the deadline on ``clock`` (the wall clock, or a simulation whose
+        # replies are due at once). A number: the clock is simulated and stands still within a tick; a reply
+        # may be late in wall time (another process on a slow host) and still on time in simulated time, so
+        # the tick waits up to this many wall seconds for it
+        self.reply_wall_wait = reply_wall_wait
         self.cfg = config or DriverConfig()
         self.cfg.validate()
         # per-joint parameters as arrays once, not on every tick
@@ -278,8 +286,8 @@ class WamDriver:
 
     # ------------------------------------------------------------------ bus helpers
 
-    def _send(self, frame: pr.Frame, pump: bool = True) -> None:
-        """Send one frame; ``pump=False`` leaves the after_send hook to the caller (one call after a burst)."""
+    def _send(self, frame: pr.Frame) -> None:
+        """Send one frame."""
         try:
             self.bus.send(pr.to_message(frame), timeout=0.01)
         except _can_errors() as e:
@@ -287,8 +295,6 @@ class WamDriver:
             raise
         self.frames_sent += 1
         self.bits_sent += 47 + 8 * len(frame.data)     # pr.frame_bits
-        if pump and self.after_send is not None:
-            self.after_send()
 
     def _drain(self) -> None:
         while self.bus.recv(timeout=0.0) is not None:
@@ -575,14 +581,18 @@ class WamDriver:
             return self._reject(f"expected 7 positions, got {cmd.size}")
         if not np.all(np.isfinite(cmd)):
             return self._reject("NaN or infinite position")
-        lo, hi = _arr(cfg.joint_lower), _arr(cfg.joint_upper)
-        bad = np.nonzero((cmd < lo) | (cmd > hi))[0]
-        if bad.size:
-            j = int(bad[0])
-            return self._reject(f"joint {j + 1} command {cmd[j]:.3f} outside [{lo[j]:.2f}, {hi[j]:.2f}]")
+        lo, hi = self._c["joint_lower"], self._c["joint_upper"]
         with self.lock:
             if self.target is None or not self.running:
                 return self._reject("driver not running")
+            # outside the limits only on the way in: an arm resting past a limit (the WAM home pose's J4 3.13 >
+            # 3.1) is brought inside by commands no further out than the current target
+            tgt = self.target
+            bad = np.nonzero(((cmd < lo) & ~((cmd >= tgt) & (tgt < lo)))
+                             | ((cmd > hi) & ~((cmd <= tgt) & (tgt > hi))))[0]
+            if bad.size:
+                j = int(bad[0])
+                return self._reject(f"joint {j + 1} command {cmd[j]:.3f} outside [{lo[j]:.2f}, {hi[j]:.2f}]")
             if self.fault is not None:
                 return self._reject(f"driver faulted: {self.fault}")
             if self.held:
@@ -669,18 +679,16 @@ class WamDriver:
         key = (self.p_prop, self.cfg.position_group)
         if key != self._preq_key:
             self._preq, self._preq_key = pr.position_request(*key), key
-        # the request and the occasional status read go out back to back; an in-process simulation
-        # (after_send) then answers both at once
+        # the request and the occasional status read go out back to back
         if live:
             self._t_sample = self.clock()
-        if not self._try_send(self._preq, pump=False):
+        if not self._try_send(self._preq):
             return
         if poll and self.cfg.status_poll_ticks > 0 and self.ticks % self.cfg.status_poll_ticks == 0:
             k = self.ticks // self.cfg.status_poll_ticks
             node = self.safety if k % 2 == 0 else self.pucks[1]
-            self._try_send(self._get_request(node.node_id, node.table.number("MODE")), pump=False)
-        if self.after_send is not None and not self._try_pump():
-            return
+            if not self._try_send(self._get_request(node.node_id, node.table.number("MODE"))):
+                return
         self.ticks += 1
 
     def _get_request(self, node_id: int, prop: int) -> pr.Frame:
@@ -690,19 +698,11 @@ class WamDriver:
             f = self._get_requests[(node_id, prop)] = pr.get_request(node_id, prop)
         return f
 
-    def _try_send(self, frame: pr.Frame, pump: bool = True) -> bool:
+    def _try_send(self, frame: pr.Frame) -> bool:
         try:
-            self._send(frame, pump)
+            self._send(frame)
             return True
         except Exception as e:  # noqa: BLE001
-            self._trip(f"CAN send error: {e}")
-            return False
-
-    def _try_pump(self) -> bool:
-        try:
-            self.after_send()
-            return True
-        except Exception as e:  # noqa: BLE001 - as when it runs inside _send
             self._trip(f"CAN send error: {e}")
             return False
 
@@ -719,6 +719,7 @@ class WamDriver:
 
     def _collect_loop(self, deadline: Optional[float]) -> None:
         recv, on_frame, got, n = self.bus.recv, self._on_frame, self._got, len(self.pucks)
+        wall_end = None if self.reply_wall_wait is None or deadline is None else time.monotonic() + self.reply_wall_wait
         while True:
             if deadline is None or len(got) == n:
                 remaining = 0.0        # all in (or no deadline): keep draining what is already queued, never wait
@@ -734,6 +735,8 @@ class WamDriver:
                     self._trip(f"CAN receive error: {e}")
                 break
             if msg is None:
+                if wall_end is not None and len(got) < n and time.monotonic() < wall_end:
+                    continue       # simulated time stands still: a reply late in wall time is not late
                 break
             on_frame(msg)
 
@@ -948,10 +951,8 @@ class WamDriver:
         pidx = [p.pidx for p in self.pucks.values()]   # (PIDX can change during configure)
         for f in pr.torque_frames([int(u) for u in units], self.t_prop, pidx, self.cfg.lower_group,
                                   self.cfg.upper_group):
-            self._send(f, pump=False)
+            self._send(f)
         self.last_units = np.asarray(units, dtype=int)
-        if self.after_send is not None:     # the two frames go out back to back, then the simulation runs
-            self.after_send()
 
     def _result(self, fresh: bool, sent: bool) -> TickResult:
         return TickResult(fresh and self.fault is None, self.q.copy(), self.v.copy(), self.effort.copy(), sent)

@@ -3,9 +3,10 @@
 No ROS. :class:`SimWam` is the pure core: feed it host frames with :meth:`SimWam.handle` and it returns
 the replies with the time they are due; :meth:`SimWam.advance_to` integrates the arm. :class:`FakeWam`
 runs a ``SimWam`` over any ``can.BusABC``, either stepped by the caller (:meth:`FakeWam.poll`, for
-deterministic tests) or in its own thread (:meth:`FakeWam.start`).
+deterministic tests) or in its own thread (:meth:`FakeWam.start`). In-process, the simulated WAM is a bus
+backend of its own (``can_interface: sim``, :class:`cts_ros.wam.bus.SimBus`).
 
-§ numbers refer to /work/shared/reference/barrett-wam-can.md.
+§ numbers refer to the WAM CAN fact sheet (barrett-wam-can.md).
 """
 
 from __future__ import annotations
@@ -794,23 +795,35 @@ def _corrupt(fr: pr.Frame) -> pr.Frame:
 # --------------------------------------------------------------------------- on a python-can bus
 
 class FakeWam:
-    """Runs a :class:`SimWam` over a python-can bus (``virtual`` in tests, ``socketcan`` on vcan0/can0).
+    """Runs a :class:`SimWam` over a python-can bus (``virtual`` in tests, ``socketcan`` on vcan0).
 
-    Stepped use (deterministic): call :meth:`poll` with the simulated time. Threaded use: :meth:`start`,
-    which maps wall-clock time onto the simulation clock.
+    Stepped use (deterministic): call :meth:`poll` with the simulated time. Threaded use: :meth:`start`. Its
+    clock is either the wall clock (mapped onto the simulation's) or, with ``tick_period``, the host's position
+    requests: each one advances the simulation by exactly one control period, so a host that is slow, or a
+    reply late in wall time, changes nothing the arm does (the driver then runs on the same simulated time,
+    ``wam_driver`` ``sim_time``). While no position request has come for ``free_after`` wall seconds (start-up,
+    a stopped host) the clock follows the wall clock, so pucks still boot and the heartbeat still lapses.
+    (The in-process simulation is not this class: it is the bus backend ``sim``, :mod:`cts_ros.wam.bus`.)
     """
 
-    def __init__(self, bus, sim: SimWam, max_catchup: float = 0.05, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, bus, sim: SimWam, max_catchup: float = 0.05, clock: Callable[[], float] = time.monotonic,
+                 tick_period: Optional[float] = None, free_after: float = 2.0):
         self.bus = bus
-        self.clock = clock               # the wall clock that threaded and pumped use map onto simulation time
-        self.max_catchup = max_catchup   # threaded use: never integrate more than this much backlog at once
+        self.clock = clock               # the wall clock that threaded use maps onto simulation time
+        self.max_catchup = max_catchup   # wall-clock threaded use: never integrate more than this backlog at once
         self.sim = sim
+        if tick_period is not None and not tick_period > 0:
+            raise ValueError(f"tick_period must be > 0, got {tick_period}")
+        self.tick_period = tick_period
+        self.free_after = free_after
         self._pending: list[tuple[float, pr.Frame]] = []
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
         self.sent = 0
         self.send_errors = 0
         self._clock_base: Optional[tuple[float, float]] = None
+        self._wall_mark: Optional[float] = None       # tick clock: the wall time the simulated clock last moved at
+        self._last_request_wall: Optional[float] = None
 
     def poll(self, now: float, timeout: float = 0.0, advance_first: bool = True) -> int:
         """Take every frame waiting on the bus (waiting up to ``timeout`` for the first), handle it, send the
@@ -848,28 +861,56 @@ class FakeWam:
                 self.send_errors += 1
                 log.warning("fake_wam send failed: %s", e)
 
-    # ------------------------------------------------------------------ pumped by the host's own thread
+    # ------------------------------------------------------------------ the host's ticks as the clock
 
-    def attach_clock(self) -> None:
-        """Map the wall clock onto the simulation clock from now on, without a thread (see :meth:`pump`)."""
-        self._clock_base = (self.clock(), self.sim.t)
+    def poll_ticks(self, timeout: float = 0.0) -> int:
+        """Tick-clock use (``tick_period``): take the frames waiting on the bus, each at the simulated time it
+        arrives at (a position request first moves the clock one period on), answer at once."""
+        n = 0
+        msg = self.bus.recv(timeout=timeout)
+        while True:
+            wall = self.clock()
+            self._follow_wall(wall)
+            if msg is None:
+                break
+            if not msg.is_error_frame:
+                frame = pr.from_message(msg)
+                if self._is_position_request(frame, msg):
+                    if self._last_request_wall is not None and wall - self._last_request_wall <= self.free_after:
+                        self.sim.advance_to(self.sim.t + self.tick_period)
+                    self._last_request_wall = wall
+                self._pending.extend(self.sim.handle(frame, self.sim.t, is_extended=msg.is_extended_id,
+                                                     is_remote=msg.is_remote_frame))
+                self.flush(self.sim.t)
+            n += 1
+            msg = self.bus.recv(timeout=0.0)
+        self.flush(self.sim.t)
+        return n
 
-    def pump(self) -> None:
-        """Answer whatever is on the bus now, at wall-clock time: called by the host right after each send,
-        so that an in-process simulation answers at once and shares no GIL hand-over with another thread."""
-        if self._clock_base is None:
-            self.attach_clock()
-        now = self.now()
-        if now - self.sim.t > self.max_catchup:
-            self.sim.skip_to(now - self.max_catchup)
-        self.poll(now)
+    def _follow_wall(self, wall: float) -> None:
+        """No host loop (no position request for free_after wall seconds): the clock follows the wall clock."""
+        mark, self._wall_mark = self._wall_mark, wall
+        if mark is None:
+            return
+        if self._last_request_wall is None or wall - self._last_request_wall > self.free_after:
+            self.sim.advance_to(self.sim.t + max(0.0, min(wall - mark, self.max_catchup)))
+
+    def _is_position_request(self, frame: pr.Frame, msg) -> bool:
+        if len(frame.data) != 1 or msg.is_extended_id or msg.is_remote_frame:
+            return False
+        try:
+            cid = pr.parse_id(frame.arbitration_id)
+        except pr.ProtocolError:
+            return False
+        with self.sim.lock:
+            return self.sim._is_p_get(frame, cid)
 
     # ------------------------------------------------------------------ threaded
 
     def now(self) -> float:
-        """Simulation time mapped from the wall clock (threaded use)."""
+        """Simulation time (mapped from the wall clock in wall-clock threaded use)."""
         base = self._clock_base
-        if base is None:
+        if base is None or self.tick_period is not None:
             return self.sim.t
         return base[1] + (self.clock() - base[0])
 
@@ -878,7 +919,8 @@ class FakeWam:
             return
         self._stop.clear()
         self._clock_base = (self.clock(), self.sim.t)
-        self._thread = threading.Thread(target=self._run, args=(idle_wait,), name="fake_wam", daemon=True)
+        target = self._run_ticks if self.tick_period is not None else self._run
+        self._thread = threading.Thread(target=target, args=(idle_wait,), name="fake_wam", daemon=True)
         self._thread.start()
 
     def _run(self, idle_wait: float) -> None:
@@ -891,6 +933,18 @@ class FakeWam:
                 if now - self.sim.t > self.max_catchup:
                     self.sim.skip_to(now - self.max_catchup)
                 self.poll(now, timeout=wait, advance_first=False)
+            except Exception:  # noqa: BLE001
+                if self._stop.is_set():
+                    break
+                log.exception("fake_wam loop error")
+                time.sleep(0.01)
+
+    def _run_ticks(self, idle_wait: float) -> None:
+        # frames wait in the socket; the loop blocks on them (idle_wait bounds the wait so the wall-following
+        # clock and the stop flag are looked at)
+        while not self._stop.is_set():
+            try:
+                self.poll_ticks(timeout=max(idle_wait, 0.01))
             except Exception:  # noqa: BLE001
                 if self._stop.is_set():
                     break
@@ -910,14 +964,3 @@ class FakeWam:
 
     def __exit__(self, *exc) -> None:
         self.stop()
-
-
-def open_bus(interface: str, channel: str, **kw):
-    """A python-can bus for the fake or the driver. UDP multicast is refused: traffic must stay on this machine."""
-    import can
-
-    if interface not in ("virtual", "socketcan"):
-        raise ValueError(f"unsupported CAN interface {interface!r}: use 'virtual' or 'socketcan'")
-    if interface == "virtual":
-        kw.setdefault("receive_own_messages", False)
-    return can.Bus(interface=interface, channel=channel, **kw)
