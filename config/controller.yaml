@@ -48,7 +48,7 @@
     # not activated, or lags far behind). It does not resume by itself: once the arm follows again it moves at
     # most this much to the held command; a new goal (accepted once the arm is back within this) or ~/stop.
     # Measured: the simulated full stack (cts_demo, wam_driver's PID) lags at most 0.011-0.013 rad in the WAM
-    # tasks and 0.03 rad in the approach (the home pose's J4 clipped into its limit, see the README); ideal_arm
+    # tasks and 0.03 rad in the approach (the home pose's J4 brought into its limit, see the README); ideal_arm
     # 0.002-0.005 rad. States stalled at the tasks' joint speeds (<= 0.5 rad/s) trip state_timeout (0.1 s) first
     max_tracking_error: 0.1
     # m: a step whose swept path comes within collision_margin + this of an obstacle is not sent (hold,
@@ -79,5 +79,8 @@
     switch_interval: 0.0001     # s: Python's GIL switch interval for the node's process: how long the loop
                                 # waits for another thread's turn before it asks for the GIL (Python's default,
                                 # 5 ms, is more than a period)
+    host_check: true            # on the wall clock (a real arm): time the control step at start-up; a p99 (CPU)
+                                # over half the period refuses to start, naming the rate this host can hold.
+                                # With use_sim_time (a simulated arm) there is nothing to check: the clock waits
     # worker_cpus: [1]          # CPUs the decision worker process may run on (default: any); e.g. to keep it
                                 # off the CPU of a driver on a small machine

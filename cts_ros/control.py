@@ -27,11 +27,15 @@ N = ceil(max(distance / task_speed, angle / task_angular_speed) * rate_hz) steps
 6000 steps at 500 Hz) is task_speed = 0.05.
 
 The loop integrates the *commanded* position (the usual resolved-rate scheme for position-controlled arms): the
-first command is the measured position (clipped into the joint limits if it rests up to LIMIT_SLACK past them,
-reported); measured states are then used for freshness (``state_timeout``), to check that the arm follows (a task
-is aborted, holding, beyond ``max_tracking_error``) and for ``goal_reached`` / ``done`` (the measured tip within
-the goal tolerance after the last command), not fed back into the integration, so a late or jittery state cannot
-make the command jump.
+first command is the measured position, exactly; if it rests up to LIMIT_SLACK past the joint limits (the WAM home
+pose's J4), the following commands bring each such joint in at its velocity limit (max_step per tick, reported)
+before any task starts; measured states are then used for freshness (``state_timeout``), to check that the arm
+follows (a task is aborted, holding, beyond ``max_tracking_error``) and for ``goal_reached`` / ``done`` (the
+measured tip within the goal tolerance after the last command), not fed back into the integration, so a late or
+jittery state cannot make the command jump.
+
+Host speed (``measure_step_cost``, ``host_speed_check``): the control step timed on the configured robot, and the
+one-line reason to refuse a rate whose period this host cannot hold (p99 over half the period).
 """
 from __future__ import annotations
 
@@ -88,13 +92,21 @@ NODE_DEFAULTS: dict[str, Any] = {
     "loop_wake_ahead": 2e-4,  # s: the loop wakes this early and waits out the rest of the period on the clock
     "switch_interval": 1e-4,  # s: Python's GIL switch interval in the node's process (sys.setswitchinterval)
     "worker_cpus": None,  # CPUs the decision worker process may run on (None / []: any)
+    # on the wall clock (a real arm), time the control step at start-up and refuse to start if its p99 (CPU
+    # time) exceeds half the period; false: skip the check
+    "host_check": True,
 }
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
 PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
 WORKER_NICE = 10
-# rad: a first measured position at most this far outside the model's joint limits is taken clamped (the WAM's
-# home J4 = 3.13 rests past the 3.1 limit); farther out, the controller waits
+SIM_WORKER_WAIT_S = 120.0  # simulated time: wall s a tick may wait for the decision worker
+# rad: a first measured position at most this far outside the model's joint limits is the first command, and is
+# then brought inside at the joints' velocity limits (the WAM's home J4 = 3.13 rests past the 3.1 limit); farther
+# out, the controller waits
 LIMIT_SLACK = 0.05
+# rad: a command step may exceed max_step by this, the rounding of a position's last bits (a step of exactly
+# max_step between two positions near 3 rad comes out up to ~1e-15 over it); far below anything physical
+STEP_ROUNDING = 1e-13
 APPROACH_CLEARANCE = 0.01  # m: the start_task approach path keeps at least this H* (the driver tracks it closely)
 # rad: the approach advances only while the measured arm follows within this (a driver that rejects commands, e.g.
 # an arm not yet activated, must not let the command run ahead and then jump); at most max_tracking_error / 2
@@ -219,6 +231,7 @@ class ControllerConfig:
     decision_worker: str
     start_lead_steps: int
     params: CTSParams
+    host_check: bool = True
 
     @property
     def dt(self) -> float:
@@ -323,6 +336,7 @@ class ControllerConfig:
             decision_worker=_str("decision_worker", v["decision_worker"]),
             start_lead_steps=_int_range("start_lead_steps", v["start_lead_steps"], 0, 10**9),
             params=params,
+            host_check=_bool("host_check", v["host_check"]),
         )
         if cfg.decision_worker not in ("process", "thread"):
             raise ConfigError(f"decision_worker must be 'process' or 'thread' (got '{cfg.decision_worker}')")
@@ -461,7 +475,11 @@ def safe_command(q_prev: np.ndarray, q_des: np.ndarray, lower: np.ndarray, upper
                  max_step: float) -> tuple[np.ndarray, bool]:
     """The command actually sent after ``q_prev`` (itself safe): ``q_prev`` if ``q_des`` is not finite or has
     the wrong size, else q_des with each joint's step clipped to +-max_step and then clipped to the limits.
-    Returns (command, modified). Invariants: finite, within [lower, upper], |step| <= max_step."""
+    Returns (command, modified). Invariants: finite, |step| <= max_step (+ STEP_ROUNDING), and within [lower,
+    upper] widened to q_prev: a joint q_prev has inside the limits stays inside; one q_prev has outside them
+    (only the first command, the measured position up to LIMIT_SLACK out, and the ticks bringing it in) goes no
+    farther out than q_prev, so by induction never farther out than the measured start, and once inside it
+    stays inside."""
     q_des = np.asarray(q_des, dtype=float)
     if q_des.shape != q_prev.shape or not np.all(np.isfinite(q_des)):
         return q_prev.copy(), True
@@ -470,7 +488,13 @@ def safe_command(q_prev: np.ndarray, q_des: np.ndarray, lower: np.ndarray, upper
         # nothing to clip: q_des itself, bit for bit (q_prev + (q_des - q_prev) can differ in the last bit, and
         # the loop must execute exactly the steps the decision worker predicted and the rollout verified)
         return q_des.copy(), False
-    q = np.clip(q_prev + np.clip(step, -max_step, max_step), lower, upper)
+    lo, hi = np.minimum(lower, q_prev), np.maximum(upper, q_prev)
+    if np.all(np.abs(step) <= max_step + STEP_ROUNDING) and np.all(q_des >= lo) and np.all(q_des <= hi):
+        # no farther out than q_prev (outside the limits: the steps bringing the first command in), or a step
+        # over max_step by the rounding of the positions only (a line's steps of exactly max_step, e.g. the last
+        # step onto the limit, computed from the start): q_des itself too
+        return q_des.copy(), False
+    q = np.clip(q_prev + np.clip(step, -max_step, max_step), lo, hi)
     return q, bool(np.any(q != q_des))
 
 
@@ -531,6 +555,151 @@ def plan_step(pl: Planner, st: DistanceState, t: int, period: Period | None, max
     if hit:
         return StepOutcome("collision", None, mo, gamma_h, sm)
     return StepOutcome("move", q_next, mo, gamma_h, sm)
+
+
+# --- host speed ------------------------------------------------------------------------------------------
+def _representative_obstacles(cfg: ControllerConfig, robot: Robot, field_: DistanceField, q: np.ndarray
+                              ) -> list[Obstacle]:
+    """The configured shapes (one cylinder like the paper's 0.7 m pole if there are none), placed beside the arm
+    at ``q``: upright beside the middle of its middle link (the WAM's forearm), at the first of a few distances
+    at which H* lies between the stop margin and h_threshold (self motion wanted, the steps checked against a
+    near obstacle). Leaves them in ``field_``."""
+    shapes = cfg.shape_obstacles() or [Obstacle("cylinder", np.zeros(3), radius=0.01, length=0.7)]
+    tip = robot.tip_pose(q).translation  # forward kinematics: also the joint origins at q
+    k = robot.n // 2  # the WAM's forearm: elbow (joint 4) to wrist (joint 5)
+    a = robot.joint_origin(k).copy()
+    b = robot.joint_origin(k + 1).copy() if k + 1 < robot.n else tip
+    centre = 0.5 * (a + b)
+    side = np.cross(np.array([0.0, 0.0, 1.0]), b - a)
+    if np.linalg.norm(side) < 1e-9:
+        side = np.array([1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    p = cfg.params
+    lo, hi = p.collision_margin + cfg.stop_clearance, p.h_threshold
+    best: list[Obstacle] = []
+    for f in (0.5, 0.75, 1.0, 0.25, 1.5, 2.0, 3.0):
+        placed = [Obstacle(o.shape, centre + side * (f * hi + max(o.radius, 0.5 * max(o.size))), np.eye(3),
+                           o.radius, o.length, o.size) for o in shapes]
+        field_.set_obstacles(placed)
+        h = field_.hstar(q)
+        if lo < h < hi:
+            return placed
+        if h > lo and not best:
+            best = placed
+    return best or placed
+
+
+def _measuring_configuration(robot: Robot, samples: int = 32) -> np.ndarray:
+    """A configuration well inside the joint limits and far from singular: of a fixed set of samples in the middle
+    half of each joint's range, the one with the largest manipulability sqrt(det(J J^T))."""
+    lo, hi = robot.lower, robot.upper
+    ok = np.isfinite(lo) & np.isfinite(hi)
+    lo, hi = np.where(ok, lo, -np.pi), np.where(ok, hi, np.pi)
+    rng = np.random.default_rng(0)
+    best, best_m = 0.5 * (lo + hi), -1.0
+    for u in rng.uniform(0.25, 0.75, size=(samples, robot.n)):
+        q = lo + u * (hi - lo)
+        J = robot.task_jacobian(q)
+        m = float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+        if m > best_m:
+            best, best_m = q, m
+    return best
+
+
+def measure_step_cost(cfg: ControllerConfig, robot: Robot, steps: int = 300) -> dict:
+    """Time the control loop's per-tick work of a task on ``robot`` (the configured one) on this host: what
+    ``ControlCore._step`` and ``tick`` run for a task step of a self-motion period (``plan_step``: distances,
+    task and self motion with the period's w1, limits, the swept check; then the stop_clearance check and the
+    safety filter), ``steps`` ticks after a warm-up. As ``cts_bench`` times its CTS step: the same code on the
+    configurations of a real motion, wall and thread CPU time. Self-motion ticks are the loop's costliest kind
+    (outside a period a tick computes the task motion only, after Algorithm 1 line 3's Gamma_h test).
+
+    The ticks integrate a straight line at ``task_speed`` from a configuration well inside the joint limits.
+    Obstacles: the configured shapes at their initial poses if they all have one and the arm is clear of them
+    there, else the configured shapes (a 0.7 m pole if none) beside the arm, within h_threshold.
+    ``robot`` is not changed (its planner gets the node's per-joint step limits), but its pinocchio Data is
+    used: call this before a ControlCore on the same robot runs (at configure time).
+
+    Returns seconds: ``median``, ``p99``, ``mean``, ``max`` (wall clock), ``cpu_median``, ``cpu_p99`` (this
+    thread's CPU time, without the time other processes held the core), and ``steps``, ``obstacles``."""
+    steps = max(1, int(steps))
+    p = cfg.params
+    q = _measuring_configuration(robot)
+    field_ = DistanceField(robot, [], p.delta, p.beta_gradient, p.collision_margin)
+    obstacles = cfg.initial_obstacles() or []
+    if obstacles:
+        field_.set_obstacles(copy_obstacles(obstacles))
+    if not obstacles or field_.hstar(q) <= p.collision_margin + cfg.stop_clearance:
+        obstacles = _representative_obstacles(cfg, robot, field_, q)
+    warmup = 50
+    n_ticks = warmup + steps
+    start = task_point(robot, robot.tip_pose(q))
+    length = cfg.task_speed * (n_ticks + 1) / cfg.rate_hz
+    if robot.task == "pose":
+        goal = pin.SE3(start.rotation, start.translation + np.array([length, 0.0, 0.0]))
+    else:
+        goal = np.asarray(start, dtype=float) + np.eye(len(start))[0] * length
+    traj = LineTrajectory(robot.task, start, goal, n_ticks + 1, "shortest" if robot.task == "planar" else "as_given")
+    max_step = cfg.max_step
+    pl = make_planner(robot, field_, p, traj, max_step)
+    # the per-joint step limits of the loop's planner (velocity_limited's model limits), without changing robot
+    urdf, vmax = robot.velocity_limit, cfg.max_joint_velocity
+    vel = np.where(np.isfinite(urdf) & (urdf > 0), np.minimum(urdf, vmax), vmax)
+    pl.step_limit = np.minimum(vel * cfg.dt * p.velocity_limit_scale, 0.999 * max_step)
+    st = pl.evaluate(q)
+    w1 = 1.0
+    if p.method == "cts" and st.grad_hstar is not None and math.isfinite(st.hstar):
+        ch = pl.weight_choice(st, 0, +1)
+        w1 = ch.w1 if ch.ok else 1.0
+    period = Period(1, w1, w1, 0, n_ticks, 0)
+    margin = p.collision_margin + cfg.stop_clearance
+    wall, cpu = time.perf_counter, time.thread_time
+    t_wall, t_cpu = [], []
+    for t in range(n_ticks):
+        t0, c0 = wall(), cpu()
+        st = pl.evaluate(q)
+        out = plan_step(pl, st, t, period, max_step)
+        q_next = q
+        if out.kind == "move":
+            hit = cfg.stop_clearance > 0 and field_.swept_collision(q, out.q_next, st.hstar, margin=margin)[0]
+            if not hit:
+                q_next = out.q_next
+        cmd, _ = safe_command(q, q_next, robot.lower, robot.upper, max_step)
+        t1, c1 = wall(), cpu()
+        q = cmd
+        if t >= warmup:
+            t_wall.append(t1 - t0)
+            t_cpu.append(c1 - c0)
+    a, c = np.array(t_wall), np.array(t_cpu)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "mean": float(a.mean()),
+            "max": float(a.max()), "cpu_median": float(np.median(c)), "cpu_p99": float(np.percentile(c, 99)),
+            "steps": steps, "obstacles": len(obstacles)}
+
+
+def _ms(seconds: float) -> str:
+    v = seconds * 1e3
+    return f"{v:.0f}" if v >= 10 else f"{v:.1f}" if v >= 0.95 else f"{v:.2g}"
+
+
+def host_speed_check(cost: dict, rate_hz: float) -> str | None:
+    """None if this host's control step (``measure_step_cost``) leaves half the period free at ``rate_hz`` (p99 <=
+    period / 2), else the one-line reason to refuse to start, naming the rate it can hold: floor(0.5 / p99)
+    rounded down to two significant digits."""
+    p99 = float(cost.get("p99", math.nan))
+    period = 1.0 / float(rate_hz)
+    if not (math.isfinite(p99) and p99 >= 0):
+        return f"this host's control step could not be timed (p99 = {p99}): not starting at {rate_hz:g} Hz"
+    if p99 <= 0.5 * period:
+        return None
+    hold = math.floor(0.5 / p99)
+    if hold >= 100:
+        e = 10 ** (len(str(hold)) - 2)
+        hold = hold // e * e
+    head = (f"this host's control step p99 is {_ms(p99)} ms, over half the {_ms(period)} ms period at "
+            f"{rate_hz:g} Hz: ")
+    if hold < 1:
+        return head + "it cannot hold even 1 Hz"
+    return head + f"it can hold about {hold} Hz (set rate_hz <= {hold})"
 
 
 # --- the decision worker -----------------------------------------------------------------------------------
@@ -1070,7 +1239,9 @@ class Status:
     obstacle_version: int = 0
     tracking_error: float = math.nan  # max |q_measured - q_commanded|
     tracking_error_max: float = 0.0  # its largest value since the node's last diagnostics message (it resets it)
-    first_command_clip: float = 0.0  # rad the first measured position was clipped by into the joint limits
+    # rad the first measured position (the first command) was outside the joint limits by; the following commands
+    # brought it in at the joints' velocity limits
+    first_command_clip: float = 0.0
     state_age: float = math.nan  # s, age of the newest joint state at the last command
     st: DistanceState | None = None
     traj: LineTrajectory | None = None
@@ -1083,8 +1254,13 @@ class ControlCore:
     publish (None: publish nothing, no valid joint state yet)."""
 
     def __init__(self, cfg: ControllerConfig, robot: Robot, robot_factory: Callable[[], Robot],
-                 start_goal: Any = None) -> None:
+                 start_goal: Any = None, sim_time: bool = False) -> None:
         self.cfg = cfg
+        # simulated time (a simulated arm's clock, which waits for this loop): a tick that needs the worker (its
+        # plan-ahead before a start, a decision) waits for it, up to this many wall seconds, instead of holding
+        # the arm; the clock stands still meanwhile, so the worker costs no simulated time and a slow host changes
+        # nothing the arm does. 0 (the wall clock, a real arm): never block, hold and count the wait
+        self.worker_wait = SIM_WORKER_WAIT_S if sim_time else 0.0
         # every model the planners run on carries the per-joint limits (the worker's too, so both plan alike)
         self.robot = robot = velocity_limited(robot, cfg.max_joint_velocity)
         vmax = cfg.max_joint_velocity.copy()
@@ -1126,6 +1302,9 @@ class ControlCore:
         self._requested: tuple | None = None  # (task_id, version, t) of the job posted for a decision at t
         self._recheck_pending = False
         self._started = False
+        # while the first command (the measured position) is outside the joint limits: (start, target, ticks per
+        # joint, ticks done); see _into_limits_step
+        self._into_limits: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
         self._idle_every = max(1, int(cfg.rate_hz / 10))
         self._dirty = True
         self.status.obstacles = copy_obstacles(self.field.obstacles)
@@ -1133,7 +1312,7 @@ class ControlCore:
         if cfg.decision_worker == "process":
             self.worker: _WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, self.max_step,
                                                              cfg.rate_hz, lambda: self.ticks,
-                                                             0 if cfg.loop_priority > 0 else WORKER_NICE,
+                                                             0 if cfg.loop_priority > 0 or sim_time else WORKER_NICE,
                                                              cfg.worker_cpus, vmax)
         else:
             self.worker = DecisionWorker(factory, p, self.max_step, lambda: self.ticks)
@@ -1193,28 +1372,41 @@ class ControlCore:
             if not fresh:
                 s.state = "waiting_for_state"
                 return None
-            q0 = np.clip(q_meas, self.lower, self.upper)
-            clip = float(np.max(np.abs(q0 - q_meas)))
+            q_meas = np.array(q_meas, dtype=float)
+            target = np.clip(q_meas, self.lower, self.upper)
+            clip = float(np.max(np.abs(target - q_meas)))
             if clip > LIMIT_SLACK:
                 s.state, s.reason = "waiting_for_state", "measured position is outside the joint limits"
                 return None
-            # the first command is the measured position (clipped into the joint limits if it rests up to
-            # LIMIT_SLACK past them: commands always hold the limits); goals and obstacles from the next tick
-            self.q_cmd = q0.copy()
+            # the first command is the measured position, exactly, even up to LIMIT_SLACK past the joint limits:
+            # a joint out there is brought in at its velocity limit by the following ticks (_into_limits_step),
+            # never in one jump; goals and obstacles from the next tick, tasks once every joint is inside
+            self.q_cmd = q_meas.copy()
             self.mode = s.state = "idle"
             s.reason = ""
             if clip > 0:
-                joints = ", ".join(f"{self.cfg.joint_names[j]} {q_meas[j]:.4g} -> {q0[j]:.4g}"
-                                   for j in np.flatnonzero(q0 != q_meas))
+                out = np.flatnonzero(target != q_meas)
+                n = np.zeros(len(q_meas), dtype=int)
+                n[out] = np.ceil(np.abs(target - q_meas)[out] / self.max_step[out]).astype(int)
+                self._into_limits = (q_meas.copy(), target, n, 0)
+                joints = ", ".join(f"{self.cfg.joint_names[j]} {q_meas[j]:.4g} "
+                                   f"{'>' if q_meas[j] > target[j] else '<'} {target[j]:.4g}" for j in out)
+                ticks = int(n.max())
                 s.first_command_clip = clip
-                s.reason = f"measured position clipped into the joint limits by {clip:.3g} rad ({joints})"
-                self.events.append(("warn", f"first command: {s.reason}; the arm is pulled in by that much"))
+                s.reason = (f"measured position outside the joint limits by {clip:.3g} rad ({joints}): "
+                            f"brought in at the joint velocity limit over {ticks} ticks "
+                            f"({ticks / self.cfg.rate_hz:.3g} s) before any task")
+                self.events.append(("warn", f"first command: {s.reason}"))
             return self.q_cmd.copy()
+        into = self._into_limits is not None
         with self._lock:
             obstacles, self._pending_obstacles = self._pending_obstacles, None
-            goal, self._pending_goal = self._pending_goal, None
+            if into:
+                goal = None  # it waits (kept pending) until every joint is inside its limits
+            else:
+                goal, self._pending_goal = self._pending_goal, None
             stop, self._stop_request = self._stop_request, False
-        if self._start_goal is not None and self.obstacles_known and goal is None:
+        if self._start_goal is not None and self.obstacles_known and goal is None and not into:
             # start_task: a callable of the first measured position
             goal, self._start_goal = self._start_goal(self.q_cmd), None
         s.state_age = (wall - stamp) if (wall is not None and math.isfinite(stamp) and stamp > 0) else now - rx
@@ -1253,7 +1445,9 @@ class ControlCore:
             st = self.field.evaluate(self.q_cmd, "none")
             s.st, s.hstar = st, st.hstar
             s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
-        if self.mode in ("tracking", "self_motion"):
+        if into:
+            q_next = self._into_limits_step()  # mode idle: no task runs meanwhile
+        elif self.mode in ("tracking", "self_motion"):
             try:
                 q_next = self._step()
             except Exception as exc:  # noqa: BLE001 - never crash the loop: hold and say why
@@ -1262,10 +1456,26 @@ class ControlCore:
         cmd, modified = safe_command(self.q_cmd, q_next, self.lower, self.upper, self.max_step)
         s.commands_filtered += int(modified and q_next is not self.q_cmd)
         self.q_cmd = cmd
+        if into and np.all(cmd >= self.lower) and np.all(cmd <= self.upper):
+            self._into_limits = None  # inside: a pending goal or start_task starts from the next tick
         s.state = self.mode
         return cmd
 
     # --- helpers ---------------------------------------------------------------------------------------
+    def _into_limits_step(self) -> np.ndarray:
+        """The next command while the first one (the measured position) is outside the joint limits: each joint
+        out there moves straight in at max_step per tick, reaching its limit exactly after ceil(excess /
+        max_step) ticks (computed from the start, so no rounding piles up); the others hold. ~/stop does not
+        stop it (holding outside the limits is not a safe state to keep); stale states pause it (the caller
+        holds)."""
+        q0, target, n, k = self._into_limits
+        k += 1
+        self._into_limits = (q0, target, n, k)
+        toward = np.sign(target - q0)
+        q = q0 + toward * (k * self.max_step)
+        q = np.where(toward > 0, np.minimum(q, target), np.maximum(q, target))  # never past the limit
+        return np.where(k >= n, target, q)
+
     def _abort_not_following(self, te: float) -> None:
         """The measured arm is more than max_tracking_error from the command (a driver that rejects commands,
         e.g. an arm not activated, or lags far behind, or an arm held back): the task (approach, task or settle)
@@ -1461,9 +1671,11 @@ class ControlCore:
         if not self._started:
             # start moving once the worker has planned start_lead_steps ahead (decisions included), so that a
             # decision needed early is ready when its step comes instead of stopping the arm mid-motion
-            fr = self.worker.frontier
             lead = min(pl.traj.steps, self.cfg.start_lead_steps)
-            if fr[:2] != (self.task_id, self.version) or fr[2] < lead:
+            mine = (self.task_id, self.version)
+            self._wait_worker(lambda: self.worker.frontier[:2] == mine and self.worker.frontier[2] >= lead)
+            fr = self.worker.frontier
+            if fr[:2] != mine or fr[2] < lead:
                 s.reason = f"planning ahead ({max(0, min(fr[2], lead)) if fr[:2] == (self.task_id, self.version) else 0}/{lead} steps)"
                 s.start_wait_ticks += 1
                 return q
@@ -1552,12 +1764,34 @@ class ControlCore:
             s.reason = f"the last command is sent: waiting for the measured arm ({e_p:.3g} m, {e_o:.3g} rad from the goal)"
         return self.q_cmd
 
+    def _wait_worker(self, ready: Callable[[], bool]) -> bool:
+        """Simulated time only (worker_wait > 0): wait (wall clock) until ``ready()`` or the worker fails."""
+        if self.worker_wait <= 0:
+            return ready()
+        end = time.monotonic() + self.worker_wait
+        while not ready():
+            if self.worker.error or time.monotonic() > end:
+                return False
+            time.sleep(0.0005)
+        return True
+
     def _decision(self) -> DecisionResult | None:
-        """The decision for (t, q_cmd): the anticipated one if ready, else ask for it and hold (never block)."""
+        """The decision for (t, q_cmd): the anticipated one if ready, else ask for it and hold (on the wall clock
+        never block; on simulated time wait for it, see worker_wait)."""
         s, w = self.status, self.worker
         key = (self.task_id, self.version, self.t)
         fr = w.frontier  # read before the result: the worker publishes a result before moving its frontier
         res = w.get(*key)
+        if res is None and self.worker_wait > 0:
+            def ready() -> bool:
+                nonlocal fr, res
+                fr = w.frontier
+                res = w.get(*key)
+                if res is None and not (fr[:2] == key[:2] and fr[2] <= self.t) and self._requested != key:
+                    self._post()         # the anticipation did not predict this state: ask for exactly this step
+                    self._requested = key
+                return res is not None
+            self._wait_worker(ready)
         if res is not None and np.max(np.abs(res.q - self.q_cmd)) <= 1e-7:
             s.decisions += 1
             s.rechecks += int(res.rechecked)

@@ -47,9 +47,11 @@ GRACE_S = 5.0
 SETTLE_S = 20.0  # s to wait after `done` for the measured arm to reach the last command
 SETTLE_TOL = 0.002  # rad
 ARM_ACTIVE_TIMEOUT_S = 120.0  # default --startup-timeout: fake_wam ready, then the arm active
-FAULT_WATCH_S = 2.0  # s of listening after a driver fault: no joint state stamped after it may arrive
+FAULT_WATCH_S = 2.0  # simulated s of listening after a driver fault: no joint state stamped after it may arrive
 DRIVER_VERDICT_S = 10.0  # s (at least) to wait for the driver's fault after the simulated arm (fake_wam) died
-HOLD_CONFIRM_S = 3.0  # s to see the driver's watchdog hold after the controller died (command_timeout 0.3 s)
+# s (wall) to see the driver's watchdog hold after the controller died (command_timeout 0.3 s of simulated time,
+# which starts once the driver's lockstep sees the controller's publisher gone: DDS's lease, up to ~20 s after a kill)
+HOLD_CONFIRM_S = 90.0
 FAULT_PERSIST_S = 3.0  # a controller `fault` (stale joint states) lasting this long ends the run
 PLOT_DT = 0.02  # s, the plots' time grid
 CTL_STATUS = "cts_ros: controller"
@@ -783,8 +785,9 @@ def driver_fault_report(ex, demo: DemoNode, t_diag: float, d: dict, wait: float 
         stamp = demo.wall0 + t_diag  # an older driver: its first FAULT diagnostics, up to 1/diagnostics_rate late
     js = demo.rec.raw["joint_states"]
     n0 = len(js)
-    end = time.monotonic() + wait
-    while time.monotonic() < end:
+    # `wait` s of simulated time after the fault (the driver's clock runs on while it reports it), at most a minute
+    end, end_wall = stamp + wait, time.monotonic() + 60.0
+    while demo.sim_now() < end and time.monotonic() < end_wall:
         ex.spin_once(timeout_sec=0.05)
     # a backlogged queue delivers older states late: judge by their stamps, over what arrived around the fault
     late = sum(1 for _, data in js[max(0, n0 - 5000):] if _js_stamp(data) > stamp)

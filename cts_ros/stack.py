@@ -65,14 +65,16 @@ def stack_nodes(scenario: str, method: str | None = None, bus: str | None = None
     # the driver first: cts_demo starts the controller once the arm is active
     nodes = []
     if bus is None:
-        nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",), {"can_interface": "sim"}))
+        nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
+                              {"can_interface": "sim", "sim_lockstep": True}))
     else:
         # the fake arm first: the driver looks for pucks when it configures
         nodes.insert(0, NodeSpec("fake_wam", "fake_wam", arguments=(
             "--interface", "socketcan", "--channel", bus, "--activate-when-polled", f"{activate_after:g}",
             "--tick-rate", f"{DRIVER_RATE_HZ:g}"), ros=False))
         nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
-                              {"can_interface": "socketcan", "can_channel": bus, "sim_time": True}))
+                              {"can_interface": "socketcan", "can_channel": bus, "sim_time": True,
+                               "sim_lockstep": True}))
     nodes.append(NodeSpec("controller", "controller", ("config/controller.yaml",), ctl))
     return nodes
 

@@ -1,19 +1,22 @@
-"""wam_bench: the WAM driver core's cost per tick, its achieved rate, and the CAN bus load it generates.
+"""wam_bench: the WAM driver core's cost per tick with its simulated arm, its achieved rate, and the bus load.
 
-    wam_bench [--rate 500] [--duration 10] [--loop-priority 50] [--json]
+    wam_bench [--rate 500] [--duration 5] [--rounds 2] [--loop-priority 0] [--json]
 
-The driver core runs against the simulated pucks on a python-can ``virtual`` bus (as ``simulate: true`` does:
-the pucks answer inside the driver's sends), at ``--rate`` on absolute deadlines, holding the arm after
-Shift+Activate. Reported: the driver's own thread CPU time per tick (median, p99; the simulated pucks' CPU time,
-spent inside the driver's sends, is measured and subtracted), the achieved tick rate, and the bits on the wire per tick counted from the frames actually sent both ways
-(47 + 8·DLC bits per standard frame, bit stuffing not counted; fact sheet §9), against the 1 Mbit/s bus.
+Two ways to run the driver against a simulated WAM, measured in turn in one process (``--rounds`` times each,
+``--duration`` s per turn, ticking at ``--rate`` on absolute deadlines, holding the arm after Shift+Activate):
 
-``--loop-priority N`` (N > 0) runs the benchmark's thread, which ticks the driver, SCHED_FIFO at priority N, as
-libbarrett runs its control loop (priority 50, fact sheet §8.4), the default: that is how a driver of a real arm
-runs (README, "Driving a real WAM"); 0 is normal scheduling. Where SCHED_FIFO is not permitted the benchmark runs
-on normal scheduling and says so. On a shared
-machine a tick that other processes preempt comes back to cold caches and costs more CPU time, which is most of
-the p99 there; the real-time figure shows the tick without that.
+* ``sim``: what simulate mode is now, the simulated WAM as a python-can backend (``can_interface: sim``,
+  :class:`cts_ros.wam.bus.SimBus`) on simulated time: each send hands the frame to the simulated pucks, each
+  receive returns the replies that are due.
+* ``virtual`` (the baseline, simulate mode before the sim backend): python-can's ``virtual`` bus, which copies
+  every frame, with :class:`cts_ros.wam.pucks.FakeWam` answering inside the driver's sends (a wrapper pumps it
+  after each burst, as the driver's old ``after_send`` hook did), on the wall clock.
+
+Reported per path: the CPU time of the ticking thread per tick, driver and simulation together (median, p99),
+the achieved tick rate, the bits on the wire per tick counted from the frames sent both ways (47 + 8·DLC bits
+per standard frame, bit stuffing not counted; fact sheet §9) against the 1 Mbit/s bus; and the ratio
+sim / virtual of the medians. ``--loop-priority N`` runs the ticking thread SCHED_FIFO at N (as libbarrett's
+loop on a real arm); 0, the default, is normal scheduling, as a simulation runs.
 """
 from __future__ import annotations
 
@@ -27,111 +30,176 @@ import numpy as np
 
 from .core.model import load_robot
 from .wam import protocol as pr
-from .wam.driver import DriverConfig, WamDriver
-from .wam.pucks import FakeWam, SimWam, open_bus
+from .wam.bus import SimBus, open_bus
+from .wam.driver import MAX_LATE_PERIODS, DriverConfig, WamDriver
+from .wam.pucks import FakeWam, SimWam
+from .wam.simtime import SimClock
+
+PATHS = ("virtual", "sim")
 
 
-def bench(rate: float, duration: float, loop_priority: int = 0) -> dict:
-    model = load_robot("wam7").model
-    chan = f"wam_bench_{os.getpid()}"
-    fake = FakeWam(open_bus("virtual", chan), SimWam(model), max_catchup=1.2 / rate)
-    bits = {"host": 0, "pucks": 0}
-    sending = fake.bus.send
+class _PumpedBus:
+    """The baseline's wiring: a virtual bus whose sends are followed by the in-process fake's pump (after the
+    request burst and after the second torque frame), so the pucks answer inside the driver's sends."""
 
-    def counted_send(msg, *a, **kw):  # frames the pucks put on the wire
-        bits["pucks"] += pr.frame_bits(len(msg.data))
-        return sending(msg, *a, **kw)
+    def __init__(self, bus, fake: FakeWam) -> None:
+        self._bus, self._fake = bus, fake
 
-    fake.bus.send = counted_send
-    fake.attach_clock()
-    sim_cpu = [0.0]
+    def send(self, msg, timeout=None) -> None:
+        self._bus.send(msg, timeout=timeout)
+        if not (len(msg.data) == 8 and pr.parse_id(msg.arbitration_id).dst == pr.GROUP_LOWER_WAM):
+            self._fake.pump()
 
-    def timed_pump() -> None:  # the simulation runs inside the driver's sends: keep its CPU time apart
+    def recv(self, timeout=None):
+        return self._bus.recv(timeout=timeout)
+
+    def shutdown(self) -> None:
+        self._bus.shutdown()
+
+
+class _Rig:
+    def __init__(self, path: str, model, rate: float) -> None:
+        self.path = path
+        self.sim = SimWam(model)
+        cfg = DriverConfig(rate_hz=rate)
+        if path == "sim":
+            self.clock = SimClock(real_time=False)     # the bench paces the ticks itself
+            self.bus = SimBus(f"wam_bench_{os.getpid()}", sim=self.sim, clock=self.clock.now)
+            self.drv = WamDriver(self.bus, cfg, model=model, clock=self.clock.now, sleep=self.clock.sleep)
+            self._close = [self.bus]
+        else:
+            chan = f"wam_bench_{os.getpid()}_{id(self)}"
+            self.clock = None
+            fake = FakeWam(open_bus("virtual", chan), self.sim, max_catchup=MAX_LATE_PERIODS / rate)
+            fake.pump = lambda f=fake: _pump(f)
+            host = open_bus("virtual", chan)
+            self.bus = _PumpedBus(host, fake)
+            self.drv = WamDriver(self.bus, cfg, model=model)
+            self._close = [host, fake.bus]
+        self.drv.configure()
+        self.sim.activate()  # the simulated pendant's Shift+Activate
+        self.drv.start(self.now())
+
+    def now(self) -> float:
+        return self.clock.now() if self.clock is not None else time.monotonic()
+
+    def tick(self) -> None:
+        if self.clock is None:
+            self.drv.tick()
+        else:
+            self.drv.tick(self.clock.now())
+            self.clock.advance(self.drv.cfg.period)
+
+    def close(self) -> None:
+        self.drv.stop()
+        for b in self._close:
+            b.shutdown()
+
+
+def _pump(fake: FakeWam) -> None:
+    """FakeWam's old in-process pump: answer what is on the bus at wall-clock time (mapped onto the simulation),
+    integrating at most max_catchup of backlog."""
+    base = getattr(fake, "_pump_base", None)
+    if base is None:
+        base = fake._pump_base = (time.monotonic(), fake.sim.t)
+    now = base[1] + (time.monotonic() - base[0])
+    if now - fake.sim.t > fake.max_catchup:
+        fake.sim.skip_to(now - fake.max_catchup)
+    fake.poll(now)
+
+
+def _turn(rig: _Rig, rate: float, duration: float) -> tuple[list[float], list[float], int]:
+    n0 = len(rig.sim.received)
+    cpu, stamps = [], []
+    period = 1.0 / rate
+    t_next = time.perf_counter()
+    t_end = t_next + duration
+    while t_next < t_end:
         c0 = time.thread_time()
-        fake.pump()
-        sim_cpu[0] += time.thread_time() - c0
+        rig.tick()
+        cpu.append(time.thread_time() - c0)
+        stamps.append(time.perf_counter())
+        t_next += period
+        delay = t_next - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    frames = list(rig.sim.received)[n0:]
+    host_bits = sum(pr.frame_bits(len(f.data)) for _, f in frames)
+    return cpu, stamps, host_bits
 
-    bus = open_bus("virtual", chan)
-    drv = WamDriver(bus, DriverConfig(rate_hz=rate), model=model, after_send=timed_pump)
+
+def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0) -> dict:
+    model = load_robot("wam7").model
     scheduling = "normal"
+    if loop_priority > 0:
+        try:  # Linux: pid 0 is the calling thread
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority))
+            scheduling = f"SCHED_FIFO {loop_priority}"
+        except (AttributeError, OSError) as e:
+            scheduling = f"normal (SCHED_FIFO {loop_priority} not applied: {e})"
+    rigs = {p: _Rig(p, model, rate) for p in PATHS}
+    acc = {p: {"cpu": [], "ticks": 0, "wall": 0.0, "bits": 0} for p in PATHS}
     try:
-        if loop_priority > 0:
-            try:  # Linux: pid 0 is the calling thread
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority))
-                scheduling = f"SCHED_FIFO {loop_priority}"
-            except (AttributeError, OSError) as e:
-                scheduling = f"normal (SCHED_FIFO {loop_priority} not applied: {e})"
-        drv.configure()
-        fake.sim.activate()  # the simulated pendant's Shift+Activate
-        drv.start()
-        for _ in range(int(rate)):  # one second to settle (activation, first commands)
-            drv.tick()
-        n_host0 = len(fake.sim.received)
-        bits["pucks"] = 0
-        cpu, stamps = [], []
-        period = 1.0 / rate
-        t_next = time.perf_counter()
-        t_end = t_next + duration
-        while t_next < t_end:
-            c0, s0 = time.thread_time(), sim_cpu[0]
-            drv.tick()
-            cpu.append(time.thread_time() - c0 - (sim_cpu[0] - s0))
-            stamps.append(time.perf_counter())
-            t_next += period
-            delay = t_next - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-        host_frames = list(fake.sim.received)[n_host0:]
-        bits["host"] = sum(pr.frame_bits(len(f.data)) for _, f in host_frames)
-        drv.stop()
+        for rig in rigs.values():      # settle: activation, the first commands
+            for _ in range(int(rate)):
+                rig.tick()
+        for _ in range(rounds):
+            for p in PATHS:            # in turn, so both see the same machine
+                cpu, stamps, host_bits = _turn(rigs[p], rate, duration)
+                a = acc[p]
+                a["cpu"] += cpu
+                a["ticks"] += len(stamps)
+                a["wall"] += stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
+                # replies: seven 3-byte position replies per tick, the status replies ignored (< 1 %)
+                a["bits"] += host_bits + len(stamps) * 7 * pr.frame_bits(3)
     finally:
+        for rig in rigs.values():
+            rig.close()
         if scheduling.startswith("SCHED_FIFO"):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        bus.shutdown()
-        fake.bus.shutdown()
-    ticks = len(stamps)
-    wall = stamps[-1] - stamps[0] if ticks > 1 else float("nan")
-    per_tick = (bits["host"] + bits["pucks"]) / max(1, ticks)
-    c = np.array(cpu) * 1e6
-    return {
-        "rate_hz": rate,
-        "ticks": ticks,
-        "achieved_rate_hz": (ticks - 1) / wall,
-        "tick_cpu_us": {"median": float(np.median(c)), "p99": float(np.percentile(c, 99)), "max": float(c.max())},
-        "bits_per_tick": per_tick,
-        "bus_load": per_tick * rate / 1e6,
-        "bus_load_at_achieved_rate": per_tick * ((ticks - 1) / wall) / 1e6,
-        "host_frames_per_tick": len(host_frames) / max(1, ticks),
-        "load_average": list(os.getloadavg()),
-        "scheduling": scheduling,
-        "targets": {"tick_cpu_us_p99": 300},
-    }
+    out: dict = {"rate_hz": rate, "rounds": rounds, "duration_per_turn_s": duration, "scheduling": scheduling,
+                 "load_average": list(os.getloadavg())}
+    for p in PATHS:
+        a = acc[p]
+        c = np.array(a["cpu"]) * 1e6
+        per_tick = a["bits"] / max(1, a["ticks"])
+        out[p] = {"ticks": a["ticks"],
+                  "achieved_rate_hz": (a["ticks"] - rounds) / a["wall"] if a["wall"] > 0 else float("nan"),
+                  "tick_cpu_us": {"median": float(np.median(c)), "p99": float(np.percentile(c, 99)),
+                                  "max": float(c.max())},
+                  "bits_per_tick": per_tick, "bus_load": per_tick * rate / 1e6}
+    out["ratio_sim_vs_virtual"] = {k: out["sim"]["tick_cpu_us"][k] / out["virtual"]["tick_cpu_us"][k]
+                                   for k in ("median", "p99")}
+    out["targets"] = {"ratio_sim_vs_virtual_median": 0.5}
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="wam_bench", description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=500.0)
-    ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--loop-priority", type=int, default=50,
-                    help="SCHED_FIFO priority of the ticking thread (1-99, default 50 as libbarrett; 0: normal)")
+    ap.add_argument("--duration", type=float, default=5.0, help="s per turn")
+    ap.add_argument("--rounds", type=int, default=2, help="turns per path, interleaved")
+    ap.add_argument("--loop-priority", type=int, default=0,
+                    help="SCHED_FIFO priority of the ticking thread (1-99; 0, the default: normal scheduling)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    if not (args.rate > 0 and args.duration > 0):
-        print("wam_bench: error: --rate and --duration must be > 0", file=sys.stderr)
+    if not (args.rate > 0 and args.duration > 0 and args.rounds > 0):
+        print("wam_bench: error: --rate, --duration and --rounds must be > 0", file=sys.stderr)
         return 2
     if not 0 <= args.loop_priority <= 99:
         print("wam_bench: error: --loop-priority must be 0..99", file=sys.stderr)
         return 2
-    r = bench(args.rate, args.duration, args.loop_priority)
+    r = bench(args.rate, args.duration, args.rounds, args.loop_priority)
     if args.json:
         print(json.dumps(r))
         return 0
-    t = r["tick_cpu_us"]
-    print(f"driver tick CPU  median {t['median']:6.1f} us  p99 {t['p99']:6.1f} us  max {t['max']:6.1f} us"
-          "   (target p99 <= 300 us)")
-    print(f"achieved rate    {r['achieved_rate_hz']:6.1f} Hz of {r['rate_hz']:.0f} Hz ({r['ticks']} ticks)")
-    print(f"bus              {r['bits_per_tick']:.0f} bits/tick, {r['host_frames_per_tick']:.2f} host frames/tick, "
-          f"load {100 * r['bus_load']:.1f} % of 1 Mbit/s at {r['rate_hz']:.0f} Hz")
+    for p in PATHS:
+        x, t = r[p], r[p]["tick_cpu_us"]
+        print(f"{p:8s} driver + simulation CPU per tick  median {t['median']:6.1f} us  p99 {t['p99']:6.1f} us  "
+              f"max {t['max']:7.1f} us; {x['achieved_rate_hz']:6.1f} Hz of {r['rate_hz']:.0f}; "
+              f"{x['bits_per_tick']:.0f} bits/tick, {100 * x['bus_load']:.1f} % of 1 Mbit/s")
+    q = r["ratio_sim_vs_virtual"]
+    print(f"sim / virtual: median {q['median']:.2f}, p99 {q['p99']:.2f}   (target median <= 0.5)")
     print(f"load average {r['load_average'][0]:.1f}, scheduling {r['scheduling']}")
     return 0
 

@@ -12,8 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from cts_ros.control import (ConfigError, ControlCore, ControllerConfig, InputError, TaskSpec, parse_goal,
-                             parse_joint_state, parse_obstacles, safe_command, steps_for)
+from cts_ros.control import (LIMIT_SLACK, ConfigError, ControlCore, ControllerConfig, InputError, TaskSpec,
+                             host_speed_check, measure_step_cost, parse_goal, parse_joint_state, parse_obstacles,
+                             safe_command, steps_for)
 from cts_ros.core.model import load_robot
 from cts_ros.core.scenario import load_scenario
 from cts_ros.core.strategy import run
@@ -179,6 +180,28 @@ def test_safe_command_invariants(q_prev, q_des, max_step):
     assert np.all(np.isfinite(q))
     assert np.all(q >= lo) and np.all(q <= hi)
     assert np.max(np.abs(q - prev)) <= max_step + 1e-12  # + rounding of q_prev + step
+
+
+@settings(max_examples=300, deadline=None)
+@given(q_prev=hs.lists(hs.floats(-LIMIT_SLACK, LIMIT_SLACK), min_size=7, max_size=7),
+       q_des=hs.lists(finite_or_not, min_size=7, max_size=7),
+       max_step=hs.floats(1e-6, 0.1))
+def test_safe_command_from_outside_the_limits_goes_no_farther_out(q_prev, q_des, max_step):
+    """q_prev past the limits (the first command, the measured position, up to LIMIT_SLACK out): a joint outside
+    goes no farther out than q_prev, a joint inside stays inside, and the step stays within max_step."""
+    lo, hi = LOWER, UPPER
+    off = np.asarray(q_prev)
+    prev = np.where(off > 0, hi + off, np.where(off < 0, lo + off, 0.5 * (lo + hi)))
+    q, _ = safe_command(prev, np.asarray(q_des), lo, hi, max_step)
+
+    def outside(x):
+        return np.maximum(lo - x, 0.0) + np.maximum(x - hi, 0.0)
+
+    assert np.all(np.isfinite(q))
+    assert np.all(outside(q) <= outside(prev))
+    inside = outside(prev) == 0
+    assert np.all(outside(q)[inside] == 0)
+    assert np.max(np.abs(q - prev)) <= max_step + 1e-12
 
 
 def test_safe_command_wrong_size_holds(wam):
@@ -407,6 +430,13 @@ def test_loop_off_the_predicted_path_asks_for_its_own_decision(worker):
 WAM_HOME = np.array([0.0, -2.0, 0.0, 3.13, 0.0, 0.0, 0.0])  # where the (simulated) WAM starts; J4 past 3.1
 
 
+def into_limits_ticks(core: ControlCore, q: np.ndarray) -> int:
+    """Ticks after the first command (the measured q) that bring a q outside the joint limits inside, at each
+    joint's max_step: ceil(excess / max_step) of the slowest joint (0 if q is inside)."""
+    excess = np.abs(np.clip(q, core.lower, core.upper) - q)
+    return int(np.max(np.ceil(excess / core.max_step)))
+
+
 def make_start_core(scenario: str, obstacles: list[dict] | None = None, **overrides):
     from cts_ros.control import scenario_start
 
@@ -426,13 +456,16 @@ def test_start_task_away_from_start_approaches_on_a_joint_line_then_runs_the_sce
     sim = Sim(core, WAM_HOME)
     try:
         first = sim.tick()
-        assert first is not None and np.allclose(first, np.clip(WAM_HOME, LOWER, UPPER))  # home is taken, clamped
+        assert first is not None and np.array_equal(first, WAM_HOME)  # home is the first command, as measured
+        k = into_limits_ticks(core, WAM_HOME)
+        sim.tick(k)  # J4 brought into its limit first
+        assert k == 15 and np.array_equal(sim.q, np.clip(WAM_HOME, LOWER, UPPER)) and core.status.phase == ""
         sim.tick()
         assert core.status.state == "tracking" and core.status.phase == "approach"
         n = core.status.steps
         sim.tick(n + 1)
-        cmds = np.array(sim.cmds[1:])
-        steps = np.abs(np.diff(np.vstack([first, cmds]), axis=0))
+        cmds = np.array(sim.cmds[k + 1:])  # the approach
+        steps = np.abs(np.diff(np.array(sim.cmds[k:]), axis=0))
         assert np.max(steps) <= 0.3 / 500.0 + 1e-12
         assert np.max(np.abs(sim.q - sc.q0)) < 1e-12  # exactly at the scenario's start
         # the straight joint line from home passes through the pole: the path turns joint 1 aside, never near it
@@ -452,7 +485,7 @@ def test_start_task_approach_that_collides_is_no_solution_and_holds():
     sc2, core = make_start_core("wam_one_pole", [{"shape": "sphere", "radius": 0.05, "position": tip.tolist()}])
     sim = Sim(core, WAM_HOME)
     try:
-        sim.tick(3)
+        sim.tick(3 + into_limits_ticks(core, WAM_HOME))
         assert core.status.state == "no_solution" and "approach" in core.status.reason
         held = sim.q.copy()
         sim.tick(20)
@@ -475,7 +508,7 @@ def test_approach_waits_while_the_arm_does_not_follow():
     sc, core = make_start_core("wam_one_pole")
     sim = Sim(core, WAM_HOME)
     try:
-        sim.tick(2)
+        sim.tick(2 + into_limits_ticks(core, WAM_HOME))
         assert core.status.phase == "approach"
         stuck = sim.q.copy()
         # the driver rejects the commands (e.g. the arm is not active yet): the measured arm stays put
@@ -718,40 +751,172 @@ def test_approach_keeps_every_joint_within_its_own_velocity_limit():
     sc, core = make_start_core("wam_one_pole", max_joint_velocity=[0.1, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0])
     sim = Sim(core, WAM_HOME)
     try:
-        sim.tick(2)
+        k = into_limits_ticks(core, WAM_HOME)  # J4 brought into its limit at its own 0.6 rad/s first
+        sim.tick(2 + k)
         assert core.status.phase == "approach"
         sim.tick(core.status.steps + 1)
         assert np.max(np.abs(sim.q - sc.q0)) < 1e-12 and core.status.phase == "task"
-        steps = np.abs(np.diff(np.array(sim.cmds), axis=0))
+        assert_steps_within(np.array(sim.cmds[:k + 1]), core.max_step)
+        steps = np.abs(np.diff(np.array(sim.cmds[k:]), axis=0))
         assert np.all(steps <= np.array([0.1, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3]) / 500 + 1e-12)
         assert np.max(steps[:, 0]) > 0.99 * 0.1 / 500  # joint 1 (it turns aside to pass the pole) at its limit
     finally:
         core.worker.stop()
 
 
-# --- the first command, clipped into the limits ---------------------------------------------------------------
-def test_first_command_clipped_into_the_limits_is_reported_and_logged_once():
-    """The WAM's home pose rests J4 = 3.13 past the 3.1 limit: the first command is the measured position
-    clipped (commands always hold the limits), and it says so: diagnostics reason and value, one log line."""
-    sc, core = make_core("wam_one_pole")  # no start_task: idle, the reason stays
-    sim = Sim(core, WAM_HOME)
+# --- the first command outside the limits: brought in at the velocity limit -------------------------------------
+def test_first_command_outside_the_limits_is_the_measurement_then_brought_in_at_the_velocity_limit():
+    """The WAM's home pose rests J4 = 3.13 past the 3.1 limit (here J2 below its limit and J7 a hair past its own
+    too): the first command is the measured position exactly, then each joint out there moves straight in at
+    its own max_step per tick (monotonically, never farther out), reaching its limit exactly after
+    ceil(excess / max_step) ticks, and stays inside; the others hold. Said once: diagnostics reason and value, one
+    log line. A goal that arrives meanwhile waits and starts once every joint is inside."""
+    vmax = np.array([0.5, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0])
+    sc, core = make_core("wam_one_pole", max_joint_velocity=vmax.tolist())  # 500 Hz; no start_task: idle
+    q0 = WAM_HOME.copy()
+    q0[1] = LOWER[1] - 0.0173
+    q0[6] = UPPER[6] + 0.0005
+    sim = Sim(core, q0)
     try:
         first = sim.tick()
-        assert first[3] == UPPER[3] == 3.1 and np.array_equal(np.delete(first, 3), np.delete(WAM_HOME, 3))
+        assert np.array_equal(first, q0)
         s = core.status
+        ms = core.max_step
+        excess = np.abs(np.clip(q0, LOWER, UPPER) - q0)
+        n = np.ceil(excess / ms).astype(int)
+        assert n.tolist() == [0, 18, 0, 25, 0, 0, 1] and into_limits_ticks(core, q0) == 25
         assert s.first_command_clip == pytest.approx(0.03)
-        assert s.reason.startswith("measured position clipped into the joint limits by 0.03 rad"), s.reason
-        assert "wam_j4" in s.reason
-        sim.tick(50)
-        assert s.state == "idle" and "clipped" in s.reason
-        assert [lvl for lvl, text in core.events if "clipped" in text] == ["warn"]
+        assert s.reason.startswith("measured position outside the joint limits by 0.03 rad"), s.reason
+        assert "wam_j4 3.13 > 3.1" in s.reason and "wam_j2" in s.reason and "wam_j7" in s.reason
+        assert "over 25 ticks" in s.reason
+        sim.tick(3)
+        goal = TaskSpec(core.robot.tip_pose(np.clip(q0, LOWER, UPPER)) * pin.SE3(np.eye(3), np.array([0, 0, 0.02])))
+        core.on_goal(goal)
+        assert core.can_accept_goal() is None  # accepted, it waits
+        sim.tick(25 - 3)
+        cmds = np.array(sim.cmds)
+        assert len(cmds) == 26 and core.mode == "idle" and s.goals_accepted == 0  # the goal waited
+        assert_steps_within(cmds, ms)
+        out = np.maximum(LOWER - cmds, 0.0) + np.maximum(cmds - UPPER, 0.0)  # how far outside, per tick and joint
+        assert np.all(np.diff(out, axis=0) <= 0)  # never farther out, monotonically in
+        for j in range(7):
+            if n[j] == 0:
+                assert np.all(cmds[:, j] == q0[j])  # inside: held
+                continue
+            # moving in (the other way is never taken), at full max_step until the last, partial step
+            d = np.diff(cmds[:, j])
+            assert np.all(np.sign(d[:n[j]]) == np.sign(np.clip(q0[j], LOWER[j], UPPER[j]) - q0[j]))
+            assert np.allclose(np.abs(d[:n[j] - 1]), ms[j], rtol=0, atol=1e-12)
+            assert np.all(out[:n[j], j] > 0) and np.all(out[n[j]:, j] == 0)  # in after exactly n[j] ticks
+            assert np.all(cmds[n[j]:, j] == np.clip(q0[j], LOWER[j], UPPER[j]))  # at the limit, and stays
+        assert np.all(cmds[-1] >= LOWER) and np.all(cmds[-1] <= UPPER)
+        assert s.commands_filtered == 0
+        assert s.state == "idle" and "brought in" in s.reason
+        sim.tick()  # every joint is inside: the waiting goal starts
+        assert s.goals_accepted == 1 and core.mode in ("tracking", "self_motion") and s.phase == "task"
+        assert [lvl for lvl, text in core.events if "outside the joint limits" in text] == ["warn"]
+        assert_steps_within(np.array(sim.cmds), ms)
     finally:
         core.worker.stop()
     sc, core = make_core("planar_point")
     sim = Sim(core, sc.q0)
     try:
         sim.tick(3)
-        assert core.status.first_command_clip == 0.0 and "clipped" not in core.status.reason
+        assert core.status.first_command_clip == 0.0 and "outside" not in core.status.reason
         assert not core.events
     finally:
         core.worker.stop()
+
+
+def test_bringing_the_first_command_in_pauses_on_stale_states():
+    sc, core = make_core("wam_one_pole")
+    sim = Sim(core, WAM_HOME)
+    try:
+        k = into_limits_ticks(core, WAM_HOME)
+        assert k > 5
+        sim.tick(5)  # the first command and 4 steps in
+        held = sim.q.copy()
+        assert UPPER[3] < held[3] < WAM_HOME[3]
+        sim.now += 1.0  # the last state is older than state_timeout: fault, holding
+        sim.tick(20, fresh=False)
+        assert core.status.state == "fault" and np.array_equal(sim.q, held)
+        assert all(np.array_equal(c, held) for c in sim.cmds[5:])
+        sim.tick(k - 5)  # fresh again: it goes on, k steps in all
+        assert core.status.state == "idle" and UPPER[3] < sim.q[3]
+        sim.tick()
+        assert sim.q[3] == UPPER[3]
+        assert_steps_within(np.array(sim.cmds), core.max_step)
+    finally:
+        core.worker.stop()
+
+
+def test_first_measured_position_farther_out_than_the_slack_waits():
+    sc, core = make_core("wam_one_pole")
+    q = WAM_HOME.copy()
+    q[3] = UPPER[3] + LIMIT_SLACK + 0.01
+    try:
+        core.on_joint_state(q, 1.0, 1.0)
+        assert core.tick(1.001) is None
+        assert core.status.state == "waiting_for_state" and "outside the joint limits" in core.status.reason
+        assert core.q_cmd is None and core.can_accept_goal() is not None
+        core.on_joint_state(WAM_HOME, 1.002, 1.002)  # within the slack: taken as it is
+        assert np.array_equal(core.tick(1.003), WAM_HOME)
+    finally:
+        core.worker.stop()
+
+
+# --- host speed -----------------------------------------------------------------------------------------------
+def test_host_speed_check_passes_below_half_the_period():
+    assert host_speed_check({"p99": 0.9e-3, "median": 0.3e-3}, 500.0) is None
+    assert host_speed_check({"p99": 1.0e-3}, 500.0) is None  # exactly half the 2 ms period
+    assert host_speed_check({"p99": 40e-6}, 5000.0) is None
+
+
+def test_host_speed_check_names_a_rate_the_host_can_hold():
+    why = host_speed_check({"p99": 1.9e-3, "median": 0.8e-3}, 500.0)
+    assert why == ("this host's control step p99 is 1.9 ms, over half the 2.0 ms period at 500 Hz: it can hold "
+                   "about 260 Hz (set rate_hz <= 260)")
+    assert "41 Hz" in host_speed_check({"p99": 0.012}, 100.0)  # floor(0.5 / 0.012) = 41
+    assert "1200 Hz" in host_speed_check({"p99": 0.4e-3}, 2000.0)  # 1250 -> 1200
+    assert "cannot hold" in host_speed_check({"p99": 0.7}, 500.0)
+    assert "could not be timed" in host_speed_check({"p99": math.nan}, 500.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(p99=hs.floats(1e-6, 0.4), rate=hs.floats(1.0, 5000.0))
+def test_host_speed_check_rate_named_passes_its_own_check(p99, rate):
+    why = host_speed_check({"p99": p99}, rate)
+    if p99 <= 0.5 / rate:
+        assert why is None
+        return
+    assert why and "\n" not in why
+    hold = int(why.rsplit("rate_hz <= ", 1)[1].rstrip(")"))
+    assert host_speed_check({"p99": p99}, hold) is None  # the rate it names is one it holds
+    assert hold > 0.5 / p99 - max(1.0, 0.1 * 0.5 / p99)  # rounded down to a nice number, not far
+
+
+@pytest.mark.parametrize("shapes, count", [
+    ([], 1),  # no shapes: a pole beside the arm
+    (["{shape: cylinder, radius: 0.01, length: 0.7}"], 1),  # no pose: placed beside the arm
+    (["{shape: cylinder, radius: 0.01, length: 0.7, bottom: [0.25, 0.1, 0.0]}",
+      "{shape: cylinder, radius: 0.01, length: 0.7, bottom: [0.25, -0.1, 0.0]}"], 2),  # as configured
+])
+def test_measure_step_cost_gives_finite_figures_for_the_wam(shapes, count):
+    """No assertion on the figures' size: wall-clock times depend on the machine and its load."""
+    cfg, robot = ControllerConfig.from_params({"obstacle_shapes": shapes,
+                                               "max_joint_velocity": [0.5, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0]})
+    vel = robot.velocity_limit
+    cost = measure_step_cost(cfg, robot, steps=60)
+    for key in ("median", "p99", "mean", "max", "cpu_median", "cpu_p99"):
+        assert math.isfinite(cost[key]) and cost[key] > 0, (key, cost)
+    assert cost["median"] <= cost["p99"] <= cost["max"]
+    assert cost["steps"] == 60 and cost["obstacles"] == count
+    assert np.array_equal(robot.velocity_limit, vel)  # the robot is not changed
+    why = host_speed_check(cost, cfg.rate_hz)
+    assert why is None or "rate_hz <=" in why
+
+
+def test_measure_step_cost_on_another_robot():
+    cfg, robot = ControllerConfig.from_params({"robot": "planar4"})
+    cost = measure_step_cost(cfg, robot, steps=30)
+    assert all(math.isfinite(cost[k]) and cost[k] > 0 for k in ("median", "p99"))

@@ -105,8 +105,13 @@ def test_launch_file_starts_what_the_demo_starts(monkeypatch, tmp_path, scenario
     assert ctl["start_task"] == scenario and (ctl.get("method") == method if method else "method" not in ctl)
     assert len(ctl["obstacle_shapes"]) == {"wam_one_pole": 1, "wam_two_poles": 2}[scenario]
     drv = next(n for n in nodes if n.kwargs["executable"] == "wam_driver").kwargs["parameters"][-1]
-    assert drv == ({"simulate": False, "can_interface": "socketcan", "can_channel": bus} if bus
-                   else {"simulate": True, "sim_heartbeat_timeout": 0.5})
+    # simulated time in both: the in-process simulated WAM, or fake_wam on the bus with the driver's ticks as clock
+    assert drv == ({"can_interface": "socketcan", "can_channel": bus, "sim_time": True, "sim_lockstep": True} if bus
+                   else {"can_interface": "sim", "sim_lockstep": True})
+    assert ctl["use_sim_time"] is True and ctl["loop_priority"] == 0
+    if bus:
+        fake = next(n for n in nodes if n.kwargs["executable"] == "fake_wam").kwargs["arguments"]
+        assert fake[fake.index("--tick-rate") + 1] == "500"
 
 
 def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
@@ -120,6 +125,8 @@ def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
     assert by["wam_driver"].parameters == {**specs[1].parameters, "rate_hz": 20.0, "kp": [1.0, 2.0]}
     assert by["controller"].parameters["state_timeout"] == 2
     assert by["fake_wam"].arguments[-4:] == ("--heartbeat-timeout", "30", "--report", "/tmp/r.json")
+    # fake_wam's clock follows the driver's rate: one period per position request
+    assert by["fake_wam"].arguments[by["fake_wam"].arguments.index("--tick-rate") + 1] == "20"
     # what the process is given: the override wins over the shipped file (last params file)
     over = tmp_path / "drv.yaml"
     over.write_text(params_yaml(by["wam_driver"]))
@@ -128,9 +135,11 @@ def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
     for bad in ("wam_driver.rate_hz", "rate_hz=3", "nosuchnode.x=1", "controller.k=[1,"):
         with pytest.raises(ValueError, match="--set"):
             apply_sets(specs, [bad])
+    # a simulated stack takes no real-time priority from the processes it simulates for; without_realtime keeps it so
     rt = without_realtime(specs)
-    assert all(s.rt_priority == 0 for s in rt) and any(s.rt_priority > 0 for s in specs)
+    assert all(s.rt_priority == 0 for s in rt) and all(s.rt_priority == 0 for s in specs)
     assert next(s for s in rt if s.name == "controller").parameters["loop_priority"] == 0
+    assert next(s for s in specs if s.name == "controller").parameters["loop_priority"] == 0
     # the demo refuses a bad override before starting anything
     r = subprocess.run([sys.executable, "-m", "cts_ros.cts_demo", "wam_one_pole", "--out", str(tmp_path / "o"),
                         "--set", "nosuchnode.x=1"], env=ros_env(), capture_output=True, text=True, timeout=300)
@@ -142,9 +151,10 @@ def _env(domain: int) -> dict:
     return ros_env(domain)
 
 
-def _start_demo(tmp_path: Path, scenario: str, domain: int, *extra: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "cts_ros.cts_demo", scenario, "--out", str(tmp_path / "out"),
-           "--domain-id", str(domain), "--timeout", str(RUN_TIMEOUT - 60), *extra]
+def _start_demo(tmp_path: Path, scenario: str, domain: int, *extra: str, prefix: tuple = (),
+                timeout: float = RUN_TIMEOUT) -> subprocess.Popen:
+    cmd = [*prefix, sys.executable, "-m", "cts_ros.cts_demo", scenario, "--out", str(tmp_path / "out"),
+           "--domain-id", str(domain), "--timeout", str(timeout - 60), *extra]
     return subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             cwd=tmp_path)
 
@@ -246,6 +256,34 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
         assert (tmp_path / "out" / png).stat().st_size > 1000
 
 
+def test_full_stack_pinned_to_one_core_has_the_offline_outcome(installed, tmp_path):
+    """Every process of the stack on one core (taskset -c 0): slower than real time on every machine here. The
+    simulation is the clock, so a slow host changes how long the run takes, not what the arm does: the task
+    succeeds with the outcome of the offline run (cts_sim): the same self-motion periods and behaviours, and a
+    measured clearance within 1 mm of the offline one. The demo prints the real-time factor it achieved."""
+    import json
+
+    scenario = "wam_one_pole"
+    r = subprocess.run([sys.executable, "-m", "cts_ros.cts_sim", scenario, "--json"], env=ros_env(),
+                       capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    offline = json.loads(r.stdout)
+    assert offline["success"], offline
+    domain = new_domain_id()
+    p = _start_demo(tmp_path, scenario, domain, prefix=("taskset", "-c", "0"), timeout=2 * RUN_TIMEOUT)
+    out = DemoOutput(p)
+    rc = p.wait(timeout=2 * RUN_TIMEOUT)
+    text = out.text()
+    assert rc == 0 and "success:              yes" in text, text
+    assert re.search(r"real-time factor [0-9.]+", text), text
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["success"] and summary["goal_reached"], summary
+    assert abs(summary["min_clearance_task"] - offline["min_clearance"]) < 1e-3, (summary, offline["min_clearance"])
+    assert summary["self_motion_periods"] == len(offline["self_motion"]), (summary, offline["self_motion"])
+    assert {b for _, _, b in summary["periods"]} == {p["behavior"] for p in offline["self_motion"]}, summary
+    assert summary["decision_wait_ticks"] == 0, summary          # the clock waited for the decisions
+    assert 0 < summary["real_time_factor"] <= 1.05, summary   # never ahead of real time
+
+
 def test_killing_the_controller_mid_task_leaves_the_driver_holding(installed, tmp_path):
     domain = new_domain_id()
     p = _start_demo(tmp_path, "wam_one_pole", domain, "--no-record", "--no-plots")
@@ -304,11 +342,15 @@ class _ArmProbe:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
+        from rclpy.parameter import Parameter
+
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node("arm_probe", context=self.ctx)
+        # on the stack's clock (the simulation's /clock), as every node of the stack
+        self.node = rclpy.create_node("arm_probe", context=self.ctx,
+                                      parameter_overrides=[Parameter("use_sim_time", value=True)])
         self.lock = threading.Lock()
-        self.js: list[float] = []  # header stamps (wall s) of every joint state seen
+        self.js: list[float] = []  # header stamps (simulated s) of every joint state seen
         self.driver: list[dict] = []  # the driver's status: level, message, stamp, key values
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(JointState, "joint_states", self._on_js, deep)
@@ -344,7 +386,7 @@ class _ArmProbe:
         while not fut.done():
             assert time.monotonic() < end, f"{name}: no response"
             time.sleep(0.01)
-        return fut.result(), time.time()
+        return fut.result(), self.node.get_clock().now().nanoseconds * 1e-9   # when the response came (simulated)
 
     def close(self) -> None:
         import rclpy

@@ -1,4 +1,5 @@
-"""WAM arm data and unit conversions (sections of /work/shared/reference/barrett-wam-can.md cited)."""
+"""WAM arm data and unit conversions (sections of the Barrett WAM CAN fact sheet, barrett-wam-can.md,
+cited)."""
 
 import math
 

@@ -1,6 +1,7 @@
 """Byte-level vectors for the Barrett puck codec and property tables.
 
-Every vector is built from /work/shared/reference/barrett-wam-can.md; the § cited is where it comes from.
+Every vector is built from the Barrett WAM CAN fact sheet (barrett-wam-can.md, see README); the § cited
+is where it comes from.
 """
 
 import pytest

@@ -1,6 +1,7 @@
 """Simulated WAM pucks and safety module on a python-can ``virtual`` bus.
 
-Each test uses its own channel name. Sections (§) refer to /work/shared/reference/barrett-wam-can.md.
+Each test uses its own channel name. Sections (§) refer to the Barrett WAM CAN fact sheet
+(barrett-wam-can.md, see README).
 """
 
 import time
@@ -11,10 +12,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from conftest import ROOT
 from cts_ros.wam import arm, protocol as pr
 from cts_ros.wam import pucks as pk
+from cts_ros.wam.bus import open_bus
 
-URDF = "/work/main/urdf/wam7.urdf"
+URDF = str(ROOT / "urdf" / "wam7.urdf")
 P, T, STAT, MODE, VERS, ROLE, CTS, IPNM, PIDX, GRPA, MT, POLES = 48, 42, 5, 8, 0, 1, 68, 86, 70, 26, 43, 90
 S_MODE, S_PEN, S_TL2, S_ZERO = 8, 43, 48, 42
 
@@ -505,7 +508,7 @@ def test_frame_log_is_a_bounded_deque_of_t_frame():
 
 def test_open_bus_refuses_udp_multicast():
     with pytest.raises(ValueError):
-        pk.open_bus("udp_multicast", "239.0.0.1")
+        open_bus("udp_multicast", "239.0.0.1")
 
 
 def test_pen_round_trip_section_7_3():

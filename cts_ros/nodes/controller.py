@@ -153,7 +153,22 @@ class ControllerNode(Node):
         self.robot = robot
         make_robot = lambda: load_robot(cfg.robot, tip_frame=cfg.tip_frame, task=cfg.task)  # noqa: E731
         self.goal_robot = make_robot()  # the goal checker's own model (pinocchio Data is per thread)
-        self.core = ControlCore(cfg, robot, make_robot, start_goal)
+        # simulated time (use_sim_time: the simulated arm's /clock): the loop ticks on it, every freshness, age
+        # and latency is measured in it, and a tick that needs the decision worker waits for it (the simulated
+        # clock waits for this loop); the wall clock otherwise
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        if not self.sim_time and cfg.host_check:
+            # a real arm: a host too slow for the rate says so before anything moves
+            from ..control import host_speed_check, measure_step_cost
+
+            cost = measure_step_cost(cfg, robot)
+            # CPU time: the host's speed, not a moment of load from another process
+            why = host_speed_check({**cost, "p99": cost["cpu_p99"]}, cfg.rate_hz)
+            if why:
+                raise ConfigError(f"host too slow: {why}")
+            self.get_logger().info(f"host check: control step {cost['cpu_median'] * 1e6:.0f} us median, "
+                                   f"{cost['cpu_p99'] * 1e6:.0f} us p99 (CPU), period {cfg.dt * 1e3:g} ms")
+        self.core = ControlCore(cfg, robot, make_robot, start_goal, sim_time=self.sim_time)
         if self.core.worker.setup_error:
             self.get_logger().warning(self.core.worker.setup_error)
         self.stats = LoopStats()
@@ -177,9 +192,6 @@ class ControllerNode(Node):
         self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics)
         if cfg.markers_rate_hz > 0:
             self.create_timer(1.0 / cfg.markers_rate_hz, self._publish_markers)
-        # simulated time (use_sim_time: the simulated arm's /clock): the loop ticks on it, and every freshness,
-        # age and latency is measured in it; the wall clock otherwise
-        self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self._time_cv = threading.Condition()
         if self.sim_time:
             ros_clock = self.get_clock()

@@ -10,7 +10,9 @@ A thin rclpy adapter over :class:`cts_ros.wam.driver.WamDriver`:
   bus) the simulation is the clock. Each tick advances it by exactly one period, it is published on ``/clock``
   (rosgraph_msgs/Clock), every stamp and timeout of this node is in it, and the loop never runs ahead of real
   time (on a slow host it runs behind: ``real_time_factor`` in diagnostics). The loop then runs with normal
-  scheduling. A real arm keeps the wall clock.
+  scheduling. With ``sim_lockstep`` (the full stack: a controller ticking on this /clock, one command per tick)
+  the clock moves on only once the command answering the last tick has arrived, so a slow host cannot make the
+  arm run ahead of its controller. A real arm keeps the wall clock.
 * activate: a control thread at ``rate_hz`` publishes ``joint_states`` (wam_j1..wam_j7: position, velocity,
   effort) and tracks ``joint_commands`` (std_msgs/Float64MultiArray, 7 positions) with libbarrett's PID plus
   gravity compensation. ``listen_only: true`` only reads and publishes.
@@ -79,6 +81,9 @@ DEFAULTS = {
     "sim_time": False,              # the arm is simulated (fake_wam on vcan): its ticks are the clock, on /clock
     "sim_real_time": True,          # simulated time never runs ahead of real time (false: as fast as it can)
     "sim_reply_wall_wait": 1.0,     # sim_time on a CAN bus: wall s a tick waits for replies due in simulated time
+    "sim_lockstep": False,          # simulated time: each tick waits for the command to the tick before (a
+                                    # controller on this /clock: the full stack), up to sim_lockstep_timeout wall s
+    "sim_lockstep_timeout": 60.0,   # a controller busy in one tick (planning its approach on a slow host) keeps it
     "sim_auto_activate": True,
     "sim_activate_delay": 0.5,
     "sim_heartbeat_timeout": 0.1,   # simulated safety module's heartbeat (§7.1), in simulated time
@@ -122,6 +127,9 @@ class WamDriverNode(LifecycleNode):
         self.rate_measured = 0.0
         self.rtf = math.nan               # simulated seconds per wall second (sim time only)
         self.js_published = 0
+        self.commands_received = 0
+        self._cmd_cv = threading.Condition()
+        self.lockstep_timeouts = 0      # simulated time: ticks that gave up waiting for the command
         self.loop_exceptions = 0
         self.fault_stamp: Optional[float] = None  # s, on the clock of the header stamps, when the loop saw the fault
         self.tick_cost_warned = False
@@ -131,7 +139,7 @@ class WamDriverNode(LifecycleNode):
                                                                            reliability=ReliabilityPolicy.BEST_EFFORT))
         self.js_pub = self.create_publisher(JointState, "joint_states", qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
+        self.cmd_sub = self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
         self.create_service(Trigger, "~/hold", self._on_hold)
         self.create_service(Trigger, "~/release", self._on_release)
         if self.simulated():
@@ -314,15 +322,26 @@ class WamDriverNode(LifecycleNode):
         core, clock = self.core, self.sim_clock
         period = core.cfg.period
         self._crashed, self._was_fault, self._overspeed = False, False, core.overspeed_warnings
-        msg = Clock()
+        self._lockstep_on = True
+        self._clock_msg = msg = Clock()
         n, w0, s0 = 0, time.monotonic(), clock.now()
+        timeout = float(self.p("sim_lockstep_timeout"))
+        lockstep = bool(self.p("sim_lockstep"))
+        seen = self.commands_received
         while not self._stop.is_set():
             now = clock.now()
             self._sim_pendant(now)
             self._tick_body(core, now)
+            if lockstep:
+                seen = self._lockstep(seen, timeout)
             self._set_time(clock.advance(period))
             msg.clock = self.get_clock().now().to_msg()
-            self.clock_pub.publish(msg)
+            try:
+                self.clock_pub.publish(msg)
+            except Exception:  # noqa: BLE001 - shutting down: the context went away under the loop
+                if not rclpy.ok(context=self.context):
+                    break
+                raise
             n += 1
             if n % 500 == 0:
                 w = time.monotonic()
@@ -330,6 +349,30 @@ class WamDriverNode(LifecycleNode):
                 self.rtf = (clock.now() - s0) / (w - w0)
                 self.overruns = clock.behind    # ticks that ran more than a period behind real time
                 self._check_tick_cost(core)
+
+    def _lockstep(self, seen: int, timeout: float) -> int:
+        """Simulated time waits for the controller: once commands are coming (one per tick of a controller on
+        this /clock), the clock moves on only after the command that answers the last tick has arrived, so a
+        slow host cannot make the arm run ahead of its commands. Up to ``timeout`` wall seconds; a tick that
+        gives up (the controller stopped) runs free until commands come again."""
+        with self._cmd_cv:
+            if seen == 0 or self.commands_received == 0:      # no controller yet
+                return self.commands_received
+            if self.commands_received == seen and self._lockstep_on:
+                end = time.monotonic() + timeout
+                while not self._cmd_cv.wait_for(lambda: self.commands_received > seen or self._stop.is_set(),
+                                                min(0.5, max(0.0, end - time.monotonic()))):
+                    if time.monotonic() >= end or self.cmd_sub.get_publisher_count() == 0:
+                        break     # waited long enough, or the controller is gone (its publisher with it)
+                    self.clock_pub.publish(self._clock_msg)   # /clock is best effort: say the time again
+                if self.commands_received == seen and not self._stop.is_set():
+                    self.lockstep_timeouts += 1
+                    self._lockstep_on = False
+                    self.get_logger().warning("simulated time: no joint command (the controller stopped, or "
+                                              f"{timeout:g} s of wall time passed): running on without it")
+            if self.commands_received > seen:
+                self._lockstep_on = True
+            return self.commands_received
 
     def _check_tick_cost(self, core: WamDriver) -> None:
         """Warn (once per activation) when this host cannot hold the configured rate: the tick's own CPU time
@@ -379,6 +422,12 @@ class WamDriverNode(LifecycleNode):
     # ------------------------------------------------------------------ interfaces
 
     def _on_command(self, msg: Float64MultiArray) -> None:
+        with self._cmd_cv:
+            self.commands_received += 1
+            self._cmd_cv.notify_all()
+        self._take_command(msg)
+
+    def _take_command(self, msg: Float64MultiArray) -> None:
         if self.core is None or not self.core.running:
             self.get_logger().warning("joint command ignored: driver not active", throttle_duration_sec=2.0)
             return
@@ -457,6 +506,7 @@ class WamDriverNode(LifecycleNode):
         cost = float(np.median(tt)) if tt else math.nan
         extra = {"rate_measured_hz": round(self.rate_measured, 1), "overruns": self.overruns,
                  "sim_time": self.sim_clock is not None,
+                 "commands_received": self.commands_received, "lockstep_timeouts": self.lockstep_timeouts,
                  "real_time_factor": round(self.rtf, 3) if self.sim_clock is not None else 1.0,
                  "sim_time_s": round(self.sim_clock.now(), 4) if self.sim_clock is not None else "",
                  "tick_cost_median_us": round(cost * 1e6, 1),

@@ -1,7 +1,8 @@
 """Barrett WAM 7-DOF (wrist) data and unit conversions. Pure numpy, no I/O.
 
-§ numbers refer to /work/shared/reference/barrett-wam-can.md; "LB" is BarrettTechnology/libbarrett,
-"BTC" is btclient, "OWD" is personalrobotics/owd, "MAN" is Barrett's WAM manual, as in that sheet.
+§ numbers refer to the Barrett WAM CAN fact sheet (barrett-wam-can.md, see README); "LB" is
+BarrettTechnology/libbarrett, "BTC" is btclient, "OWD" is personalrobotics/owd, "MAN" is Barrett's WAM
+manual, as in that sheet.
 """
 
 from __future__ import annotations

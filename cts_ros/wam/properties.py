@@ -1,9 +1,10 @@
 """Property tables of the Barrett pucks, chosen by (effective type, firmware VERS) as libbarrett does.
 
-§ numbers refer to /work/shared/reference/barrett-wam-can.md. The numbers below were read out of
-libbarrett's generated table (BarrettTechnology/libbarrett : src/products/property_list.cpp, the
-``PL_Motor``/``PL_Safety``/``PL_Monitor`` rows; §2.2-2.4), for the properties a WAM driver, the
-fake pucks and a diagnostic tool need. ``_`` marks a property that firmware version does not have.
+§ numbers refer to the Barrett WAM CAN fact sheet (barrett-wam-can.md, see README). The numbers below
+were read out of libbarrett's generated table (BarrettTechnology/libbarrett :
+src/products/property_list.cpp, the ``PL_Motor``/``PL_Safety``/``PL_Monitor`` rows; §2.2-2.4), for the
+properties a WAM driver, the fake pucks and a diagnostic tool need. ``_`` marks a property that firmware
+version does not have.
 """
 
 from __future__ import annotations

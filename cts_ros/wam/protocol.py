@@ -1,7 +1,8 @@
 """Barrett puck CAN protocol codec: pure functions on (arbitration_id, data) frames.
 
-Section numbers (§) refer to /work/shared/reference/barrett-wam-can.md. Nothing here does I/O; the
-optional python-can helpers at the bottom only convert between ``can.Message`` and :class:`Frame`.
+Section numbers (§) refer to the Barrett WAM CAN fact sheet (barrett-wam-can.md, see README). Nothing
+here does I/O; the optional python-can helpers at the bottom only convert between ``can.Message`` and
+:class:`Frame`.
 """
 
 from __future__ import annotations

@@ -302,6 +302,8 @@ class SimWam:
         self._p_raw: Optional[list] = None   # raw counts while a position request is handled
         self.violations: list[Violation] = []
         self.received = FrameLog(maxlen=200000)   # (t, Frame) of every host frame, for tests
+        self._targets: dict[int, list] = {}       # CAN ID -> the devices it reaches (cleared by every set)
+        self._get_verdicts: dict[tuple, Optional[str]] = {}   # a get's validation, by (ID, bytes, ext, remote)
         self.lock = threading.RLock()
         self.t = float(t0)
 
@@ -431,25 +433,37 @@ class SimWam:
                 self.advance_to(t)
             self.received.append((self.t, frame))
             # shape errors: the frame is dropped; limit errors (torque over TL2): logged, and still delivered,
-            # because the real pucks and safety module would act on it
-            reason = pr.validate_host_frame(frame.arbitration_id, frame.data, pr.HostFrameRules(torque_limit=None),
-                                            is_extended=is_extended, is_remote=is_remote)
+            # because the real pucks and safety module would act on it. A get is the same bytes every tick (the
+            # position request): its verdict is kept
+            data, arb = frame.data, frame.arbitration_id
+            key = (arb, data, is_extended, is_remote)
+            if len(data) == 1 and key in self._get_verdicts:
+                reason = self._get_verdicts[key]
+            else:
+                reason = pr.validate_host_frame(arb, data, self._rules(), is_extended=is_extended, is_remote=is_remote)
+                if len(data) == 1:
+                    self._get_verdicts[key] = reason
             if reason:
-                self._violate(frame, reason)
-                return []
-            reason = pr.validate_host_frame(frame.arbitration_id, frame.data, self._rules())
-            if reason:
-                self._violate(frame, reason)
-            cid = pr.parse_id(frame.arbitration_id)
+                shape = pr.validate_host_frame(arb, data, pr.HostFrameRules(torque_limit=None),
+                                               is_extended=is_extended, is_remote=is_remote)
+                self._violate(frame, shape or reason)
+                if shape:
+                    return []
+            cid = pr.parse_id(arb)
             out: list[tuple[float, pr.Frame]] = []
-            targets: list[_Device] = []
-            for dev in self._devices:
-                if cid.group:
-                    # group 0 is the whole bus except the safety puck (§1.4)
-                    if (cid.dst in dev.groups() and not (cid.dst == pr.GROUP_ALL and dev is self.safety)):
+            targets = self._targets.get(arb)
+            if targets is None:
+                targets = []
+                for dev in self._devices:
+                    if cid.group:
+                        # group 0 is the whole bus except the safety puck (§1.4)
+                        if (cid.dst in dev.groups() and not (cid.dst == pr.GROUP_ALL and dev is self.safety)):
+                            targets.append(dev)
+                    elif cid.dst == dev.node_id:
                         targets.append(dev)
-                elif cid.dst == dev.node_id:
-                    targets.append(dev)
+                self._targets[arb] = targets
+            if len(data) in (4, 6):
+                self._targets.clear()      # a set may change a device's groups (GRPA/B/C): look again next time
             if len(frame.data) == 8:
                 self._packed_torque(frame, targets)
                 return []

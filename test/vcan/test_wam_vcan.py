@@ -2,10 +2,12 @@
 
 ``candump`` (can-utils) is the independent sniffer. The test checks start-up (wake frames, the group-4 idle),
 a hold-then-move sequence driven over ROS, and, from the candump log, the frames of each control cycle: their
-IDs and sizes (§9 of /work/shared/reference/barrett-wam-can.md: one DLC-1 request to 0x404, seven DLC-3
-replies 0x423…0x4E3, two DLC-8 torque frames 0x401/0x402). Inside the software-emulated VM everything is far
-slower than real time, so the loop runs at 20 Hz (with gains stable at that rate), timeouts are generous and
-nothing asserts on timing.
+IDs and sizes (§9 of the WAM CAN fact sheet, barrett-wam-can.md: one DLC-1 request to 0x404, seven DLC-3
+replies 0x423…0x4E3, two DLC-8 torque frames 0x401/0x402). The simulation is the clock (fake_wam
+``--tick-rate``: one period per position request; the driver ``sim_time: true`` waits for replies in wall time),
+so a reply that is late in wall time is still on time in simulated time: every cycle carries all its frames, in
+order, however slow the software-emulated VM is. The loop runs at 20 Hz (with gains stable at that rate) to keep
+the VM's work small; nothing asserts on timing.
 
 Run: ``tools/vcan_vm.sh -- .venv/bin/python -m pytest test/vcan -q`` (skipped only without /sys/class/net/vcan0).
 """
@@ -19,7 +21,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,7 +32,7 @@ def _env() -> dict:
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)
-    env.setdefault("ROS_DOMAIN_ID", str(100 + (os.getpid() * 17) % 100))
+    env.setdefault("ROS_DOMAIN_ID", str(1 + (os.getpid() * 17) % 100))   # 0..101 only: ephemeral ports above
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["PYTHONUNBUFFERED"] = "1"
     return env
@@ -115,7 +116,7 @@ def test_driver_and_fake_on_vcan(candump, tmp_path):
     fake_log, drv_log = tmp_path / "fake.log", tmp_path / "driver.log"
     fake = subprocess.Popen(
         [sys.executable, "-m", "cts_ros.nodes.fake_wam", "--interface", "socketcan", "--channel", CHANNEL,
-         "--heartbeat-timeout", "30.0", "--sim-dt", "0.001", "--max-catchup", "0.004", "--boot-time", "0.2", "--report", str(report)],
+         "--tick-rate", f"{RATE:g}", "--sim-dt", "0.001", "--boot-time", "0.2", "--report", str(report)],
         env=env, stdout=open(fake_log, "w"), stderr=subprocess.STDOUT, text=True)
     driver = probe = None
     try:
@@ -128,8 +129,8 @@ def test_driver_and_fake_on_vcan(candump, tmp_path):
         driver = subprocess.Popen(
             [sys.executable, "-m", "cts_ros.nodes.wam_driver", "--ros-args",
              "-p", "can_interface:=socketcan", "-p", f"can_channel:={CHANNEL}", "-p", f"rate_hz:={RATE}",
-             "-p", "wake_wait:=1.0", "-p", "reply_timeout:=1.0", "-p", "max_missed_ticks:=200",
-             "-p", "reply_deadline:=0.8",
+             "-p", "sim_time:=true", "-p", "sim_reply_wall_wait:=10.0",
+             "-p", "wake_wait:=1.0", "-p", "reply_timeout:=1.0",
              "-p", "command_timeout:=2.0",
              # libbarrett's gains are tuned for 500 Hz; at 20 Hz a PD loop on the light wrist is unstable
              # (kp·Ts²/I ≫ 1), so this tier uses gains that are stable at its rate
@@ -182,25 +183,21 @@ def test_driver_and_fake_on_vcan(candump, tmp_path):
     # the control cycles (§9)
     cycles = _cycles(recs)
     assert len(cycles) > 50, len(cycles)
-    host_ok = complete = 0
-    replies = Counter()
-    for c in cycles[1:-1]:
-        host = Counter((r.id, len(r.data)) for r in c if r.id < 0x400 or r.id in (0x401, 0x402, 0x404))
-        polls = {k: v for k, v in host.items() if k not in ((0x404, 1), (0x401, 8), (0x402, 8))}
-        if host[(0x404, 1)] == 1 and host[(0x401, 8)] == 1 and host[(0x402, 8)] == 1 and \
-                all(k in ((0x00A, 1), (0x001, 1)) and v == 1 for k, v in polls.items()):
-            host_ok += 1
-        mine = sorted((r.id, len(r.data)) for r in c if r.id & 0x41F == 0x403)
-        replies.update(mine)
-        complete += mine == [(0x423 + 0x20 * i, 3) for i in range(7)]
-    n = len(cycles) - 2
-    # host side: exactly 1 request + 2 torque frames per cycle, plus at most one status read
-    assert host_ok >= 0.95 * n, (host_ok, n)
-    # puck side: only pucks 1-7 reply to group 3, always with DLC 3, about once per request each
-    # (in a slow guest a reply may slip into the next cycle, or be late enough for the driver to miss it)
-    assert set(replies) == {(0x423 + 0x20 * i, 3) for i in range(7)}, replies
-    assert all(0.9 * n <= v <= n + 2 for v in replies.values()), (replies, n)
-    assert complete >= 0.5 * n, (complete, n)
+    # every control cycle of the loop (the last may be cut off by the stop), as the protocol has it (§9): the
+    # request, then the seven position replies of pucks 1-7, DLC 3, in order, each once; then the two torque
+    # frames 0x401, 0x402; at most one status read (to 0x00A or 0x001) and its reply besides
+    want = [(0x423 + 0x20 * i, 3) for i in range(7)]
+    loop = [c for c in cycles[:-1] if any(r.id in (0x401, 0x402) for r in c)]
+    assert len(loop) > 50, len(loop)
+    for c in loop:
+        frames = [(r.id, len(r.data)) for r in c]
+        host = [f for f in frames if f[0] < 0x400 or f[0] in (0x401, 0x402, 0x404)]
+        polls = [f for f in host if f not in ((0x404, 1), (0x401, 8), (0x402, 8))]
+        assert host[0] == (0x404, 1) and host[-2:] == [(0x401, 8), (0x402, 8)], frames
+        assert len(host) == 3 + len(polls) and len(polls) <= 1 and all(f in ((0x00A, 1), (0x001, 1)) for f in polls), frames
+        mine = [f for f in frames if f[0] & 0x41F == 0x403]
+        assert mine == want, frames
+        assert frames.index((0x401, 8)) > frames.index(want[-1]), frames   # torques only once all replies are in
     # nothing but standard 11-bit frames from the WAM traffic, and no torque slot beyond TL2 (§7.1)
     from cts_ros.wam import protocol as pr
 
