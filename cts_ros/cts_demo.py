@@ -20,8 +20,10 @@ without collision.
 A failure names the part and the reason (``failed part:`` in the summary). A driver fault (e.g. the simulated arm
 silenced through the driver's ``~/sim/silence`` service, or ``fake_wam`` killed) ends the run: the demo keeps
 listening for FAULT_WATCH_S and reports whether any joint state stamped after the fault still arrived.
-``--set NODE.NAME=VALUE`` overrides one parameter of one node (``fake_wam``: its option ``--name``), e.g. for a
-slow or emulated host: ``--set wam_driver.rate_hz=50 --set controller.rate_hz=50``.
+``--set NODE.NAME=VALUE`` overrides one parameter of one node (``fake_wam``: its option ``--name``), e.g.
+``--set controller.k=0.03``. The stack runs on simulated time (the simulation is the clock, every node on its
+/clock, in lockstep): a slow host needs no other rate, it only takes longer; the summary gives the real-time factor
+and the CPU each process spent per simulated second. A changed rate must be set on both nodes.
 """
 from __future__ import annotations
 
@@ -551,7 +553,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                          "or very slow machine, where a busy real-time process starves the others")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="NODE.NAME=VALUE",
                     help="override one parameter of one node (controller, wam_driver; fake_wam: its option "
-                         "--name), VALUE in YAML; repeatable (e.g. a slow host: wam_driver.rate_hz=50)")
+                         "--name), VALUE in YAML; repeatable (e.g. controller.k=0.03)")
     ap.add_argument("--no-plots", action="store_true")
     return ap.parse_args(argv)
 

@@ -105,7 +105,18 @@ def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
         else:
             spec = dataclasses.replace(spec, arguments=(*spec.arguments, "--" + name.replace("_", "-"), raw))
         by_name[node] = spec
-    fake, drv = by_name.get("fake_wam"), by_name.get("wam_driver")
+    ctl, drv = by_name.get("controller"), by_name.get("wam_driver")
+    if ctl is not None and drv is not None:
+        rates = {n.name: n.parameters.get("rate_hz", DRIVER_RATE_HZ) for n in (ctl, drv)}
+        try:
+            same = float(rates["controller"]) == float(rates["wam_driver"])
+        except (TypeError, ValueError):
+            same = True   # not a number: the node itself refuses it, with its reason
+        if not same:
+            # lockstep: the driver's clock waits for one command per tick, so both must tick at the same rate
+            raise ValueError(f"--set: controller.rate_hz ({rates['controller']}) and wam_driver.rate_hz "
+                             f"({rates['wam_driver']}) must be equal (the stack runs in lockstep); set both")
+    fake = by_name.get("fake_wam")
     if fake is not None and drv is not None and "rate_hz" in drv.parameters and "--tick-rate" in fake.arguments:
         # fake_wam's clock moves one driver period per position request: it follows the driver's rate
         args = list(fake.arguments)

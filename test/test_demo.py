@@ -118,7 +118,8 @@ def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
     from cts_ros.stack import apply_sets, without_realtime
 
     specs = stack_nodes("wam_one_pole", None, "vcan0")
-    out = apply_sets(specs, ["wam_driver.rate_hz=20.0", "wam_driver.kp=[1.0, 2.0]", "controller.state_timeout=2",
+    out = apply_sets(specs, ["wam_driver.rate_hz=20.0", "controller.rate_hz=20", "wam_driver.kp=[1.0, 2.0]",
+                             "controller.state_timeout=2",
                              "fake_wam.heartbeat_timeout=30", "fake_wam.report=/tmp/r.json"])
     by = {s.name: s for s in out}
     assert [s.name for s in out] == [s.name for s in specs]  # same nodes, same order
@@ -132,7 +133,7 @@ def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
     over.write_text(params_yaml(by["wam_driver"]))
     assert yaml.safe_load(over.read_text())["/**"]["ros__parameters"]["rate_hz"] == 20.0
     assert command_line(by["wam_driver"], tmp_path, ROOT, over)[-1] == str(over)
-    for bad in ("wam_driver.rate_hz", "rate_hz=3", "nosuchnode.x=1", "controller.k=[1,"):
+    for bad in ("wam_driver.rate_hz", "rate_hz=3", "nosuchnode.x=1", "controller.k=[1,", "wam_driver.rate_hz=50"):
         with pytest.raises(ValueError, match="--set"):
             apply_sets(specs, [bad])
     # a simulated stack takes no real-time priority from the processes it simulates for; without_realtime keeps it so

@@ -45,6 +45,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ._cli import help_requested, print_help
+from ._waitset import MessageWaiter, give_back_to_executor, take_from_executor, take_messages
 from ..control import (PARAM_NAMES, ConfigError, ControlCore, ControllerConfig, InputError, parse_goal,
                        parse_joint_state, parse_obstacles, reachable, scenario_start)
 from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
@@ -201,6 +202,17 @@ class ControllerNode(Node):
             self._jump_handle = ros_clock.create_jump_callback(
                 JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None, on_clock_change=True),
                 post_callback=self._on_time_jump)
+            # the loop takes /clock itself (the time source's own subscription, kept out of the executor): in
+            # lockstep every tick waits for it, so the executor's hand-over would be in every tick's time
+            ts = getattr(self, "_time_source", None)
+            sub = getattr(ts, "_clock_sub", None)
+            self._clock_waiter = None
+            if sub is not None and take_from_executor(self, sub):
+                self._clock_sub, self._clock_feed = sub, ts.clock_callback
+                self._clock_waiter = MessageWaiter(self.context, [sub])
+                if not self._clock_waiter.available:
+                    give_back_to_executor(self, sub)
+                    self._clock_waiter = None
         else:
             self._now, self._wall = time.monotonic, time.time
         self._running = False
@@ -253,6 +265,14 @@ class ControllerNode(Node):
     def _wait_until(self, deadline: float) -> None:
         """Simulated time: block until the clock reaches ``deadline`` (or the node stops)."""
         now = self._now
+        waiter = self._clock_waiter
+        if waiter is not None:
+            while self._running and now() < deadline:
+                if waiter.wait(0.1):
+                    got = take_messages(self._clock_sub)
+                    if got:
+                        self._clock_feed(got[-1][0])   # the node's clock (timers, stamps) moves with it
+            return
         with self._time_cv:
             while self._running and now() < deadline:
                 self._time_cv.wait(0.1)
@@ -338,6 +358,8 @@ class ControllerNode(Node):
 
     # --- inputs ----------------------------------------------------------------------------------------
     def destroy_node(self) -> None:
+        if getattr(self, "_clock_waiter", None) is not None:
+            give_back_to_executor(self, self._clock_sub)
         if self._states_in_loop:
             give_back_to_executor(self, self._state_sub)  # destroyed with the node, as usual
         super().destroy_node()
@@ -553,49 +575,6 @@ class ControllerNode(Node):
         else:
             path.action = Marker.DELETE
         return path
-
-
-def take_from_executor(node: Node, sub) -> bool:
-    """Keep subscription ``sub`` of ``node`` out of every executor's wait set: a thread of the node's own then
-    takes its messages (``take_messages``). rclpy's executor costs a few hundred microseconds of Python per
-    message (wait set, task, coroutine), all of it holding the GIL: at 500 Hz of joint states it was the control
-    loop's main competitor for the GIL, just when a deadline came (measured: 31 % of a CPU for the executor
-    thread; 2 % once the loop took the states itself). rclpy has no public API for this: the node's subscription
-    list (what executors wait on) is rclpy's own attribute; where it is not there, nothing changes (False) and
-    the executor delivers to the callback as usual. ``give_back_to_executor`` before destroying the node."""
-    subs = getattr(node, "_subscriptions", None)
-    if not isinstance(subs, list) or sub not in subs or not callable(getattr(sub.handle, "take_message", None)):
-        return False
-    subs.remove(sub)
-    # its QoS event handlers too: the middleware wakes a wait set that holds any of them at every message of the
-    # subscription (rmw_fastrtps shares one listener), and each empty wake-up is another round of the executor's
-    # Python (measured: the executor thread then took a whole CPU)
-    for handler in sub.event_handlers:
-        node.remove_waitable(handler)
-    return True
-
-
-def give_back_to_executor(node: Node, sub) -> None:
-    """Undo ``take_from_executor`` (so that destroying the node destroys the subscription, as usual)."""
-    if sub not in node._subscriptions:
-        node._subscriptions.append(sub)
-        for handler in sub.event_handlers:
-            node.add_waitable(handler)
-
-
-def take_messages(sub) -> list:
-    """Every message waiting on ``sub``, oldest first, as (message, message info) pairs; [] when shutting down."""
-    out = []
-    h = sub.handle
-    while True:
-        try:
-            with h:
-                got = h.take_message(sub.msg_type, False)
-        except Exception:  # noqa: BLE001 - shutting down (the handle is destroyed)
-            return out
-        if got is None:
-            return out
-        out.append(got)
 
 
 def _quat_xyzw(R: np.ndarray) -> list[float]:

@@ -129,7 +129,7 @@ def _run_command(sim: pk.SimWam, cmd: str, words: list, stop: threading.Event, l
     elif cmd in ("quit", "exit"):
         stop.set()
     else:
-        log.warning("unknown command %r", line)
+        log.warning("unknown command %r", " ".join(words))
 
 
 def main(argv: Optional[list[str]] = None, stdin=None) -> int:

@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ._cli import help_requested, print_help
-from .controller import give_back_to_executor, take_from_executor, take_messages
+from ._waitset import give_back_to_executor, take_from_executor, take_messages
 from ..core.model import load_robot
 
 

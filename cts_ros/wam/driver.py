@@ -308,12 +308,16 @@ class WamDriver:
         for _ in range(self.cfg.retries):
             self._send(pr.get_request(node.node_id, prop))
             deadline = self.clock() + self.cfg.reply_timeout
+            # a simulated clock stands still here: wait for the reply in wall time (reply_wall_wait)
+            wall_end = None if self.reply_wall_wait is None else time.monotonic() + self.reply_wall_wait
             while True:
                 remaining = deadline - self.clock()
                 if remaining <= 0:
                     break
                 msg = self.bus.recv(timeout=remaining)
                 if msg is None:
+                    if wall_end is not None and time.monotonic() < wall_end:
+                        continue
                     break
                 if msg.arbitration_id != want or msg.is_extended_id:
                     continue

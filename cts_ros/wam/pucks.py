@@ -303,6 +303,8 @@ class SimWam:
         self.violations: list[Violation] = []
         self.received = FrameLog(maxlen=200000)   # (t, Frame) of every host frame, for tests
         self._targets: dict[int, list] = {}       # CAN ID -> the devices it reaches (cleared by every set)
+        self._cts_key: Optional[tuple] = None
+        self._cts_arr = np.zeros(arm.DOF)
         self._get_verdicts: dict[tuple, Optional[str]] = {}   # a get's validation, by (ID, bytes, ext, remote)
         self.lock = threading.RLock()
         self.t = float(t0)
@@ -633,6 +635,8 @@ class SimWam:
 
     def _apply_reply_faults(self, out: list[tuple[float, pr.Frame]]) -> list[tuple[float, pr.Frame]]:
         f = self.faults
+        if not (f.silent or f.drop_fraction > 0 or f.delay or f.corrupt_next > 0):
+            return out                   # nothing injected: every reply as it is (the loop's common case)
         res = []
         for due, fr in out:
             src = pr.parse_id(fr.arbitration_id).src
@@ -738,7 +742,10 @@ class SimWam:
                 s.fields["VELOCITY"] = PEN_WARNING
 
     def _cts(self) -> np.ndarray:
-        return np.array([p.props["CTS"] for p in self.pucks.values()], dtype=float)
+        key = tuple(p.props["CTS"] for p in self.pucks.values())
+        if key != self._cts_key:         # CTS is an EEPROM constant: built once (again only if a set changed it)
+            self._cts_key, self._cts_arr = key, np.array(key, dtype=float)
+        return self._cts_arr
 
     def motor_torque(self) -> np.ndarray:
         """Motor torques the pucks apply now [N·m]: the packed command in TORQUE mode, clamped to MT."""

@@ -191,3 +191,39 @@ def candump(tmp_path):
         yield dump
     finally:
         dump.stop()
+
+
+def control_cycles(records: list[CandumpRecord]) -> list[list[CandumpRecord]]:
+    """Split a log into the driver's control cycles, each starting at a position request 0x404 [30] (§9)."""
+    cycles, cur = [], None
+    for r in records:
+        if r.is_extended:
+            continue
+        if r.id == 0x404 and r.data == b"\x30":
+            if cur is not None:
+                cycles.append(cur)
+            cur = []
+        if cur is not None:
+            cur.append(r)
+    return cycles
+
+
+def assert_cycles_in_order(records: list[CandumpRecord], at_least: int = 50) -> int:
+    """Every control cycle of the loop (those with torque frames; the last may be cut off by the stop) as the
+    protocol has it (§9): the request, then the seven position replies of pucks 1-7, DLC 3, in order, each once;
+    then the two torque frames 0x401, 0x402, only once all replies are in; at most one status read (to 0x00A or
+    0x001) besides. With the simulation as the clock this holds however slow the host. Returns the cycle count."""
+    want = [(0x423 + 0x20 * i, 3) for i in range(7)]
+    loop = [c for c in control_cycles(records)[:-1] if any(r.id in (0x401, 0x402) for r in c)]
+    assert len(loop) >= at_least, len(loop)
+    for c in loop:
+        frames = [(r.id, len(r.data)) for r in c]
+        host = [f for f in frames if f[0] < 0x400 or f[0] in (0x401, 0x402, 0x404)]
+        polls = [f for f in host if f not in ((0x404, 1), (0x401, 8), (0x402, 8))]
+        assert host[0] == (0x404, 1) and host[-2:] == [(0x401, 8), (0x402, 8)], frames
+        assert len(host) == 3 + len(polls) and len(polls) <= 1, frames
+        assert all(f in ((0x00A, 1), (0x001, 1)) for f in polls), frames
+        assert [f for f in frames if f[0] & 0x41F == 0x403] == want, frames
+        assert frames.index((0x401, 8)) > frames.index(want[-1]), frames
+    return len(loop)
+

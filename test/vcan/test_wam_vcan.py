@@ -23,6 +23,8 @@ import textwrap
 import time
 from pathlib import Path
 
+from conftest import assert_cycles_in_order
+
 ROOT = Path(__file__).resolve().parents[2]
 CHANNEL = "vcan0"
 RATE = 20.0
@@ -61,7 +63,7 @@ _PROBE = textwrap.dedent("""
     if js:
         print("PROBE got joint_states", flush=True)
         input()                      # the test activates the pendant, then says go
-        spin(3.0)
+        spin(1.0)
         q0 = list(js[-1].position)
         out["q0"] = q0
         # home rests on the stops, and gravity can push a joint a hair past its limit (the simulated stops are
@@ -69,14 +71,21 @@ _PROBE = textwrap.dedent("""
         lo, hi = arm.JOINT_LOWER, arm.JOINT_UPPER
         hold = [float(min(max(q, l + 1e-3), h - 1e-3)) for q, l, h in zip(q0, lo, hi)]
         out["hold_cmd"] = hold
-        for _ in range(40):          # hold: command the current position
+        def until(cmd, tol, timeout=900.0):
+            # keep commanding until the arm is there: simulated time, so a slow VM takes longer, nothing else
+            t = time.time()
+            while time.time() - t < timeout:
+                pub.publish(Float64MultiArray(data=cmd)); spin(0.05)
+                if max(abs(a - b) for a, b in zip(js[-1].position, cmd)) < tol:
+                    break
+        until(hold, 0.01)            # hold: command the current position (clipped into the limits)
+        for _ in range(10):
             pub.publish(Float64MultiArray(data=hold)); spin(0.05)
         out["q_hold"] = list(js[-1].position)
         for k in range(1, 81):       # move: J1 +0.1 rad over 80 commands
             cmd = list(hold); cmd[0] = hold[0] + 0.1 * k / 80
             pub.publish(Float64MultiArray(data=cmd)); spin(0.05)
-        for _ in range(60):
-            pub.publish(Float64MultiArray(data=cmd)); spin(0.05)
+        until(cmd, 0.005)
         out["q_end"] = list(js[-1].position)
         out["n_js"] = len(js)
         out["ok"] = True
@@ -93,21 +102,6 @@ def _stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=60) -> str:
             proc.kill()
             proc.wait(10)
     return proc.stdout.read() if proc.stdout else ""
-
-
-def _cycles(records):
-    """Split the log into control cycles, each starting at a position request 0x404 [30]."""
-    cycles, cur = [], None
-    for r in records:
-        if r.is_extended:
-            continue
-        if r.id == 0x404 and r.data == b"\x30":
-            if cur is not None:
-                cycles.append(cur)
-            cur = []
-        if cur is not None:
-            cur.append(r)
-    return cycles
 
 
 def test_driver_and_fake_on_vcan(candump, tmp_path):
@@ -152,7 +146,7 @@ def test_driver_and_fake_on_vcan(candump, tmp_path):
         fake.send_signal(signal.SIGUSR1)         # Shift+Activate on the simulated pendant
         probe.stdin.write("go\n")
         probe.stdin.flush()
-        p_out, _ = probe.communicate(timeout=600)
+        p_out, _ = probe.communicate(timeout=2400)
         out_lines.append(p_out)
     finally:
         if driver:
@@ -181,23 +175,7 @@ def test_driver_and_fake_on_vcan(candump, tmp_path):
     assert woken >= {1, 2, 3, 4, 5, 6, 7}
     assert any(r.id == 0x404 and r.data == bytes.fromhex("880000000000") for r in recs)
     # the control cycles (§9)
-    cycles = _cycles(recs)
-    assert len(cycles) > 50, len(cycles)
-    # every control cycle of the loop (the last may be cut off by the stop), as the protocol has it (§9): the
-    # request, then the seven position replies of pucks 1-7, DLC 3, in order, each once; then the two torque
-    # frames 0x401, 0x402; at most one status read (to 0x00A or 0x001) and its reply besides
-    want = [(0x423 + 0x20 * i, 3) for i in range(7)]
-    loop = [c for c in cycles[:-1] if any(r.id in (0x401, 0x402) for r in c)]
-    assert len(loop) > 50, len(loop)
-    for c in loop:
-        frames = [(r.id, len(r.data)) for r in c]
-        host = [f for f in frames if f[0] < 0x400 or f[0] in (0x401, 0x402, 0x404)]
-        polls = [f for f in host if f not in ((0x404, 1), (0x401, 8), (0x402, 8))]
-        assert host[0] == (0x404, 1) and host[-2:] == [(0x401, 8), (0x402, 8)], frames
-        assert len(host) == 3 + len(polls) and len(polls) <= 1 and all(f in ((0x00A, 1), (0x001, 1)) for f in polls), frames
-        mine = [f for f in frames if f[0] & 0x41F == 0x403]
-        assert mine == want, frames
-        assert frames.index((0x401, 8)) > frames.index(want[-1]), frames   # torques only once all replies are in
+    assert_cycles_in_order(recs)
     # nothing but standard 11-bit frames from the WAM traffic, and no torque slot beyond TL2 (§7.1)
     from cts_ros.wam import protocol as pr
 
