@@ -34,6 +34,7 @@ import os
 import random
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -157,7 +158,6 @@ class DemoNode:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import Pose, PoseArray
         from rclpy.node import Node
-        from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message, serialize_message
         from sensor_msgs.msg import JointState
@@ -165,11 +165,13 @@ class DemoNode:
 
         from .nodes.controller import _quat_xyzw
 
-        # the stack runs on the simulation's clock (/clock): so does the demo; its time axis is simulated time,
-        # stamped messages placed on it by their header stamps, not by when a (possibly backlogged) queue
-        # delivered them
-        self.node = Node("cts_demo", parameter_overrides=[Parameter("use_sim_time", value=True)])
-        self._clock = self.node.get_clock()
+        # the stack runs on the simulation's clock: so does the demo. Its time axis is simulated time, stamped
+        # messages placed on it by their header stamps, not by when a (possibly backlogged) queue delivered them;
+        # its "now" is the newest stamp it has seen (joint states at every tick, diagnostics while the driver
+        # reports a fault). That costs nothing per message; following /clock (use_sim_time) would put a 500 Hz
+        # callback into the recorder's process, the stack's third busiest
+        self.node = Node("cts_demo")
+        self._sim_ns = 0
         self.rec = Recording()
         self.t0 = 0.0
         self.wall0 = 0.0
@@ -195,27 +197,42 @@ class DemoNode:
         self.cost = CostMeter(self)
 
     def now_ns(self) -> int:
-        """Simulated time, ns (0 before the simulation's first /clock)."""
-        return self._clock.now().nanoseconds
+        """Simulated time, ns: the newest stamp seen (0 before the first)."""
+        return self._sim_ns
 
     def sim_now(self) -> float:
-        return self.now_ns() * 1e-9
+        return self._sim_ns * 1e-9
 
     def publish_obstacles(self) -> None:
-        self.obstacles.header.stamp = self.node.get_clock().now().to_msg()
+        ns = self._sim_ns
+        self.obstacles.header.stamp.sec, self.obstacles.header.stamp.nanosec = ns // 10**9, ns % 10**9
         self.obs_pub.publish(self.obstacles)
-        self.rec.raw["obstacles"].append((self.now_ns(), self._ser(self.obstacles)))
+        self.rec.raw["obstacles"].append((ns, self._ser(self.obstacles)))
 
     def _recorder(self, topic: str):
         buf = self.rec.raw[topic]
-        clock = self._clock
-        return lambda data: buf.append((clock.now().nanoseconds, bytes(data)))
+        if topic != "joint_states":   # unstamped (joint_commands): placed at the newest stamp seen
+            return lambda data: buf.append((self._sim_ns, bytes(data)))
+        le, be = struct.Struct("<iI").unpack_from, struct.Struct(">iI").unpack_from
+
+        def record(data: bytes) -> None:
+            # the header stamp straight from the CDR bytes (4-byte encapsulation, its byte 1 the endianness,
+            # then sec, nanosec)
+            sec, nsec = (le if data[1] & 1 else be)(data, 4)
+            ns = sec * 10**9 + nsec
+            if ns > self._sim_ns:
+                self._sim_ns = ns
+            buf.append((ns, bytes(data)))
+        return record
 
     def _on_diag(self, data: bytes) -> None:
-        now = self.now_ns()
-        self.rec.raw["/diagnostics"].append((now, bytes(data)))
         msg = self._deser(data, self._Diag)
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if ns > self._sim_ns:
+            self._sim_ns = ns
+        now = self.now_ns()
+        self.rec.raw["/diagnostics"].append((now, bytes(data)))
         t = (stamp - self.wall0) if stamp > 0 else now * 1e-9 - self.t0
         for st in msg.status:
             if st.name == CTL_STATUS:
@@ -725,7 +742,7 @@ def wait_arm_active(ex, demo: DemoNode, children: list[Child], stop: dict, timeo
         if time.monotonic() > end:
             raise PartFailed("wam_driver", f"the arm did not become active within {timeout:g} s (wam_driver: "
                                            f"{d.get('state', 'no diagnostics')}, safety {d.get('safety_mode', '?')})")
-    print(f"  [{time.monotonic() - t0:6.1f} s] wam_driver: arm active", flush=True)
+    print(f"  [{demo.sim_now():6.1f} s] wam_driver: arm active", flush=True)   # simulated time, as the others
 
 
 def wait_settled(ex, demo: DemoNode, t_done: float, timeout: float, tol: float = SETTLE_TOL) -> bool:
@@ -844,7 +861,7 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
                     why += "\n" + confirm_hold(ex, demo)
                 elif c.name == "fake_wam":
                     # the simulated arm is gone: the driver must notice (missing replies) and fault
-                    print(f"  [{now:6.1f} s] fake_wam: exited with code {c.p.returncode}", flush=True)
+                    print(f"  [{demo.sim_now():6.1f} s] fake_wam: exited with code {c.p.returncode}", flush=True)
                     why = "fake_wam (the simulated arm) " + why
                     f = await_driver_fault(ex, demo, driver, verdict_wait)
                     if f is not None:
@@ -857,7 +874,7 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
         if demo.rec.drv:
             d = demo.rec.drv[-1][1]
             if d.get("state") == "FAULT":
-                print(f"  [{now:6.1f} s] wam_driver: FAULT ({d.get('fault') or d.get('message')})", flush=True)
+                print(f"  [{demo.sim_now():6.1f} s] wam_driver: FAULT ({d.get('fault') or d.get('message')})", flush=True)
                 return Outcome(False, driver_fault_report(ex, demo, *_first_fault(demo)), "wam_driver")
             active = d.get("arm_active") == "True"
             if drv_active and not active:
@@ -866,7 +883,7 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
                                       f"puck mode {d.get('puck1_mode', '?')}): it no longer takes commands",
                                "wam_driver")
             if active != drv_active:
-                print(f"  [{now:6.1f} s] wam_driver: arm " + ("active" if active else
+                print(f"  [{demo.sim_now():6.1f} s] wam_driver: arm " + ("active" if active else
                       "not active (waiting for Shift+Activate on the pendant)"), flush=True)
                 drv_active = active
         if demo.rec.ctl:

@@ -12,7 +12,8 @@ Two ways to run the driver against a simulated WAM, measured in turn in one proc
   every frame, with :class:`cts_ros.wam.pucks.FakeWam` answering inside the driver's sends (a wrapper pumps it
   after each burst, as the driver's old ``after_send`` hook did), on the wall clock.
 
-Reported per path: the CPU time of the ticking thread per tick, driver and simulation together (median, p99),
+Reported per path: the CPU time of the ticking thread per tick, driver and simulation together (the mean over
+each turn, from one CPU-clock reading per turn; median and p99 over the ticks the driver samples, one in eight),
 the achieved tick rate, the bits on the wire per tick counted from the frames sent both ways (47 + 8·DLC bits
 per standard frame, bit stuffing not counted; fact sheet §9) against the 1 Mbit/s bus; and the ratio
 sim / virtual of the medians. ``--loop-priority N`` runs the ticking thread SCHED_FIFO at N (as libbarrett's
@@ -108,24 +109,26 @@ def _pump(fake: FakeWam) -> None:
     fake.poll(now)
 
 
-def _turn(rig: _Rig, rate: float, duration: float) -> tuple[list[float], list[float], int]:
+def _turn(rig: _Rig, rate: float, duration: float) -> tuple[float, list[float], list[float], int]:
+    """One turn: (mean CPU s per tick over the turn, the driver's sampled per-tick CPU times, stamps, bits)."""
     n0 = len(rig.sim.received)
-    cpu, stamps = [], []
+    k0 = len(rig.drv.tick_times)
+    stamps = []
     period = 1.0 / rate
     t_next = time.perf_counter()
     t_end = t_next + duration
+    c0 = time.thread_time()     # one reading per turn: a thread's CPU clock is a system call, ~30 us on some VMs
     while t_next < t_end:
-        c0 = time.thread_time()
         rig.tick()
-        cpu.append(time.thread_time() - c0)
         stamps.append(time.perf_counter())
         t_next += period
         delay = t_next - time.perf_counter()
         if delay > 0:
             time.sleep(delay)
+    cpu_mean = (time.thread_time() - c0) / max(1, len(stamps))
     frames = list(rig.sim.received)[n0:]
     host_bits = sum(pr.frame_bits(len(f.data)) for _, f in frames)
-    return cpu, stamps, host_bits
+    return cpu_mean, list(rig.drv.tick_times[k0:]), stamps, host_bits
 
 
 def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0) -> dict:
@@ -138,16 +141,17 @@ def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0)
         except (AttributeError, OSError) as e:
             scheduling = f"normal (SCHED_FIFO {loop_priority} not applied: {e})"
     rigs = {p: _Rig(p, model, rate) for p in PATHS}
-    acc = {p: {"cpu": [], "ticks": 0, "wall": 0.0, "bits": 0} for p in PATHS}
+    acc = {p: {"cpu": [], "means": [], "ticks": 0, "wall": 0.0, "bits": 0} for p in PATHS}
     try:
         for rig in rigs.values():      # settle: activation, the first commands
             for _ in range(int(rate)):
                 rig.tick()
         for _ in range(rounds):
             for p in PATHS:            # in turn, so both see the same machine
-                cpu, stamps, host_bits = _turn(rigs[p], rate, duration)
+                mean, cpu, stamps, host_bits = _turn(rigs[p], rate, duration)
                 a = acc[p]
                 a["cpu"] += cpu
+                a["means"].append(mean)
                 a["ticks"] += len(stamps)
                 a["wall"] += stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
                 # replies: seven 3-byte position replies per tick, the status replies ignored (< 1 %)
@@ -165,12 +169,12 @@ def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0)
         per_tick = a["bits"] / max(1, a["ticks"])
         out[p] = {"ticks": a["ticks"],
                   "achieved_rate_hz": (a["ticks"] - rounds) / a["wall"] if a["wall"] > 0 else float("nan"),
-                  "tick_cpu_us": {"median": float(np.median(c)), "p99": float(np.percentile(c, 99)),
-                                  "max": float(c.max())},
+                  "tick_cpu_us": {"mean": float(np.mean(a["means"]) * 1e6), "median": float(np.median(c)),
+                                  "p99": float(np.percentile(c, 99)), "max": float(c.max()), "samples": len(c)},
                   "bits_per_tick": per_tick, "bus_load": per_tick * rate / 1e6}
     out["ratio_sim_vs_virtual"] = {k: out["sim"]["tick_cpu_us"][k] / out["virtual"]["tick_cpu_us"][k]
-                                   for k in ("median", "p99")}
-    out["targets"] = {"ratio_sim_vs_virtual_median": 0.5}
+                                   for k in ("mean", "median", "p99")}
+    out["targets"] = {"ratio_sim_vs_virtual_mean": 0.5}
     return out
 
 
@@ -195,11 +199,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for p in PATHS:
         x, t = r[p], r[p]["tick_cpu_us"]
-        print(f"{p:8s} driver + simulation CPU per tick  median {t['median']:6.1f} us  p99 {t['p99']:6.1f} us  "
-              f"max {t['max']:7.1f} us; {x['achieved_rate_hz']:6.1f} Hz of {r['rate_hz']:.0f}; "
+        print(f"{p:8s} driver + simulation CPU per tick  mean {t['mean']:6.1f} us  median {t['median']:6.1f} us  "
+              f"p99 {t['p99']:6.1f} us  ({t['samples']} sampled); {x['achieved_rate_hz']:6.1f} Hz of {r['rate_hz']:.0f}; "
               f"{x['bits_per_tick']:.0f} bits/tick, {100 * x['bus_load']:.1f} % of 1 Mbit/s")
     q = r["ratio_sim_vs_virtual"]
-    print(f"sim / virtual: median {q['median']:.2f}, p99 {q['p99']:.2f}   (target median <= 0.5)")
+    print(f"sim / virtual: mean {q['mean']:.2f}, median {q['median']:.2f}, p99 {q['p99']:.2f}   (target <= 0.5)")
     print(f"load average {r['load_average'][0]:.1f}, scheduling {r['scheduling']}")
     return 0
 

@@ -299,7 +299,10 @@ class ControllerNode(Node):
         last = None
         while self._running and rclpy.ok(context=self.context):
             if sim:
-                self._wait_until(deadline)  # the simulation's clock: no wall-clock deadline, no busy wait
+                # the simulation's clock: no wall-clock deadline, no busy wait. Half a period early: the clock
+                # arrives in whole nanoseconds and the deadline is a sum of float periods, so "exactly at the
+                # deadline" can read a hair before it, and a tick the driver's lockstep waits for would be missed
+                self._wait_until(deadline - 0.5 * period)
             else:
                 delay = deadline - clock() - ahead
                 if delay > 0:

@@ -195,6 +195,7 @@ class PuckInfo:
 # the PID takes a late tick's measured period as its time step, up to this many periods (the reference moves by
 # velocity limit × that step); a simulation must integrate the same span (wam_driver.sim_max_catchup)
 MAX_LATE_PERIODS = 3.0
+COST_SAMPLE = 8      # tick(): its CPU time is read on one tick in this many
 
 
 @dataclass
@@ -281,7 +282,8 @@ class WamDriver:
         self.bits_sent = 0
         self.frames_received = 0
         self.unexpected = 0
-        self.tick_times: list = []   # CPU seconds per tick (thread time), for diagnostics and the benchmark
+        self.tick_times: list = []   # CPU seconds per tick (thread time; tick(): one in COST_SAMPLE), diagnostics
+        self._n_tick = 0
         self._cpu = 0.0
 
     # ------------------------------------------------------------------ bus helpers
@@ -653,15 +655,22 @@ class WamDriver:
         over-velocity fault). Given ``now``, that time is used throughout (stepped use)."""
         live = now is None
         now = self.clock() if live else now
-        # begin_tick + collect + end_tick, with one CPU-time reading around the three (not one per phase)
-        c0 = time.thread_time()
+        # begin_tick + collect + end_tick, with one CPU-time reading around the three (not one per phase), on one
+        # tick in COST_SAMPLE: reading a thread's CPU clock is a system call (~30 us on some VMs, a tenth of a tick)
+        self._n_tick += 1
+        timed = self._n_tick % COST_SAMPLE == 0
+        c0 = time.thread_time() if timed else 0.0
         self._cpu = 0.0
         self._got = {}
         self._t_sample = now
         self._begin(True, live)
         now = self._t_sample
         self._collect_loop(now + self.cfg.reply_deadline * self.cfg.period)
-        return self._finish(self._end(now), time.thread_time() - c0)
+        r = self._end(now)
+        if not timed:
+            r.compute_time = math.nan
+            return r
+        return self._finish(r, time.thread_time() - c0)
 
     def begin_tick(self, now: float, poll: bool = True) -> None:
         """Send the position request (and, every few ticks, one status read)."""

@@ -822,13 +822,15 @@ class FakeWam:
     clock is either the wall clock (mapped onto the simulation's) or, with ``tick_period``, the host's position
     requests: each one advances the simulation by exactly one control period, so a host that is slow, or a
     reply late in wall time, changes nothing the arm does (the driver then runs on the same simulated time,
-    ``wam_driver`` ``sim_time``). While no position request has come for ``free_after`` wall seconds (start-up,
-    a stopped host) the clock follows the wall clock, so pucks still boot and the heartbeat still lapses.
+    ``wam_driver`` ``sim_time``). Before the first position request (start-up) the clock follows the wall clock, so
+    pucks boot; so it does again once no request has come for ``free_after`` wall seconds (a stopped host: the
+    heartbeat then lapses). That is long, because a live host in lockstep may wait that long for its controller
+    (a slow host planning a move) and its simulated time must stand still meanwhile.
     (The in-process simulation is not this class: it is the bus backend ``sim``, :mod:`cts_ros.wam.bus`.)
     """
 
     def __init__(self, bus, sim: SimWam, max_catchup: float = 0.05, clock: Callable[[], float] = time.monotonic,
-                 tick_period: Optional[float] = None, free_after: float = 2.0):
+                 tick_period: Optional[float] = None, free_after: float = 60.0):
         self.bus = bus
         self.clock = clock               # the wall clock that threaded use maps onto simulation time
         self.max_catchup = max_catchup   # wall-clock threaded use: never integrate more than this backlog at once
