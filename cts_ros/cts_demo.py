@@ -4,7 +4,7 @@
              [--set NODE.NAME=VALUE ...] [--no-realtime] [--timeout S] [--startup-timeout S]
 
 Starts ``controller`` (config/controller.yaml, ``start_task`` = the scenario) and ``wam_driver`` (config/wam.yaml;
-``simulate: true``: simulated pucks in-process on a python-can virtual bus; with ``--bus vcan0``: SocketCAN, and
+``can_interface: sim``: the simulated WAM as the driver's bus backend; with ``--bus vcan0``: SocketCAN, and
 ``fake_wam`` as its own process on that bus) as separate processes, resolved like ``ros2 run`` (ament index
 prefix + lib/cts_ros/<exe>), with the node list and parameters of ``cts_ros.stack.stack_nodes`` (the same as
 launch/cts_wam.launch.py). Every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the demo's own

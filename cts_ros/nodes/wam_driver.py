@@ -21,7 +21,7 @@ A thin rclpy adapter over :class:`cts_ros.wam.driver.WamDriver`:
   deactivate/activate; after a release the next command must still be within ``max_joint_step`` of the held
   target. ``/diagnostics`` reports the bus, the safety module, each puck, the cycle time, missed replies and
   ``held``.
-* simulation only (these services exist only with ``simulate: true``; fault injection for tests and demos, never on
+* simulation only (these services exist only with ``can_interface: sim``; fault injection for tests and demos, never on
   a real arm): ``~/sim/silence`` (std_srvs/SetBool) true: the seven simulated pucks stop answering (a pulled CAN
   cable, a puck without power), false: they answer again; ``~/sim/estop`` (std_srvs/Trigger): the simulated
   E-stop (pucks unpowered and silent, the safety module in E-STOP). The driver faults on the missing replies as
@@ -81,7 +81,8 @@ DEFAULTS = {
     "simulate": False,              # the same as can_interface: sim
     "sim_time": False,              # the arm is simulated (fake_wam on vcan): its ticks are the clock, on /clock
     "sim_real_time": True,          # simulated time never runs ahead of real time (false: as fast as it can)
-    "sim_reply_wall_wait": 1.0,     # sim_time on a CAN bus: wall s a tick waits for replies due in simulated time
+    "sim_reply_wall_wait": 10.0,    # sim_time on a CAN bus: wall s a tick waits for replies due in simulated time
+                                    # (an emulated VM can hold a process up for over a second)
     "sim_lockstep": False,          # simulated time: each tick waits for the command to the tick before (a
                                     # controller on this /clock: the full stack), up to sim_lockstep_timeout wall s
     "sim_lockstep_timeout": 60.0,   # a controller busy in one tick (planning its approach on a slow host) keeps it

@@ -193,7 +193,7 @@ class PuckInfo:
 
 
 # the PID takes a late tick's measured period as its time step, up to this many periods (the reference moves by
-# velocity limit × that step); a simulation must integrate the same span (wam_driver.sim_max_catchup)
+# velocity limit × that step); on simulated time a tick is always exactly one period
 MAX_LATE_PERIODS = 3.0
 COST_SAMPLE = 8      # tick(): its CPU time is read on one tick in this many
 

@@ -713,16 +713,17 @@ class SimWam:
         """Cartesian speed of the elbow and wrist centre from the positions just reported (§7.1)."""
         if not self._vel_frames:
             return
-        pin = self._pin
         # what the module overhears: counts, turned back into joint angles
         raw = np.array(self._p_raw if self._p_raw is not None else self._all_raw_counts(), dtype=float)
         q_seen = self._m2jp @ (arm.TWO_PI * raw / self._cts())
-        pin.forwardKinematics(self.model, self.data, q_seen)
-        pts = np.array([self.data.oMi[j].translation.copy() for j in self._vel_frames])
-        if self._last_points is not None:
-            dt = self.t - self._last_points[0]
+        self._pin.forwardKinematics(self.model, self.data, q_seen)
+        oMi = self.data.oMi
+        pts = [oMi[j].translation.tolist() for j in self._vel_frames]     # two points: plain floats
+        last = self._last_points
+        if last is not None:
+            dt = self.t - last[0]
             if dt > 1e-6:
-                self.cartesian_speed = float(np.max(np.linalg.norm(pts - self._last_points[1], axis=1)) / dt)
+                self.cartesian_speed = max(math.dist(p, o) for p, o in zip(pts, last[1])) / dt
         self._last_points = (self.t, pts)
         s = self.safety
         vl2 = s.props["VL2"] / arm.VL_SCALE

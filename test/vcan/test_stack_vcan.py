@@ -30,7 +30,9 @@ def test_whole_stack_on_vcan(candump, tmp_path):
     domain = str(1 + (os.getpid() * 31) % 100)   # 0..101 only: ephemeral ports above
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cts_ros.cts_demo", str(SCENARIO), "--bus", "vcan0", "--out", str(out),
-           "--domain-id", domain, "--no-record", "--no-plots", "--timeout", "3000", "--startup-timeout", "1500"]
+           "--domain-id", domain, "--no-record", "--no-plots", "--timeout", "3000", "--startup-timeout", "1500",
+           # the simulated pendant after 0.2 s (simulated) of polling, not 2 s: 900 fewer ticks in the VM
+           "--set", "fake_wam.activate_when_polled=0.2"]
     r = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=3600,
                        cwd=tmp_path)
     logs = "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in sorted((out / "logs").glob("*.log")))
