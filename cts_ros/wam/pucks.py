@@ -304,6 +304,7 @@ class SimWam:
         self.received = FrameLog(maxlen=200000)   # (t, Frame) of every host frame, for tests
         self._targets: dict[int, list] = {}       # CAN ID -> the devices it reaches (cleared by every set)
         self._cts_key: Optional[tuple] = None
+        self._rules_cache: Optional[pr.HostFrameRules] = None
         self._cts_arr = np.zeros(arm.DOF)
         self._get_verdicts: dict[tuple, Optional[str]] = {}   # a get's validation, by (ID, bytes, ext, remote)
         self.lock = threading.RLock()
@@ -476,7 +477,11 @@ class SimWam:
                 self._p_raw = self._all_raw_counts()
             try:
                 for dev in targets:
-                    out.extend(self._device_frame(dev, frame, cid))
+                    if p_get and type(dev) is SimPuck and dev.powered and dev.boot_done_at is None and \
+                            dev.stat == STAT_READY and dev.table.get("P") == data[0]:
+                        out.append((self.t, self._position_reply(dev)))   # _device_frame's answer, directly
+                    else:
+                        out.extend(self._device_frame(dev, frame, cid))
                 if p_get:
                     self._check_velocity()
             finally:
@@ -485,7 +490,10 @@ class SimWam:
 
     def _rules(self) -> pr.HostFrameRules:
         # the host's torques must stay within the safety module's TL2 (§7.1): above it the arm faults
-        return pr.HostFrameRules(t_prop=None, torque_limit=min(pr.MAX_PUCK_TORQUE, self.safety.props["TL2"]))
+        limit = min(pr.MAX_PUCK_TORQUE, self.safety.props["TL2"])
+        if self._rules_cache is None or self._rules_cache.torque_limit != limit:
+            self._rules_cache = pr.HostFrameRules(t_prop=None, torque_limit=limit)
+        return self._rules_cache
 
     def _is_p_get(self, frame: pr.Frame, cid: pr.CanId) -> bool:
         p1 = self.pucks[1]
