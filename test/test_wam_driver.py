@@ -847,6 +847,33 @@ def _ticks_in_real_time(drv, n: int) -> int:
 
 # --------------------------------------------------------------------------- fake_wam as a program
 
+def test_fake_wam_refuses_a_bus_where_pucks_already_answer(model, capsys):
+    """A simulator must never answer on the same IDs as a real arm's pucks: fake_wam listens, asks a STAT get, and
+    refuses to start (exit 2, one line) where anything answers as a puck or the safety module; on a quiet bus the
+    same check passes."""
+    from cts_ros.nodes import fake_wam
+
+    quiet = can.Bus(interface="virtual", channel=f"wam-quiet-{uuid.uuid4().hex}")
+    try:
+        assert fake_wam.bus_taken(quiet, listen=0.2) is None
+    finally:
+        quiet.shutdown()
+    chan = f"wam-taken-{uuid.uuid4().hex}"
+    other = pk.FakeWam(can.Bus(interface="virtual", channel=chan), pk.SimWam(model))   # the "real arm"
+    other.start()
+    try:
+        rc = fake_wam.main(["--interface", "virtual", "--channel", chan, "--duration", "5"])
+    finally:
+        other.stop()
+        other.bus.shutdown()
+    cap = capsys.readouterr()
+    err = cap.err
+    assert rc == 2, err
+    assert "refusing to start" in err and "already answers on this bus" in err, err
+    assert "fake_wam: ready" not in cap.out
+    assert other.sim.position_requests == 0 and other.sim.violations == []   # it only asked STAT
+
+
 def test_fake_wam_main_with_driver_core(model, tmp_path):
     """fake_wam's main() (python-can only) on a virtual channel, driven by the driver core in real time."""
     import json

@@ -17,7 +17,9 @@ SIGUSR1 = Shift+Activate, SIGUSR2 = Shift+Idle, or, with ``--stdin``, the lines 
 ``estop``, ``reset N``, ``silent N…``, ``corrupt N`` (the next N motor-puck replies corrupted: a position reply
 cut to 2 bytes, a property reply with byte 1 ≠ 0), ``quit``. Fault injection: ``--drop``, ``--delay``,
 ``--silent``, ``--corrupt N`` (the first N motor-puck replies; start-up retries a property read 3 times).
-Every received frame that breaks the protocol is logged; ``--report FILE`` writes a JSON summary (violations,
+It refuses to start (exit 2, one line) on a bus where anything already answers as a puck or the safety module: it
+listens, then asks a STAT get, before it answers anything. Every received frame that breaks the protocol is
+logged; ``--report FILE`` writes a JSON summary (violations,
 frame counts by ID and size, safety state) at exit. Never uses python-can's UDP multicast.
 """
 from __future__ import annotations
@@ -71,6 +73,40 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--stdin", action="store_true", help="read pendant/fault commands from stdin")
     ap.add_argument("-v", "--verbose", action="store_true")
     return ap
+
+
+def bus_taken(bus, listen: float = 0.5, clock=time.monotonic) -> Optional[str]:
+    """Why this bus already has a WAM on it (a real arm, or another simulator), or None. Listens first, then asks
+    a harmless question (a STAT get to pucks 1-7 and the safety module, §3.1) and listens again: any frame sent
+    *from* one of those node IDs means something else answers as them. A simulator must never answer on the
+    same IDs as a real arm's pucks."""
+    from ..wam import protocol as pr
+    from ..wam.properties import PuckType, table_for
+
+    def heard(until: float) -> Optional[int]:
+        while True:
+            left = until - clock()
+            if left <= 0:
+                return None
+            msg = bus.recv(timeout=left)
+            if msg is None:
+                return None
+            if msg.is_error_frame or msg.is_extended_id:
+                continue
+            src = pr.parse_id(msg.arbitration_id).src
+            if 1 <= src <= 7 or src == pr.SAFETY_ID:
+                return src
+
+    src = heard(clock() + listen)
+    if src is None:
+        stat = table_for(PuckType.UNKNOWN).number("STAT")
+        for node in (*range(1, 8), pr.SAFETY_ID):
+            bus.send(pr.to_message(pr.get_request(node, stat)))
+        src = heard(clock() + listen)
+    if src is None:
+        return None
+    what = "the safety module" if src == pr.SAFETY_ID else f"puck {src}"
+    return f"{what} already answers on this bus (a real arm, or another simulator): a simulated WAM must not"
 
 
 def report(fake: pk.FakeWam) -> dict:
@@ -155,6 +191,14 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
         bus = open_bus(args.interface, args.channel)
     except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
         print(f"fake_wam: cannot open {args.interface}:{args.channel}: {e}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        why = bus_taken(bus)
+    except Exception as e:  # noqa: BLE001 - a bus that fails the question is no place to simulate on either
+        why = f"cannot ask the bus who is on it: {e}"
+    if why:
+        print(f"fake_wam: refusing to start on {args.interface}:{args.channel}: {why}", file=sys.stderr, flush=True)
+        bus.shutdown()
         return 2
     if args.tick_rate < 0:
         print("fake_wam: --tick-rate needs HZ >= 0", file=sys.stderr, flush=True)
