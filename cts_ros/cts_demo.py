@@ -1,10 +1,10 @@
 """``cts_demo``: the whole stack on one machine: CTS controller + WAM driver + simulated WAM, end to end.
 
-    cts_demo [wam_one_pole|wam_two_poles|SCENARIO.yaml] [--method M] [--out DIR] [--no-record] [--bus vcan0]
+    cts_demo [wam_one_pole|wam_two_poles|SCENARIO.yaml] [--method M] [--out DIR] [--no-record] [--bus vcan0 --sim]
              [--set NODE.NAME=VALUE ...] [--no-realtime] [--timeout S] [--startup-timeout S]
 
 Starts ``controller`` (config/controller.yaml, ``start_task`` = the scenario) and ``wam_driver`` (config/wam.yaml;
-``can_interface: sim``: the simulated WAM as the driver's bus backend; with ``--bus vcan0``: SocketCAN, and
+``can_interface: sim``: the simulated WAM as the driver's bus backend; with ``--bus vcan0 --sim``: SocketCAN, and
 ``fake_wam`` as its own process on that bus) as separate processes, resolved like ``ros2 run`` (ament index
 prefix + lib/cts_ros/<exe>), with the node list and parameters of ``cts_ros.stack.stack_nodes`` (the same as
 launch/cts_wam.launch.py). Every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the demo's own
@@ -559,8 +559,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="cts (default), gradient_projection, gradient_projection_threshold, obstacle_priority")
     ap.add_argument("--out", type=Path, default=None, help="output directory (default: cts_demo_<scenario>_<time>)")
     ap.add_argument("--no-record", action="store_true", help="do not write a rosbag2")
-    ap.add_argument("--bus", default=None, help="a SocketCAN channel (e.g. vcan0): fake_wam runs on it as its own "
-                                                "process; default: the driver's in-process simulated bus")
+    ap.add_argument("--bus", default=None, help="a SocketCAN channel (e.g. vcan0) for fake_wam, with --sim; "
+                                                "default: the driver's in-process simulated bus")
+    ap.add_argument("--sim", action="store_true",
+                    help="with --bus: start fake_wam (the simulated arm) on that bus. Required: a bus name alone "
+                         "never starts a simulator, and fake_wam refuses a bus where an arm already answers")
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random 1-100)")
     ap.add_argument("--timeout", type=float, default=300.0, help="s until the run is given up (default 300)")
     ap.add_argument("--startup-timeout", type=float, default=ARM_ACTIVE_TIMEOUT_S,
@@ -602,7 +605,11 @@ def run(args: argparse.Namespace) -> int:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     lib, share = package_dirs()
     try:
-        specs = stack_nodes(args.scenario, args.method, args.bus)
+        if args.bus and not args.sim:
+            # a bus name alone never starts a simulator (it could be a real arm's can0)
+            raise ValueError(f"--bus {args.bus} needs --sim: cts_demo simulates the arm, and starts fake_wam on a "
+                             "bus only when told so (a real arm: launch/cts_wam_real.launch.py)")
+        specs = stack_nodes(args.scenario, args.method, args.bus, sim=True)
         if args.no_realtime:
             specs = without_realtime(specs)
         specs = apply_sets(specs, args.sets)

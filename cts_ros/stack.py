@@ -50,16 +50,36 @@ def scenario_obstacle_shapes(scenario: str) -> list[str]:
     return out
 
 
-def stack_nodes(scenario: str, method: str | None = None, bus: str | None = None,
-                activate_after: float = 2.0) -> list[NodeSpec]:
-    """The stack for a scenario (bundled name or YAML path), on simulated time. ``bus`` None: the driver's
-    in-process simulated WAM (``can_interface: sim``); a SocketCAN channel (e.g. ``vcan0``): the driver on it and
-    ``fake_wam`` as its own process there, its clock the driver's position requests (``--tick-rate``), pressing
-    its simulated Shift+Activate once the driver's control loop has polled it for ``activate_after`` s (pressed
-    earlier, the heartbeat check would idle the arm before the driver runs)."""
-    # every node on the simulation's clock, normal scheduling
-    ctl: dict[str, Any] = {"start_task": str(scenario), "obstacle_shapes": scenario_obstacle_shapes(scenario),
-                           "use_sim_time": True, "loop_priority": 0}
+def stack_nodes(scenario: str | None, method: str | None = None, bus: str | None = None,
+                activate_after: float = 2.0, sim: bool | None = None, listen_only: bool = False) -> list[NodeSpec]:
+    """The stack's nodes and parameters. Simulation is always explicit: a bus name alone never starts a simulator.
+
+    * ``bus`` None: a simulated stack on simulated time, the driver's in-process simulated WAM
+      (``can_interface: sim``); ``sim`` must not be False.
+    * ``bus`` and ``sim=True``: a simulated WAM on that SocketCAN channel (e.g. ``vcan0``): ``fake_wam`` as its own
+      process, its clock the driver's position requests (``--tick-rate``), pressing its simulated Shift+Activate
+      once the driver's loop has polled it for ``activate_after`` s (simulated).
+    * ``bus`` and ``sim=False``: a real arm on that channel (e.g. ``can0``): the driver (``listen_only`` as given,
+      SCHED_FIFO where permitted) and the controller on the wall clock, no simulator. ``scenario`` may be None
+      (the controller then waits for goals on ``goal_pose``).
+    * ``bus`` with ``sim`` None: refused (ValueError), so that ``can0`` can never get a simulator by default.
+
+    A simulated stack runs on simulated time: every node on the simulation's clock, nothing real-time (a
+    simulation must not take the CPU from the processes it simulates for), and a slow host only takes longer."""
+    if bus is None:
+        if sim is False:
+            raise ValueError("a real arm needs its CAN bus (e.g. can0)")
+        sim = True
+    elif sim is None:
+        raise ValueError(f"bus {bus!r}: say whether it is a simulated arm (sim: fake_wam runs there) or a real one "
+                         "(sim false: no simulator); a bus name alone never starts a simulator")
+    if scenario is None and sim:
+        raise ValueError("a simulated stack runs a scenario: name one")
+    ctl: dict[str, Any] = {}
+    if scenario is not None:
+        ctl.update({"start_task": str(scenario), "obstacle_shapes": scenario_obstacle_shapes(scenario)})
+    if sim:
+        ctl.update({"use_sim_time": True, "loop_priority": 0})   # every node on the simulation's clock
     if method:
         ctl["method"] = method
     # the driver first: cts_demo starts the controller once the arm is active
@@ -67,14 +87,19 @@ def stack_nodes(scenario: str, method: str | None = None, bus: str | None = None
     if bus is None:
         nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
                               {"can_interface": "sim", "sim_lockstep": True}))
-    else:
+    elif sim:
         # the fake arm first: the driver looks for pucks when it configures
-        nodes.insert(0, NodeSpec("fake_wam", "fake_wam", arguments=(
+        nodes.append(NodeSpec("fake_wam", "fake_wam", arguments=(
             "--interface", "socketcan", "--channel", bus, "--activate-when-polled", f"{activate_after:g}",
             "--tick-rate", f"{DRIVER_RATE_HZ:g}"), ros=False))
         nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
                               {"can_interface": "socketcan", "can_channel": bus, "sim_time": True,
                                "sim_lockstep": True}))
+    else:
+        # a real arm: the wall clock, the driver real-time as libbarrett runs its loop, never a simulator
+        nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
+                              {"can_interface": "socketcan", "can_channel": bus, "listen_only": bool(listen_only)},
+                              rt_priority=DRIVER_RT_PRIORITY))
     nodes.append(NodeSpec("controller", "controller", ("config/controller.yaml",), ctl))
     return nodes
 

@@ -38,7 +38,7 @@ class _Rec:
         self.args, self.kwargs = args, kwargs
 
 
-def _load_launch_file(monkeypatch, share: Path):
+def _load_launch_file(monkeypatch, share: Path, launch_file: str = "cts_wam.launch.py"):
     launch = types.ModuleType("launch")
     launch.LaunchDescription = lambda entities: list(entities)
     actions = types.ModuleType("launch.actions")
@@ -63,7 +63,7 @@ def _load_launch_file(monkeypatch, share: Path):
                       "launch_ros": lros, "launch_ros.actions": lros_actions,
                       "ament_index_python.packages": ament}.items():
         monkeypatch.setitem(sys.modules, name, mod)
-    spec = importlib.util.spec_from_file_location("cts_wam_launch", ROOT / "launch" / "cts_wam.launch.py")
+    spec = importlib.util.spec_from_file_location(launch_file.split(".")[0], ROOT / "launch" / launch_file)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -76,11 +76,15 @@ def test_launch_file_starts_what_the_demo_starts(monkeypatch, tmp_path, scenario
     mod = _load_launch_file(monkeypatch, share)
     entities = mod.generate_launch_description()
     declared = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
-    assert declared == {"scenario": "wam_one_pole", "method": "", "bus": ""}
+    assert declared == {"scenario": "wam_one_pole", "method": "", "bus": "", "sim": "false"}
     (opaque,) = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
-    nodes = opaque.kwargs["function"]({"scenario": scenario, "method": method, "bus": bus})
+    if bus:   # a bus name alone never starts a simulator
+        with pytest.raises(RuntimeError, match="sim:=true"):
+            opaque.kwargs["function"]({"scenario": scenario, "method": method, "bus": bus, "sim": "false"})
+    nodes = opaque.kwargs["function"]({"scenario": scenario, "method": method, "bus": bus,
+                                       "sim": "true" if bus else "false"})
 
-    specs = stack_nodes(scenario, method or None, bus or None)
+    specs = stack_nodes(scenario, method or None, bus or None, sim=True)
     assert [n.kwargs["executable"] for n in nodes] == [s.executable for s in specs]
     names = [s.name for s in specs]
     assert "controller" in names and "wam_driver" in names and (("fake_wam" in names) == bool(bus))
@@ -117,7 +121,7 @@ def test_launch_file_starts_what_the_demo_starts(monkeypatch, tmp_path, scenario
 def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
     from cts_ros.stack import apply_sets, without_realtime
 
-    specs = stack_nodes("wam_one_pole", None, "vcan0")
+    specs = stack_nodes("wam_one_pole", None, "vcan0", sim=True)
     out = apply_sets(specs, ["wam_driver.rate_hz=20.0", "controller.rate_hz=20", "wam_driver.kp=[1.0, 2.0]",
                              "controller.state_timeout=2",
                              "fake_wam.heartbeat_timeout=30", "fake_wam.report=/tmp/r.json"])
@@ -145,6 +149,42 @@ def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
     r = subprocess.run([sys.executable, "-m", "cts_ros.cts_demo", "wam_one_pole", "--out", str(tmp_path / "o"),
                         "--set", "nosuchnode.x=1"], env=ros_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "no node 'nosuchnode'" in r.stderr, r.stdout + r.stderr
+    # and a bus without --sim: cts_demo never starts a simulator on a bus it was not told is simulated
+    r = subprocess.run([sys.executable, "-m", "cts_ros.cts_demo", "wam_one_pole", "--out", str(tmp_path / "o"),
+                        "--bus", "can0"], env=ros_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "--bus can0 needs --sim" in r.stderr, r.stdout + r.stderr
+    assert "started" not in r.stdout, r.stdout
+
+
+def test_a_bus_alone_never_starts_a_simulator_and_the_real_arm_launch_has_none(monkeypatch, tmp_path):
+    """Issue 10: stack_nodes refuses a bus without an explicit sim; the real-arm launch file starts the driver on
+    the bus (listen_only as its argument, wall clock, real-time) and the controller, no fake_wam, with the
+    parameters of stack_nodes(..., sim=False)."""
+    with pytest.raises(ValueError, match="never starts a simulator"):
+        stack_nodes("wam_one_pole", None, "can0")
+    with pytest.raises(ValueError, match="needs its CAN bus"):
+        stack_nodes("wam_one_pole", None, None, sim=False)
+    real = stack_nodes(None, None, "can0", sim=False)
+    assert [s.name for s in real] == ["wam_driver", "controller"]
+    drv, ctl = real
+    assert drv.parameters == {"can_interface": "socketcan", "can_channel": "can0", "listen_only": False}
+    assert drv.rt_priority > 0 and "use_sim_time" not in ctl.parameters and "start_task" not in ctl.parameters
+    share = ROOT
+    mod = _load_launch_file(monkeypatch, share, "cts_wam_real.launch.py")
+    entities = mod.generate_launch_description()
+    declared = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
+    assert declared == {"bus": "can0", "listen_only": "true", "scenario": "", "method": ""}
+    (opaque,) = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
+    for listen in ("true", "false"):
+        nodes = opaque.kwargs["function"]({"bus": "can0", "listen_only": listen, "scenario": "", "method": ""})
+        specs = stack_nodes(None, None, "can0", sim=False, listen_only=listen == "true")
+        assert [n.kwargs["executable"] for n in nodes] == ["wam_driver", "controller"]   # never fake_wam
+        for node, spec in zip(nodes, specs):
+            (launch_dict,) = [p for p in node.kwargs["parameters"] if isinstance(p, dict)]
+            assert launch_dict == spec.parameters
+            files = [p for p in node.kwargs["parameters"] if isinstance(p, str)]
+            assert files == [str(p) for p in spec.params_paths(share)]
+        assert nodes[0].kwargs["parameters"][-1]["listen_only"] is (listen == "true")
 
 
 # --- the full stack, real processes --------------------------------------------------------------------------
