@@ -104,6 +104,24 @@ def stack_nodes(scenario: str | None, method: str | None = None, bus: str | None
     return nodes
 
 
+def launch_actions(specs: list[NodeSpec], share: Path) -> list:
+    """launch_ros ``Node`` actions for the specs (a Jazzy install's launch files): later parameter entries win,
+    the shipped YAML files first, then the stack's overrides, as cts_demo's params file does; a plain program
+    (fake_wam: argparse, no --ros-args) gets its arguments only."""
+    from launch_ros.actions import Node
+
+    out = []
+    for spec in specs:
+        if spec.ros:
+            out.append(Node(package=PACKAGE, executable=spec.executable, name=spec.name, output="screen",
+                            arguments=list(spec.arguments),
+                            parameters=[*(str(p) for p in spec.params_paths(share)), dict(spec.parameters)]))
+        else:
+            out.append(Node(package=PACKAGE, executable=spec.executable, output="screen",
+                            arguments=list(spec.arguments)))
+    return out
+
+
 def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
     """``NODE.NAME=VALUE`` overrides (e.g. a slow or emulated host: ``wam_driver.rate_hz=50``): VALUE is YAML; a ROS
     node gets it as a parameter (after its files and the stack's own overrides), a plain program (fake_wam) as

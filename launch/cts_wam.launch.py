@@ -16,27 +16,16 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
 
-from cts_ros.stack import PACKAGE, stack_nodes
+from cts_ros.stack import PACKAGE, launch_actions, stack_nodes
 
 
 def nodes_for(scenario: str, method: str = "", bus: str = "", sim: str = "false") -> list:
     share = Path(get_package_share_directory(PACKAGE))
-    out = []
     simulated = str(sim).lower() in ("true", "1", "yes")
     if bus and not simulated:
         raise RuntimeError(f"bus:={bus} needs sim:=true (fake_wam runs there); a real arm: cts_wam_real.launch.py")
-    for spec in stack_nodes(scenario, method or None, bus or None, sim=True):
-        if spec.ros:
-            # later entries win: the shipped YAML files, then the stack's overrides (as cts_demo's params file)
-            out.append(Node(package=PACKAGE, executable=spec.executable, name=spec.name, output="screen",
-                            arguments=list(spec.arguments),
-                            parameters=[*(str(p) for p in spec.params_paths(share)), dict(spec.parameters)]))
-        else:  # fake_wam: a plain program (argparse), no --ros-args
-            out.append(Node(package=PACKAGE, executable=spec.executable, output="screen",
-                            arguments=list(spec.arguments)))
-    return out
+    return launch_actions(stack_nodes(scenario, method or None, bus or None, sim=True), share)
 
 
 def _setup(context, *args, **kwargs) -> list:

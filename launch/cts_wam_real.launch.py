@@ -15,20 +15,14 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
 
-from cts_ros.stack import PACKAGE, stack_nodes
+from cts_ros.stack import PACKAGE, launch_actions, stack_nodes
 
 
 def nodes_for(bus: str = "can0", listen_only: str = "true", scenario: str = "", method: str = "") -> list:
     share = Path(get_package_share_directory(PACKAGE))
     listen = str(listen_only).lower() in ("true", "1", "yes")
-    out = []
-    for spec in stack_nodes(scenario or None, method or None, bus, sim=False, listen_only=listen):
-        out.append(Node(package=PACKAGE, executable=spec.executable, name=spec.name, output="screen",
-                        arguments=list(spec.arguments),
-                        parameters=[*(str(p) for p in spec.params_paths(share)), dict(spec.parameters)]))
-    return out
+    return launch_actions(stack_nodes(scenario or None, method or None, bus, sim=False, listen_only=listen), share)
 
 
 def _setup(context, *args, **kwargs) -> list:

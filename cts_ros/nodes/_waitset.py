@@ -86,3 +86,16 @@ def take_messages(sub) -> list:
         if got is None:
             return out
         out.append(got)
+
+
+def own_subscription(node, sub) -> "MessageWaiter | None":
+    """Take ``sub`` out of the executor and return a waiter on it for a thread of the node's own; None (the
+    executor keeps it) where rclpy's internals for either are not there. ``give_back_to_executor`` when done."""
+    if not take_from_executor(node, sub):
+        return None
+    waiter = MessageWaiter(node.context, [sub])
+    if not waiter.available:
+        give_back_to_executor(node, sub)
+        return None
+    return waiter
+

@@ -45,7 +45,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ._cli import help_requested, print_help
-from ._waitset import MessageWaiter, give_back_to_executor, take_from_executor, take_messages
+from ._waitset import give_back_to_executor, own_subscription, take_from_executor, take_messages
 from ..control import (PARAM_NAMES, ConfigError, ControlCore, ControllerConfig, InputError, parse_goal,
                        parse_joint_state, parse_obstacles, reachable, scenario_start)
 from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
@@ -206,13 +206,9 @@ class ControllerNode(Node):
             # lockstep every tick waits for it, so the executor's hand-over would be in every tick's time
             ts = getattr(self, "_time_source", None)
             sub = getattr(ts, "_clock_sub", None)
-            self._clock_waiter = None
-            if sub is not None and take_from_executor(self, sub):
+            self._clock_waiter = own_subscription(self, sub) if sub is not None else None
+            if self._clock_waiter is not None:
                 self._clock_sub, self._clock_feed = sub, ts.clock_callback
-                self._clock_waiter = MessageWaiter(self.context, [sub])
-                if not self._clock_waiter.available:
-                    give_back_to_executor(self, sub)
-                    self._clock_waiter = None
         else:
             self._now, self._wall = time.monotonic, time.time
         self._running = False

@@ -55,7 +55,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from ._cli import help_requested, print_help
-from ._waitset import MessageWaiter, give_back_to_executor, take_from_executor, take_messages
+from ._waitset import give_back_to_executor, own_subscription, take_messages
 from ..wam import arm
 from ..wam.bus import SIM_INTERFACE, open_bus
 from ..wam.driver import ConfigureError, DriverConfig, WamDriver
@@ -329,13 +329,8 @@ class WamDriverNode(LifecycleNode):
         n, w0, s0 = 0, time.monotonic(), clock.now()
         timeout = float(self.p("sim_lockstep_timeout"))
         lockstep = bool(self.p("sim_lockstep"))
-        self._cmd_waiter = None
-        if lockstep and take_from_executor(self, self.cmd_sub):
-            # lockstep: this loop waits for the commands and takes them itself (no executor hand-over per tick)
-            self._cmd_waiter = MessageWaiter(self.context, [self.cmd_sub])
-            if not self._cmd_waiter.available:
-                give_back_to_executor(self, self.cmd_sub)
-                self._cmd_waiter = None
+        # lockstep: this loop waits for the commands and takes them itself (no executor hand-over per tick)
+        self._cmd_waiter = own_subscription(self, self.cmd_sub) if lockstep else None
         seen = self.commands_received
         while not self._stop.is_set():
             now = clock.now()
@@ -365,35 +360,8 @@ class WamDriverNode(LifecycleNode):
     def _lockstep(self, seen: int, timeout: float) -> int:
         """Simulated time waits for the controller: once commands are coming (one per tick of a controller on
         this /clock), the clock moves on only after the command that answers the last tick has arrived, so a
-        slow host cannot make the arm run ahead of its commands. Up to ``timeout`` wall seconds; a tick that
-        gives up (the controller stopped) runs free until commands come again."""
-        if self._cmd_waiter is not None:
-            return self._lockstep_own(seen, timeout)
-        with self._cmd_cv:
-            if seen == 0 or self.commands_received == 0:      # no controller yet
-                return self.commands_received
-            if self.commands_received == seen and self._lockstep_on:
-                end = time.monotonic() + timeout
-                while not self._cmd_cv.wait_for(lambda: self.commands_received > seen or self._stop.is_set(),
-                                                min(0.5, max(0.0, end - time.monotonic()))):
-                    if time.monotonic() >= end or self.cmd_sub.get_publisher_count() == 0:
-                        break     # waited long enough, or the controller is gone (its publisher with it)
-                    self.clock_pub.publish(self._clock_msg)   # /clock is best effort: say the time again
-                if self.commands_received == seen and not self._stop.is_set():
-                    self.lockstep_timeouts += 1
-                    self._lockstep_on = False
-                    self.get_logger().warning("simulated time: no joint command (the controller stopped, or "
-                                              f"{timeout:g} s of wall time passed): running on without it")
-            if self.commands_received > seen:
-                self._lockstep_on = True
-            return self.commands_received
-
-    def _take_commands(self) -> None:
-        for msg, _ in take_messages(self.cmd_sub):
-            self._on_command(msg)
-
-    def _lockstep_own(self, seen: int, timeout: float) -> int:
-        """_lockstep with this loop waiting for the command subscription itself (MessageWaiter)."""
+        slow host cannot make the arm run ahead of its commands. Up to ``timeout`` wall seconds, or until the
+        controller's publisher is gone; a tick that gives up runs free until commands come again."""
         self._take_commands()
         if seen == 0 or self.commands_received == 0 or self.commands_received > seen:
             if self.commands_received > seen:
@@ -404,8 +372,7 @@ class WamDriverNode(LifecycleNode):
         end = time.monotonic() + timeout
         last_say = time.monotonic()
         while self.commands_received == seen and not self._stop.is_set():
-            if self._cmd_waiter.wait(0.1):
-                self._take_commands()
+            if self._wait_command(seen, 0.1):
                 continue
             w = time.monotonic()
             if w >= end or self.cmd_sub.get_publisher_count() == 0:
@@ -418,6 +385,22 @@ class WamDriverNode(LifecycleNode):
                 last_say = w
                 self.clock_pub.publish(self._clock_msg)   # /clock is best effort: say the time again
         return self.commands_received
+
+    def _take_commands(self) -> None:
+        """The commands waiting on the subscription, when this loop takes them itself (else the executor does)."""
+        if self._cmd_waiter is not None:
+            for msg, _ in take_messages(self.cmd_sub):
+                self._on_command(msg)
+
+    def _wait_command(self, seen: int, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for a command after the ``seen`` th; True when one came."""
+        if self._cmd_waiter is not None:
+            if self._cmd_waiter.wait(timeout):
+                self._take_commands()
+        else:
+            with self._cmd_cv:
+                self._cmd_cv.wait_for(lambda: self.commands_received > seen or self._stop.is_set(), timeout)
+        return self.commands_received > seen
 
     def _check_tick_cost(self, core: WamDriver) -> None:
         """Warn (once per activation) when this host cannot hold the configured rate: the tick's own CPU time

@@ -42,14 +42,11 @@ class SimBus(can.BusABC):
         self.channel_info = f"simulated WAM ({channel})"
         self._due: list[tuple[float, int, can.Message]] = []   # replies not yet received: (due, order, message)
         self._order = itertools.count()
-        self.frames_in = 0
-        self.frames_out = 0
 
     def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
         """The host's frame reaches every simulated device at the clock's time (the codec decodes it there)."""
         if self._is_shutdown:
             raise can.CanOperationError("the simulated bus is shut down")
-        self.frames_in += 1
         for due, frame in self.sim.handle(pr.from_message(msg), self.clock(), is_extended=msg.is_extended_id,
                                           is_remote=msg.is_remote_frame):
             reply = pr.to_message(frame)
@@ -73,12 +70,7 @@ class SimBus(can.BusABC):
         if timeout is not None and due > self.clock() + timeout + 1e-12:
             return None, True
         _, _, msg = heapq.heappop(self._due)
-        self.frames_out += 1
         return msg, True
-
-    def pending(self) -> int:
-        """Replies sent by the simulation and not yet received by the host."""
-        return len(self._due)
 
     def shutdown(self) -> None:
         self._due.clear()
