@@ -434,10 +434,14 @@ def velocity_limited(robot: Robot, vmax: np.ndarray) -> Robot:
     """``robot`` with its model's velocity limits set to min(URDF, vmax) per joint (vmax where the URDF gives none),
     in place: every planner on it (the loop's, the decision worker's, the core's nested ones) then scales its
     steps to the per-joint limits the arm's driver enforces."""
-    urdf = robot.velocity_limit
-    ok = np.isfinite(urdf) & (urdf > 0)
-    robot.model.velocityLimit = np.where(ok, np.minimum(urdf, vmax), vmax)
+    robot.model.velocityLimit = limited_velocity(robot.velocity_limit, vmax)
     return robot
+
+
+def limited_velocity(urdf: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """min(URDF, vmax) per joint, vmax where the URDF gives no limit: the velocities the planners run at."""
+    ok = np.isfinite(urdf) & (urdf > 0)
+    return np.where(ok, np.minimum(urdf, vmax), vmax)
 
 
 def task_point(robot: Robot, pose: pin.SE3):
@@ -643,8 +647,7 @@ def measure_step_cost(cfg: ControllerConfig, robot: Robot, steps: int = 300) -> 
     max_step = cfg.max_step
     pl = make_planner(robot, field_, p, traj, max_step)
     # the per-joint step limits of the loop's planner (velocity_limited's model limits), without changing robot
-    urdf, vmax = robot.velocity_limit, cfg.max_joint_velocity
-    vel = np.where(np.isfinite(urdf) & (urdf > 0), np.minimum(urdf, vmax), vmax)
+    vel = limited_velocity(robot.velocity_limit, cfg.max_joint_velocity)
     pl.step_limit = np.minimum(vel * cfg.dt * p.velocity_limit_scale, 0.999 * max_step)
     st = pl.evaluate(q)
     w1 = 1.0
