@@ -53,6 +53,7 @@ import pinocchio as pin
 import yaml
 
 from .core.cts import weighted_pinv
+from .errors import ConfigError, InputError
 from .core.distance import SHAPES, DistanceField, DistanceState, Obstacle, quat_to_matrix
 from .core.model import Robot, load_robot
 from .core.strategy import METHODS, CTSParams, Decision, Motion, Planner
@@ -118,12 +119,6 @@ APPROACH_VIA_OFFSETS = (0.8, -0.8, 1.2, -1.2, 0.4, -0.4)  # rad on joint 1, trie
 POSITION_LIMIT = 1e3  # m: poses farther than this are garbage, not obstacles or goals
 
 
-class ConfigError(ValueError):
-    """A bad parameter value; the message is one line naming the parameter."""
-
-
-class InputError(ValueError):
-    """A rejected message; the message is the reason."""
 
 
 def _float(name: str, v: Any, lo: float | None = None, lo_open: bool = True) -> float:

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import coal
 import numpy as np
 import pinocchio as pin
 
 from .model import Robot
+from .transforms import quat_to_matrix, rpy_to_matrix  # noqa: F401  (re-exported for callers)
 
 SHAPES = ("point", "sphere", "cylinder", "box")
 
@@ -37,18 +38,6 @@ try:  # np.einsum without its Python dispatch layer (same C routine, same bits)
     from numpy._core._multiarray_umath import c_einsum as _einsum
 except ImportError:
     _einsum = np.einsum
-
-
-def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
-    return pin.rpy.rpyToMatrix(np.asarray(rpy, dtype=float))
-
-
-def quat_to_matrix(xyzw: Sequence[float]) -> np.ndarray:
-    x, y, z, w = (float(v) for v in xyzw)
-    norm = np.sqrt(x * x + y * y + z * z + w * w)
-    if not np.isfinite(norm) or norm < 1e-9:
-        raise ValueError("quaternion is not finite or has zero norm")
-    return pin.Quaternion(w / norm, x / norm, y / norm, z / norm).toRotationMatrix()
 
 
 @dataclass

@@ -17,11 +17,10 @@ import yaml
 from .distance import DistanceField, Obstacle, rpy_to_matrix
 from .model import Robot, load_robot, share_dir
 from .strategy import CTSParams, Planner
+from ..errors import ScenarioError
 from .trajectory import LineTrajectory
 
 
-class ScenarioError(ValueError):
-    """A scenario that cannot be used, with a one-line reason."""
 
 
 def scenario_names() -> list[str]:

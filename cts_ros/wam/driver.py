@@ -22,11 +22,12 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from ..errors import ConfigureError
 from . import arm
 from . import protocol as pr
 from .properties import PuckType, PropertyTable, STAT_READY, STAT_RESET, effective_type, table_for
@@ -51,8 +52,6 @@ SAFETY_MODE_NAMES = {0: "ESTOP", 1: "IDLE", 2: "ACTIVE"}
 MODE_IDLE, MODE_TORQUE = 0, 2
 
 
-class ConfigureError(RuntimeError):
-    """Start-up failed; the message says why (missing puck, wrong firmware, wrong groups ...)."""
 
 
 def _arr(x, n=arm.DOF) -> np.ndarray:

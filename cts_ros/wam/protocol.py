@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable, NamedTuple, Optional, Sequence
 
+from ..errors import ProtocolError
+
 # §1.2 ID layout
 GROUP_FLAG = 0x400
 FROM_MASK = 0x3E0
@@ -64,8 +66,6 @@ class CanId:
     dst: int  # node ID, or the group number when ``group`` is set
 
 
-class ProtocolError(ValueError):
-    """A frame that does not decode as the protocol says."""
 
 
 # --------------------------------------------------------------------------- IDs (§1.2, §1.5)

@@ -1,0 +1,18 @@
+"""Names that more than one process uses: topics and the names of the diagnostic statuses.
+
+Nodes, cts_demo, the benchmarks and the tests all import these, so a rename is one edit.
+"""
+from __future__ import annotations
+
+# topics (relative names resolve in the node's namespace; "/..." are global by ROS convention)
+JOINT_STATES = "joint_states"
+JOINT_COMMANDS = "joint_commands"
+OBSTACLES = "obstacles"
+GOAL_POSE = "goal_pose"
+DIAGNOSTICS = "/diagnostics"
+CLOCK = "/clock"
+MARKERS = "~/markers"
+
+# diagnostic_msgs/DiagnosticStatus.name of each node's status
+CONTROLLER_STATUS = "cts_ros: controller"
+DRIVER_STATUS = "wam_driver: driver"
