@@ -174,3 +174,28 @@ def installed() -> Path:
 def isolated_ros_env(installed) -> dict:
     """A fresh environment for one test: its own ROS_DOMAIN_ID, discovery on localhost only."""
     return ros_env()
+
+
+# Test tiers, by directory (test/<tier>/...). The tiers that start processes carry a marker, so that
+# `pytest -m "not nodes and not stack"` runs only the in-process tiers (core, controller, wam, cli) in a minute or two.
+TIER_MARKERS = {
+    "nodes": "starts node processes and talks to them over DDS",
+    "stack": "starts the whole stack (controller, driver, simulated arm, recorder) as processes",
+    "vcan": "needs a real SocketCAN vcan0 bus (tools/vcan_vm.sh provides one)",
+}
+
+
+def pytest_configure(config) -> None:
+    for name, what in TIER_MARKERS.items():
+        config.addinivalue_line("markers", f"{name}: {what}")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    test_dir = Path(__file__).resolve().parent
+    for item in items:
+        try:
+            tier = Path(str(item.fspath)).resolve().relative_to(test_dir).parts[0]
+        except ValueError:
+            continue
+        if tier in TIER_MARKERS:
+            item.add_marker(getattr(pytest.mark, tier))
