@@ -5,17 +5,17 @@ from setuptools import find_packages, setup
 
 PACKAGE = "cts_ros"
 
-# Console scripts; each resolves as `ros2 run cts_ros <name>` (tested in test/test_package.py).
+# Console scripts; each resolves as `ros2 run cts_ros <name>` (tested in test/cli/test_cli_and_package.py).
 ENTRY_POINTS = [
-    "cts_sim = cts_ros.cts_sim:main",
-    "cts_bench = cts_ros.cts_bench:main",
+    "cts_sim = cts_ros.cli.sim:main",
+    "cts_bench = cts_ros.cli.bench:main",
     "controller = cts_ros.nodes.controller:main",
     "ideal_arm = cts_ros.nodes.ideal_arm:main",
-    "node_bench = cts_ros.node_bench:main",
+    "node_bench = cts_ros.cli.node_bench:main",
     "wam_driver = cts_ros.nodes.wam_driver:main",
     "fake_wam = cts_ros.nodes.fake_wam:main",
-    "cts_demo = cts_ros.cts_demo:main",
-    "wam_bench = cts_ros.wam_bench:main",
+    "cts_demo = cts_ros.demo.main:main",
+    "wam_bench = cts_ros.cli.wam_bench:main",
 ]
 
 setup(

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .errors import ConfigError
+
 PACKAGE = "cts_ros"
 # A real arm's driver runs SCHED_FIFO above the controller's loop (loop_priority 50), as libbarrett does. A
 # simulated arm runs on simulated time instead: every node of the stack on the simulation's /clock, nothing
@@ -62,19 +64,20 @@ def stack_nodes(scenario: str | None, method: str | None = None, bus: str | None
     * ``bus`` and ``sim=False``: a real arm on that channel (e.g. ``can0``): the driver (``listen_only`` as given,
       SCHED_FIFO where permitted) and the controller on the wall clock, no simulator. ``scenario`` may be None
       (the controller then waits for goals on ``goal_pose``).
-    * ``bus`` with ``sim`` None: refused (ValueError), so that ``can0`` can never get a simulator by default.
+    * ``bus`` with ``sim`` None: refused (ConfigError, a ValueError), so that ``can0`` can never get a simulator by
+      default.
 
     A simulated stack runs on simulated time: every node on the simulation's clock, nothing real-time (a
     simulation must not take the CPU from the processes it simulates for), and a slow host only takes longer."""
     if bus is None:
         if sim is False:
-            raise ValueError("a real arm needs its CAN bus (e.g. can0)")
+            raise ConfigError("a real arm needs its CAN bus (e.g. can0)")
         sim = True
     elif sim is None:
-        raise ValueError(f"bus {bus!r}: say whether it is a simulated arm (sim: fake_wam runs there) or a real one "
+        raise ConfigError(f"bus {bus!r}: say whether it is a simulated arm (sim: fake_wam runs there) or a real one "
                          "(sim false: no simulator); a bus name alone never starts a simulator")
     if scenario is None and sim:
-        raise ValueError("a simulated stack runs a scenario: name one")
+        raise ConfigError("a simulated stack runs a scenario: name one")
     ctl: dict[str, Any] = {}
     if scenario is not None:
         ctl.update({"start_task": str(scenario), "obstacle_shapes": scenario_obstacle_shapes(scenario)})
@@ -125,7 +128,7 @@ def launch_actions(specs: list[NodeSpec], share: Path) -> list:
 def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
     """``NODE.NAME=VALUE`` overrides (e.g. a slow or emulated host: ``wam_driver.rate_hz=50``): VALUE is YAML; a ROS
     node gets it as a parameter (after its files and the stack's own overrides), a plain program (fake_wam) as
-    ``--name-with-dashes VALUE``. Raises ValueError naming the bad entry."""
+    ``--name-with-dashes VALUE``. Raises ConfigError (a ValueError) naming the bad entry."""
     import dataclasses
 
     import yaml
@@ -135,15 +138,15 @@ def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
         key, sep, raw = item.partition("=")
         node, dot, name = key.strip().partition(".")
         if not sep or not dot or not name:
-            raise ValueError(f"--set {item!r}: want NODE.NAME=VALUE")
+            raise ConfigError(f"--set {item!r}: want NODE.NAME=VALUE")
         if node not in by_name:
-            raise ValueError(f"--set {item!r}: no node '{node}' in this stack (one of {', '.join(by_name)})")
+            raise ConfigError(f"--set {item!r}: no node '{node}' in this stack (one of {', '.join(by_name)})")
         spec = by_name[node]
         if spec.ros:
             try:
                 value = yaml.safe_load(raw) if raw.strip() else ""
             except yaml.YAMLError as exc:
-                raise ValueError(f"--set {item!r}: bad YAML value: {exc}") from None
+                raise ConfigError(f"--set {item!r}: bad YAML value: {exc}") from None
             spec = dataclasses.replace(spec, parameters={**spec.parameters, name: value})
         else:
             spec = dataclasses.replace(spec, arguments=(*spec.arguments, "--" + name.replace("_", "-"), raw))
@@ -157,7 +160,7 @@ def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
             same = True   # not a number: the node itself refuses it, with its reason
         if not same:
             # lockstep: the driver's clock waits for one command per tick, so both must tick at the same rate
-            raise ValueError(f"--set: controller.rate_hz ({rates['controller']}) and wam_driver.rate_hz "
+            raise ConfigError(f"--set: controller.rate_hz ({rates['controller']}) and wam_driver.rate_hz "
                              f"({rates['wam_driver']}) must be equal (the stack runs in lockstep); set both")
     fake = by_name.get("fake_wam")
     if fake is not None and drv is not None and "rate_hz" in drv.parameters and "--tick-rate" in fake.arguments:

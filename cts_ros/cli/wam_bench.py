@@ -29,12 +29,12 @@ import time
 
 import numpy as np
 
-from .core.model import load_robot
-from .wam import protocol as pr
-from .wam.bus import SimBus, open_bus
-from .wam.driver import MAX_LATE_PERIODS, DriverConfig, WamDriver
-from .wam.pucks import FakeWam, SimWam
-from .wam.simtime import SimClock
+from ..core.model import load_robot
+from ..wam import protocol as pr
+from ..wam.bus import SimBus, open_bus
+from ..wam.driver import MAX_LATE_PERIODS, DriverConfig, WamDriver
+from ..wam.pucks import FakeWam, SimWam
+from ..wam.simtime import SimClock
 
 PATHS = ("virtual", "sim")
 

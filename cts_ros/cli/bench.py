@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
 import numpy as np
 
-from .core.scenario import load_scenario
-from .core.strategy import run
+from ..core.scenario import load_scenario
+from ..core.strategy import run
 
 
 def _stats(samples_s: list[float]) -> dict:
@@ -61,7 +62,7 @@ def bench(samples: int = 3000) -> dict:
            # thread CPU time: what the step costs, without the time other processes held the core
            "cts_step_cpu_us": _stats(c_cts), "gp_step_cpu_us": _stats(c_gp)}
     out["ratio_cts_gp"] = out["cts_step_us"]["median"] / out["gp_step_us"]["median"]
-    out["load_average"] = list(__import__("os").getloadavg())
+    out["load_average"] = list(os.getloadavg())
     rates, cpu_rates = {}, {}
     for grad in ("analytic", "fd"):
         pl = sc.planner("cts", gradient=grad, lookahead_steps=400 if grad == "analytic" else 100)

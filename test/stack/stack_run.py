@@ -1,5 +1,5 @@
-"""Shared by the full-stack tests (test_demo.py on the host, vcan/test_demo_vcan.py in the VM tier): the demo's
-output read line by line, and what its rosbag2 recording saw on the topics."""
+"""Helpers of the full-stack tests (test_demo.py): the demo's output read line by line, and what its rosbag2
+recording saw on the topics."""
 from __future__ import annotations
 
 import re
@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from cts_ros.names import CONTROLLER_STATUS, DIAGNOSTICS, DRIVER_STATUS, JOINT_COMMANDS, JOINT_STATES, OBSTACLES
 
 
 class DemoOutput:
@@ -59,20 +61,20 @@ def read_bag(path: Path) -> dict:
     with Reader(path) as r:
         for conn, _, raw in r.messages():
             m = store.deserialize_cdr(raw, conn.msgtype)
-            if conn.topic == "joint_states":
+            if conn.topic == JOINT_STATES:
                 out["joint_states"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, list(m.name),
                                             np.array(m.position, dtype=float)))
-            elif conn.topic == "joint_commands":
+            elif conn.topic == JOINT_COMMANDS:
                 out["joint_commands"].append(np.array(m.data, dtype=float))
-            elif conn.topic == "/diagnostics":
+            elif conn.topic == DIAGNOSTICS:
                 for st in m.status:
                     kv = {v.key: v.value for v in st.values}
-                    if st.name == "cts_ros: controller":
+                    if st.name == CONTROLLER_STATUS:
                         out["controller"].append(kv)
-                    elif st.name == "wam_driver: driver":
+                    elif st.name == DRIVER_STATUS:
                         level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, "little")
                         out["driver"].append({**kv, "level": level, "message": st.message})
-            elif conn.topic == "obstacles":
+            elif conn.topic == OBSTACLES:
                 out["obstacles"] += 1
     return out
 

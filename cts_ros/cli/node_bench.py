@@ -38,49 +38,22 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import names
+from .common import diag_float, node_command, obstacle_poses
 
 ARM_PRIORITY_BELOW = 5  # ideal_arm (the test robot, Python) at loop_priority - 5
 BENCH_DDS_PRIORITY_ABOVE = 5  # this process's DDS threads at loop_priority + 5
 
 
-def _executable(name: str, env: dict) -> list[str]:
-    try:
-        from ament_index_python.packages import get_package_prefix
-
-        path = Path(get_package_prefix("cts_ros")) / "lib" / "cts_ros" / name
-        if path.is_file():
-            return [str(path)]
-    except Exception:  # noqa: BLE001 - not installed: run the module
-        pass
-    return [sys.executable, "-m", f"cts_ros.nodes.{name}"]
-
-
-def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
-    import pinocchio as pin
-
-    q = pin.Quaternion(np.asarray(R, dtype=float))
-    return (q.x, q.y, q.z, q.w)
-
-
-def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority: int, domain: int,
-               log_dir: Path, decision_worker: str = "process", extra: dict | None = None) -> dict:
-    import rclpy
+def controller_params(rate: float, sc, loop_priority: int, decision_worker: str, extra: dict | None) -> dict:
+    """The controller's parameters for one rate: the scenario's CTS knobs and obstacle shapes (``sc`` None: no
+    task), its duration as the task speed, then ``extra`` (the -p overrides)."""
     import yaml
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import Pose, PoseArray, PoseStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import Float64MultiArray
 
-    from .core.scenario import load_scenario
-
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
     # generous staleness and tracking bounds: a stall of the test arm on a loaded machine must show up as a
     # timing figure, not end the run as a safety fault
     params: dict = {"rate_hz": float(rate), "loop_priority": int(loop_priority), "state_timeout": 0.5,
                     "max_tracking_error": 0.6, "decision_worker": decision_worker}
-    sc = load_scenario(scenario) if scenario else None
     if sc is not None:
         knobs = {k: v for k, v in sc.params.__dict__.items() if k != "dt"}
         dist = float(np.linalg.norm(sc.goal.translation - sc.robot.tip_pose(sc.q0).translation))
@@ -90,112 +63,165 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
     else:
         params["obstacle_shapes"] = []
     params.update(extra or {})
+    return params
+
+
+class _Probe:
+    """node_bench's own node (a third DDS participant): takes the commands' arrival stamps and the controller's
+    diagnostics, publishes the obstacles and the goals; spun in a thread of its own."""
+
+    def __init__(self, domain: int, sc) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray, PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Float64MultiArray
+
+        self.sc = sc
+        self.ctx = rclpy.Context()
+        rclpy.init(args=[], context=self.ctx, domain_id=domain)  # not sys.argv: our -p NAME:=VALUE is no remap rule
+        self.node = node = rclpy.create_node("node_bench", context=self.ctx)
+        self.arrivals: list[tuple[float, float, float]] = []
+        self.diags: list[dict] = []
+        self.lock = threading.Lock()
+        node.create_subscription(Float64MultiArray, names.JOINT_COMMANDS, self._on_cmd,
+                                 QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diag, 100)
+        self._PoseArray, self._PoseStamped = PoseArray, PoseStamped
+        self.obs_pub = node.create_publisher(PoseArray, names.OBSTACLES, 10)
+        self.goal_pub = node.create_publisher(PoseStamped, names.GOAL_POSE, 10)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(node)
+        self.spin = threading.Thread(target=lambda: _spin(self.ex, self.ctx), daemon=True)
+        self.spin.start()
+
+    def _on_cmd(self, _msg, info) -> None:
+        t = time.monotonic()
+        with self.lock:  # (callback time, published, received): the DDS stamps are system-clock nanoseconds
+            self.arrivals.append((t, info["source_timestamp"], info["received_timestamp"]))
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == names.CONTROLLER_STATUS:
+                with self.lock:
+                    self.diags.append({kv.key: kv.value for kv in st.values})
+
+    def last(self) -> dict:
+        """The controller's latest diagnostics (key values; empty before the first)."""
+        with self.lock:
+            return dict(self.diags[-1]) if self.diags else {}
+
+    def send_goal(self, pose) -> None:
+        from ..core.transforms import matrix_to_quat_xyzw
+
+        m = self._PoseStamped()
+        m.header.frame_id = "wam_base"
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in pose.translation)
+        o = m.pose.orientation
+        o.x, o.y, o.z, o.w = matrix_to_quat_xyzw(pose.rotation)
+        self.goal_pub.publish(m)
+
+    def send_obstacles(self) -> None:
+        m = self._PoseArray()
+        m.header.frame_id = "wam_base"
+        m.poses = obstacle_poses(self.sc.obstacles)
+        self.obs_pub.publish(m)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.ex.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+        self.spin.join(timeout=2.0)
+
+
+def _raise_own_priorities(loop_priority: int) -> None:
+    """The DDS threads (they take the reception timestamps) above the controller's loop, like a driver's: an
+    instrument that waited for the controller's CPU time would measure its own scheduling; the Python threads
+    (callbacks, goals) below it, so that collecting the figures does not delay the controller."""
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            dds = Path(f"/proc/self/task/{tid}/comm").read_text().startswith("dds.")
+            prio = loop_priority + BENCH_DDS_PRIORITY_ABOVE if dds else loop_priority - 20
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, max(1, prio))))
+    except (AttributeError, OSError):
+        pass
+
+
+def _measure(probe: _Probe, procs: list, sc, duration: float, log_dir: Path) -> dict:
+    """Wait for the controller to be idle, start the task (if any), and record for ``duration`` s, sending the
+    next goal whenever one ends. The window's diagnostics, its commands (callback s, published ns, received ns),
+    its monotonic and wall-clock bounds, the load averages and the goals sent."""
+    lock, arrivals, diags, last = probe.lock, probe.arrivals, probe.diags, probe.last
+    end = time.monotonic() + 120.0
+    while time.monotonic() < end and not (last().get("state") == "idle" and arrivals):
+        if any(p.poll() is not None for p in procs):
+            raise RuntimeError(f"a process exited at start-up; see {log_dir}")
+        time.sleep(0.1)
+    if last().get("state") != "idle":
+        raise RuntimeError(f"controller not idle after 120 s; see {log_dir}")
+    targets = [sc.goal, sc.start] if sc else []
+    if sc:
+        probe.send_obstacles()
+        time.sleep(0.5)
+        probe.send_goal(targets[0])
+    time.sleep(1.0)  # let the task start
+    with lock:
+        i0, d0 = len(arrivals), len(diags)
+    load0 = os.getloadavg()
+    t0, w0 = time.monotonic(), time.time()
+    goals = 1
+    while time.monotonic() - t0 < duration:
+        time.sleep(0.2)
+        if sc:
+            probe.send_obstacles()  # a tracker repeats the same poses: the plan must not be disturbed
+            if last().get("state") in ("done", "no_solution"):
+                probe.send_goal(targets[goals % 2])
+                goals += 1
+    t1, w1 = time.monotonic(), time.time()
+    load1 = os.getloadavg()
+    with lock:
+        window = diags[d0:]
+    time.sleep(1.0)  # commands received in the window but not yet through this process's callbacks
+    with lock:
+        arr = np.array(arrivals[i0:], dtype=float).reshape(-1, 3)
+    # the window by reception time (a callback running behind must not lower the rate)
+    arr = arr[(arr[:, 2] >= w0 * 1e9) & (arr[:, 2] < w1 * 1e9)]
+    return {"window": window, "arr": arr, "t": (t0, t1), "w": (w0, w1), "load": (load0, load1), "goals": goals}
+
+
+def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority: int, domain: int,
+               log_dir: Path, decision_worker: str = "process", extra: dict | None = None) -> dict:
+    """Start the controller and ideal_arm at ``rate``, measure for ``duration`` s, stop them: the figures.
+
+    Raises:
+        RuntimeError: a process exited at start-up, or the controller was not idle within 120 s.
+    """
+    import yaml
+
+    from ..core.scenario import load_scenario
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    sc = load_scenario(scenario) if scenario else None
+    params = controller_params(rate, sc, loop_priority, decision_worker, extra)
     pfile = log_dir / f"controller_{int(rate)}.yaml"
     pfile.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
     arm_prio = max(1, loop_priority - ARM_PRIORITY_BELOW) if loop_priority > 0 else 0
     arm_args = ["-p", f"rate_hz:={float(rate)}", "-p", f"priority:={arm_prio}"] + (
         ["-p", f"start_scenario:={scenario}"] if sc else [])
     logs = [open(log_dir / f"{n}_{int(rate)}.log", "w") for n in ("controller", "ideal_arm")]
-    procs = [subprocess.Popen(_executable("controller", env) + ["--ros-args", "--params-file", str(pfile)],
+    procs = [subprocess.Popen(node_command("controller") + ["--ros-args", "--params-file", str(pfile)],
                               env=env, stdout=logs[0], stderr=subprocess.STDOUT),
-             subprocess.Popen(_executable("ideal_arm", env) + ["--ros-args", *arm_args], env=env,
+             subprocess.Popen(node_command("ideal_arm") + ["--ros-args", *arm_args], env=env,
                               stdout=logs[1], stderr=subprocess.STDOUT)]
-    ctx = rclpy.Context()
-    rclpy.init(args=[], context=ctx, domain_id=domain)  # not sys.argv: our -p NAME:=VALUE is no remap rule
-    node = rclpy.create_node("node_bench", context=ctx)
-    arrivals: list[float] = []
-    diags: list[dict] = []
-    lock = threading.Lock()
-
-    def on_cmd(_msg, info) -> None:
-        t = time.monotonic()
-        with lock:  # (callback time, published, received): the DDS stamps are system-clock nanoseconds
-            arrivals.append((t, info["source_timestamp"], info["received_timestamp"]))
-
-    def on_diag(msg) -> None:
-        for st in msg.status:
-            if st.name == "cts_ros: controller":
-                with lock:
-                    diags.append({kv.key: kv.value for kv in st.values})
-
-    node.create_subscription(Float64MultiArray, "joint_commands", on_cmd,
-                             QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
-    obs_pub = node.create_publisher(PoseArray, "obstacles", 10)
-    goal_pub = node.create_publisher(PoseStamped, "goal_pose", 10)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    spin = threading.Thread(target=lambda: _spin(ex, ctx), daemon=True)
-    spin.start()
+    probe = _Probe(domain, sc)
     if loop_priority > 0:
-        # the DDS threads (they take the reception timestamps) above the controller's loop, like a driver's:
-        # an instrument that waited for the controller's CPU time would measure its own scheduling; the Python
-        # threads (callbacks, goals) below it, so that collecting the figures does not delay the controller
-        try:
-            for tid in os.listdir("/proc/self/task"):
-                dds = Path(f"/proc/self/task/{tid}/comm").read_text().startswith("dds.")
-                prio = loop_priority + BENCH_DDS_PRIORITY_ABOVE if dds else loop_priority - 20
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, max(1, prio))))
-        except (AttributeError, OSError):
-            pass
-
-    def last() -> dict:
-        with lock:
-            return dict(diags[-1]) if diags else {}
-
-    def send_goal(pose) -> None:
-        m = PoseStamped()
-        m.header.frame_id = "wam_base"
-        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in pose.translation)
-        o = m.pose.orientation
-        o.x, o.y, o.z, o.w = _quat(pose.rotation)
-        goal_pub.publish(m)
-
-    def send_obstacles() -> None:
-        m = PoseArray()
-        m.header.frame_id = "wam_base"
-        for o in sc.obstacles:
-            p = Pose()
-            p.position.x, p.position.y, p.position.z = (float(v) for v in o.position)
-            p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = _quat(o.rotation)
-            m.poses.append(p)
-        obs_pub.publish(m)
-
+        _raise_own_priorities(loop_priority)
     try:
-        end = time.monotonic() + 120.0
-        while time.monotonic() < end and not (last().get("state") == "idle" and arrivals):
-            if any(p.poll() is not None for p in procs):
-                raise RuntimeError(f"a process exited at start-up; see {log_dir}")
-            time.sleep(0.1)
-        if last().get("state") != "idle":
-            raise RuntimeError(f"controller not idle after 120 s; see {log_dir}")
-        targets = [sc.goal, sc.start] if sc else []
-        if sc:
-            send_obstacles()
-            time.sleep(0.5)
-            send_goal(targets[0])
-        time.sleep(1.0)  # let the task start
-        with lock:
-            i0, d0 = len(arrivals), len(diags)
-        load0 = os.getloadavg()
-        t0, w0 = time.monotonic(), time.time()
-        goals = 1
-        while time.monotonic() - t0 < duration:
-            time.sleep(0.2)
-            if sc:
-                send_obstacles()  # a tracker repeats the same poses: the plan must not be disturbed
-                if last().get("state") in ("done", "no_solution"):
-                    send_goal(targets[goals % 2])
-                    goals += 1
-        t1, w1 = time.monotonic(), time.time()
-        load1 = os.getloadavg()
-        with lock:
-            window = diags[d0:]
-        time.sleep(1.0)  # commands received in the window but not yet through this process's callbacks
-        with lock:
-            arr = np.array(arrivals[i0:], dtype=float).reshape(-1, 3)
-        # the window by reception time (a callback running behind must not lower the rate)
-        arr = arr[(arr[:, 2] >= w0 * 1e9) & (arr[:, 2] < w1 * 1e9)]
+        run = _measure(probe, procs, sc, duration, log_dir)
     finally:
         for p in procs:
             p.send_signal(signal.SIGINT)
@@ -204,26 +230,26 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 p.kill()
-        ex.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        spin.join(timeout=2.0)
+        probe.close()
         for f in logs:
             f.close()
-    period = 1.0 / rate
+    arr = run["arr"]
     np.save(log_dir / f"commands_{int(rate)}.npy", arr)  # (callback monotonic s, published ns, received ns)
+    return _figures(rate, scenario, decision_worker, loop_priority, extra, sc, run)
+
+
+def _figures(rate: float, scenario: str | None, decision_worker: str, loop_priority: int, extra: dict | None, sc,
+             run: dict) -> dict:
+    """One rate's result (the --json object's entry) from a measured window."""
+    window, arr = run["window"], run["arr"]
+    (t0, t1), (w0, w1), (load0, load1) = run["t"], run["w"], run["load"]
+    period = 1.0 / rate
     at = {"callback": arr[:, 0], "published": arr[:, 1] * 1e-9, "received": arr[:, 2] * 1e-9}
 
-    def fnum(d: dict, k: str) -> float:
-        try:
-            return float(d.get(k, "nan"))
-        except ValueError:
-            return math.nan
-
     first, lastd = (window[0], window[-1]) if window else ({}, {})
-    lat_mean = [fnum(d, "state_to_command_mean_ms") for d in window]
-    lat_max = [fnum(d, "state_to_command_max_ms") for d in window]
-    loop_max = [fnum(d, "loop_period_max_ms") for d in window]
+    lat_mean = [diag_float(d, "state_to_command_mean_ms") for d in window]
+    lat_max = [diag_float(d, "state_to_command_max_ms") for d in window]
+    loop_max = [diag_float(d, "loop_period_max_ms") for d in window]
     return {
         "rate_hz": rate,
         "duration_s": round(t1 - t0, 2),
@@ -231,7 +257,7 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         "decision_worker": decision_worker,
         "loop_priority": loop_priority,
         "controller_params": dict(extra or {}),
-        "goals_sent": goals if sc else 0,
+        "goals_sent": run["goals"] if sc else 0,
         "load_average_before": [round(x, 2) for x in load0],
         "load_average_after": [round(x, 2) for x in load1],
         "achieved_rate_hz": len(arr) / (w1 - w0),
@@ -239,13 +265,13 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
         **period_stats(at["published"], period, "published_"),
         **period_stats(at["callback"], period, "callback_"),
         "loop_period_max_ms": float(np.nanmax(loop_max)) if loop_max else math.nan,
-        "overruns": int(fnum(lastd, "overruns") - fnum(first, "overruns")) if window else -1,
-        "skipped_ticks": int(fnum(lastd, "skipped_ticks") - fnum(first, "skipped_ticks")) if window else -1,
+        "overruns": int(diag_float(lastd, "overruns") - diag_float(first, "overruns")) if window else -1,
+        "skipped_ticks": int(diag_float(lastd, "skipped_ticks") - diag_float(first, "skipped_ticks")) if window else -1,
         "state_to_command_mean_ms": float(np.nanmean(lat_mean)) if lat_mean else math.nan,
         "state_to_command_max_ms": float(np.nanmax(lat_max)) if lat_max else math.nan,
-        "decision_latency_max_ticks": int(fnum(lastd, "decision_latency_max_ticks")) if window else -1,
-        "decision_wait_ticks": int(fnum(lastd, "decision_wait_ticks")) if window else -1,
-        "self_motion_periods": int(fnum(lastd, "self_motion_periods")) if window else -1,
+        "decision_latency_max_ticks": int(diag_float(lastd, "decision_latency_max_ticks")) if window else -1,
+        "decision_wait_ticks": int(diag_float(lastd, "decision_wait_ticks")) if window else -1,
+        "self_motion_periods": int(diag_float(lastd, "self_motion_periods")) if window else -1,
         "final_state": lastd.get("state", "?"),
     }
 

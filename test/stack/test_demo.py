@@ -1,7 +1,7 @@
 """cts_demo and launch/cts_wam.launch.py: the whole stack (controller + wam_driver with its simulated pucks) as
 real processes, and the launch file starting the same nodes with the same parameters.
 
-The end-to-end tests run ``python -m cts_ros.cts_demo`` from the colcon install (the children resolved like
+The end-to-end tests run ``python -m cts_ros.demo`` from the colcon install (the children resolved like
 ``ros2 run``), each in a ROS_DOMAIN_ID of its own, and check what was seen on the topics (its rosbag2), not the
 demo's own word only.
 """
@@ -22,9 +22,10 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import INSTALL, ROOT, new_domain_id, ros_env
+from conftest import ROOT, new_domain_id, ros_env
 from stack_run import DemoOutput, measured_clearance, read_bag
 
+from cts_ros.names import DIAGNOSTICS, DRIVER_STATUS, JOINT_STATES, OBSTACLES
 from cts_ros.stack import command_line, params_yaml, stack_nodes
 
 RUN_TIMEOUT = 900  # s: generous, a loaded machine is slow; no timing is asserted
@@ -146,11 +147,11 @@ def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
     assert next(s for s in rt if s.name == "controller").parameters["loop_priority"] == 0
     assert next(s for s in specs if s.name == "controller").parameters["loop_priority"] == 0
     # the demo refuses a bad override before starting anything
-    r = subprocess.run([sys.executable, "-m", "cts_ros.cts_demo", "wam_one_pole", "--out", str(tmp_path / "o"),
+    r = subprocess.run([sys.executable, "-m", "cts_ros.demo", "wam_one_pole", "--out", str(tmp_path / "o"),
                         "--set", "nosuchnode.x=1"], env=ros_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "no node 'nosuchnode'" in r.stderr, r.stdout + r.stderr
     # and a bus without --sim: cts_demo never starts a simulator on a bus it was not told is simulated
-    r = subprocess.run([sys.executable, "-m", "cts_ros.cts_demo", "wam_one_pole", "--out", str(tmp_path / "o"),
+    r = subprocess.run([sys.executable, "-m", "cts_ros.demo", "wam_one_pole", "--out", str(tmp_path / "o"),
                         "--bus", "can0"], env=ros_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "--bus can0 needs --sim" in r.stderr, r.stdout + r.stderr
     assert "started" not in r.stdout, r.stdout
@@ -194,7 +195,7 @@ def _env(domain: int) -> dict:
 
 def _start_demo(tmp_path: Path, scenario: str, domain: int, *extra: str, prefix: tuple = (),
                 timeout: float = RUN_TIMEOUT) -> subprocess.Popen:
-    cmd = [*prefix, sys.executable, "-m", "cts_ros.cts_demo", scenario, "--out", str(tmp_path / "out"),
+    cmd = [*prefix, sys.executable, "-m", "cts_ros.demo", scenario, "--out", str(tmp_path / "out"),
            "--domain-id", str(domain), "--timeout", str(timeout - 60), *extra]
     return subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             cwd=tmp_path)
@@ -211,7 +212,7 @@ class _BadObstacles:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node("bad_obstacles", context=self.ctx)
-        self.pub = self.node.create_publisher(PoseArray, "obstacles",
+        self.pub = self.node.create_publisher(PoseArray, OBSTACLES,
                                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         nan = PoseArray()
         p = Pose()
@@ -305,7 +306,7 @@ def test_full_stack_pinned_to_one_core_has_the_offline_outcome(installed, tmp_pa
     import json
 
     scenario = "wam_one_pole"
-    r = subprocess.run([sys.executable, "-m", "cts_ros.cts_sim", scenario, "--json"], env=ros_env(),
+    r = subprocess.run([sys.executable, "-m", "cts_ros.cli.sim", scenario, "--json"], env=ros_env(),
                        capture_output=True, text=True, timeout=RUN_TIMEOUT)
     offline = json.loads(r.stdout)
     assert offline["success"], offline
@@ -394,8 +395,8 @@ class _ArmProbe:
         self.js: list[float] = []  # header stamps (simulated s) of every joint state seen
         self.driver: list[dict] = []  # the driver's status: level, message, stamp, key values
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.node.create_subscription(JointState, "joint_states", self._on_js, deep)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, deep)
+        self.node.create_subscription(JointState, JOINT_STATES, self._on_js, deep)
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag, deep)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self._stop = threading.Event()
@@ -413,7 +414,7 @@ class _ArmProbe:
     def _on_diag(self, m) -> None:
         stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
         for st in m.status:
-            if st.name == "wam_driver: driver":
+            if st.name == DRIVER_STATUS:
                 level = int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level)
                 with self.lock:
                     self.driver.append({"level": level, "message": st.message, "stamp": stamp,

@@ -17,28 +17,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 
-from .core.scenario import ScenarioError, load_scenario, scenario_names
-from .core.strategy import METHODS, CTSParams, RunResult, run
-
-
-def _clean(obj):
-    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
+from ..core.scenario import load_scenario, scenario_names
+from ..core.strategy import METHODS, CTSParams, RunResult, run
+from ..errors import ScenarioError
+from .common import json_safe
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -64,11 +52,11 @@ def metrics(scenario_name: str, res: RunResult, params: CTSParams) -> dict:
     s["self_motion"] = [{"start": p["start"], "end": p["end"], "behavior": p["behavior"], "w1": p["w1"],
                          "w1_prime": p["w1_prime"]} for p in s["self_motion"]]
     s["params"] = {f.name: getattr(params, f.name) for f in fields(CTSParams)}
-    return _clean(s)
+    return json_safe(s)
 
 
 def write_outputs(out: Path, sc, res: RunResult, m: dict) -> list[Path]:
-    from . import plots
+    from .. import plots
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))

@@ -3,7 +3,6 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -11,7 +10,7 @@ from conftest import ROOT, VENV_BIN, installed_env, resolve_executable
 
 
 def cts_sim(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "cts_ros.cts_sim", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "cts_ros.cli.sim", *args], cwd=ROOT, capture_output=True,
                           text=True, env=env, timeout=600)
 
 
@@ -150,7 +149,7 @@ def test_out_that_is_a_file_is_one_line_exit_2(tmp_path):
 
 
 def test_json_help_documents_the_period_indexing(capsys):
-    from cts_ros import cts_sim as mod
+    from cts_ros.cli import sim as mod
 
     with pytest.raises(SystemExit):
         mod.main(["--help"])

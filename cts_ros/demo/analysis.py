@@ -1,0 +1,178 @@
+"""What the recording shows: the measured clearance, task error and final pose computed from the recorded joint
+states (not the controller's word), the controller's and the driver's figures from their diagnostics, and the
+plots of the run on its simulated-time axis."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..cli.common import diag_float
+from ..names import JOINT_COMMANDS, JOINT_STATES
+from .recorder import Recording
+
+PLOT_DT = 0.02  # s, the plots' time grid
+
+
+def _series(rec: Recording, names: list[str]):
+    """(state times, measured q in the order ``names``, command times, commanded q) from the recording, in s of
+    simulated time."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    ts, qs = [], []
+    idx = None
+    for t, data in rec.raw[JOINT_STATES]:
+        m = deserialize_message(data, JointState)
+        if idx is None or len(m.name) != len(idx[1]):
+            try:
+                idx = ([list(m.name).index(n) for n in names], list(m.name))
+            except ValueError:
+                continue
+        stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        ts.append(stamp if stamp > 0 else t * 1e-9)
+        qs.append(np.asarray(m.position, dtype=float)[idx[0]])
+    tc, qc = [], []
+    for t, data in rec.raw[JOINT_COMMANDS]:
+        m = deserialize_message(data, Float64MultiArray)
+        if len(m.data) == len(names):
+            tc.append(t * 1e-9)
+            qc.append(np.asarray(m.data, dtype=float))
+    return (np.array(ts), np.array(qs).reshape(-1, len(names)), np.array(tc), np.array(qc).reshape(-1, len(names)))
+
+
+def _phase_window(ctl: list[tuple[float, dict]]) -> tuple[float, float]:
+    """(start, end) in s of the scenario's task proper (after the approach)."""
+    start = next((t for t, d in ctl if d.get("phase") == "task"), math.nan)
+    end = next((t for t, d in ctl if d.get("state") in ("done", "no_solution") and t >= start), math.inf) \
+        if math.isfinite(start) else math.nan
+    return start, end
+
+
+def _self_motion_periods(ctl: list[tuple[float, dict]]) -> list[dict]:
+    """Consecutive diagnostics in `self_motion`, with their behaviour (1 or 2), in seconds."""
+    out: list[dict] = []
+    for t, d in ctl:
+        if d.get("state") == "self_motion":
+            b = int(diag_float(d, "behavior", 0))
+            if out and out[-1]["open"] and out[-1]["behavior"] == b:
+                out[-1]["t_end"] = t
+            else:
+                out.append({"t_start": t, "t_end": t, "behavior": b, "open": True})
+        elif out:
+            out[-1]["open"] = False
+    return out
+
+
+def _task_error(robot, scenario, q: np.ndarray) -> tuple[float, float]:
+    """Max deviation of the measured tip from the straight task line (m) and from its interpolated orientation
+    (rad), over the rows of q."""
+    import pinocchio as pin
+
+    p0, p1 = scenario.start.translation, scenario.goal.translation
+    R0, R1 = scenario.start.rotation, scenario.goal.rotation
+    w = pin.log3(R0.T @ R1)
+    seg = p1 - p0
+    L2 = float(seg @ seg) or 1.0
+    ep = eo = 0.0
+    for qi in q:
+        tip = robot.tip_pose(qi)
+        s = float(np.clip((tip.translation - p0) @ seg / L2, 0.0, 1.0))
+        ep = max(ep, float(np.linalg.norm(tip.translation - (p0 + s * seg))))
+        Rr = R0 @ pin.exp3(s * w)
+        eo = max(eo, float(np.linalg.norm(pin.log3(Rr.T @ tip.rotation))))
+    return ep, eo
+
+
+def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
+    """The run's figures (the keys of summary.json); with ``plots``, its PNG plots into ``out``."""
+    from ..core.distance import DistanceField
+
+    robot = scenario.robot
+    names = list(robot.joint_names)
+    ts, qs, tc, qc = _series(rec, names)
+    field_ = DistanceField(robot, scenario.obstacles)
+    res: dict = {"joint_states": len(ts), "joint_commands": len(tc)}
+    if len(ts) == 0:
+        return res
+    # clearance from what the arm reported, by the demo itself (not the controller's word)
+    h = np.array([field_.hstar(q) for q in qs])
+    res["min_clearance"] = float(np.min(h))
+    res["min_clearance_t"] = float(ts[int(np.argmin(h))])
+    t_task, t_end = _phase_window(rec.ctl)
+    res["task_start_s"], res["task_end_s"] = t_task, t_end
+    if math.isfinite(t_task):
+        sel = (ts >= t_task) & (ts <= (t_end if math.isfinite(t_end) else ts[-1]))
+        if sel.any():
+            res["max_position_error"], res["max_orientation_error"] = _task_error(robot, scenario, qs[sel])
+            res["min_clearance_task"] = float(np.min(h[sel]))
+        for key, tt in (("command_rate_hz", tc), ("state_rate_hz", ts)):
+            w = tt[(tt >= t_task) & (tt <= (t_end if math.isfinite(t_end) else tt[-1] if len(tt) else 0))]
+            res[key] = (len(w) - 1) / (w[-1] - w[0]) if len(w) > 2 and w[-1] > w[0] else math.nan
+    # where the arm really ended (the controller's goal_reached is about its own commands)
+    import pinocchio as pin
+
+    tip = robot.tip_pose(qs[-1])
+    res["measured_final_position_error"] = float(np.linalg.norm(tip.translation - scenario.goal.translation))
+    res["measured_final_orientation_error"] = float(np.linalg.norm(pin.log3(scenario.goal.rotation.T @ tip.rotation)))
+    last = rec.ctl[-1][1] if rec.ctl else {}
+    res["final_state"] = last.get("state", "?")
+    res["final_reason"] = last.get("reason", "")
+    res["goal_reached"] = last.get("goal_reached") == "true"
+    res["final_position_error"] = diag_float(last, "position_error")
+    res["final_orientation_error"] = diag_float(last, "orientation_error")
+    res["self_motion_periods"] = int(diag_float(last, "self_motion_periods", 0))
+    periods = _self_motion_periods(rec.ctl)
+    res["periods"] = [(round(p["t_start"], 2), round(p["t_end"], 2), p["behavior"]) for p in periods]
+    ctl_vals = [d for _, d in rec.ctl if d.get("state") in ("tracking", "self_motion")]
+    res["loop_period_mean_ms"] = float(np.nanmean([diag_float(d, "loop_period_mean_ms") for d in ctl_vals])) \
+        if ctl_vals else math.nan
+    res["loop_period_max_ms"] = max((diag_float(d, "loop_period_max_ms", 0.0) for d in ctl_vals), default=math.nan)
+    res["loop_compute_max_ms"] = max((diag_float(d, "loop_compute_max_ms", 0.0) for d in ctl_vals), default=math.nan)
+    for k in ("overruns", "skipped_ticks", "decision_wait_ticks", "rejected_obstacles", "commands_filtered"):
+        res[k] = int(diag_float(last, k, 0))
+    dl = rec.drv[-1][1] if rec.drv else {}
+    res["driver_state"] = dl.get("state", "?")
+    res["driver_rate_hz"] = float(np.nanmean([diag_float(d, "rate_measured_hz") for _, d in rec.drv[2:]] or [math.nan]))
+    res["driver_cycle_p99_us"] = max((diag_float(d, "cycle_time_p99_us", 0.0) for _, d in rec.drv), default=math.nan)
+    for k in ("rejected_commands", "missed_replies", "overruns"):
+        res["driver_" + k] = int(diag_float(dl, k, 0))
+    if plots:
+        _plots(out, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end)
+    return res
+
+
+def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end) -> None:
+    from .. import plots
+
+    grid = np.arange(0.0, ts[-1], PLOT_DT)
+    if len(grid) < 3:
+        return
+    qg = np.column_stack([np.interp(grid, ts, qs[:, j]) for j in range(qs.shape[1])])
+    sm = [{"start": int(p["t_start"] / PLOT_DT), "end": int(p["t_end"] / PLOT_DT), "behavior": p["behavior"]}
+          for p in periods]
+    title = f"{scenario.name} through the full stack"
+    d = np.array([field_.evaluate(q, "none").d for q in qg])
+    plots.plot_distances(out / "distances.png", d, scenario.params.h_threshold, sm, title + ": d_i and H*",
+                         x=grid, xlabel="time [s]")
+    if rec.ctl:
+        tt = np.array([t for t, _ in rec.ctl])
+        # hold each diagnostics value until the next (10 Hz) onto the plot grid
+        k = np.clip(np.searchsorted(tt, grid, side="right") - 1, 0, len(tt) - 1)
+        gh = np.array([diag_float(rec.ctl[i][1], "gamma_h") for i in k])
+        gs = np.array([diag_float(rec.ctl[i][1], "gamma_s") for i in k])
+        moving = np.array([rec.ctl[i][1].get("state") in ("tracking", "self_motion")
+                           and rec.ctl[i][1].get("phase") == "task" for i in k])
+        gh[~moving] = np.nan
+        gs[~moving] = np.nan
+        plots.plot_indicators(out / "indicators.png", gh, gs, sm, title + ": Gamma_h, Gamma_s (task phase)",
+                              x=grid, xlabel="time [s]")
+    plots.plot_joints(out / "joints.png", qg, list(robot.joint_names), title + ": joints (approach, then task)",
+                      q_cmd=qc if len(qc) else None, x=grid, x_cmd=tc if len(tc) else None, xlabel="time [s]")
+    sel = (grid >= t_task) & (grid <= t_end) if math.isfinite(t_task) else np.ones(len(grid), bool)
+    qt = qg[sel] if sel.sum() >= 2 else qg
+    plots.plot_snapshots(out / "snapshots.png", robot, qt, scenario.obstacles, plots.tip_path(robot, qt),
+                         title + ": task phase (measured)")
+

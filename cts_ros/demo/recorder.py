@@ -1,0 +1,134 @@
+"""The demo's recorder: a node that publishes the scenario's obstacles and keeps what it sees on the stack's topics
+as serialized messages on simulated time, and the rosbag2 written from them."""
+from __future__ import annotations
+
+import shutil
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..cli.common import obstacle_poses
+from ..names import CONTROLLER_STATUS, DIAGNOSTICS, DRIVER_STATUS, JOINT_COMMANDS, JOINT_STATES, OBSTACLES
+from .processes import CostMeter
+
+# what the demo records (and its rosbag2 holds), with the message types
+TOPICS = {JOINT_STATES: "sensor_msgs/msg/JointState", JOINT_COMMANDS: "std_msgs/msg/Float64MultiArray",
+          DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray", OBSTACLES: "geometry_msgs/msg/PoseArray"}
+
+
+@dataclass
+class Recording:
+    """What the demo saw, on simulated time: each topic's messages as (ns, CDR bytes), and the controller's and
+    the driver's diagnostics as (s, key values)."""
+
+    raw: dict[str, list[tuple[int, bytes]]] = field(default_factory=lambda: {t: [] for t in TOPICS})
+    ctl: list[tuple[float, dict]] = field(default_factory=list)  # (t, controller diagnostics key values)
+    drv: list[tuple[float, dict]] = field(default_factory=list)
+
+
+def _kv(status) -> dict:
+    return {v.key: v.value for v in status.values}
+
+
+class DemoNode:
+    """The demo's own node: publishes the scenario's obstacles, records the stack's topics (a Recording)."""
+
+    def __init__(self, scenario) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.serialization import deserialize_message, serialize_message
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        # the stack runs on the simulation's clock: so does the demo. Its time axis is simulated time, stamped
+        # messages placed on it by their header stamps, not by when a (possibly backlogged) queue delivered them;
+        # its "now" is the newest stamp it has seen (joint states at every tick, diagnostics while the driver
+        # reports a fault). That costs nothing per message; following /clock (use_sim_time) would put a 500 Hz
+        # callback into the recorder's process, the stack's third busiest
+        self.node = Node("cts_demo")
+        self._sim_ns = 0
+        self.rec = Recording()
+        self._deser, self._ser, self._Diag = deserialize_message, serialize_message, DiagnosticArray
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, typ in ((JOINT_STATES, JointState), (JOINT_COMMANDS, Float64MultiArray)):
+            self.node.create_subscription(typ, topic, self._recorder(topic), deep, raw=True)
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
+                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        self.obs_pub = self.node.create_publisher(PoseArray, OBSTACLES,
+                                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        # the scenario's obstacles, shape centres in the base frame, by index of the controller's obstacle_shapes
+        self.obstacles = PoseArray()
+        self.obstacles.header.frame_id = scenario.robot.base_frame
+        self.obstacles.poses = obstacle_poses(scenario.obstacles)
+        self.node.create_timer(0.5, self.publish_obstacles)
+        self.cost = CostMeter(self)
+
+    def now_ns(self) -> int:
+        """Simulated time, ns: the newest stamp seen (0 before the first)."""
+        return self._sim_ns
+
+    def sim_now(self) -> float:
+        """Simulated time, s."""
+        return self._sim_ns * 1e-9
+
+    def publish_obstacles(self) -> None:
+        ns = self._sim_ns
+        self.obstacles.header.stamp.sec, self.obstacles.header.stamp.nanosec = ns // 10**9, ns % 10**9
+        self.obs_pub.publish(self.obstacles)
+        self.rec.raw[OBSTACLES].append((ns, self._ser(self.obstacles)))
+
+    def _recorder(self, topic: str):
+        buf = self.rec.raw[topic]
+        if topic != JOINT_STATES:   # unstamped (joint_commands): placed at the newest stamp seen
+            return lambda data: buf.append((self._sim_ns, bytes(data)))
+        le, be = struct.Struct("<iI").unpack_from, struct.Struct(">iI").unpack_from
+
+        def record(data: bytes) -> None:
+            # the header stamp straight from the CDR bytes (4-byte encapsulation, its byte 1 the endianness,
+            # then sec, nanosec)
+            sec, nsec = (le if data[1] & 1 else be)(data, 4)
+            ns = sec * 10**9 + nsec
+            if ns > self._sim_ns:
+                self._sim_ns = ns
+            buf.append((ns, bytes(data)))
+        return record
+
+    def _on_diag(self, data: bytes) -> None:
+        msg = self._deser(data, self._Diag)
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if ns > self._sim_ns:
+            self._sim_ns = ns
+        now = self.now_ns()
+        self.rec.raw[DIAGNOSTICS].append((now, bytes(data)))
+        t = stamp if stamp > 0 else now * 1e-9
+        for st in msg.status:
+            if st.name == CONTROLLER_STATUS:
+                self.rec.ctl.append((t, _kv(st)))
+            elif st.name == DRIVER_STATUS:
+                self.rec.drv.append((t, {**_kv(st), "message": st.message}))
+
+
+def write_bag(rec: Recording, path: Path) -> int:
+    """rosbag2 (sqlite3, Jazzy types) of what was seen on the topics; replayable with `ros2 bag play`."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    n = 0
+    if path.is_dir() and ((path / "metadata.yaml").exists() or not any(path.iterdir())):
+        shutil.rmtree(path)  # an earlier run's bag in the same --out: replace it (rosbags never overwrites)
+    with Writer(path, version=8) as w:
+        for topic, typ in TOPICS.items():
+            msgs = rec.raw[topic]
+            if not msgs:
+                continue
+            conn = w.add_connection(topic, typ, typestore=store)
+            for t, data in msgs:
+                # the simulated time the demo placed it at (its header stamp, else the newest stamp seen); the
+                # bytes are rclpy's CDR as received
+                w.write(conn, t, data)
+                n += 1
+    return n
