@@ -140,4 +140,5 @@ def plot_snapshots(path: Path, robot: Robot, q: np.ndarray, obstacles: list[Obst
 
 
 def tip_path(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """End-effector positions (rows) of the configurations ``q`` (rows)."""
     return np.array([robot.tip_pose(qi).translation for qi in q])

@@ -27,6 +27,7 @@ def _stats(samples_s: list[float]) -> dict:
 
 
 def bench(samples: int = 3000) -> dict:
+    """CTS and GP control steps timed on ``samples`` configurations of a GP run, and the rollout rates."""
     sc = load_scenario("wam_two_poles")
     cts = sc.planner("cts")
     gp = sc.planner("gradient_projection")
@@ -83,6 +84,7 @@ def bench(samples: int = 3000) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``cts_bench`` (``--node``: node_bench): exit status."""
     ap = argparse.ArgumentParser(prog="cts_bench", description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--samples", type=int, default=3000)

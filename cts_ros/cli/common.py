@@ -14,7 +14,7 @@ from ..core.transforms import matrix_to_quat_xyzw
 PACKAGE = "cts_ros"
 
 
-def json_safe(obj):
+def json_safe(obj: object) -> object:
     """``obj`` with NaN/inf as None and numpy scalars as Python numbers, through dicts, lists and tuples (tuples
     become lists), so that ``json.dumps`` writes strict JSON."""
     if isinstance(obj, dict):

@@ -296,6 +296,7 @@ def _spin(ex, ctx) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``node_bench``: exit status 0, or 1 when a rate could not be measured."""
     ap = argparse.ArgumentParser(prog="node_bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0])
     ap.add_argument("--duration", type=float, default=30.0, help="seconds measured per rate")

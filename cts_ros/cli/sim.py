@@ -30,6 +30,11 @@ from .common import json_safe
 
 
 def parse_overrides(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items as CTSParams overrides, each converted to the type of its default.
+
+    Raises:
+        ScenarioError: a malformed item, an unknown key, or a value of the wrong type.
+    """
     types = {f.name: f.type for f in fields(CTSParams)}
     out = {}
     for item in items:
@@ -47,6 +52,7 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def metrics(scenario_name: str, res: RunResult, params: CTSParams) -> dict:
+    """The run's summary as written to metrics.json (and, without ``params``, printed by --json)."""
     s = res.summary()
     s["scenario"] = scenario_name
     s["self_motion"] = [{"start": p["start"], "end": p["end"], "behavior": p["behavior"], "w1": p["w1"],
@@ -56,6 +62,7 @@ def metrics(scenario_name: str, res: RunResult, params: CTSParams) -> dict:
 
 
 def write_outputs(out: Path, sc, res: RunResult, m: dict) -> list[Path]:
+    """metrics.json, run.npz and the PNG plots into ``out``; the plots' paths."""
     from .. import plots
 
     out.mkdir(parents=True, exist_ok=True)
@@ -76,6 +83,7 @@ def _num(v, spec: str) -> str:
 
 
 def human_summary(m: dict) -> str:
+    """The summary printed without --json: the verdict, then the figures."""
     verdict = "SUCCESS" if m["success"] else "FAILED"
     why = m.get("failure_reason")
     clearance = _num(m["min_clearance"], ".4f") + ("" if m["min_clearance"] is not None else " (no obstacle)")
@@ -95,6 +103,7 @@ def human_summary(m: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``cts_sim``: exit status 0 (success), 1 (the task failed) or 2 (bad usage or input)."""
     ap = argparse.ArgumentParser(prog="cts_sim", description="Run a CTS scenario offline.")
     ap.add_argument("scenario", help=f"bundled name or YAML path (bundled: {', '.join(scenario_names())})")
     ap.add_argument("--method", default="cts", choices=METHODS)

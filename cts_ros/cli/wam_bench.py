@@ -132,6 +132,7 @@ def _turn(rig: _Rig, rate: float, duration: float) -> tuple[float, list[float], 
 
 
 def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0) -> dict:
+    """Both paths, ``rounds`` turns of ``duration`` s each, interleaved: the figures (the --json object)."""
     model = load_robot("wam7").model
     scheduling = "normal"
     if loop_priority > 0:
@@ -179,6 +180,7 @@ def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``wam_bench``: exit status 0, or 2 on bad usage."""
     ap = argparse.ArgumentParser(prog="wam_bench", description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=500.0)
     ap.add_argument("--duration", type=float, default=5.0, help="s per turn")

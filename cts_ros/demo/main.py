@@ -49,6 +49,7 @@ ARM_ACTIVE_TIMEOUT_S = 120.0  # default --startup-timeout: fake_wam ready, then 
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """cts_demo's options (the module docstring's first paragraph is its --help description)."""
     ap = argparse.ArgumentParser(prog="cts_demo", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scenario", nargs="?", default="wam_one_pole",
@@ -77,6 +78,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``cts_demo``: exit status 0 only if the task succeeded without collision; 2 on bad usage."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
     return run(args)
 

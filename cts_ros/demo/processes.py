@@ -43,9 +43,11 @@ class Child:
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
     def alive(self) -> bool:
+        """True while the process runs."""
         return self.p.poll() is None
 
     def tail(self, n: int = 8) -> str:
+        """The last ``n`` lines of its log, indented (for failure messages)."""
         try:
             lines = self.log.read_text(errors="replace").splitlines()
         except OSError:
@@ -131,14 +133,17 @@ class CostMeter:
         return {"cpu": cpu, "sim": self.demo.sim_now(), "wall": time.monotonic()}
 
     def start(self, children: list[Child]) -> None:
+        """The window's start (the first call counts)."""
         if self._start is None:
             self._start = self._sample(children)
 
     def stop(self, children: list[Child]) -> None:
+        """The window's end (the first call after start counts)."""
         if self._start is not None and self._end is None:
             self._end = self._sample(children)
 
     def figures(self) -> dict:
+        """sim_seconds, wall_seconds, real_time_factor, cpu_per_sim_second per process; {} without a window."""
         if self._start is None or self._end is None:
             return {}
         a, b = self._start, self._end

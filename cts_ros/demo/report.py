@@ -11,6 +11,7 @@ from ..cli.common import json_safe
 
 
 def fmt_value(x, unit: str = "", nd: int = 4) -> str:
+    """A figure for the summary: ``nd`` significant digits and ``unit``; "n/a" for nan or inf."""
     if isinstance(x, float):
         return "n/a" if not math.isfinite(x) else f"{x:.{nd}g}{unit}"
     return f"{x}{unit}"

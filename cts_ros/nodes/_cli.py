@@ -14,6 +14,7 @@ def help_requested(argv: list[str] | None) -> bool:
 
 
 def print_help(prog: str, doc: str, params_file: str | None) -> int:
+    """Usage, the node's ``doc`` and where its parameters are documented, on stdout; exit status 0."""
     usage = f"usage: {prog} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r FROM:=TO ...]]"
     print(usage)
     print()

@@ -201,6 +201,13 @@ def _start_demo(tmp_path: Path, scenario: str, domain: int, *extra: str, prefix:
                             cwd=tmp_path)
 
 
+def _interrupt(p: subprocess.Popen) -> None:
+    """A demo still running when its test ends (a failed assertion): Ctrl-C it, as a user would."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=60)
+
+
 class _BadObstacles:
     """A node of the test that publishes malformed `obstacles` messages into the demo's domain."""
 
@@ -260,9 +267,7 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
     finally:
         if bad is not None:
             bad.close()
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            p.wait(timeout=60)
+        _interrupt(p)
     text = out.text()
     assert rc == 0, text
     assert "success:              yes" in text, text
@@ -339,9 +344,7 @@ def test_killing_the_controller_mid_task_leaves_the_driver_holding(installed, tm
         os.kill(int(m.group(1)), signal.SIGKILL)
         rc = p.wait(timeout=RUN_TIMEOUT)
     finally:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            p.wait(timeout=60)
+        _interrupt(p)
     text = out.text()
     assert rc == 1, text
     assert "controller exited with code -9" in text, text
@@ -463,9 +466,7 @@ def test_silencing_the_simulated_arm_mid_task_faults_the_driver_and_the_demo_say
     finally:
         if probe is not None:
             probe.close()
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            p.wait(timeout=60)
+        _interrupt(p)
     text = out.text()
     # the demo: non-zero, names the driver and the arm's fault, stopped everything
     assert rc == 1, text
