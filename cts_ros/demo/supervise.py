@@ -163,6 +163,26 @@ def driver_verdict_wait(specs: list[NodeSpec]) -> float:
         return DRIVER_VERDICT_S
 
 
+def _child_exited(ex, demo: DemoNode, c: Child, driver: Child | None, verdict_wait: float) -> Outcome:
+    """A child of the stack exited: its code and last output, and what the rest did about it (the driver holding
+    after the controller, faulting after the simulated arm)."""
+    why = f"{c.name} exited with code {c.p.returncode}; its last output:\n{c.tail()}"
+    if c.name == "controller":
+        why += "\n" + confirm_hold(ex, demo)
+    elif c.name == "fake_wam":
+        # the simulated arm is gone: the driver must notice (missing replies) and fault
+        print(f"  [{demo.sim_now():6.1f} s] fake_wam: exited with code {c.p.returncode}", flush=True)
+        why = "fake_wam (the simulated arm) " + why
+        f = await_driver_fault(ex, demo, driver, verdict_wait)
+        if f is not None:
+            why += "\n" + driver_fault_report(ex, demo, *f)
+        else:
+            d = demo.rec.drv[-1][1] if demo.rec.drv else {}
+            why += (f"\nwam_driver: NO fault reported within {verdict_wait:g} s "
+                    f"(state {d.get('state', '?')})")
+    return Outcome(False, why, c.name)
+
+
 def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: float, t0: float,
               verdict_wait: float = DRIVER_VERDICT_S) -> Outcome:
     """Spin the demo node until the task ends, something fails, Ctrl-C, or the timeout."""
@@ -179,21 +199,7 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
             return Outcome(False, f"interrupted ({stop['signal']})")
         for c in children:
             if not c.alive():
-                why = f"{c.name} exited with code {c.p.returncode}; its last output:\n{c.tail()}"
-                if c.name == "controller":
-                    why += "\n" + confirm_hold(ex, demo)
-                elif c.name == "fake_wam":
-                    # the simulated arm is gone: the driver must notice (missing replies) and fault
-                    print(f"  [{demo.sim_now():6.1f} s] fake_wam: exited with code {c.p.returncode}", flush=True)
-                    why = "fake_wam (the simulated arm) " + why
-                    f = await_driver_fault(ex, demo, driver, verdict_wait)
-                    if f is not None:
-                        why += "\n" + driver_fault_report(ex, demo, *f)
-                    else:
-                        d = demo.rec.drv[-1][1] if demo.rec.drv else {}
-                        why += (f"\nwam_driver: NO fault reported within {verdict_wait:g} s "
-                                f"(state {d.get('state', '?')})")
-                return Outcome(False, why, c.name)
+                return _child_exited(ex, demo, c, driver, verdict_wait)
         if demo.rec.drv:
             d = demo.rec.drv[-1][1]
             if d.get("state") == "FAULT":
