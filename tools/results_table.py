@@ -85,7 +85,7 @@ def full_stack(out: Path, timeout: float) -> tuple[list[str], list[dict]]:
     for k, name in enumerate(FULL_STACK_SCENARIOS):
         for j, method in enumerate(FULL_STACK_METHODS):
             d = out / f"{name}_{method}"
-            cmd = [sys.executable, "-m", "cts_ros.cts_demo", name, "--method", method, "--out", str(d),
+            cmd = [sys.executable, "-m", "cts_ros.demo", name, "--method", method, "--out", str(d),
                    "--no-record", "--no-plots", "--timeout", str(timeout), "--domain-id", str(60 + 3 * k + j)]
             env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
             proc = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
