@@ -19,7 +19,9 @@ import pytest
 
 from cts_ros.wam import arm, protocol as pr
 from cts_ros.wam import pucks as pk
-from cts_ros.wam.driver import ConfigureError, DriverConfig, WamDriver
+from cts_ros.errors import ConfigureError
+from cts_ros.wam.config import DriverConfig
+from cts_ros.wam.driver import WamDriver
 
 from conftest import ROOT, new_domain_id
 from cts_ros.wam.bus import SimBus
@@ -580,7 +582,7 @@ def test_send_error_faults(rig):
 def test_non_finite_torque_faults_instead_of_killing_the_loop(rig):
     rig.start()
     rig.run(20)
-    rig.drv.ref[2] = np.nan       # internal corruption (no input can do this: commands and gains are validated)
+    rig.drv.pid.ref[2] = np.nan       # internal corruption (no input can do this: commands and gains are validated)
     r = rig.tick()                # must not raise: an exception here would end the node's loop thread
     assert not r.fresh and not r.sent_torque
     assert rig.drv.fault and "non-finite" in rig.drv.fault

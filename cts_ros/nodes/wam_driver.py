@@ -58,7 +58,9 @@ from ._cli import help_requested, print_help
 from ._waitset import give_back_to_executor, own_subscription, take_messages
 from ..wam import arm
 from ..wam.bus import SIM_INTERFACE, open_bus
-from ..wam.driver import ConfigureError, DriverConfig, WamDriver
+from ..errors import ConfigureError
+from ..wam.config import DriverConfig
+from ..wam.driver import WamDriver
 from ..wam.simtime import SimClock
 
 # node parameter -> default; per-joint lists are the driver's DriverConfig fields of the same name

@@ -54,13 +54,10 @@ KP = np.array([900.0, 2500.0, 600.0, 500.0, 50.0, 50.0, 8.0])
 KI = np.array([2.5, 5.0, 2.0, 0.5, 0.5, 0.5, 0.1])
 KD = np.array([10.0, 20.0, 5.0, 2.0, 0.5, 0.5, 0.05])
 CONTROL_SIGNAL_LIMIT = np.array([25.0, 20.0, 15.0, 15.0, 5.0, 5.0, 5.0])
-# §4 / §8.5 joint velocity low-pass (LB wam7w.conf joint_velocity_filter omega_p)
-VELOCITY_FILTER_OMEGA = np.full(DOF, 180.0)
+# §4 / §8.5 joint velocity low-pass, rad/s, the same on every joint (LB wam7w.conf joint_velocity_filter omega_p)
+VELOCITY_FILTER_OMEGA = 180.0
 # §8.4 libbarrett default loop rate
 DEFAULT_RATE_HZ = 500.0
-
-# §5 joint torque limits of btclient (BTC config/WAM7.conf ``tlimit``), N·m
-JOINT_TORQUE_LIMIT_BTCLIENT = np.array([15.0, 25.0, 8.0, 8.0, 2.0, 3.0, 2.0])
 
 # §3.2 MT (puck-side torque clamp, puck units) that btclient/OWD write: J1-3 4860, J4 4320, J5-6 3900,
 # J7 one of 1370/1600/3200 depending on the file (BTC btsystem.c, btutil/main.h, btdiag.c; OWD Puck.cc).
@@ -95,11 +92,6 @@ def counts_to_motor_angle(counts, cts=DEFAULT_CTS) -> np.ndarray:
 def motor_angle_to_counts(angle, cts=DEFAULT_CTS) -> np.ndarray:
     """Nearest whole count for a motor angle (inverse of :func:`counts_to_motor_angle`)."""
     return np.rint(np.asarray(angle, dtype=float) * np.asarray(cts, dtype=float) / TWO_PI).astype(np.int64)
-
-
-def motor_to_joint(motor_angle: Sequence[float], m2jp_: np.ndarray = M2JP) -> np.ndarray:
-    """q = m2jp · motor angle (§4)."""
-    return m2jp_ @ np.asarray(motor_angle, dtype=float)
 
 
 def joint_to_motor(q: Sequence[float], j2mp_: np.ndarray = J2MP) -> np.ndarray:

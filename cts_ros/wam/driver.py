@@ -1,10 +1,11 @@
-"""The WAM driver core: start-up over the puck protocol and the PC-side joint control loop. No ROS.
+"""The WAM driver core: the PC-side joint control loop over the puck protocol, and its diagnostics. No ROS.
 
 One :class:`WamDriver` owns a python-can bus. :meth:`WamDriver.configure` finds, wakes and reads the pucks
-(libbarrett's sequence, §3.2 of the WAM CAN fact sheet, barrett-wam-can.md); :meth:`WamDriver.tick` runs one
-control cycle (§9): request positions on group 4, collect the replies by a deadline, estimate velocity,
-PID + gravity, and send the two packed torque frames. A tick can also be split into
-:meth:`begin_tick` / :meth:`end_tick` so that tests can step the driver and the simulated arm in lockstep.
+(libbarrett's sequence, §3.2 of the WAM CAN fact sheet, barrett-wam-can.md; :mod:`cts_ros.wam.startup`);
+:meth:`WamDriver.tick` runs one control cycle (§9): request positions on group 4, collect the replies by a
+deadline, estimate velocity, PID + gravity (:mod:`cts_ros.wam.pid`), and send the two packed torque frames. A tick
+can also be split into :meth:`begin_tick` / :meth:`end_tick` so that tests can step the driver and the simulated
+arm in lockstep.
 
 The bus is any python-can bus: a real one (socketcan), or the simulated WAM (``sim``, :mod:`cts_ros.wam.bus`),
 driven the same way. ``clock`` and ``sleep`` are the driver's time: the wall clock on a real arm, the
@@ -27,10 +28,12 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from ..errors import ConfigureError
+from ..errors import ProtocolError
 from . import arm
 from . import protocol as pr
-from .properties import PuckType, PropertyTable, STAT_READY, STAT_RESET, effective_type, table_for
+from .config import DriverConfig, joint_array
+from .pid import JointPid
+from .startup import PuckInfo, Startup
 
 log = logging.getLogger(__name__)
 
@@ -46,159 +49,16 @@ def _can_errors() -> tuple:
         _CAN_ERRORS = (can.CanError, OSError)
     return _CAN_ERRORS
 
+
 _decode_22bit = pr.decode_22bit     # looked up once: the per-frame path
 
-SAFETY_MODE_NAMES = {0: "ESTOP", 1: "IDLE", 2: "ACTIVE"}
-MODE_IDLE, MODE_TORQUE = 0, 2
-
-
-
-
-def _arr(x, n=arm.DOF) -> np.ndarray:
-    a = np.asarray(x, dtype=float).reshape(-1)
-    if a.size == 1:
-        a = np.full(n, float(a[0]))
-    if a.size != n:
-        raise ValueError(f"expected {n} values, got {a.size}")
-    return a
-
-
-@dataclass
-class DriverConfig:
-    rate_hz: float = arm.DEFAULT_RATE_HZ
-    kp: Sequence[float] = tuple(arm.KP)
-    ki: Sequence[float] = tuple(arm.KI)
-    kd: Sequence[float] = tuple(arm.KD)
-    control_signal_limit: Sequence[float] = tuple(arm.CONTROL_SIGNAL_LIMIT)
-    integrator_limit: Sequence[float] = (5.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0)
-    # total joint torque (PID + gravity) limit. ➗ libbarrett's control_signal_limit plus the largest gravity
-    # torque of the wam7w model over the joint box, rounded up.
-    torque_limits: Sequence[float] = (25.0, 50.0, 22.0, 21.0, 6.0, 6.0, 5.0)
-    # rad/s: the reference never moves faster. Chosen (not from a source) to keep the elbow and wrist under the
-    # safety module's default VL2 of 1 m/s (§7.1) in most poses.
-    velocity_limits: Sequence[float] = (0.5, 0.5, 0.6, 0.6, 1.0, 1.0, 1.0)
-    velocity_fault_factor: float = 2.0      # measured speed above factor × limit is a fault
-    joint_lower: Sequence[float] = tuple(arm.JOINT_LOWER)
-    joint_upper: Sequence[float] = tuple(arm.JOINT_UPPER)
-    command_timeout: float = 0.3            # as Barrett's wam_node
-    max_joint_step: float = 0.25            # rad, |command - current target|
-    gravity_compensation: bool = True
-    listen_only: bool = False
-    n56: float = arm.N56_LIBBARRETT
-    velocity_filter_omega: float = 180.0    # rad/s (LB wam7w.conf)
-    puck_ids: Sequence[int] = tuple(range(1, 8))
-    safety_id: int = pr.SAFETY_ID
-    position_group: int = pr.GROUP_WAM
-    lower_group: int = pr.GROUP_LOWER_WAM
-    upper_group: int = pr.GROUP_UPPER_WAM
-    fix_groups: bool = False                # rewrite GRPB/GRPC/PIDX instead of refusing (§1.4 advice)
-    reply_deadline: float = 0.5             # fraction of the period to wait for position replies
-    max_missed_ticks: int = 5
-    status_poll_ticks: int = 25             # alternately safety MODE and puck 1 MODE
-    reply_timeout: float = 0.05
-    retries: int = 3
-    wake_spacing: float = 0.010             # §3.2 step 4
-    wake_wait: float = 1.0
-    safety_spacing: float = 0.011           # ≥ 10 ms between configuration messages to ID 10
-    define_home_if_unzeroed: bool = False   # §3.2 step 8: only with the arm in its home pose
-    home: Sequence[float] = tuple(arm.HOME)
-    ifault_on_define: int = 5
-
-    @property
-    def period(self) -> float:
-        return 1.0 / self.rate_hz
-
-    def validate(self) -> None:
-        """Raise ValueError (one line, naming the parameter) on any value the loop cannot run safely with.
-
-        NaN must never get through: every comparison with it is false, so a NaN timeout, step or factor would
-        silently switch off the watchdog, the jump check or the over-velocity fault."""
-        def num(name: str, lo: float = 0.0, strict: bool = True, hi: Optional[float] = None,
-                integer: bool = False) -> None:
-            v = getattr(self, name)
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
-                raise ValueError(f"{name} must be a number, got {v!r}")
-            if not math.isfinite(v):
-                raise ValueError(f"{name} must be finite, got {v}")
-            if integer and float(v) != int(v):
-                raise ValueError(f"{name} must be an integer, got {v}")
-            if (v <= lo) if strict else (v < lo):
-                raise ValueError(f"{name} must be {'>' if strict else '>='} {lo:g}, got {v}")
-            if hi is not None and v > hi:
-                raise ValueError(f"{name} must be <= {hi:g}, got {v}")
-
-        def vec(name: str, lo: Optional[float] = None, strict: bool = True) -> np.ndarray:
-            try:
-                a = _arr(getattr(self, name))
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"{name}: {e}") from None
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"{name} has non-finite values: {a.tolist()}")
-            if lo is not None and np.any((a <= lo) if strict else (a < lo)):
-                raise ValueError(f"{name} must be {'>' if strict else '>='} {lo:g} on every joint, got {a.tolist()}")
-            return a
-
-        num("rate_hz", 1.0, strict=False, hi=1000.0)   # the bus limits the loop to about 1 kHz (§9)
-        for name in ("kp", "ki", "kd", "integrator_limit"):
-            vec(name, 0.0, strict=False)
-        for name in ("control_signal_limit", "torque_limits", "velocity_limits"):
-            vec(name, 0.0)
-        lower, upper = vec("joint_lower"), vec("joint_upper")
-        vec("home")
-        if np.any(lower >= upper):
-            raise ValueError("joint_lower must be below joint_upper on every joint")
-        for name in ("velocity_fault_factor", "command_timeout", "max_joint_step", "n56", "velocity_filter_omega",
-                     "reply_timeout"):
-            num(name)
-        num("reply_deadline", hi=1.0)                   # a fraction of the period
-        for name in ("wake_spacing", "wake_wait", "safety_spacing"):
-            num(name, strict=False)
-        num("max_missed_ticks", 1.0, strict=False, integer=True)
-        num("retries", 1.0, strict=False, integer=True)
-        num("status_poll_ticks", strict=False, integer=True)   # 0: no status reads in the loop
-        num("ifault_on_define", strict=False, integer=True)
-        for name in ("gravity_compensation", "listen_only", "fix_groups", "define_home_if_unzeroed"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
-        ids = list(self.puck_ids)
-        if len(ids) != arm.DOF or len(set(ids)) != arm.DOF:
-            raise ValueError("puck_ids: the WAM driver needs 7 distinct pucks")
-        for name, v in [("puck_ids", i) for i in ids] + [("safety_id", self.safety_id)]:
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not pr.MIN_NODE_ID <= v <= pr.MAX_NODE_ID:
-                raise ValueError(f"{name}: node ID {v!r} outside {pr.MIN_NODE_ID}..{pr.MAX_NODE_ID}")
-        for name in ("position_group", "lower_group", "upper_group"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= pr.MAX_NODE_ID:
-                raise ValueError(f"{name}: group {v!r} outside 0..{pr.MAX_NODE_ID}")
-
-
-@dataclass
-class PuckInfo:
-    node_id: int
-    vers: int = -1
-    role: int = -1
-    stat: int = -1
-    table: Optional[PropertyTable] = None
-    cts: int = arm.DEFAULT_CTS
-    ipnm: int = arm.DEFAULT_IPNM
-    mt: int = pr.MAX_PUCK_TORQUE
-    pidx: int = 0
-    groups: tuple = ()
-    counts: Optional[int] = None
-    missed: int = 0           # consecutive ticks without a reply
-    missed_total: int = 0
-    corrupt: int = 0
-    jump_candidate: Optional[int] = None
-
-
-# the PID takes a late tick's measured period as its time step, up to this many periods (the reference moves by
-# velocity limit × that step); on simulated time a tick is always exactly one period
-MAX_LATE_PERIODS = 3.0
 COST_SAMPLE = 8      # tick(): its CPU time is read on one tick in this many
 
 
 @dataclass
 class TickResult:
+    """What one control cycle measured and did."""
+
     fresh: bool                       # all 7 positions arrived this tick and the driver is healthy
     q: np.ndarray
     v: np.ndarray
@@ -207,32 +67,34 @@ class TickResult:
     compute_time: float = 0.0         # CPU time of this tick's own work [s]
 
 
-class WamDriver:
-    """Pure driver core over a python-can bus. Thread-safe for set_command/hold against tick."""
+class WamDriver(Startup):
+    """The driver core over a python-can bus. Thread-safe for set_command/hold against tick.
+
+    Args:
+        bus: a python-can bus (socketcan, virtual, or the simulated WAM ``sim``).
+        config: the parameters (validated here); None: the defaults.
+        model: a pinocchio model of the arm, for gravity compensation; None: no gravity torque.
+        clock: the driver's time [s] (a simulated arm: the simulation's clock).
+        sleep: a wait on that clock (start-up's pauses).
+        reply_wall_wait: None: replies are waited for until the deadline on ``clock`` (the wall clock, or a
+            simulation whose replies are due at once). A number: the clock is simulated and stands still within
+            a tick; a reply may be late in wall time (another process on a slow host) and still on time in
+            simulated time, so the tick waits up to this many wall seconds for it.
+
+    Raises:
+        ConfigError: (a ValueError) a bad parameter in ``config``.
+    """
 
     def __init__(self, bus, config: Optional[DriverConfig] = None, model=None,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
                  reply_wall_wait: Optional[float] = None):
         self.bus = bus
-        # None: replies are waited for until the deadline on ``clock`` (the wall clock, or a simulation whose
-        # replies are due at once). A number: the clock is simulated and stands still within a tick; a reply
-        # may be late in wall time (another process on a slow host) and still on time in simulated time, so
-        # the tick waits up to this many wall seconds for it
         self.reply_wall_wait = reply_wall_wait
         self.cfg = config or DriverConfig()
         self.cfg.validate()
-        # per-joint parameters as arrays once, not on every tick
-        self._c = {k: _arr(getattr(self.cfg, k)) for k in (
-            "kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits", "velocity_limits",
-            "joint_lower", "joint_upper")}
-        # the same as lists of floats (the loop's 7-element arithmetic is plain Python), with the negated limits
-        self._l = {k: v.tolist() for k, v in self._c.items()}
-        self._l.update({"-" + k: (-self._c[k]).tolist()
-                        for k in ("integrator_limit", "control_signal_limit", "torque_limits")})
-        # per joint: (velocity limit, ki, kp, kd, -/+ integrator limit, -/+ control signal limit, -/+ torque limit)
-        self._joint_gains = tuple(zip(*(self._l[k] for k in (
-            "velocity_limits", "ki", "kp", "kd", "-integrator_limit", "integrator_limit", "-control_signal_limit",
-            "control_signal_limit", "-torque_limits", "torque_limits"))))
+        # per-joint limits as arrays once, not on every tick
+        self._c = {k: joint_array(getattr(self.cfg, k)) for k in ("velocity_limits", "joint_lower", "joint_upper")}
+        self.pid = JointPid(self.cfg)
         self._no_gravity = [0.0] * arm.DOF
         self._vlim_factor: Optional[float] = None
         self._vlim: list = []
@@ -278,8 +140,6 @@ class WamDriver:
         self.ticks = 0
         self._t_sample = 0.0           # tick(): when this tick's position request went out
         self.frames_sent = 0
-        self.bits_sent = 0
-        self.frames_received = 0
         self.unexpected = 0
         self.tick_times: list = []   # CPU seconds per tick (thread time; tick(): one in COST_SAMPLE), diagnostics
         self._n_tick = 0
@@ -295,210 +155,6 @@ class WamDriver:
             self.bus_state = f"send error: {e}"
             raise
         self.frames_sent += 1
-        self.bits_sent += 47 + 8 * len(frame.data)     # pr.frame_bits
-
-    def _drain(self) -> None:
-        while self.bus.recv(timeout=0.0) is not None:
-            pass
-
-    def _read(self, node: PuckInfo, prop_name: str, table: Optional[PropertyTable] = None) -> Optional[int]:
-        """Get one property, waiting for the reply on the node's group-6 ID; None when it never answers."""
-        table = table or node.table or table_for(PuckType.UNKNOWN)
-        prop = table.number(prop_name)
-        want = pr.property_reply_id(node.node_id)
-        for _ in range(self.cfg.retries):
-            self._send(pr.get_request(node.node_id, prop))
-            deadline = self.clock() + self.cfg.reply_timeout
-            # a simulated clock stands still here: wait for the reply in wall time (reply_wall_wait)
-            wall_end = None if self.reply_wall_wait is None else time.monotonic() + self.reply_wall_wait
-            while True:
-                remaining = deadline - self.clock()
-                if remaining <= 0:
-                    break
-                msg = self.bus.recv(timeout=remaining)
-                if msg is None:
-                    if wall_end is not None and time.monotonic() < wall_end:
-                        continue
-                    break
-                if msg.arbitration_id != want or msg.is_extended_id:
-                    continue
-                try:
-                    got, value = pr.decode_property_value(bytes(msg.data))
-                except pr.ProtocolError:
-                    continue
-                if got == prop:
-                    return value
-        return None
-
-    def _need(self, node: PuckInfo, prop_name: str) -> int:
-        v = self._read(node, prop_name)
-        if v is None:
-            raise ConfigureError(f"node {node.node_id} did not answer {prop_name}")
-        return v
-
-    def _set(self, node_id: int, prop: int, value: int, group: bool = False) -> None:
-        self._send(pr.set_request(node_id, prop, value, group=group))
-
-    # ------------------------------------------------------------------ start-up (§3.2)
-
-    def configure(self) -> None:
-        """Find pucks 1-7 and the safety module, wake them, read their tables and constants."""
-        try:
-            self._configure()
-        except ConfigureError:
-            self.configured = False
-            raise
-        except Exception as e:  # noqa: BLE001 - a bus error during start-up is a failed configure
-            self.configured = False
-            raise ConfigureError(f"bus error during configure: {e}") from e
-
-    def _configure(self) -> None:
-        cfg = self.cfg
-        self.bus_state = "ok"
-        self._drain()
-        nodes = [*self.pucks.values(), self.safety]
-        unknown = table_for(PuckType.UNKNOWN)
-        # 1. enumerate: STAT, ROLE, VERS from the common table
-        for n in nodes:
-            stat = self._read(n, "STAT", unknown)
-            if stat is None:
-                what = "safety module" if n is self.safety else "puck"
-                raise ConfigureError(f"{what} {n.node_id} is missing or silent (no reply to STAT)")
-            n.stat = stat
-            n.role = self._need_t(n, "ROLE", unknown)
-            n.vers = self._need_t(n, "VERS", unknown)
-        # 2. wake every node still in monitor firmware, 10 ms apart, then wait and check STAT = 2
-        sleeping = [n for n in nodes if n.stat == STAT_RESET]
-        if sleeping:
-            mon = table_for(PuckType.MONITOR)
-            for n in sleeping:
-                self._set(n.node_id, mon.number("STAT"), STAT_READY)
-                self.sleep(cfg.wake_spacing)
-            self.sleep(cfg.wake_wait)
-            self._drain()   # pucks may send start-up frames (§7.4)
-            for n in sleeping:
-                stat = self._read(n, "STAT", unknown)
-                if stat != STAT_READY:
-                    raise ConfigureError(f"node {n.node_id} did not wake: STAT = {stat} after {cfg.wake_wait} s")
-                n.stat = stat
-                n.vers = self._need_t(n, "VERS", unknown)
-                n.role = self._need_t(n, "ROLE", unknown)
-        for n in nodes:
-            if n.stat != STAT_READY:
-                raise ConfigureError(f"node {n.node_id} reports STAT {n.stat} (1 = error)")
-            try:
-                ptype = effective_type(n.stat, n.role)
-            except ValueError as e:
-                raise ConfigureError(f"node {n.node_id}: {e}") from e
-            want = PuckType.SAFETY if n is self.safety else PuckType.MOTOR
-            if ptype is not want:
-                raise ConfigureError(f"node {n.node_id} has ROLE {n.role:#x} ({ptype.value}), expected {want.value}")
-            n.table = table_for(ptype, n.vers)
-        # 3. all WAM pucks must agree on P and T (§3.2 step 5)
-        p_nums = {p.table.get("P") for p in self.pucks.values()}
-        t_nums = {p.table.get("T") for p in self.pucks.values()}
-        if len(p_nums) != 1 or len(t_nums) != 1 or None in p_nums or None in t_nums:
-            raise ConfigureError(f"pucks disagree on the numbers of P/T ({p_nums}/{t_nums}): mixed firmware")
-        self.p_prop, self.t_prop = p_nums.pop(), t_nums.pop()
-        # 4. per-puck constants
-        for p in self.pucks.values():
-            p.cts = self._need(p, "CTS")
-            p.ipnm = self._need(p, "IPNM")
-            p.mt = self._need(p, "MT")
-            p.pidx = self._need(p, "PIDX")
-            p.groups = (self._need(p, "GRPA"), self._need(p, "GRPB"), self._need(p, "GRPC"))
-            if p.cts <= 0 or p.ipnm <= 0:
-                raise ConfigureError(f"puck {p.node_id} reports CTS {p.cts} / IPNM {p.ipnm}")
-        poles = self._need(self.pucks[cfg.puck_ids[-1]], "POLES")
-        if poles == 8:
-            raise ConfigureError("puck 7 has 8 poles: a Gimbals handle (wam7g), not the 7-DOF wrist")
-        self._check_groups()
-        # 5. safety module state
-        s = self.safety
-        self.safety_mode = self._need(s, "MODE")
-        self.safety_zero = self._need(s, "ZERO")
-        self.tl2 = self._need(s, "TL2")
-        self.vl2 = self._need(s, "VL2")
-        # 6. idle the WAM (§3.2 step 6); a listener leaves the arm's state alone
-        if not cfg.listen_only:
-            self._set(cfg.position_group, self.pucks[1].table.number("MODE"), MODE_IDLE, group=True)
-        # 7. transforms
-        ipnm = np.array([p.ipnm for p in self.pucks.values()], dtype=float)
-        cts = np.array([p.cts for p in self.pucks.values()], dtype=float)
-        lim = np.array([min(abs(p.mt), pr.MAX_PUCK_TORQUE, max(0, self.tl2 - 1)) for p in self.pucks.values()], float)
-        self.tr = arm.Transmission(cts=cts, ipnm=ipnm, n56=cfg.n56, puck_limit=lim)
-        # 8. zeroing
-        if self.safety_zero != 1:
-            if not cfg.define_home_if_unzeroed or cfg.listen_only:
-                raise ConfigureError("the arm is not zeroed (safety ZERO != 1): put it in the home pose and "
-                                     "configure with define_home_if_unzeroed, or zero it with libbarrett")
-            self._define_home()
-        self._drain()
-        # one position read so that the first tick has a measured pose
-        self.configured = True
-        self._initial_read()
-
-    def _need_t(self, n: PuckInfo, name: str, table: PropertyTable) -> int:
-        v = self._read(n, name, table)
-        if v is None:
-            raise ConfigureError(f"node {n.node_id} did not answer {name}")
-        return v
-
-    def _check_groups(self) -> None:
-        cfg = self.cfg
-        problems = []
-        for p in self.pucks.values():
-            torque_group = cfg.lower_group if p.node_id <= 4 else cfg.upper_group
-            if cfg.position_group not in p.groups or torque_group not in p.groups:
-                problems.append(f"puck {p.node_id} groups {p.groups} lack {cfg.position_group}/{torque_group}")
-            if not 1 <= p.pidx <= 4:
-                problems.append(f"puck {p.node_id} PIDX {p.pidx}")
-        for members in ([1, 2, 3, 4], [5, 6, 7]):
-            slots = [self.pucks[i].pidx for i in members]
-            if len(set(slots)) != len(slots):
-                problems.append(f"pucks {members} share PIDX slots {slots}")
-        if not problems:
-            return
-        if not cfg.fix_groups or cfg.listen_only:
-            raise ConfigureError("puck groups do not match the driver's (§1.4): " + "; ".join(problems))
-        for p in self.pucks.values():   # OWD's layout: A/B/C = 0/1|2/4, PIDX 1-4 / 1-3
-            t = p.table
-            lower = p.node_id <= 4
-            self._set(p.node_id, t.number("GRPB"), cfg.lower_group if lower else cfg.upper_group)
-            self._set(p.node_id, t.number("GRPC"), cfg.position_group)
-            self._set(p.node_id, t.number("PIDX"), p.node_id if lower else p.node_id - 4)
-        self.sleep(0.01)
-        for p in self.pucks.values():
-            p.pidx = self._need(p, "PIDX")
-            p.groups = (self._need(p, "GRPA"), self._need(p, "GRPB"), self._need(p, "GRPC"))
-
-    def _define_home(self) -> None:
-        """libbarrett's definePosition (§3.2 step 8): IFAULT, P = home counts per puck, then ZERO = 1."""
-        s = self.safety
-        self._set(s.node_id, s.table.number("IFAULT"), self.cfg.ifault_on_define)
-        self.sleep(self.cfg.safety_spacing)
-        counts = self.tr.joint_to_counts(_arr(self.cfg.home))
-        for p, c in zip(self.pucks.values(), counts):
-            self._set(p.node_id, p.table.number("P"), int(c))
-        self._set(s.node_id, s.table.number("ZERO"), 1)
-        self.sleep(self.cfg.safety_spacing)
-        self.safety_zero = self._read(s, "ZERO")
-
-    def _initial_read(self) -> None:
-        got: dict[int, int] = {}
-        now = self.clock()
-        for _ in range(self.cfg.retries):
-            now = self.clock()
-            self.begin_tick(now, poll=False)
-            self.collect(now + self.cfg.reply_timeout)
-            got.update(self._got)
-            if len(got) == len(self.pucks):
-                break
-        self._got = got
-        if not self._all_in():
-            missing = [i for i in self.pucks if i not in got]
-            raise ConfigureError(f"pucks {missing} did not answer the position request")
-        self._update_measurement(now, first=True)
 
     # ------------------------------------------------------------------ loop state
 
@@ -506,15 +162,11 @@ class WamDriver:
         self.q = np.zeros(arm.DOF)
         self.v = np.zeros(arm.DOF)
         self.target = None
-        self.ref = None
-        self.integral = np.zeros(arm.DOF)
-        self.e_prev = np.zeros(arm.DOF)
+        self.pid.reset()
         self.last_cmd_time: Optional[float] = None
         self.watchdog_tripped = False
         self.last_now: Optional[float] = None
-        self._prev_control_now: Optional[float] = None
         self.effort = np.zeros(arm.DOF)
-        self.last_units = np.zeros(arm.DOF, dtype=int)
         self._got: dict[int, int] = {}
         self._rebase = False
         self.active = False
@@ -529,7 +181,7 @@ class WamDriver:
             self._reset_state()
             self.q, self.v = q, v
             self.target = q.copy()
-            self.ref = q.copy()
+            self.pid.hold(q)
             self.fault = None
             for p in self.pucks.values():
                 p.missed = 0
@@ -548,8 +200,8 @@ class WamDriver:
     def _safe_off(self) -> None:
         try:
             self._send_torques(np.zeros(arm.DOF, dtype=int))
-            self._set(self.cfg.position_group, self.pucks[1].table.number("MODE"), MODE_IDLE, group=True)
-            self.puck_mode = MODE_IDLE      # as just set: the loop's status reads of it stop with a fault
+            self._set(self.cfg.position_group, self.pucks[1].table.number("MODE"), pr.MODE_IDLE, group=True)
+            self.puck_mode = pr.MODE_IDLE      # as just set: the loop's status reads of it stop with a fault
         except Exception as e:  # noqa: BLE001 - the bus may be the thing that failed
             log.error("could not idle the WAM: %s", e)
         self.active = False
@@ -626,7 +278,7 @@ class WamDriver:
             if not self.running:
                 return "not running"
             self.target = self.q.copy()
-            self.ref = self.q.copy()
+            self.pid.hold(self.q)
             self.last_cmd_time = None
             self.held = True
             return f"holding at {np.round(self.q, 4).tolist()} (joint commands ignored until ~/release)"
@@ -753,7 +405,6 @@ class WamDriver:
             on_frame(msg)
 
     def _on_frame(self, msg) -> None:
-        self.frames_received += 1
         if msg.is_error_frame:
             # SocketCAN error class in the ID: 0x40 = CAN_ERR_BUSOFF
             if msg.arbitration_id & 0x40:
@@ -795,7 +446,7 @@ class WamDriver:
             src = (arb & pr.FROM_MASK) >> pr.NODE_ID_WIDTH
             try:
                 prop, value = pr.decode_property_value(msg.data)
-            except pr.ProtocolError:
+            except ProtocolError:
                 self.unexpected += 1
                 return
             if src == self.safety.node_id and self.safety.table and prop == self.safety.table.get("MODE"):
@@ -908,53 +559,25 @@ class WamDriver:
             log.warning("listen_only: %s (no fault: the driver sends no torque)", why)
 
     def _control(self, now: float) -> list:
+        """The PID's torques for this tick, as puck units; the reference follows the arm while it is idle."""
         cfg = self.cfg
-        # libbarrett uses the nominal period; the measured one (bounded) keeps the D term right when a tick is late
-        ts = cfg.period
-        if self._prev_control_now is not None:
-            ts = min(MAX_LATE_PERIODS * cfg.period, max(0.5 * cfg.period, now - self._prev_control_now))
-        self._prev_control_now = now
-        self.active = self.safety_mode == 2 and self.puck_mode in (None, MODE_TORQUE)
+        ts = self.pid.time_step(now)
+        self.active = self.safety_mode == pr.SAFETY_ACTIVE and self.puck_mode in (None, pr.MODE_TORQUE)
         if not self.active:
             # pucks ignore torque in IDLE: follow the arm so that activation starts from where it is
             self.target = self.q.copy()
-            self.ref = self.q.copy()
-            self.integral[:] = 0.0
-            self.e_prev[:] = 0.0
+            self.pid.follow(self.q)
         elif self.last_cmd_time is not None and not self.watchdog_tripped and \
                 now - self.last_cmd_time > cfg.command_timeout:
             # watchdog: hold the last *measured* position, never the stale command
             self.watchdog_tripped = True
             self.target = self.q.copy()
-            self.ref = self.q.copy()
+            self.pid.hold(self.q)
             log.warning("no joint command for %.2f s: holding the measured position", cfg.command_timeout)
-        # Per joint, in Python floats (7 elements: cheaper than numpy calls). Every clamp is written
-        # ``lo if x < lo else x`` then ``hi if x > hi else x``: np.minimum(np.maximum(x, lo), hi), NaN included.
-        q, ref0, target = self.q.tolist(), self.ref.tolist(), self.target.tolist()
-        integral0, e_prev = self.integral.tolist(), self.e_prev.tolist()
         grav = self._no_gravity
         if cfg.gravity_compensation and self._pin is not None:
             grav = self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q).tolist()
-        rows = []
-        for qj, r0, tg, i0, ep, g, (vl, ki, kp, kd, nil, il, ncsl, csl, ntl, tl) in zip(
-                q, ref0, target, integral0, e_prev, grav, self._joint_gains):
-            # the reference moves to the target no faster than the velocity limits
-            step = vl * ts
-            d = tg - r0
-            d = -step if d < -step else d
-            r = r0 + (step if d > step else d)
-            e = r - qj
-            # libbarrett PID (§8.5): integral += ki·Ts·e(k-1); u = kp·e + integral + kd·(e - e(k-1))/Ts
-            i = i0 + ki * ts * ep
-            i = nil if i < nil else i
-            i = il if i > il else i
-            u = kp * e + i + kd * (e - ep) / ts
-            u = ncsl if u < ncsl else u
-            u = (csl if u > csl else u) + g      # + gravity (0.0 without gravity compensation)
-            u = ntl if u < ntl else u
-            rows.append((r, i, e, tl if u > tl else u))
-        ref, integral, err, tau = zip(*rows)
-        self.ref, self.integral, self.e_prev = np.array(ref), np.array(integral), np.array(err)
+        tau = self.pid.torques(self.q.tolist(), self.target.tolist(), grav, ts)
         units = self.tr.joint_torque_to_puck_list(tau)
         self.effort = np.array(self.tr.puck_to_joint_torque_list(units))
         return units
@@ -964,7 +587,6 @@ class WamDriver:
         for f in pr.torque_frames([int(u) for u in units], self.t_prop, pidx, self.cfg.lower_group,
                                   self.cfg.upper_group):
             self._send(f)
-        self.last_units = np.asarray(units, dtype=int)
 
     def _result(self, fresh: bool, sent: bool) -> TickResult:
         return TickResult(fresh and self.fault is None, self.q.copy(), self.v.copy(), self.effort.copy(), sent)
@@ -980,7 +602,7 @@ class WamDriver:
             "state": state,
             "fault": self.fault or "",
             "bus": self.bus_state,
-            "safety_mode": SAFETY_MODE_NAMES.get(self.safety_mode, str(self.safety_mode)),
+            "safety_mode": pr.SAFETY_MODE_NAMES.get(self.safety_mode, str(self.safety_mode)),
             "safety_zero": self.safety_zero,
             "arm_active": bool(self.active),
             "puck1_mode": self.puck_mode,

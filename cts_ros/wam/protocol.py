@@ -8,7 +8,7 @@ here does I/O; the optional python-can helpers at the bottom only convert betwee
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable, NamedTuple, Optional, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 from ..errors import ProtocolError
 
@@ -24,7 +24,6 @@ HOST_ID = 0
 MIN_NODE_ID = 1
 MAX_NODE_ID = 31
 SAFETY_ID = 10
-WAM_PUCK_IDS = tuple(range(1, 8))
 
 # §1.4 groups (libbarrett meaning)
 GROUP_ALL = 0            # whole bus except the safety puck
@@ -37,6 +36,12 @@ GROUP_PROPERTY = 6       # feedback: property replies
 GROUP_SECONDARY = 7      # feedback: secondary-encoder replies
 #: groups that only pucks send to; a host frame addressed to one is a protocol error (§1.4)
 FEEDBACK_GROUPS = frozenset({GROUP_POSITION, GROUP_PROPERTY, GROUP_SECONDARY, 8, 9, 10, 11, 12})
+
+# §6 puck modes (the MODE property of a motor puck)
+MODE_IDLE, MODE_DUTY, MODE_TORQUE, MODE_PID, MODE_VELOCITY, MODE_TRAPEZOIDAL = range(6)
+# §7.2 safety-module modes (the MODE property of node 10)
+SAFETY_ESTOP, SAFETY_IDLE, SAFETY_ACTIVE = 0, 1, 2
+SAFETY_MODE_NAMES = {SAFETY_ESTOP: "ESTOP", SAFETY_IDLE: "IDLE", SAFETY_ACTIVE: "ACTIVE"}
 
 SET_FLAG = 0x80          # §2.1 byte 0 bit 7: set (or reply) versus get
 PROP_MASK = 0x7F
@@ -358,7 +363,3 @@ def frame_bits(dlc: int, worst_case: bool = False) -> int:
     bits = 47 + 8 * dlc
     return bits + (33 + 8 * dlc) // 4 if worst_case else bits
 
-
-def describe(frames: Iterable[Frame]) -> str:
-    """Readable ``ID#DATA`` lines, candump style, for logs and failing tests."""
-    return "\n".join(f"{f.arbitration_id:03X}#{f.data.hex().upper()}" for f in frames)
