@@ -18,7 +18,7 @@ import pinocchio as pin
 import pytest
 
 from cts_ros.wam import arm, protocol as pr
-from cts_ros.wam import pucks as pk
+from cts_ros.wam import sim as wamsim
 from cts_ros.errors import ConfigureError
 from cts_ros.wam.config import DriverConfig
 from cts_ros.wam.driver import WamDriver
@@ -40,7 +40,7 @@ class Rig:
     every tick are stepped in simulated time, so nothing depends on this machine's speed or load."""
 
     def __init__(self, model, cfg=None, configure=True, **sim_kw):
-        self.sim = pk.SimWam(model, **sim_kw)
+        self.sim = wamsim.SimWam(model, **sim_kw)
         self.clock = SimClock(real_time=False)
         self.bus = SimBus(f"wam-drv-{uuid.uuid4().hex}", sim=self.sim, clock=self.clock.now)
         self.cfg = cfg or DriverConfig(wake_wait=0.4)
@@ -175,7 +175,7 @@ def test_startup_wakes_and_reads_pucks(rig):
     assert [p.ipnm for p in d.pucks.values()] == arm.TYPICAL_IPNM.tolist()
     assert [p.cts for p in d.pucks.values()] == [4096] * 7
     assert [p.pidx for p in d.pucks.values()] == [1, 2, 3, 4, 1, 2, 3]
-    assert d.safety_mode == pk.SAFETY_IDLE and d.safety_zero == 1 and d.tl2 == arm.TL2_DEFAULT
+    assert d.safety_mode == pr.SAFETY_IDLE and d.safety_zero == 1 and d.tl2 == arm.TL2_DEFAULT
     # the measured pose is the simulated one (one count of quantisation)
     assert np.allclose(d.q, sim.q, atol=2e-4)
     # §3.2 step 6: group 4 set to IDLE
@@ -188,7 +188,7 @@ def test_startup_wakes_and_reads_pucks(rig):
 
 
 def test_configure_fails_on_silent_puck(model):
-    r = Rig(model, configure=False, faults=pk.FaultInjection(silent={3}))
+    r = Rig(model, configure=False, faults=wamsim.FaultInjection(silent={3}))
     try:
         with pytest.raises(ConfigureError, match="puck 3 is missing or silent"):
             r.configure()
@@ -210,7 +210,7 @@ def test_configure_fails_without_safety_module(model):
 
 
 def test_configure_refuses_wrong_groups_then_fixes_them(model):
-    specs = pk.default_pucks()
+    specs = wamsim.default_pucks()
     specs[5].grpb = 1          # puck 6 in the lower torque group
     r = Rig(model, configure=False, pucks=specs)
     try:
@@ -225,7 +225,7 @@ def test_configure_refuses_wrong_groups_then_fixes_them(model):
 
 
 def test_configure_refuses_mixed_firmware(model):
-    specs = pk.default_pucks()
+    specs = wamsim.default_pucks()
     specs[2].vers = 55          # §2.3: P = 26, T = 9 on this old firmware
     r = Rig(model, configure=False, pucks=specs)
     try:
@@ -237,7 +237,7 @@ def test_configure_refuses_mixed_firmware(model):
 
 def test_old_firmware_uses_its_table(model):
     # all pucks and the safety module on VERS 55: the driver must use the old numbers (§2.3, §2.4)
-    r = Rig(model, pucks=pk.default_pucks(vers=55), safety=pk.SafetySpec(vers=55))
+    r = Rig(model, pucks=wamsim.default_pucks(vers=55), safety=wamsim.SafetySpec(vers=55))
     try:
         assert (r.drv.p_prop, r.drv.t_prop) == (26, 9)
         r.start()
@@ -249,7 +249,7 @@ def test_old_firmware_uses_its_table(model):
 
 
 def test_unzeroed_arm(model):
-    r = Rig(model, configure=False, safety=pk.SafetySpec(zero=0))
+    r = Rig(model, configure=False, safety=wamsim.SafetySpec(zero=0))
     try:
         with pytest.raises(ConfigureError, match="not zeroed"):
             r.configure()
@@ -380,7 +380,7 @@ def test_smooth_trajectory_tracking(rig):
     rms = np.sqrt(np.mean(e ** 2, axis=0))
     assert np.max(np.abs(e)) < 0.05, np.max(np.abs(e), axis=0)
     assert np.all(rms < 0.02), rms
-    assert rig.sim.safety.mode == pk.SAFETY_ACTIVE
+    assert rig.sim.safety.mode == pr.SAFETY_ACTIVE
 
 
 # --------------------------------------------------------------------------- safety behaviour
@@ -592,7 +592,7 @@ def test_non_finite_torque_faults_instead_of_killing_the_loop(rig):
 
 
 def test_dropped_and_corrupt_replies_are_tolerated(model):
-    r = Rig(model, faults=pk.FaultInjection(drop_fraction=0.05, seed=7))
+    r = Rig(model, faults=wamsim.FaultInjection(drop_fraction=0.05, seed=7))
     try:
         r.start()
         r.sim.faults.corrupt_next = 3
@@ -649,7 +649,7 @@ def test_overvelocity_is_caught(rig):
     rig.run(5)
     assert rig.drv.fault and "joint 7 velocity" in rig.drv.fault
     assert all(p.props["MODE"] == 0 for p in rig.sim.pucks.values())
-    assert rig.sim.safety.mode == pk.SAFETY_ACTIVE    # the safety module saw nothing wrong
+    assert rig.sim.safety.mode == pr.SAFETY_ACTIVE    # the safety module saw nothing wrong
 
 
 def test_preempted_tick_does_not_fake_an_overvelocity(model):
@@ -707,7 +707,7 @@ def _driven_trajectory(model, tick_delay: float) -> tuple[np.ndarray, np.ndarray
     to real time), tracking one fixed command stream: J2 eased in to 0.45 rad/s, J5 back and forth. Every tick
     is held up ``tick_delay`` wall seconds (a slow or busy host). Returns (simulated times, measured joints)."""
     clock = SimClock(real_time=True)
-    sim = pk.SimWam(model)
+    sim = wamsim.SimWam(model)
     bus = SimBus(f"wam-speed-{uuid.uuid4().hex}", sim=sim, clock=clock.now)
     cfg = DriverConfig(wake_wait=0.4)
     drv = WamDriver(bus, cfg, model=model, clock=clock.now, sleep=clock.sleep)
@@ -776,8 +776,8 @@ def test_torque_saturation_on_the_bus(model):
 def test_realtime_threads(model):
     """Driver loop and fake each in their own thread on wall-clock time (no timing asserted)."""
     chan = f"wam-rt-{uuid.uuid4().hex}"
-    sim = pk.SimWam(model)
-    fake = pk.FakeWam(can.Bus(interface="virtual", channel=chan), sim)
+    sim = wamsim.SimWam(model)
+    fake = wamsim.FakeWam(can.Bus(interface="virtual", channel=chan), sim)
     bus = can.Bus(interface="virtual", channel=chan)
     cfg = DriverConfig(wake_wait=0.4, reply_timeout=0.5, max_missed_ticks=100)   # tolerant: this machine may be busy
     r = type("R", (), {})()
@@ -861,7 +861,7 @@ def test_fake_wam_refuses_a_bus_where_pucks_already_answer(model, capsys):
     finally:
         quiet.shutdown()
     chan = f"wam-taken-{uuid.uuid4().hex}"
-    other = pk.FakeWam(can.Bus(interface="virtual", channel=chan), pk.SimWam(model))   # the "real arm"
+    other = wamsim.FakeWam(can.Bus(interface="virtual", channel=chan), wamsim.SimWam(model))   # the "real arm"
     other.start()
     try:
         rc = fake_wam.main(["--interface", "virtual", "--channel", chan, "--duration", "5"])

@@ -14,7 +14,7 @@ import pytest
 
 from conftest import ROOT
 from cts_ros.wam import arm, protocol as pr
-from cts_ros.wam import pucks as pk
+from cts_ros.wam import sim as wamsim
 from cts_ros.wam.bus import open_bus
 
 URDF = str(ROOT / "urdf" / "wam7.urdf")
@@ -34,8 +34,8 @@ class Host:
         chan = f"wam-pucks-{uuid.uuid4().hex}"
         self.bus = can.Bus(interface="virtual", channel=chan)
         self.sim_bus = can.Bus(interface="virtual", channel=chan)
-        self.sim = pk.SimWam(model, **kw)
-        self.fake = pk.FakeWam(self.sim_bus, self.sim)
+        self.sim = wamsim.SimWam(model, **kw)
+        self.fake = wamsim.FakeWam(self.sim_bus, self.sim)
         self.t = 0.0
 
     def send(self, *frames):
@@ -101,7 +101,7 @@ def test_power_up_monitor_state_section_3_1(host):
 
 def test_monitor_answers_manual_variant_section_3_1(model):
     # §3.1 ⚔: MAN says a reset puck answers only STAT and VERS
-    h = Host(model, params=pk.SimParams(monitor_answers="manual"))
+    h = Host(model, params=wamsim.SimParams(monitor_answers="manual"))
     try:
         assert h.ask(pr.get_request(2, ROLE)) == []
         assert h.get(2, STAT) == 0
@@ -155,7 +155,7 @@ def test_position_replies_section_4(host):
 
 
 def test_position_define_and_joint_encoder_section_3_2_and_4(model):
-    h = Host(model, pucks=pk.default_pucks(joint_encoders=True))
+    h = Host(model, pucks=wamsim.default_pucks(joint_encoders=True))
     try:
         h.wake_all()
         # §4: pucks with a joint encoder (wam7w: J1-J4) answer with DLC 6
@@ -172,21 +172,21 @@ def test_position_define_and_joint_encoder_section_3_2_and_4(model):
 
 def test_safety_module_state_section_7(host):
     # §7.2: the module starts IDLE; §2.4 properties answer on 0x546
-    assert host.get(10, S_MODE) == pk.SAFETY_IDLE
+    assert host.get(10, S_MODE) == pr.SAFETY_IDLE
     assert host.get(10, S_TL2) == arm.TL2_DEFAULT and host.get(10, S_ZERO) == 1
     pen = host.ask(pr.get_request(10, S_PEN))[0]
     assert pen.arbitration_id == 0x546 and len(pen.data) == 6          # PEN uses bits up to 27 (§2.1)
-    st = pk.decode_pen(pr.decode_property_value(pen.data)[1])
+    st = wamsim.decode_pen(pr.decode_property_value(pen.data)[1])
     assert st["idle_light"] and not st["activate_light"] and st["button"] == "NONE"
-    assert all(st[f] == "SAFE" for f in pk.PEN_FIELDS)
+    assert all(st[f] == "SAFE" for f in wamsim.PEN_FIELDS)
 
 
 def test_software_cannot_activate_section_7_2(host):
     host.wake_all()
     # §7.2: software writes asking IDLE -> ACTIVE are ignored (and the fake reports them)
-    host.send(pr.set_request(10, S_MODE, pk.SAFETY_ACTIVE))
+    host.send(pr.set_request(10, S_MODE, pr.SAFETY_ACTIVE))
     host.step()
-    assert host.get(10, S_MODE) == pk.SAFETY_IDLE
+    assert host.get(10, S_MODE) == pr.SAFETY_IDLE
     assert any("safety module for MODE 2" in v.reason for v in host.sim.violations)
     # §6: a host that sets MODE=2 on the pucks itself bypasses the safety system: logged too
     host.send(pr.set_request(4, MODE, 2, group=True))
@@ -205,7 +205,7 @@ def test_activate_and_torque_intake_section_5_and_6(host):
     # Shift+Activate: the safety module sets MODE = 2 on the pucks
     assert host.sim.activate()
     assert [host.get(n, MODE) for n in range(1, 8)] == [2] * 7
-    assert host.get(10, S_MODE) == pk.SAFETY_ACTIVE
+    assert host.get(10, S_MODE) == pr.SAFETY_ACTIVE
     host.cycle(tq)
     ipnm = arm.TYPICAL_IPNM
     assert np.allclose(host.sim.motor_torque(), np.array(tq) / ipnm)
@@ -217,7 +217,7 @@ def test_activate_and_torque_intake_section_5_and_6(host):
 
 
 def test_pidx_selects_slot_section_5(model):
-    specs = pk.default_pucks()
+    specs = wamsim.default_pucks()
     specs[0].pidx, specs[1].pidx = 2, 1       # pucks 1 and 2 swap slots
     h = Host(model, pucks=specs)
     try:
@@ -249,7 +249,7 @@ def test_gravity_compensated_arm_holds_still(host, model):
         g = pin.computeGeneralizedGravity(model, data, q)
         host.send(*pr.torque_frames(tr.joint_torque_to_puck(g).tolist(), T))
         host.step(0.002)
-    assert host.sim.safety.mode == pk.SAFETY_ACTIVE
+    assert host.sim.safety.mode == pr.SAFETY_ACTIVE
     assert np.max(np.abs(host.sim.q - q0)) < 0.02
     # and without the torques the arm falls (J2 carries ~20 N·m of gravity here)
     host.sim.q, host.sim.v = q0.copy(), np.zeros(7)
@@ -264,14 +264,14 @@ def test_heartbeat_fault_section_7_1(host):
     for _ in range(50):      # 100 ms of a healthy loop (zero torque is fine: the test is about traffic)
         host.cycle([0] * 7, dt=0.002)
         host.sim.q, host.sim.v = np.array(arm.HOME), np.zeros(7)   # hold the arm still by hand
-    assert host.sim.safety.mode == pk.SAFETY_ACTIVE
+    assert host.sim.safety.mode == pr.SAFETY_ACTIVE
     host.step(0.05)
-    assert host.sim.safety.mode == pk.SAFETY_ACTIVE           # 50 ms of silence is within the timeout
+    assert host.sim.safety.mode == pr.SAFETY_ACTIVE           # 50 ms of silence is within the timeout
     host.step(0.06)
     # §7.1: position traffic stopped for > heartbeat_timeout -> fault: IDLE, pucks MODE 0, PEN heartbeat FAULT
-    assert host.sim.safety.mode == pk.SAFETY_IDLE
+    assert host.sim.safety.mode == pr.SAFETY_IDLE
     assert [host.get(n, MODE) for n in range(1, 8)] == [0] * 7
-    pen = pk.decode_pen(host.get(10, S_PEN))
+    pen = wamsim.decode_pen(host.get(10, S_PEN))
     assert pen["HEARTBEAT"] == "FAULT" and pen["idle_light"] and pen["char"] == "H"
     # §7.2: a fault must be cleared with Shift+Idle before Shift+Activate works again
     assert not host.sim.activate()
@@ -280,12 +280,12 @@ def test_heartbeat_fault_section_7_1(host):
 
 
 def test_heartbeat_timeout_is_a_parameter(model):
-    h = Host(model, safety=pk.SafetySpec(heartbeat_timeout=0.02))
+    h = Host(model, safety=wamsim.SafetySpec(heartbeat_timeout=0.02))
     try:
         h.wake_all()
         h.sim.activate()
         h.step(0.03)
-        assert h.sim.safety.mode == pk.SAFETY_IDLE
+        assert h.sim.safety.mode == pr.SAFETY_IDLE
     finally:
         h.close()
 
@@ -297,18 +297,18 @@ def _spin_j1(h, steps, torque=4000):
 
 def test_overvelocity_estop_section_7_1(model):
     # velocity_escalation = 0: E-stop as soon as the elbow/wrist speed passes VL2
-    h = Host(model, safety=pk.SafetySpec(velocity_escalation=0.0))
+    h = Host(model, safety=wamsim.SafetySpec(velocity_escalation=0.0))
     try:
         h.wake_all()
         h.sim.q = np.array([0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0])  # arm up, elbow bent: J1 swings the forearm
         h.sim.activate()
         _spin_j1(h, 200)
-        assert h.sim.safety.mode == pk.SAFETY_ESTOP
+        assert h.sim.safety.mode == pr.SAFETY_ESTOP
         assert h.sim.estop_count == 1
         # §7.2: in E-stop the pucks 1-7 are silent and the module answers MODE = 0
         assert h.ask(pr.position_request(P)) == []
-        assert h.get(10, S_MODE) == pk.SAFETY_ESTOP
-        assert pk.decode_pen(h.get(10, S_PEN))["VELOCITY"] == "FAULT"
+        assert h.get(10, S_MODE) == pr.SAFETY_ESTOP
+        assert wamsim.decode_pen(h.get(10, S_PEN))["VELOCITY"] == "FAULT"
         # Shift+Idle after an E-stop: pucks come back in monitor state (STAT 0) and must be woken again
         h.sim.idle()
         assert h.get(1, STAT) == 0
@@ -318,16 +318,16 @@ def test_overvelocity_estop_section_7_1(model):
 
 def test_overvelocity_escalation_section_7_1(model):
     # WIKI-SAFE: over VL2 -> IDLE; if still over VL2 0.5 s later -> E-STOP. No braking here, so it keeps going.
-    h = Host(model, params=pk.SimParams(idle_brake=(0.0,) * 7, viscous=(0.0,) * 7, coulomb=(0.0,) * 7))
+    h = Host(model, params=wamsim.SimParams(idle_brake=(0.0,) * 7, viscous=(0.0,) * 7, coulomb=(0.0,) * 7))
     try:
         h.wake_all()
         h.sim.q = np.array([0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0])
         h.sim.activate()
         _spin_j1(h, 200)
-        assert h.sim.safety.mode == pk.SAFETY_IDLE
+        assert h.sim.safety.mode == pr.SAFETY_IDLE
         assert h.sim.estop_count == 0
         _spin_j1(h, 300)
-        assert h.sim.safety.mode == pk.SAFETY_ESTOP
+        assert h.sim.safety.mode == pr.SAFETY_ESTOP
     finally:
         h.close()
 
@@ -340,8 +340,8 @@ def test_overvelocity_braked_stays_idle_section_7_1(model):
         h.sim.q = np.array([0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0])
         h.sim.activate()
         _spin_j1(h, 500)
-        assert h.sim.safety.mode == pk.SAFETY_IDLE and h.sim.estop_count == 0
-        assert pk.decode_pen(h.get(10, S_PEN))["VELOCITY"] == "FAULT"
+        assert h.sim.safety.mode == pr.SAFETY_IDLE and h.sim.estop_count == 0
+        assert wamsim.decode_pen(h.get(10, S_PEN))["VELOCITY"] == "FAULT"
     finally:
         h.close()
 
@@ -350,12 +350,12 @@ def test_torque_fault_section_7_1(host):
     host.wake_all()
     host.sim.activate()
     host.cycle([4800, 0, 0, 0, 0, 0, 0])   # > TL1 4731: warning only
-    assert host.sim.safety.mode == pk.SAFETY_ACTIVE
-    assert pk.decode_pen(host.get(10, S_PEN))["TORQUE"] == "WARNING"
+    assert host.sim.safety.mode == pr.SAFETY_ACTIVE
+    assert wamsim.decode_pen(host.get(10, S_PEN))["TORQUE"] == "WARNING"
     assert not host.sim.violations
     host.cycle([6000, 0, 0, 0, 0, 0, 0])   # > TL2 5204: fault -> IDLE, and an out-of-limit frame is logged
-    assert host.sim.safety.mode == pk.SAFETY_IDLE
-    assert pk.decode_pen(host.get(10, S_PEN))["TORQUE"] == "FAULT"
+    assert host.sim.safety.mode == pr.SAFETY_IDLE
+    assert wamsim.decode_pen(host.get(10, S_PEN))["TORQUE"] == "FAULT"
     assert any("exceeds" in v.reason for v in host.sim.violations)
 
 
@@ -396,7 +396,7 @@ def test_fault_silent_puck(host):
 
 
 def test_fault_drop_fraction(model):
-    h = Host(model, faults=pk.FaultInjection(drop_fraction=0.5, seed=3))
+    h = Host(model, faults=wamsim.FaultInjection(drop_fraction=0.5, seed=3))
     try:
         h.wake_all()
         got = sum(len(h.cycle()) for _ in range(40))
@@ -438,8 +438,8 @@ def test_fake_wam_stdin_commands(model):
 
     from cts_ros.nodes import fake_wam
 
-    sim = pk.SimWam(model)
-    fake = pk.FakeWam(None, sim)
+    sim = wamsim.SimWam(model)
+    fake = wamsim.FakeWam(None, sim)
     stop, log = threading.Event(), logging.getLogger("test_fake_wam")
     assert fake_wam.build_parser().parse_args(["--corrupt", "3"]).corrupt == 3
     fake_wam._command(fake, "corrupt 4", stop, log)
@@ -467,7 +467,7 @@ def test_fault_puck_reset(host):
 def test_threaded_fake_answers(model):
     chan = f"wam-pucks-{uuid.uuid4().hex}"
     host_bus = can.Bus(interface="virtual", channel=chan)
-    fake = pk.FakeWam(can.Bus(interface="virtual", channel=chan), pk.SimWam(model))
+    fake = wamsim.FakeWam(can.Bus(interface="virtual", channel=chan), wamsim.SimWam(model))
     fake.start()
     try:
         host_bus.send(pr.to_message(pr.get_request(6, STAT)))
@@ -491,7 +491,7 @@ def test_threaded_fake_answers(model):
 def test_frame_log_is_a_bounded_deque_of_t_frame():
     from collections import deque
 
-    log, ref = pk.FrameLog(maxlen=5), deque(maxlen=5)
+    log, ref = wamsim.FrameLog(maxlen=5), deque(maxlen=5)
     for i in range(8):
         item = (0.5 * i, pr.Frame(0x400 + i, bytes([i] * (i % 3))))
         log.append(item)
@@ -512,9 +512,9 @@ def test_open_bus_refuses_udp_multicast():
 
 
 def test_pen_round_trip_section_7_3():
-    v = pk.encode_pen(0b10, True, False, "A", {"TORQUE": pk.PEN_WARNING, "HEARTBEAT": pk.PEN_FAULT})
+    v = wamsim.encode_pen(0b10, True, False, "A", {"TORQUE": wamsim.PEN_WARNING, "HEARTBEAT": wamsim.PEN_FAULT})
     # bits 27-26 = 10 (IDLE button), bit 25 activate light, 23-16 = 0x77 'A'
     assert v >> 26 == 0b10 and v >> 25 & 1 and not v >> 24 & 1 and (v >> 16) & 0xFF == 0x77
     assert (v >> 3) & 7 == 2 and (v >> 9) & 7 == 4 and v & 7 == 1
-    d = pk.decode_pen(v)
+    d = wamsim.decode_pen(v)
     assert d["button"] == "IDLE" and d["TORQUE"] == "WARNING" and d["HEARTBEAT"] == "FAULT" and d["VELOCITY"] == "SAFE"

@@ -1,6 +1,6 @@
 """``fake_wam``: a simulated Barrett WAM on a CAN bus (``ros2 run cts_ros fake_wam``). python-can only, no ROS.
 
-Seven motor pucks and the safety module answer as the puck protocol says (cts_ros.wam.pucks); the arm moves by
+Seven motor pucks and the safety module answer as the puck protocol says (cts_ros.wam.sim); the arm moves by
 pinocchio ABA on the wam7 model plus joint friction. Typical use, on a SocketCAN bus:
 
     fake_wam --interface socketcan --channel vcan0 --activate-when-polled 1.0 [--tick-rate 500]
@@ -34,7 +34,8 @@ import time
 from collections import Counter
 from typing import Optional
 
-from ..wam import pucks as pk
+from ..wam import protocol as pr
+from ..wam import sim as wamsim
 from ..wam.bus import open_bus
 
 
@@ -80,7 +81,6 @@ def bus_taken(bus, listen: float = 0.5, clock=time.monotonic) -> Optional[str]:
     a harmless question (a STAT get to pucks 1-7 and the safety module, §3.1) and listens again: any frame sent
     *from* one of those node IDs means something else answers as them. A simulator must never answer on the
     same IDs as a real arm's pucks."""
-    from ..wam import protocol as pr
     from ..wam.properties import PuckType, table_for
 
     def heard(until: float) -> Optional[int]:
@@ -109,7 +109,7 @@ def bus_taken(bus, listen: float = 0.5, clock=time.monotonic) -> Optional[str]:
     return f"{what} already answers on this bus (a real arm, or another simulator): a simulated WAM must not"
 
 
-def report(fake: pk.FakeWam) -> dict:
+def report(fake: wamsim.FakeWam) -> dict:
     sim = fake.sim
     with sim.lock:
         frames = list(sim.received)
@@ -121,8 +121,8 @@ def report(fake: pk.FakeWam) -> dict:
             "position_requests": sim.position_requests,
             "torque_frames": sim.torque_frames,
             "frames_sent": fake.sent,
-            "safety_mode": pk.SAFETY_MODE_NAMES[sim.safety.mode],
-            "pen": pk.decode_pen(sim.safety.pen()),
+            "safety_mode": pr.SAFETY_MODE_NAMES[sim.safety.mode],
+            "pen": wamsim.decode_pen(sim.safety.pen()),
             "estops": sim.estop_count,
             "corrupted_replies": sim.faults.corrupted,
             "q": sim.q.tolist(),
@@ -130,7 +130,7 @@ def report(fake: pk.FakeWam) -> dict:
         }
 
 
-def _command(fake: pk.FakeWam, line: str, stop: threading.Event, log: logging.Logger) -> None:
+def _command(fake: wamsim.FakeWam, line: str, stop: threading.Event, log: logging.Logger) -> None:
     words = line.split()
     if not words:
         return
@@ -142,7 +142,7 @@ def _command(fake: pk.FakeWam, line: str, stop: threading.Event, log: logging.Lo
         log.warning("bad command %r", line)
 
 
-def _run_command(sim: pk.SimWam, cmd: str, words: list, stop: threading.Event, log: logging.Logger) -> None:
+def _run_command(sim: wamsim.SimWam, cmd: str, words: list, stop: threading.Event, log: logging.Logger) -> None:
     if cmd == "activate":
         log.info("Shift+Activate: %s", "ok" if sim.activate() else "refused")
     elif cmd == "idle":
@@ -180,13 +180,13 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
     from ..core.model import load_robot
 
     model = load_robot(args.robot).model
-    sim = pk.SimWam(model, pucks=pk.default_pucks(vers=args.vers, joint_encoders=args.joint_encoders),
-                    safety=pk.SafetySpec(vers=args.safety_vers, heartbeat_timeout=args.heartbeat_timeout,
-                                         velocity_escalation=args.velocity_escalation,
-                                         zero=0 if args.unzeroed else 1),
-                    params=pk.SimParams(boot_time=args.boot_time, sim_dt=args.sim_dt),
-                    faults=pk.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent),
-                                             corrupt_next=args.corrupt))
+    safety = wamsim.SafetySpec(vers=args.safety_vers, heartbeat_timeout=args.heartbeat_timeout,
+                               velocity_escalation=args.velocity_escalation, zero=0 if args.unzeroed else 1)
+    faults = wamsim.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent),
+                                   corrupt_next=args.corrupt)
+    sim = wamsim.SimWam(model, pucks=wamsim.default_pucks(vers=args.vers, joint_encoders=args.joint_encoders),
+                        safety=safety, params=wamsim.SimParams(boot_time=args.boot_time, sim_dt=args.sim_dt),
+                        faults=faults)
     try:
         bus = open_bus(args.interface, args.channel)
     except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
@@ -203,7 +203,7 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
     if args.tick_rate < 0:
         print("fake_wam: --tick-rate needs HZ >= 0", file=sys.stderr, flush=True)
         return 2
-    fake = pk.FakeWam(bus, sim, max_catchup=args.max_catchup,
+    fake = wamsim.FakeWam(bus, sim, max_catchup=args.max_catchup,
                       tick_period=1.0 / args.tick_rate if args.tick_rate > 0 else None)
     # the pendant's timing is in the simulation's time (with --tick-rate: the host's ticks)
     sim_now = (lambda: sim.t) if args.tick_rate > 0 else time.monotonic

@@ -203,7 +203,7 @@ class WamDriverNode(LifecycleNode):
         """Open the bus; returns the driver core's time keywords (clock, sleep, reply_wall_wait)."""
         interface, channel = str(self.p("can_interface")), str(self.p("can_channel"))
         if self.simulated():
-            from ..wam.pucks import SafetySpec, SimWam
+            from ..wam.sim import SafetySpec, SimWam
 
             # the simulation is the clock: it starts at 0 and moves only with this node (start-up waits, ticks)
             self.sim_clock = SimClock(real_time=bool(self.p("sim_real_time")))

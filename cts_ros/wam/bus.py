@@ -3,7 +3,7 @@
 ``can_interface: sim`` is :class:`SimBus`, registered with python-can as the interface ``sim`` (the
 ``can.interface`` entry point in setup.py: ``can.Bus(interface="sim", channel=..., sim=..., clock=...)``). It is one
 ``can.BusABC`` like socketcan or virtual: :meth:`SimBus.send` hands each frame, through the codec, to the
-simulated pucks and safety module (:class:`cts_ros.wam.pucks.SimWam`) at the bus clock's time, and
+simulated pucks and safety module (:class:`cts_ros.wam.sim.SimWam`) at the bus clock's time, and
 :meth:`SimBus.recv` returns the replies that are due by then. The driver drives it exactly as it drives a real
 bus; the bus has no threads and copies no frames beyond the codec's.
 
@@ -28,7 +28,7 @@ INTERFACES = ("socketcan", "virtual", SIM_INTERFACE)
 class SimBus(can.BusABC):
     """A simulated WAM behind a python-can bus (interface ``sim``).
 
-    ``sim``: a :class:`~cts_ros.wam.pucks.SimWam`; ``clock``: a callable giving the simulated time in seconds
+    ``sim``: a :class:`~cts_ros.wam.sim.SimWam`; ``clock``: a callable giving the simulated time in seconds
     (e.g. ``SimClock.now``). A reply due later than ``clock() + timeout`` is not returned: in simulated time it
     has not arrived by the receiver's deadline. Waiting costs no wall time: ``recv`` never blocks."""
 
