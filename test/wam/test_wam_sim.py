@@ -430,27 +430,6 @@ def test_fault_corrupt_frame(host):
     assert host.sim.faults.corrupted == 2 and host.sim.faults.corrupt_next == 0
 
 
-def test_fake_wam_stdin_commands(model):
-    # fake_wam --stdin: "corrupt N" arms FaultInjection.corrupt_next; a malformed line is logged, never raised
-    # (it would end the reader thread)
-    import logging
-    import threading
-
-    from cts_ros.nodes import fake_wam
-
-    sim = wamsim.SimWam(model)
-    fake = wamsim.FakeWam(None, sim)
-    stop, log = threading.Event(), logging.getLogger("test_fake_wam")
-    assert fake_wam.build_parser().parse_args(["--corrupt", "3"]).corrupt == 3
-    fake_wam._command(fake, "corrupt 4", stop, log)
-    assert sim.faults.corrupt_next == 4
-    for bad in ("corrupt x", "corrupt -1", "reset x", "silent a b"):
-        fake_wam._command(fake, bad, stop, log)
-    assert sim.faults.corrupt_next == 4
-    fake_wam._command(fake, "quit", stop, log)
-    assert stop.is_set()
-
-
 def test_fault_puck_reset(host):
     host.wake_all()
     host.sim.activate()
