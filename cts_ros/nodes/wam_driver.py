@@ -54,14 +54,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
-from ._cli import help_requested, print_help
-from ._waitset import give_back_to_executor, own_subscription, take_messages
+from .. import names
+from ..errors import ConfigureError
 from ..wam import arm
 from ..wam.bus import SIM_INTERFACE, open_bus
-from ..errors import ConfigureError
 from ..wam.config import DriverConfig
 from ..wam.driver import WamDriver
 from ..wam.simtime import SimClock
+from ._cli import help_requested, print_help
+from ._waitset import give_back_to_executor, own_subscription, take_messages
 
 # node parameter -> default; per-joint lists are the driver's DriverConfig fields of the same name
 _D = DriverConfig()
@@ -139,11 +140,11 @@ class WamDriverNode(LifecycleNode):
         self.tick_cost_warned = False
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # /clock as rclcpp's ClockQoS: only the latest time matters
-        self.clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=1,
-                                                                           reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.js_pub = self.create_publisher(JointState, "joint_states", qos)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.cmd_sub = self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK,
+                                               QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.js_pub = self.create_publisher(JointState, names.JOINT_STATES, qos)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+        self.cmd_sub = self.create_subscription(Float64MultiArray, names.JOINT_COMMANDS, self._on_command, qos)
         self.create_service(Trigger, "~/hold", self._on_hold)
         self.create_service(Trigger, "~/release", self._on_release)
         if self.simulated():
@@ -522,7 +523,7 @@ class WamDriverNode(LifecycleNode):
         arr = DiagnosticArray()
         arr.header.stamp = self._stamp()
         if self.core is None:
-            arr.status.append(DiagnosticStatus(level=DiagnosticStatus.STALE, name="wam_driver: driver",
+            arr.status.append(DiagnosticStatus(level=DiagnosticStatus.STALE, name=names.DRIVER_STATUS,
                                                message="unconfigured", hardware_id="wam"))
             return arr
         d = self.core.diagnostics()
@@ -544,7 +545,7 @@ class WamDriverNode(LifecycleNode):
                  "rate_held": bool(cost <= self.core.cfg.period) if cost > 0 else True,
                  "joint_states_published": self.js_published, "loop_exceptions": self.loop_exceptions,
                  "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}"}
-        arr.status.append(DiagnosticStatus(level=level, name="wam_driver: driver", hardware_id="wam",
+        arr.status.append(DiagnosticStatus(level=level, name=names.DRIVER_STATUS, hardware_id="wam",
                                            message=d["fault"] or d["state"], values=kv({**d, **extra})))
         bus_level = DiagnosticStatus.OK if d["bus"] == "ok" else DiagnosticStatus.ERROR
         arr.status.append(DiagnosticStatus(level=bus_level, name="wam_driver: CAN bus", hardware_id="wam",

@@ -1,5 +1,4 @@
-"""``fake_wam`` as a program (its main() on a python-can ``virtual`` bus), driven by the WAM driver core.
-"""
+"""``fake_wam`` as a program (its main() on a python-can ``virtual`` bus), driven by the WAM driver core."""
 
 import threading
 import time

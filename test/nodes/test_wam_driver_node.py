@@ -1,11 +1,11 @@
-"""The ``wam_driver`` node (simulate: true) over DDS, in a process of its own and in this one.
-"""
+"""The ``wam_driver`` node (simulate: true) over DDS, in a process of its own and in this one."""
 
 import time
 
 import numpy as np
 
 from conftest import ROOT, new_domain_id
+from cts_ros.names import DRIVER_STATUS
 
 
 # --------------------------------------------------------------------------- the ROS node
@@ -60,12 +60,13 @@ def _probe(env, body):
         from std_msgs.msg import Float64MultiArray
         from std_srvs.srv import Trigger
         from diagnostic_msgs.msg import DiagnosticArray
+        from cts_ros import names
         rclpy.init()
         node = Node("wam_probe")
         js, diag = [], []
-        node.create_subscription(JointState, "joint_states", js.append, 50)
-        node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
-        pub = node.create_publisher(Float64MultiArray, "joint_commands", 10)
+        node.create_subscription(JointState, names.JOINT_STATES, js.append, 50)
+        node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, diag.append, 10)
+        pub = node.create_publisher(Float64MultiArray, names.JOINT_COMMANDS, 10)
         def spin(sec):
             t = time.time()
             while time.time() - t < sec:
@@ -119,7 +120,7 @@ def test_node_simulated_closed_loop():
                 return [fut.result().success, fut.result().message] if fut.done() else None
             out["hold"] = call("/wam_driver/hold")
             def driver_diag():
-                return {kv.key: kv.value for s in diag[-1].status if s.name == "wam_driver: driver" for kv in s.values}
+                return {kv.key: kv.value for s in diag[-1].status if s.name == names.DRIVER_STATUS for kv in s.values}
             def wait_diag(pred, timeout=120):
                 # diagnostics come at 2 Hz of simulated time: wait for the one that shows it
                 n0, t = len(diag), time.time()
@@ -150,7 +151,7 @@ def test_node_simulated_closed_loop():
     assert held["held"] == "True" and int(held["commands_ignored_holding"]) > 0, held
     assert out["release"][0] and "released" in out["release"][1], out["release"]
     assert "holding: command ignored" in log
-    drv = out["diag"]["wam_driver: driver"]
+    drv = out["diag"][DRIVER_STATUS]
     assert drv[1] == "RUNNING" and drv[2]["rejected_commands"] != "0"
     # after the release the same commands are accepted again: nothing more refused
     assert drv[2]["held"] == "False" and drv[2]["rejected_commands"] == held["rejected_commands"], (held, drv[2])
@@ -231,7 +232,7 @@ def test_node_loop_exception_latches_a_fault(monkeypatch, capfd):
         # zero torque, pucks idle: what the fault path sends (the simulated arm shows it)
         assert all(p.props["MODE"] == 0 for p in sim.pucks.values())
         assert np.all(sim.motor_torque() == 0)
-        st = {s.name: s for s in n.diagnostics_msg().status}["wam_driver: driver"]
+        st = {s.name: s for s in n.diagnostics_msg().status}[DRIVER_STATUS]
         level = int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level)
         assert level == 2 and st.message == n.core.fault                   # DiagnosticStatus.ERROR
         vals = {kv.key: kv.value for kv in st.values}

@@ -1,6 +1,4 @@
-"""DriverConfig's validation: every value the loop cannot run safely with is refused, naming the parameter.
-"""
-
+"""DriverConfig's validation: every value the loop cannot run safely with is refused, naming the parameter."""
 
 import pytest
 

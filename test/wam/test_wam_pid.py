@@ -5,7 +5,6 @@ do not depend on this machine's speed or load; its fixture ends every test by ch
 driver never sent an invalid or out-of-limit frame. Sections (§) refer to the WAM CAN fact sheet (barrett-wam-can.md).
 """
 
-
 import numpy as np
 
 from cts_ros.wam import arm, protocol as pr
