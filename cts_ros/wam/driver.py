@@ -3,7 +3,8 @@
 One :class:`WamDriver` owns a python-can bus. :meth:`WamDriver.configure` finds, wakes and reads the pucks
 (libbarrett's sequence, §3.2 of the WAM CAN fact sheet, barrett-wam-can.md; :mod:`cts_ros.wam.startup`);
 :meth:`WamDriver.tick` runs one control cycle (§9): request positions on group 4, collect the replies by a
-deadline, estimate velocity, PID + gravity (:mod:`cts_ros.wam.pid`), and send the two packed torque frames. A tick
+deadline, estimate velocity (:mod:`cts_ros.wam.feedback`), PID + gravity (:mod:`cts_ros.wam.pid`) towards the
+last accepted command (:mod:`cts_ros.wam.commands`), and send the two packed torque frames. A tick
 can also be split into :meth:`begin_tick` / :meth:`end_tick` so that tests can step the driver and the simulated
 arm in lockstep.
 
@@ -24,14 +25,15 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional
 
 import numpy as np
 
-from ..errors import ProtocolError
 from . import arm
 from . import protocol as pr
+from .commands import Commands
 from .config import DriverConfig, joint_array
+from .feedback import Feedback
 from .pid import JointPid
 from .startup import PuckInfo, Startup
 
@@ -50,8 +52,6 @@ def _can_errors() -> tuple:
     return _CAN_ERRORS
 
 
-_decode_22bit = pr.decode_22bit     # looked up once: the per-frame path
-
 COST_SAMPLE = 8      # tick(): its CPU time is read on one tick in this many
 
 
@@ -67,7 +67,7 @@ class TickResult:
     compute_time: float = 0.0         # CPU time of this tick's own work [s]
 
 
-class WamDriver(Startup):
+class WamDriver(Startup, Commands, Feedback):
     """The driver core over a python-can bus. Thread-safe for set_command/hold against tick.
 
     Args:
@@ -156,7 +156,7 @@ class WamDriver(Startup):
             raise
         self.frames_sent += 1
 
-    # ------------------------------------------------------------------ loop state
+    # ------------------------------------------------------------------ lifecycle
 
     def _reset_state(self) -> None:
         self.q = np.zeros(arm.DOF)
@@ -221,79 +221,6 @@ class WamDriver(Startup):
             self._safe_off()
         self.active = False                 # no torque from here on (diagnostics arm_active had stayed true)
         self.effort = np.zeros(arm.DOF)
-
-    # ------------------------------------------------------------------ commands
-
-    def set_command(self, positions: Sequence[float], now: Optional[float] = None) -> tuple[bool, str]:
-        """Accept a 7-joint position target, or say why not (the driver keeps holding)."""
-        now = self.clock() if now is None else now
-        cfg = self.cfg
-        if cfg.listen_only:
-            return self._reject("listen_only: the driver sends no torque, commands are ignored")
-        try:
-            cmd = np.asarray(positions, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            return self._reject("not a list of numbers")
-        if cmd.size != arm.DOF:
-            return self._reject(f"expected 7 positions, got {cmd.size}")
-        if not np.all(np.isfinite(cmd)):
-            return self._reject("NaN or infinite position")
-        lo, hi = self._c["joint_lower"], self._c["joint_upper"]
-        with self.lock:
-            if self.target is None or not self.running:
-                return self._reject("driver not running")
-            # outside the limits only on the way in: an arm resting past a limit (the WAM home pose's J4 3.13 >
-            # 3.1) is brought inside by commands no further out than the current target
-            tgt = self.target
-            bad = np.nonzero(((cmd < lo) & ~((cmd >= tgt) & (tgt < lo)))
-                             | ((cmd > hi) & ~((cmd <= tgt) & (tgt > hi))))[0]
-            if bad.size:
-                j = int(bad[0])
-                return self._reject(f"joint {j + 1} command {cmd[j]:.3f} outside [{lo[j]:.2f}, {hi[j]:.2f}]")
-            if self.fault is not None:
-                return self._reject(f"driver faulted: {self.fault}")
-            if self.held:
-                self.ignored_while_held += 1
-                return self._reject("holding: command ignored (~/release to resume)")
-            if not self.active:
-                return self._reject("arm not active: Shift+Activate on the pendant first")
-            step = np.abs(cmd - self.target)
-            if np.max(step) > cfg.max_joint_step:
-                j = int(np.argmax(step))
-                return self._reject(f"joint {j + 1} jumps {step[j]:.3f} rad > max_joint_step {cfg.max_joint_step}")
-            self.target = cmd
-            self.last_cmd_time = now
-            self.watchdog_tripped = False
-        return True, "ok"
-
-    def _reject(self, why: str) -> tuple[bool, str]:
-        self.rejected += 1
-        self.last_reject = why
-        return False, why
-
-    def hold(self) -> str:
-        """Hold the current measured position (service ~/hold), latched: every joint command is refused
-        ("holding: command ignored") until :meth:`release`, or stop()/start() (lifecycle deactivate/activate)."""
-        with self.lock:
-            if not self.running:
-                return "not running"
-            self.target = self.q.copy()
-            self.pid.hold(self.q)
-            self.last_cmd_time = None
-            self.held = True
-            return f"holding at {np.round(self.q, 4).tolist()} (joint commands ignored until ~/release)"
-
-    def release(self) -> tuple[bool, str]:
-        """End a latched hold (service ~/release). The target stays where the hold put it, so the next command
-        must still pass the max_joint_step check against it."""
-        with self.lock:
-            if not self.running:
-                return False, "not running"
-            if not self.held:
-                return True, "not holding"
-            self.held = False
-            return True, (f"released: commands accepted again within max_joint_step {self.cfg.max_joint_step} "
-                          f"of the held target {np.round(self.target, 4).tolist()}")
 
     # ------------------------------------------------------------------ the cycle
 
@@ -403,95 +330,6 @@ class WamDriver(Startup):
                     continue       # simulated time stands still: a reply late in wall time is not late
                 break
             on_frame(msg)
-
-    def _on_frame(self, msg) -> None:
-        if msg.is_error_frame:
-            # SocketCAN error class in the ID: 0x40 = CAN_ERR_BUSOFF
-            if msg.arbitration_id & 0x40:
-                self.bus_state = "bus-off"
-                if self.running:
-                    self._trip("CAN bus-off")
-            else:
-                self.bus_state = f"error frame (class {msg.arbitration_id:#x})"
-            return
-        if msg.is_extended_id:
-            self.unexpected += 1
-            return
-        p = self._position_ids.get(msg.arbitration_id)
-        if p is not None:                    # a packed position reply from one of our pucks (group 3, §4)
-            data = msg.data
-            if len(data) != 3 and len(data) != 6:
-                p.corrupt += 1               # pr.decode_position's ProtocolError
-                return
-            # the motor encoder, by the codec's decoder (§4: bits 7-6 of byte 0 ignored, bit 21 the sign); a joint
-            # encoder's 3 bytes may follow (unused). pr.decode_position would decode those too: 2-5 us a tick more
-            counts = _decode_22bit(data)
-            # btclient drops readings that jump more than 1/4 motor revolution in one cycle (§4). Two readings
-            # in a row that agree with each other are believed, so a fast (or slow-loop) motion cannot latch it.
-            if p.counts is not None and abs(counts - p.counts) > p.cts / 4 and self.configured and self.last_now:
-                if p.jump_candidate is None or abs(counts - p.jump_candidate) > p.cts / 4:
-                    p.jump_candidate = counts
-                    p.corrupt += 1
-                    return
-            if p.jump_candidate is not None:
-                self._rebase = True          # do not differentiate across the jump
-            p.jump_candidate = None
-            self._got[p.node_id] = counts
-            return
-        arb = msg.arbitration_id
-        if not 0 <= arb <= pr.MAX_STD_ID:    # pr.parse_id's ProtocolError
-            self.unexpected += 1
-            return
-        if (arb & (pr.GROUP_FLAG | pr.TO_MASK)) == (pr.GROUP_FLAG | pr.GROUP_PROPERTY):   # to group 6 (§1.5)
-            src = (arb & pr.FROM_MASK) >> pr.NODE_ID_WIDTH
-            try:
-                prop, value = pr.decode_property_value(msg.data)
-            except ProtocolError:
-                self.unexpected += 1
-                return
-            if src == self.safety.node_id and self.safety.table and prop == self.safety.table.get("MODE"):
-                self.safety_mode = value
-            elif src == self.cfg.puck_ids[0] and self.pucks[src].table and \
-                    prop == self.pucks[src].table.get("MODE"):
-                self.puck_mode = value
-        else:
-            self.unexpected += 1
-
-    def _update_measurement(self, now: float, first: bool = False) -> bool:
-        """Fold this tick's replies into q and v; returns True when every puck answered."""
-        got = self._got
-        complete = len(got) == len(self.pucks)
-        counts, worst = [], 0
-        for i, p in self.pucks.items():
-            c = got.get(i)
-            if c is not None:
-                p.counts = c
-                p.missed = 0
-            else:
-                p.missed += 1
-                p.missed_total += 1
-                if p.missed > worst:
-                    worst = p.missed
-            counts.append(p.counts)
-        self._max_missed = worst
-        if None in counts:
-            return False
-        q = self.tr.counts_to_joint_list(counts)
-        if first or self.last_now is None:
-            self.v = np.zeros(arm.DOF)
-        elif self._rebase:
-            self._rebase = False
-        else:
-            dt = now - self.last_now
-            if dt > 0:
-                # first-order low-pass on the finite difference (libbarrett: ω_p = 180 rad/s):
-                # v += alpha·((q - q_prev)/dt - v)
-                alpha = 1.0 - math.exp(-self.cfg.velocity_filter_omega * dt)
-                self.v = np.array([v + alpha * ((qn - qo) / dt - v)
-                                   for qn, qo, v in zip(q, self.q.tolist(), self.v.tolist())])
-        self.q = np.array(q)
-        self.last_now = now
-        return complete
 
     def end_tick(self, now: float) -> TickResult:
         """Use the replies collected so far: estimate, check, control, send."""
