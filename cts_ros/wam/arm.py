@@ -23,7 +23,14 @@ N56_MANUAL = 9.48
 
 
 def j2mp(n56: float = N56_LIBBARRETT) -> np.ndarray:
-    """Joint-to-motor position matrix, motor angle = j2mp @ q (§8.3, LB config/wam7w.conf ``j2mp``)."""
+    """Joint-to-motor position matrix, motor angle = j2mp @ q (§8.3, LB config/wam7w.conf ``j2mp``).
+
+    Args:
+        n56: the wrist differential's ratio (N56_LIBBARRETT or N56_MANUAL, by wrist revision).
+
+    Returns:
+        The 7×7 matrix.
+    """
     m = np.zeros((DOF, DOF))
     m[0, 0] = -42.0
     m[1, 1], m[1, 2] = 28.25, -16.8155      # shoulder differential: N2 = 28.25, n3 = 1.68
@@ -36,7 +43,14 @@ def j2mp(n56: float = N56_LIBBARRETT) -> np.ndarray:
 
 
 def m2jp(n56: float = N56_LIBBARRETT) -> np.ndarray:
-    """Motor-to-joint position matrix, m2jp = j2mp^-1 (§8.3, derived)."""
+    """Motor-to-joint position matrix, m2jp = j2mp^-1 (§8.3, derived).
+
+    Args:
+        n56: the wrist differential's ratio.
+
+    Returns:
+        The 7×7 matrix.
+    """
     return np.linalg.inv(j2mp(n56))
 
 
@@ -85,35 +99,83 @@ TWO_PI = 2.0 * math.pi
 # --------------------------------------------------------------------------- conversions
 
 def counts_to_motor_angle(counts, cts=DEFAULT_CTS) -> np.ndarray:
-    """Motor angle [rad] = counts · 2π / CTS (§4, LB motor_puck.cpp)."""
+    """Motor angle [rad] = counts · 2π / CTS (§4, LB motor_puck.cpp).
+
+    Args:
+        counts: encoder counts (any shape).
+        cts: counts per motor revolution, scalar or per puck.
+
+    Returns:
+        The motor angles [rad].
+    """
     return np.asarray(counts, dtype=float) * TWO_PI / np.asarray(cts, dtype=float)
 
 
 def motor_angle_to_counts(angle, cts=DEFAULT_CTS) -> np.ndarray:
-    """Nearest whole count for a motor angle (inverse of :func:`counts_to_motor_angle`)."""
+    """Nearest whole count for a motor angle (inverse of :func:`counts_to_motor_angle`).
+
+    Args:
+        angle: motor angles [rad].
+        cts: counts per motor revolution, scalar or per puck.
+
+    Returns:
+        The counts, int64.
+    """
     return np.rint(np.asarray(angle, dtype=float) * np.asarray(cts, dtype=float) / TWO_PI).astype(np.int64)
 
 
 def joint_to_motor(q: Sequence[float], j2mp_: np.ndarray = J2MP) -> np.ndarray:
-    """motor angle = j2mp · q (§8.3)."""
+    """motor angle = j2mp · q (§8.3).
+
+    Args:
+        q: the 7 joint positions [rad].
+        j2mp_: the joint-to-motor matrix.
+
+    Returns:
+        The 7 motor angles [rad].
+    """
     return j2mp_ @ np.asarray(q, dtype=float)
 
 
 def joint_torque_to_motor(tau: Sequence[float], m2jp_: np.ndarray = M2JP) -> np.ndarray:
-    """Motor torque = j2mt · τ with j2mt = m2jpᵀ (§5, LB low_level_wam-inl.h)."""
+    """Motor torque = j2mt · τ with j2mt = m2jpᵀ (§5, LB low_level_wam-inl.h).
+
+    Args:
+        tau: the 7 joint torques [N·m].
+        m2jp_: the motor-to-joint matrix.
+
+    Returns:
+        The 7 motor torques [N·m].
+    """
     return m2jp_.T @ np.asarray(tau, dtype=float)
 
 
 def motor_torque_to_joint(tau_m: Sequence[float], j2mp_: np.ndarray = J2MP) -> np.ndarray:
-    """Joint torque from motor torques: τ = j2mpᵀ · τ_m (power balance; inverse of the above)."""
+    """Joint torque from motor torques: τ = j2mpᵀ · τ_m (power balance; inverse of the above).
+
+    Args:
+        tau_m: the 7 motor torques [N·m].
+        j2mp_: the joint-to-motor matrix.
+
+    Returns:
+        The 7 joint torques [N·m].
+    """
     return j2mp_.T @ np.asarray(tau_m, dtype=float)
 
 
 def motor_torque_to_puck(tau_m: Sequence[float], ipnm, limit=None) -> np.ndarray:
     """Puck units = motor N·m × IPNM (§5), clamped to ±limit (default ±8191) and floored as libbarrett does.
 
-    ``limit`` may be a scalar or one value per puck (e.g. min(MT, TL2) ); it is itself capped at 8191.
-    NaN inputs raise: they must never reach the bus.
+    Args:
+        tau_m: motor torques [N·m].
+        ipnm: puck units per N·m, scalar or per puck.
+        limit: a scalar or one value per puck (e.g. min(MT, TL2)); it is itself capped at 8191.
+
+    Returns:
+        The puck torques, int64.
+
+    Raises:
+        ValueError: a non-finite torque: it must never reach the bus.
     """
     t = np.asarray(tau_m, dtype=float) * np.asarray(ipnm, dtype=float)
     if not np.all(np.isfinite(t)):
@@ -123,11 +185,27 @@ def motor_torque_to_puck(tau_m: Sequence[float], ipnm, limit=None) -> np.ndarray
 
 
 def puck_to_motor_torque(units, ipnm) -> np.ndarray:
+    """Motor N·m = puck units / IPNM (§5).
+
+    Args:
+        units: puck torques.
+        ipnm: puck units per N·m, scalar or per puck.
+
+    Returns:
+        The motor torques [N·m].
+    """
     return np.asarray(units, dtype=float) / np.asarray(ipnm, dtype=float)
 
 
 def velocity_limit_to_q412(mps: float) -> int:
-    """§7.1: VL1/VL2 are Q4.12 m/s."""
+    """VL1/VL2 of the safety module are Q4.12 m/s (§7.1).
+
+    Args:
+        mps: a speed [m/s].
+
+    Returns:
+        The property value.
+    """
     return int(round(mps * VL_SCALE))
 
 
@@ -160,13 +238,25 @@ class Transmission:
         self._ipnm_list = self.ipnm.tolist()
 
     def counts_to_joint(self, counts: Sequence[int]) -> np.ndarray:
+        """Returns the 7 joint positions [rad] for the 7 pucks' encoder counts (p2jp · counts, §4)."""
         return self.p2jp @ np.asarray(counts, dtype=float)
 
     def joint_to_counts(self, q: Sequence[float]) -> np.ndarray:
+        """Returns the 7 pucks' nearest encoder counts (int64) for joint positions ``q`` [rad] (j2pp · q)."""
         return np.rint(self.j2pp @ np.asarray(q, dtype=float)).astype(np.int64)
 
     def joint_torque_to_puck(self, tau: Sequence[float]) -> np.ndarray:
-        """j2pt · τ, clamped to ±min(puck_limit, 8191) and floored (the hot path of the control loop)."""
+        """j2pt · τ, clamped to ±min(puck_limit, 8191) and floored (§5).
+
+        Args:
+            tau: the 7 joint torques [N·m].
+
+        Returns:
+            The 7 puck torques, int64.
+
+        Raises:
+            ValueError: a non-finite torque.
+        """
         t = self.j2pt @ np.asarray(tau, dtype=float)
         if not np.isfinite(t).all():
             raise ValueError(f"non-finite joint torque {tau}")
@@ -174,6 +264,7 @@ class Transmission:
         return np.floor(np.minimum(np.maximum(t, -lim), lim)).astype(np.int64)
 
     def puck_to_joint_torque(self, units: Sequence[int]) -> np.ndarray:
+        """Returns the 7 joint torques [N·m] that the 7 puck torques ``units`` apply."""
         return motor_torque_to_joint(puck_to_motor_torque(units, self.ipnm), self.j2mp)
 
     # List-in/list-out variants of the three conversions of every control cycle. Same arithmetic in Python
@@ -181,7 +272,7 @@ class Transmission:
     # result can differ from the numpy product above in the last bit (BLAS may fuse multiply-adds).
 
     def counts_to_joint_list(self, counts: Sequence[int]) -> list:
-        """:meth:`counts_to_joint` on a list of 7 counts, as a list of floats."""
+        """Returns :meth:`counts_to_joint` of a list of 7 counts, as a list of floats."""
         out = []
         for row in self._p2jp_rows:
             s = 0.0
@@ -191,8 +282,17 @@ class Transmission:
         return out
 
     def joint_torque_to_puck_list(self, tau: Sequence[float]) -> list:
-        """:meth:`joint_torque_to_puck` on a list of 7 joint torques, as a list of ints (same clamp, floor, and
-        ValueError on a non-finite torque)."""
+        """:meth:`joint_torque_to_puck` on a list of 7 joint torques (the same clamp and floor).
+
+        Args:
+            tau: the 7 joint torques [N·m].
+
+        Returns:
+            The 7 puck torques, a list of ints.
+
+        Raises:
+            ValueError: a non-finite torque.
+        """
         out = []
         for row, lim in zip(self._j2pt_rows, self._lim_list):
             t = 0.0
@@ -205,7 +305,7 @@ class Transmission:
         return out
 
     def puck_to_joint_torque_list(self, units: Sequence[int]) -> list:
-        """:meth:`puck_to_joint_torque` on a list of 7 puck torques, as a list of floats."""
+        """Returns :meth:`puck_to_joint_torque` of a list of 7 puck torques, as a list of floats."""
         tm = [u / ip for u, ip in zip(units, self._ipnm_list)]
         out = []
         for row in self._j2mpT_rows:

@@ -28,9 +28,19 @@ INTERFACES = ("socketcan", "virtual", SIM_INTERFACE)
 class SimBus(can.BusABC):
     """A simulated WAM behind a python-can bus (interface ``sim``).
 
-    ``sim``: a :class:`~cts_ros.wam.sim.SimWam`; ``clock``: a callable giving the simulated time in seconds
-    (e.g. ``SimClock.now``). A reply due later than ``clock() + timeout`` is not returned: in simulated time it
-    has not arrived by the receiver's deadline. Waiting costs no wall time: ``recv`` never blocks."""
+    A reply due later than ``clock() + timeout`` is not returned: in simulated time it has not arrived by the
+    receiver's deadline. Waiting costs no wall time: ``recv`` never blocks.
+
+    Args:
+        channel: a name, for python-can's messages only.
+        sim: the simulated arm, a :class:`~cts_ros.wam.sim.SimWam`.
+        clock: the simulated time in seconds (e.g. ``SimClock.now``); None: the simulation's own ``t``.
+        can_filters: python-can's receive filters.
+        **kwargs: passed to ``can.BusABC``.
+
+    Raises:
+        ValueError: no ``sim``.
+    """
 
     def __init__(self, channel: Any = "wam", sim=None, clock: Optional[Callable[[], float]] = None,
                  can_filters=None, **kwargs) -> None:
@@ -44,7 +54,15 @@ class SimBus(can.BusABC):
         self._order = itertools.count()
 
     def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
-        """The host's frame reaches every simulated device at the clock's time (the codec decodes it there)."""
+        """The host's frame reaches every simulated device at the clock's time (the codec decodes it there).
+
+        Args:
+            msg: the host's frame.
+            timeout: unused: the simulated bus never blocks.
+
+        Raises:
+            can.CanOperationError: the bus is shut down.
+        """
         if self._is_shutdown:
             raise can.CanOperationError("the simulated bus is shut down")
         for due, frame in self.sim.handle(pr.from_message(msg), self.clock(), is_extended=msg.is_extended_id,
@@ -54,12 +72,23 @@ class SimBus(can.BusABC):
             heapq.heappush(self._due, (due, next(self._order), reply))
 
     def deliver(self, msg: can.Message) -> None:
-        """Fault injection: a frame the host receives now as if it came off the bus (e.g. an error frame)."""
+        """Fault injection: a frame the host receives now as if it came off the bus (e.g. an error frame).
+
+        Args:
+            msg: the frame; its timestamp is set to now.
+        """
         msg.timestamp = self.clock()
         heapq.heappush(self._due, (msg.timestamp, next(self._order), msg))
 
     def recv(self, timeout: Optional[float] = None) -> Optional[can.Message]:
-        """The earliest reply due by ``clock() + timeout`` (``None``: any queued reply), else None at once."""
+        """The earliest reply due by ``clock() + timeout``, else None at once.
+
+        Args:
+            timeout: simulated seconds from now; None: any queued reply, however late it is due.
+
+        Returns:
+            The reply (its ``timestamp`` the simulated time it was due), or None.
+        """
         msg, _ = self._recv_internal(timeout)
         return msg
 
@@ -73,14 +102,25 @@ class SimBus(can.BusABC):
         return msg, True
 
     def shutdown(self) -> None:
+        """Drop the replies still queued and close the bus."""
         self._due.clear()
         super().shutdown()
 
 
 def open_bus(interface: str, channel: str, **kw) -> can.BusABC:
-    """A python-can bus for the driver or the fake: ``socketcan`` (a real arm, vcan), ``virtual`` (in-process
-    tests) or ``sim`` (a simulated WAM; pass ``sim=`` and ``clock=``). UDP multicast is refused: traffic must
-    stay on this machine."""
+    """A python-can bus for the driver or the fake. UDP multicast is refused: traffic must stay on this machine.
+
+    Args:
+        interface: ``socketcan`` (a real arm, vcan), ``virtual`` (in-process tests) or ``sim`` (a simulated WAM).
+        channel: the CAN device (``can0``, ``vcan0``) or the virtual channel's name.
+        **kw: passed to the bus; ``sim`` needs ``sim=`` and ``clock=`` (see :class:`SimBus`).
+
+    Returns:
+        The open bus.
+
+    Raises:
+        ValueError: another interface.
+    """
     if interface not in INTERFACES:
         raise ValueError(f"unsupported CAN interface {interface!r}: use one of {', '.join(INTERFACES)}")
     if interface == "virtual":

@@ -84,7 +84,7 @@ class DriverConfig:
 
     @property
     def period(self) -> float:
-        """The control period [s], 1 / ``rate_hz``."""
+        """Returns the control period [s], 1 / ``rate_hz``."""
         return 1.0 / self.rate_hz
 
     def validate(self) -> None:

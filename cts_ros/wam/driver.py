@@ -173,7 +173,14 @@ class WamDriver(Startup, Commands, Feedback):
         self.held = False      # ~/hold latched: commands are refused until release() (or stop/start)
 
     def start(self, now: Optional[float] = None) -> None:
-        """Begin control (lifecycle activate): hold where the arm is; a latched fault is cleared here only."""
+        """Begin control (lifecycle activate): hold where the arm is; a latched fault is cleared here only.
+
+        Args:
+            now: unused (the driver's clock gives every later time); kept for stepped callers.
+
+        Raises:
+            RuntimeError: :meth:`configure` has not succeeded.
+        """
         if not self.configured:
             raise RuntimeError("configure() first")
         with self.lock:
@@ -207,7 +214,11 @@ class WamDriver(Startup, Commands, Feedback):
         self.active = False
 
     def trip(self, reason: str) -> None:
-        """Latch a fault from outside the tick (e.g. the node's loop caught an unexpected exception)."""
+        """Latch a fault from outside the tick (e.g. the node's loop caught an unexpected exception).
+
+        Args:
+            reason: the fault, one line (diagnostics' ``fault``); a fault already latched is kept.
+        """
         with self.lock:
             self._trip(reason)
 
@@ -230,7 +241,15 @@ class WamDriver(Startup, Commands, Feedback):
         Without ``now`` (the node's loop) the tick's time is the clock read just before the position request
         goes out, the instant the pucks sample their encoders. A time read earlier, then a thread preempted
         before the send, would stamp a late sample early and inflate the velocity estimate (a false
-        over-velocity fault). Given ``now``, that time is used throughout (stepped use)."""
+        over-velocity fault). Given ``now``, that time is used throughout (stepped use).
+
+        Args:
+            now: the tick's time on the driver's clock; None: read as the request goes out (live use).
+
+        Returns:
+            What the tick measured and sent; ``compute_time`` is measured on one tick in COST_SAMPLE (nan on the
+            others).
+        """
         live = now is None
         now = self.clock() if live else now
         # begin_tick + collect + end_tick, with one CPU-time reading around the three (not one per phase), on one
@@ -251,7 +270,12 @@ class WamDriver(Startup, Commands, Feedback):
         return self._finish(r, time.thread_time() - c0)
 
     def begin_tick(self, now: float, poll: bool = True) -> None:
-        """Send the position request (and, every few ticks, one status read)."""
+        """Send the position request (and, every few ticks, one status read): the first third of a split tick.
+
+        Args:
+            now: the tick's time (the same one is given to :meth:`end_tick`).
+            poll: send the status reads (safety module MODE, puck 1 MODE) every ``status_poll_ticks``.
+        """
         c0 = time.thread_time()
         self._cpu = 0.0
         self._got = {}
@@ -301,7 +325,11 @@ class WamDriver(Startup, Commands, Feedback):
         return len(self._got) == len(self.pucks)
 
     def collect(self, deadline: Optional[float] = None) -> None:
-        """Read frames until every position reply is in or the deadline passes; None: take what is queued."""
+        """Read frames until every position reply is in or the deadline passes: the middle of a split tick.
+
+        Args:
+            deadline: on the driver's clock; None: take only what is already queued, never wait.
+        """
         c0 = time.thread_time()    # CPU time only: a blocking recv costs nothing here
         try:
             self._collect_loop(deadline)
@@ -332,7 +360,14 @@ class WamDriver(Startup, Commands, Feedback):
             on_frame(msg)
 
     def end_tick(self, now: float) -> TickResult:
-        """Use the replies collected so far: estimate, check, control, send."""
+        """Use the replies collected so far: estimate, check, control, send (the last third of a split tick).
+
+        Args:
+            now: the tick's time, as given to :meth:`begin_tick`.
+
+        Returns:
+            What the tick measured and sent.
+        """
         c0 = time.thread_time()
         r = self._end(now)
         return self._finish(r, getattr(self, "_cpu", 0.0) + time.thread_time() - c0)
@@ -432,7 +467,12 @@ class WamDriver(Startup, Commands, Feedback):
     # ------------------------------------------------------------------ diagnostics
 
     def diagnostics(self) -> dict:
-        """Plain-data status for /diagnostics: bus, safety module, per puck, cycle time, missed replies."""
+        """Plain-data status for /diagnostics: bus, safety module, per puck, cycle time, missed replies.
+
+        Returns:
+            A dict of plain values (``state`` is FAULT, LISTEN_ONLY, RUNNING, CONFIGURED or UNCONFIGURED; ``pucks``
+            one dict per puck).
+        """
         tt = np.array(self.tick_times[-1000:]) if self.tick_times else np.zeros(1)
         state = "FAULT" if self.fault else ("LISTEN_ONLY" if self.cfg.listen_only and self.running else
                                              ("RUNNING" if self.running else ("CONFIGURED" if self.configured else "UNCONFIGURED")))

@@ -68,13 +68,21 @@ class JointPid:
         return ts
 
     def follow(self, q: np.ndarray) -> None:
-        """Track the arm instead of controlling it (pucks idle): the reference is ``q``, integral and error 0."""
+        """Track the arm instead of controlling it (pucks idle): the reference is ``q``, integral and error 0.
+
+        Args:
+            q: the measured joint positions [rad].
+        """
         self.ref = q.copy()
         self.integral[:] = 0.0
         self.e_prev[:] = 0.0
 
     def hold(self, q: np.ndarray) -> None:
-        """Put the reference at ``q`` (the integral is kept)."""
+        """Put the reference at ``q`` (the integral is kept).
+
+        Args:
+            q: the joint positions [rad] to hold.
+        """
         self.ref = q.copy()
 
     def torques(self, q: Sequence[float], target: Sequence[float], gravity: Sequence[float], ts: float) -> tuple:

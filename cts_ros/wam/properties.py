@@ -18,6 +18,8 @@ _ = None
 
 
 class PuckType(Enum):
+    """A node's effective type (§2.2): it selects the property table."""
+
     UNKNOWN = "unknown"
     MONITOR = "monitor"
     MOTOR = "motor"
@@ -36,7 +38,18 @@ STAT_RESET, STAT_ERR, STAT_READY = 0, 1, 2
 
 
 def effective_type(stat: Optional[int], role: Optional[int]) -> PuckType:
-    """§2.2: STAT 0 means Monitor whatever the role; STAT 2 means the type from ROLE & 0x1F."""
+    """A node's effective type (§2.2): STAT 0 means Monitor whatever the role; STAT 2 the type from ROLE & 0x1F.
+
+    Args:
+        stat: the node's STAT; None: not read yet.
+        role: the node's ROLE; None: not read yet.
+
+    Returns:
+        The type (UNKNOWN while either is None, or for a ROLE this package does not know).
+
+    Raises:
+        ValueError: STAT is neither 0 nor 2 (1 is the error state).
+    """
     if stat is None or role is None:
         return PuckType.UNKNOWN
     if stat == STAT_RESET:
@@ -171,7 +184,14 @@ def _wide_motor(vers: int) -> frozenset:
 
 
 class PropertyTable:
-    """name <-> number for one (type, version) row."""
+    """name <-> number for one (type, version) row of libbarrett's property list (§2.2-2.4).
+
+    Args:
+        puck_type: the effective type.
+        vers: the firmware version (None: not known yet).
+        names: property name -> number.
+        wide: the names of the 32-bit properties (their replies have DLC 6).
+    """
 
     def __init__(self, puck_type: PuckType, vers: Optional[int], names: Mapping[str, int], wide: frozenset = frozenset()):
         self.puck_type = puck_type
@@ -183,7 +203,17 @@ class PropertyTable:
         self.wide = wide
 
     def number(self, name: str) -> int:
-        """Property number; KeyError names the table when this firmware has no such property."""
+        """The number of a property (synonyms allowed).
+
+        Args:
+            name: the property's name.
+
+        Returns:
+            Its number in this table.
+
+        Raises:
+            KeyError: this firmware has no such property (the message names the table).
+        """
         name = SYNONYMS.get(name, name)
         try:
             return self._by_name[name]
@@ -191,16 +221,19 @@ class PropertyTable:
             raise KeyError(f"{self.puck_type.value} firmware VERS {self.vers} has no property {name}") from None
 
     def get(self, name: str) -> Optional[int]:
+        """Returns the number of property ``name`` (synonyms allowed), or None when this firmware has none."""
         return self._by_name.get(SYNONYMS.get(name, name))
 
     def name(self, number: int) -> Optional[str]:
+        """Returns the name of property ``number``, or None when this firmware has none."""
         return self._by_number.get(number)
 
     def is_wide(self, name: str) -> bool:
-        """True for a 32-bit property: replies then use DLC 6, otherwise DLC 4."""
+        """Returns True for a 32-bit property ``name``: replies then use DLC 6, otherwise DLC 4 (§2.1)."""
         return SYNONYMS.get(name, name) in self.wide
 
     def names(self) -> dict[str, int]:
+        """Returns a copy of the table, name -> number."""
         return dict(self._by_name)
 
     def __contains__(self, name: str) -> bool:
@@ -226,6 +259,16 @@ def table_for(puck_type: PuckType, vers: Optional[int] = None) -> PropertyTable:
 
     Unknown type (or Motor/Safety before VERS is known) gives the common 8 properties; Monitor has
     one table whatever the version. Force/torque sensors are not modelled: they get the common table.
+
+    Args:
+        puck_type: the effective type (:func:`effective_type`).
+        vers: the firmware version; None: not known yet.
+
+    Returns:
+        The table (cached: one object per (type, VERS)).
+
+    Raises:
+        ValueError: a negative VERS.
     """
     if puck_type is PuckType.MONITOR:
         return PropertyTable(puck_type, vers, MONITOR_TABLE)
@@ -238,5 +281,14 @@ def table_for(puck_type: PuckType, vers: Optional[int] = None) -> PropertyTable:
 
 
 def table_for_puck(stat: Optional[int], role: Optional[int], vers: Optional[int]) -> PropertyTable:
-    """Convenience: effective type from STAT/ROLE, then :func:`table_for`."""
+    """Convenience: effective type from STAT/ROLE, then :func:`table_for`.
+
+    Args:
+        stat: the node's STAT.
+        role: the node's ROLE.
+        vers: the node's VERS.
+
+    Returns:
+        The table.
+    """
     return table_for(effective_type(stat, role), vers)

@@ -2,7 +2,8 @@
 
 Section numbers (§) refer to the Barrett WAM CAN fact sheet (barrett-wam-can.md, see README). Nothing
 here does I/O; the optional python-can helpers at the bottom only convert between ``can.Message`` and
-:class:`Frame`.
+:class:`Frame`. The puck and safety-module modes are defined here, once, for the driver and the simulator; what a
+valid host frame looks like beyond decoding is :mod:`cts_ros.wam.validation`.
 """
 
 from __future__ import annotations
@@ -76,13 +77,36 @@ class CanId:
 # --------------------------------------------------------------------------- IDs (§1.2, §1.5)
 
 def make_id(src: int, dst: int, group: bool = False) -> int:
-    """Compose an ID: ``(group ? 0x400 : 0) | src << 5 | dst``."""
+    """Compose an ID: ``(group ? 0x400 : 0) | src << 5 | dst`` (§1.2).
+
+    Args:
+        src: the sender's node ID (0 = host).
+        dst: the receiver's node ID, or a group number.
+        group: ``dst`` is a group.
+
+    Returns:
+        The 11-bit arbitration ID.
+
+    Raises:
+        ValueError: ``src`` or ``dst`` outside 0..31.
+    """
     if not 0 <= src <= MAX_NODE_ID or not 0 <= dst <= MAX_NODE_ID:
         raise ValueError(f"node/group number out of 0..31: src={src} dst={dst}")
     return (GROUP_FLAG if group else 0) | (src << NODE_ID_WIDTH) | dst
 
 
 def parse_id(arbitration_id: int) -> CanId:
+    """Decode an 11-bit ID (§1.2).
+
+    Args:
+        arbitration_id: the frame's ID.
+
+    Returns:
+        Its group flag, sender and receiver.
+
+    Raises:
+        ProtocolError: not an 11-bit ID.
+    """
     if not 0 <= arbitration_id <= MAX_STD_ID:
         raise ProtocolError(f"not an 11-bit ID: {arbitration_id:#x}")
     return CanId(bool(arbitration_id & GROUP_FLAG), (arbitration_id & FROM_MASK) >> NODE_ID_WIDTH,
@@ -90,20 +114,22 @@ def parse_id(arbitration_id: int) -> CanId:
 
 
 def host_to_node(node: int) -> int:
+    """Returns the ID of a frame from the host to node ``node`` (§1.2)."""
     return make_id(HOST_ID, node)
 
 
 def host_to_group(group: int) -> int:
+    """Returns the ID of a frame from the host to group ``group`` (§1.2, §1.4)."""
     return make_id(HOST_ID, group, group=True)
 
 
 def property_reply_id(node: int) -> int:
-    """§1.5: property replies go from the node to group 6."""
+    """Returns the ID of node ``node``'s property replies: from the node to group 6 (§1.5)."""
     return make_id(node, GROUP_PROPERTY, group=True)
 
 
 def position_reply_id(node: int) -> int:
-    """§1.5: packed position replies go from the puck to group 3."""
+    """Returns the ID of puck ``node``'s packed position replies: from the puck to group 3 (§1.5)."""
     return make_id(node, GROUP_POSITION, group=True)
 
 
@@ -115,13 +141,34 @@ def _check_prop(prop: int) -> None:
 
 
 def get_request(dst: int, prop: int, group: bool = False) -> Frame:
-    """DLC 1 ``[prop]`` to a node or a group."""
+    """A get: DLC 1 ``[prop]`` to a node or a group (§2.1).
+
+    Args:
+        dst: the node ID or group number.
+        prop: the property number (0..127).
+        group: ``dst`` is a group.
+
+    Returns:
+        The frame.
+    """
     _check_prop(prop)
     return Frame(make_id(HOST_ID, dst, group), bytes([prop]))
 
 
 def encode_property_value(prop: int, value: int, dlc: int = 6) -> bytes:
-    """``[prop|0x80, 0x00, value LE]``: DLC 4 carries 16 bits, DLC 6 carries 32 bits (§2.1)."""
+    """``[prop|0x80, 0x00, value LE]``: DLC 4 carries 16 bits, DLC 6 carries 32 bits (§2.1).
+
+    Args:
+        prop: the property number (0..127).
+        value: the value, signed or unsigned within the DLC's width.
+        dlc: 4 or 6.
+
+    Returns:
+        The payload.
+
+    Raises:
+        ValueError: a bad property number, DLC, or a value that does not fit.
+    """
     _check_prop(prop)
     if dlc == 4:
         lo, hi = -(1 << 15), (1 << 16) - 1
@@ -136,12 +183,33 @@ def encode_property_value(prop: int, value: int, dlc: int = 6) -> bytes:
 
 
 def set_request(dst: int, prop: int, value: int, group: bool = False, dlc: int = 6) -> Frame:
-    """A set; libbarrett always sends DLC 6 (§2.1), so that is the default."""
+    """A set; libbarrett always sends DLC 6 (§2.1), so that is the default.
+
+    Args:
+        dst: the node ID or group number.
+        prop: the property number.
+        value: the value.
+        group: ``dst`` is a group.
+        dlc: 4 or 6.
+
+    Returns:
+        The frame.
+    """
     return Frame(make_id(HOST_ID, dst, group), encode_property_value(prop, value, dlc))
 
 
 def property_reply(src: int, prop: int, value: int, dlc: int = 4) -> Frame:
-    """A puck's answer to a get: shaped like a set, sent to group 6 (§2.1)."""
+    """A puck's answer to a get: shaped like a set, sent to group 6 (§2.1).
+
+    Args:
+        src: the answering node.
+        prop: the property number.
+        value: the value.
+        dlc: 4 (16 bits) or 6 (32 bits).
+
+    Returns:
+        The frame.
+    """
     return Frame(property_reply_id(src), encode_property_value(prop, value, dlc))
 
 
@@ -150,6 +218,15 @@ def decode_property_value(data: bytes) -> tuple[int, int]:
 
     The width comes from the DLC, not from a table (§2.1 advice); the value is sign-extended from
     bit 7 of the last byte received (§2.1 "Sign of a value").
+
+    Args:
+        data: the payload.
+
+    Returns:
+        ``(prop, value)``.
+
+    Raises:
+        ProtocolError: not DLC 4 or 6, no set bit, or byte 1 not 0.
     """
     if len(data) not in (4, 6):
         raise ProtocolError(f"property set/reply needs DLC 4 or 6, got {len(data)}")
@@ -167,6 +244,16 @@ def encode_22bit(counts: int, header: int = 0x80) -> bytes:
 
     §4 advice: the fake sends bit 7 = 1, bit 6 = 0, which every known parser accepts. Counts outside
     the 22-bit range wrap, as a 22-bit field must (⚠ what a real puck does there is not known).
+
+    Args:
+        counts: the encoder count.
+        header: bits 7-6 of byte 0.
+
+    Returns:
+        The three bytes.
+
+    Raises:
+        ValueError: ``header`` uses bits below 6.
     """
     if header & 0x3F:
         raise ValueError("header may only use bits 7-6")
@@ -175,13 +262,29 @@ def encode_22bit(counts: int, header: int = 0x80) -> bytes:
 
 
 def decode_22bit(b: bytes) -> int:
-    """Bits 7-6 of byte 0 are ignored (libbarrett masks them); bit 21 is the sign (§4)."""
+    """Decode a packed 22-bit count: bits 7-6 of byte 0 are ignored (libbarrett masks them); bit 21 is the sign (§4).
+
+    Args:
+        b: at least three bytes.
+
+    Returns:
+        The signed count.
+    """
     raw = ((b[0] & 0x3F) << 16) | (b[1] << 8) | b[2]
     return raw - (1 << 22) if raw & (1 << 21) else raw
 
 
 def encode_position(counts: int, secondary: Optional[int] = None, header: int = 0x80) -> bytes:
-    """DLC 3 (motor encoder) or DLC 6 (motor + joint encoder) payload (§4)."""
+    """DLC 3 (motor encoder) or DLC 6 (motor + joint encoder) payload (§4).
+
+    Args:
+        counts: the motor encoder count.
+        secondary: the joint encoder count; None: DLC 3.
+        header: bits 7-6 of byte 0 of each field.
+
+    Returns:
+        The payload.
+    """
     out = encode_22bit(counts, header)
     if secondary is not None:
         out += encode_22bit(secondary, header)
@@ -189,7 +292,17 @@ def encode_position(counts: int, secondary: Optional[int] = None, header: int = 
 
 
 def decode_position(data: bytes) -> tuple[int, Optional[int]]:
-    """``(motor_counts, secondary_counts or None)`` from a DLC 3 or DLC 6 reply (§4)."""
+    """Decode a packed position reply (§4).
+
+    Args:
+        data: a DLC 3 or DLC 6 payload.
+
+    Returns:
+        ``(motor_counts, secondary_counts or None)``.
+
+    Raises:
+        ProtocolError: another DLC.
+    """
     if len(data) == 3:
         return decode_22bit(data), None
     if len(data) == 6:
@@ -198,18 +311,37 @@ def decode_position(data: bytes) -> tuple[int, Optional[int]]:
 
 
 def position_request(p_prop: int, group: int = GROUP_WAM) -> Frame:
-    """One DLC-1 get of P to the whole WAM (§4: group 4, ``0x404 [0x30]`` on modern firmware)."""
+    """One DLC-1 get of P to the whole WAM (§4: group 4, ``0x404 [0x30]`` on modern firmware).
+
+    Args:
+        p_prop: the number of P in the pucks' table.
+        group: the group of the pucks.
+
+    Returns:
+        The frame.
+    """
     return get_request(group, p_prop, group=True)
 
 
 def position_reply(src: int, counts: int, secondary: Optional[int] = None, header: int = 0x80) -> Frame:
+    """Returns puck ``src``'s packed position reply (§4; see :func:`encode_position` for the rest)."""
     return Frame(position_reply_id(src), encode_position(counts, secondary, header))
 
 
 # --------------------------------------------------------------------------- torques (§5)
 
 def clamp_torque(value: float) -> int:
-    """Clamp to +-8191 then floor, as libbarrett does (§5 "Saturation")."""
+    """Clamp to +-8191 then floor, as libbarrett does (§5 "Saturation").
+
+    Args:
+        value: a torque in puck units.
+
+    Returns:
+        The puck torque.
+
+    Raises:
+        ValueError: NaN: it never reaches the bus.
+    """
     import math
 
     if value != value:  # NaN never reaches the bus
@@ -218,7 +350,18 @@ def clamp_torque(value: float) -> int:
 
 
 def encode_packed_torques(values: Sequence[int], t_prop: int) -> bytes:
-    """``[T|0x80]`` + four 14-bit two's-complement values packed MSB-first into 7 bytes (§5)."""
+    """``[T|0x80]`` + four 14-bit two's-complement values packed MSB-first into 7 bytes (§5).
+
+    Args:
+        values: the four slots' torques, each within +-8191.
+        t_prop: the number of T in the pucks' table.
+
+    Returns:
+        The 8-byte payload.
+
+    Raises:
+        ValueError: not four values, a value outside +-8191, or a bad property number.
+    """
     if len(values) != 4:
         raise ValueError("a packed torque frame holds exactly 4 values")
     ints = []
@@ -235,7 +378,17 @@ def encode_packed_torques(values: Sequence[int], t_prop: int) -> bytes:
 
 
 def decode_packed_torques(data: bytes) -> tuple[int, tuple[int, int, int, int]]:
-    """``(t_prop, (v1, v2, v3, v4))``; accepts the full 14-bit range including -8192."""
+    """Decode a packed torque frame (§5); the full 14-bit range is accepted, -8192 included.
+
+    Args:
+        data: the 8-byte payload.
+
+    Returns:
+        ``(t_prop, (v1, v2, v3, v4))``.
+
+    Raises:
+        ProtocolError: not DLC 8, or no set bit in the header.
+    """
     if len(data) != 8:
         raise ProtocolError(f"packed torque frame needs DLC 8, got {len(data)}")
     if not data[0] & SET_FLAG:
@@ -258,6 +411,19 @@ def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Seque
 
     ``pidx[i]`` is puck i+1's slot (1-4); by default pucks 1-4 use slots 1-4 and 5-7 use 1-3.
     Unused slots are 0.
+
+    Args:
+        puck_torques: the 7 pucks' torques, within +-8191.
+        t_prop: the number of T in the pucks' table.
+        pidx: each puck's slot; None: the default layout.
+        lower_group: the group of pucks 1-4.
+        upper_group: the group of pucks 5-7.
+
+    Returns:
+        The two frames, lower group first.
+
+    Raises:
+        ValueError: not 7 torques, a slot outside 1..4, or a torque outside +-8191.
     """
     if len(puck_torques) != 7:
         raise ValueError("need 7 puck torques")
@@ -273,79 +439,13 @@ def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Seque
             Frame(host_to_group(upper_group) if up_id is None else up_id, encode_packed_torques(upper, t_prop))]
 
 
-# --------------------------------------------------------------------------- validation
-
-@dataclass(frozen=True)
-class HostFrameRules:
-    """What a host frame may look like beyond the bare byte rules.
-
-    ``t_prop``: the torque property number the pucks use (header must be ``0x80|t_prop``);
-    ``torque_groups``: groups that take packed torques; ``torque_limit``: largest |slot| allowed
-    (e.g. the safety TL2 or the MT of the pucks); ``None`` skips a check.
-    """
-
-    t_prop: Optional[int] = None
-    torque_groups: frozenset = frozenset({GROUP_LOWER_WAM, GROUP_UPPER_WAM})
-    torque_limit: Optional[int] = MAX_PUCK_TORQUE
-
-
-def validate_host_frame(arbitration_id: int, data: bytes, rules: HostFrameRules = HostFrameRules(),
-                        is_extended: bool = False, is_remote: bool = False) -> Optional[str]:
-    """Return why a frame the host sent breaks the protocol, or None when it is valid.
-
-    Valid host frames (§2.1, §4, §5): a get (DLC 1, bit 7 clear), a set (DLC 4/6, bit 7 set, byte 1
-    = 0), or a packed torque (DLC 8 to a torque group, header 0x80|T, slots within limits). The
-    sender must be the host (0); the receiver a node 1..31 or a non-feedback group.
-    """
-    if is_extended:
-        return "extended (29-bit) ID: the WAM uses 11-bit IDs only (§1.1)"
-    if is_remote:
-        return "remote frame: the protocol has none"
-    try:
-        cid = parse_id(arbitration_id)
-    except ProtocolError as e:
-        return str(e)
-    if cid.src != HOST_ID:
-        return f"sender field is {cid.src}, the host is 0 (§1.2)"
-    if cid.group and cid.dst in FEEDBACK_GROUPS:
-        return f"host frame to feedback group {cid.dst} (§1.4)"
-    if not cid.group and cid.dst == HOST_ID:
-        return "host frame addressed to node 0 (the host itself)"
-    n = len(data)
-    if n == 0:
-        return "empty frame (DLC 0)"
-    if n == 1:
-        return None if not data[0] & SET_FLAG else "DLC 1 frame with bit 7 set: a set needs a value"
-    if n in (4, 6):
-        if not data[0] & SET_FLAG:
-            return f"DLC {n} frame without the set bit (§2.1)"
-        if data[1] != 0:
-            return f"set with byte 1 = {data[1]:#04x}, must be 0 (§2.1)"
-        return None
-    if n == 8:
-        if not (cid.group and cid.dst in rules.torque_groups):
-            return f"DLC 8 frame to {'group' if cid.group else 'node'} {cid.dst}: only packed torques to groups 1/2 (§5)"
-        if rules.t_prop is not None and data[0] != (rules.t_prop | SET_FLAG):
-            return f"packed torque header {data[0]:#04x}, expected {rules.t_prop | SET_FLAG:#04x} (§5)"
-        try:
-            _, vals = decode_packed_torques(data)
-        except ProtocolError as e:
-            return str(e)
-        if any(v == TORQUE_FIELD_MIN for v in vals):
-            return "packed torque slot = -8192: libbarrett never sends it (§5)"
-        if rules.torque_limit is not None and any(abs(v) > rules.torque_limit for v in vals):
-            return f"packed torque {vals} exceeds the limit {rules.torque_limit}"
-        return None
-    return f"DLC {n}: no host message has that length (§2.1, §5)"
-
-
 # --------------------------------------------------------------------------- python-can helpers
 
 _Message = None   # can.Message, imported on first use: the codec itself does not need python-can
 
 
 def to_message(frame: Frame):
-    """Frame -> ``can.Message`` (standard ID, data frame)."""
+    """Returns ``frame`` as a ``can.Message`` (standard ID, data frame)."""
     global _Message
     if _Message is None:
         import can
@@ -355,11 +455,20 @@ def to_message(frame: Frame):
 
 
 def from_message(msg) -> Frame:
+    """Returns the :class:`Frame` of a ``can.Message``."""
     return Frame(int(msg.arbitration_id), bytes(msg.data))
 
 
 def frame_bits(dlc: int, worst_case: bool = False) -> int:
-    """Bits on the wire of a standard data frame: 47 + 8·DLC, plus stuff bits in the worst case (§9)."""
+    """Bits on the wire of a standard data frame: 47 + 8·DLC, plus stuff bits in the worst case (§9).
+
+    Args:
+        dlc: the data length.
+        worst_case: count the most stuff bits the frame can have.
+
+    Returns:
+        The number of bits.
+    """
     bits = 47 + 8 * dlc
     return bits + (33 + 8 * dlc) // 4 if worst_case else bits
 

@@ -13,8 +13,15 @@ from typing import Callable
 
 
 class SimClock:
-    """Simulated seconds, advanced by its owner. ``real_time``: pace :meth:`advance` to at most real time (False:
-    as fast as the host can, for offline runs and tests)."""
+    """Simulated seconds, advanced by its owner.
+
+    Args:
+        t0: the start time [s].
+        real_time: pace :meth:`advance` to at most real time (False: as fast as the host can, for offline runs and
+            tests).
+        wall: the wall clock that pacing reads.
+        wall_sleep: the wall-clock wait that pacing uses.
+    """
 
     def __init__(self, t0: float = 0.0, real_time: bool = True, wall: Callable[[], float] = time.monotonic,
                  wall_sleep: Callable[[float], None] = time.sleep) -> None:
@@ -27,16 +34,28 @@ class SimClock:
         self.behind = 0          # advances that found the wall clock more than a step past their instant
 
     def now(self) -> float:
+        """Returns the simulated time [s]."""
         return self.t
 
     def sleep(self, dt: float) -> None:
-        """A wait in simulated time (the driver's start-up waits): the clock moves on, no wall time is spent."""
+        """A wait in simulated time (the driver's start-up waits): the clock moves on, no wall time is spent.
+
+        Args:
+            dt: simulated seconds; none for dt <= 0.
+        """
         if dt > 0:
             self.t += dt
 
     def advance(self, dt: float) -> float:
         """One step of the simulation: the clock moves ``dt`` on; with ``real_time``, first wait (wall) until
-        that instant is due, so the simulation never runs faster than real time. Returns the new time."""
+        that instant is due, so the simulation never runs faster than real time.
+
+        Args:
+            dt: the step [s] (the driver: one control period).
+
+        Returns:
+            The new simulated time [s].
+        """
         self.t += dt
         if self.real_time:
             w = self.wall()
@@ -53,7 +72,7 @@ class SimClock:
         return self.t
 
     def real_time_factor(self) -> float:
-        """Simulated seconds per wall second since the first advance (nan before)."""
+        """Returns simulated seconds per wall second since the first advance (nan before)."""
         if self._wall0 is None:
             return float("nan")
         elapsed = self.wall() - self._wall0

@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from cts_ros.wam import protocol as pr
+from cts_ros.wam.validation import HostFrameRules, validate_host_frame
 from cts_ros.wam.properties import (PuckType, effective_type, table_for, table_for_puck, MOTOR_BOUNDARIES,
                                     ROLE_SAFETY, ROLE_TATER, ROLE_GIMBALS, ROLE_BHAND, ROLE_FORCE_TORQUE)
 
@@ -261,7 +262,7 @@ def test_torque_frames_groups_and_pidx_section_5():
     *pr.torque_frames([100, -1, 0, 8191, 0, 0, 0], 42),  # §5
 ])
 def test_validator_accepts_protocol_frames(frame):
-    assert pr.validate_host_frame(*frame) is None
+    assert validate_host_frame(*frame) is None
 
 
 @pytest.mark.parametrize("arb,data,why", [
@@ -282,17 +283,17 @@ def test_validator_accepts_protocol_frames(frame):
     (0x401, h("AA80000000000000"), "-8192"),
 ])
 def test_validator_rejects(arb, data, why):
-    reason = pr.validate_host_frame(arb, data)
+    reason = validate_host_frame(arb, data)
     assert reason is not None and why in reason
 
 
 def test_validator_rules_and_flags():
     frame = pr.torque_frames([5000, 0, 0, 0, 0, 0, 0], 42)[0]
-    assert pr.validate_host_frame(*frame) is None
-    assert "exceeds" in pr.validate_host_frame(*frame, pr.HostFrameRules(torque_limit=5204 - 1000))
-    assert "header" in pr.validate_host_frame(*frame, pr.HostFrameRules(t_prop=9))
-    assert "extended" in pr.validate_host_frame(0x003, h("05"), is_extended=True)
-    assert "remote" in pr.validate_host_frame(0x003, h("05"), is_remote=True)
+    assert validate_host_frame(*frame) is None
+    assert "exceeds" in validate_host_frame(*frame, HostFrameRules(torque_limit=5204 - 1000))
+    assert "header" in validate_host_frame(*frame, HostFrameRules(t_prop=9))
+    assert "extended" in validate_host_frame(0x003, h("05"), is_extended=True)
+    assert "remote" in validate_host_frame(0x003, h("05"), is_remote=True)
 
 
 def test_frame_bits_section_9():

@@ -25,9 +25,19 @@ SEVEN_SEGMENT = {"0": 0x3F, "1": 0x06, "2": 0x5B, "3": 0x4F, "4": 0x66, "5": 0x6
                  "A": 0x77, "E": 0x79, "H": 0x76, "L": 0x38}
 
 
-
 def encode_pen(button: int, activate_light: bool, idle_light: bool, char: str, fields: dict) -> int:
-    """Build a PEN value (§7.3): bits 27-26 button, 25/24 lights, 23-16 7-segment, 14-0 five 3-bit fields."""
+    """Build a PEN value (§7.3): bits 27-26 button, 25/24 lights, 23-16 7-segment, 14-0 five 3-bit fields.
+
+    Args:
+        button: the pendant's button state (0b11: none).
+        activate_light: the Activate light is on.
+        idle_light: the Idle light is on.
+        char: the 7-segment display's character (a key of SEVEN_SEGMENT).
+        fields: name (PEN_FIELDS) -> PEN_SAFE / PEN_WARNING / PEN_FAULT; missing ones are safe.
+
+    Returns:
+        The property value.
+    """
     v = (button & 3) << 26 | int(activate_light) << 25 | int(idle_light) << 24 | SEVEN_SEGMENT[char] << 16
     for i, name in enumerate(PEN_FIELDS):
         v |= (fields.get(name, PEN_SAFE) & 7) << (3 * i)
@@ -35,7 +45,14 @@ def encode_pen(button: int, activate_light: bool, idle_light: bool, char: str, f
 
 
 def decode_pen(value: int) -> dict:
-    """Inverse of :func:`encode_pen`: ``{'button':…, 'activate_light':…, 'idle_light':…, 'char':…, 'VELOCITY': 'SAFE'…}``."""
+    """The inverse of :func:`encode_pen`.
+
+    Args:
+        value: a PEN value.
+
+    Returns:
+        ``{'button':…, 'activate_light':…, 'idle_light':…, 'char':…, 'VELOCITY': 'SAFE'…}``.
+    """
     names = {PEN_SAFE: "SAFE", PEN_WARNING: "WARNING", PEN_FAULT: "FAULT"}
     seg = (value >> 16) & 0xFF
     out = {"button": {0b11: "NONE", 0b10: "IDLE", 0b01: "ACTIVATE", 0b00: "ESTOP"}[(value >> 26) & 3],
@@ -67,7 +84,15 @@ class PuckSpec:
 
 
 def default_pucks(vers: int = 175, joint_encoders: bool = False) -> list[PuckSpec]:
-    """Pucks 1-7 in the layout OWD writes (§1.4: A/B/C = 0/1/4 and 0/2/4), typical IPNM and MT (§5, §3.2)."""
+    """Pucks 1-7 in the layout OWD writes (§1.4: A/B/C = 0/1/4 and 0/2/4), typical IPNM and MT (§5, §3.2).
+
+    Args:
+        vers: the firmware version of every puck.
+        joint_encoders: J1-J4 have joint encoders (DLC-6 position replies, §4).
+
+    Returns:
+        The 7 specs.
+    """
     out = []
     for i in range(7):
         nid = i + 1
@@ -101,11 +126,18 @@ class SafetySpec:
     velocity_joints: tuple = ("wam_j4", "wam_j6")
 
 
-
 # --------------------------------------------------------------------------- devices
 
 class Device:
-    """State common to the motor pucks and the safety module: STAT, table, groups, properties."""
+    """State common to the motor pucks and the safety module: STAT, table, groups, properties.
+
+    Args:
+        node_id: the node ID.
+        vers: the firmware version.
+        role: the ROLE property.
+        puck_type: the type after a wake (its table; in STAT 0 the monitor table answers).
+        stat: the STAT it powers up in.
+    """
 
     def __init__(self, node_id: int, vers: int, role: int, puck_type: PuckType, stat: int):
         self.node_id = node_id
@@ -118,12 +150,15 @@ class Device:
 
     @property
     def table(self) -> PropertyTable:
+        """The property table it answers from now (§2.2: the monitor's in STAT 0)."""
         return table_for(PuckType.MONITOR if self.stat == STAT_RESET else self.puck_type, self.vers)
 
     def groups(self) -> tuple:
+        """Returns its groups ``(GRPA, GRPB, GRPC)`` (§1.4)."""
         return self.props.get("GRPA", -1), self.props.get("GRPB", -1), self.props.get("GRPC", -1)
 
     def value(self, name: str) -> Optional[int]:
+        """Returns the value of property ``name``, or None when it has none."""
         if name == "VERS":
             return self.vers
         if name == "ROLE":
@@ -136,6 +171,12 @@ class Device:
 
 
 class SimPuck(Device):
+    """A motor puck, STAT 0 at power-up (§3.1).
+
+    Args:
+        spec: its factory values.
+    """
+
     def __init__(self, spec: PuckSpec):
         super().__init__(spec.node_id, spec.vers, spec.role, PuckType.MOTOR, STAT_RESET)
         self.spec = spec
@@ -149,10 +190,17 @@ class SimPuck(Device):
 
     @property
     def has_joint_encoder(self) -> bool:
+        """Its position replies carry a joint encoder count too (DLC 6, §4)."""
         return bool(self.role & ROLE_OPT_JOINT_ENCODER)
 
 
 class SimSafety(Device):
+    """The safety module (node 10), IDLE at power-up (§7.2).
+
+    Args:
+        spec: its factory values and behaviour.
+    """
+
     def __init__(self, spec: SafetySpec):
         super().__init__(pr.SAFETY_ID, spec.vers, spec.role, PuckType.SAFETY,
                          STAT_READY if spec.starts_ready else STAT_RESET)
@@ -166,6 +214,7 @@ class SimSafety(Device):
         self.last_config_set: Optional[float] = None
 
     def value(self, name: str) -> Optional[int]:
+        """Returns the value of property ``name`` (MODE and PEN from its state), or None when it has none."""
         if name == "MODE":
             return self.mode
         if name == "PEN":
@@ -173,6 +222,7 @@ class SimSafety(Device):
         return super().value(name)
 
     def pen(self) -> int:
+        """Returns the PEN value (§7.3) for the module's mode and fault fields."""
         char = {SAFETY_ESTOP: "E", SAFETY_IDLE: "0", SAFETY_ACTIVE: "A"}[self.mode]  # ⚠ display mapping assumed
         if self.fields["HEARTBEAT"] == PEN_FAULT:
             char = "H"

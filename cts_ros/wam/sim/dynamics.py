@@ -94,7 +94,14 @@ class ArmDynamics:
         self._stop_k_l, self._stop_d_l = self.stop_k.tolist(), self.stop_d.tolist()
 
     def advance_to(self, t: float) -> None:
-        """Integrate the arm up to time t (semi-implicit Euler at ``sim_dt``) and run the timed checks."""
+        """Integrate the arm up to time t (semi-implicit Euler at ``sim_dt``) and run the timed checks.
+
+        Args:
+            t: the time [s]; a remainder below one ``sim_dt`` is integrated on a later call.
+
+        Raises:
+            FloatingPointError: the integration diverged.
+        """
         with self.lock:
             dt = self.params.sim_dt
             inputs = None
@@ -110,7 +117,11 @@ class ArmDynamics:
                 self._timers(t)
 
     def skip_to(self, t: float) -> None:
-        """Jump the clock to t without integrating (the arm freezes): used when a slow host falls behind."""
+        """Jump the clock to t without integrating (the arm freezes): used when a slow host falls behind.
+
+        Args:
+            t: the time [s]; earlier than now: nothing happens.
+        """
         with self.lock:
             if t > self.t:
                 self._timers(t)
@@ -124,7 +135,7 @@ class ArmDynamics:
         return self._cts_arr
 
     def motor_torque(self) -> np.ndarray:
-        """Motor torques the pucks apply now [N·m]: the packed command in TORQUE mode, clamped to MT."""
+        """Returns the motor torques the pucks apply now [N·m]: the packed command in TORQUE mode, clamped to MT."""
         out = np.zeros(arm.DOF)
         for i, p in enumerate(self.pucks.values()):
             if p.powered and p.stat == STAT_READY and p.props["MODE"] == MODE_TORQUE:
@@ -189,6 +200,6 @@ class ArmDynamics:
         return raw[p.node_id - 1]
 
     def counts(self) -> np.ndarray:
-        """What each puck's P currently reads (before the 22-bit packing)."""
+        """Returns what each puck's P currently reads (before the 22-bit packing)."""
         return np.array([self._raw_counts(p) + p.offset for p in self.pucks.values()])
 

@@ -28,6 +28,17 @@ class FakeWam:
     heartbeat then lapses). That is long, because a live host in lockstep may wait that long for its controller
     (a slow host planning a move) and its simulated time must stand still meanwhile.
     (The in-process simulation is not this class: it is the bus backend ``sim``, :mod:`cts_ros.wam.bus`.)
+
+    Args:
+        bus: the python-can bus the host is on.
+        sim: the simulated arm.
+        max_catchup: wall-clock threaded use: never integrate more than this backlog [s] at once.
+        clock: the wall clock that threaded use maps onto simulation time.
+        tick_period: the host's position requests are the clock, one period each; None: the wall clock.
+        free_after: tick clock: wall seconds without a request after which the clock follows the wall clock.
+
+    Raises:
+        ValueError: ``tick_period`` not > 0.
     """
 
     def __init__(self, bus, sim: SimWam, max_catchup: float = 0.05, clock: Callable[[], float] = time.monotonic,
@@ -44,18 +55,24 @@ class FakeWam:
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
         self.sent = 0
-        self.send_errors = 0
         self._clock_base: Optional[tuple[float, float]] = None
         self._wall_mark: Optional[float] = None       # tick clock: the wall time the simulated clock last moved at
         self._last_request_wall: Optional[float] = None
 
     def poll(self, now: float, timeout: float = 0.0, advance_first: bool = True) -> int:
         """Take every frame waiting on the bus (waiting up to ``timeout`` for the first), handle it, send the
-        replies that are due, and integrate the arm to ``now``. Returns the number of frames taken.
+        replies that are due, and integrate the arm to ``now``.
 
-        ``advance_first`` (stepped use): integrate to ``now`` before answering, so replies show the arm at
-        ``now``. The thread answers first and integrates afterwards, as a puck samples its encoder at once;
-        a slow host then delays the dynamics, not the replies."""
+        Args:
+            now: the simulation time [s].
+            timeout: wall seconds to wait for the first frame.
+            advance_first: (stepped use) integrate to ``now`` before answering, so replies show the arm at
+                ``now``. The thread answers first and integrates afterwards, as a puck samples its encoder at once;
+                a slow host then delays the dynamics, not the replies.
+
+        Returns:
+            The number of frames taken.
+        """
         n = 0
         if advance_first:
             self.sim.advance_to(now)
@@ -73,6 +90,7 @@ class FakeWam:
         return n
 
     def flush(self, now: float) -> None:
+        """Send the replies due by ``now`` (simulation time); a failed send is logged, never raised."""
         if not self._pending:
             return
         self._pending.sort(key=lambda x: x[0])
@@ -82,14 +100,20 @@ class FakeWam:
                 self.bus.send(pr.to_message(fr))
                 self.sent += 1
             except Exception as e:  # noqa: BLE001 - a full queue must not kill the fake
-                self.send_errors += 1
                 log.warning("fake_wam send failed: %s", e)
 
     # ------------------------------------------------------------------ the host's ticks as the clock
 
     def poll_ticks(self, timeout: float = 0.0) -> int:
         """Tick-clock use (``tick_period``): take the frames waiting on the bus, each at the simulated time it
-        arrives at (a position request first moves the clock one period on), answer at once."""
+        arrives at (a position request first moves the clock one period on), answer at once.
+
+        Args:
+            timeout: wall seconds to wait for the first frame.
+
+        Returns:
+            The number of frames taken.
+        """
         n = 0
         msg = self.bus.recv(timeout=timeout)
         while True:
@@ -132,13 +156,18 @@ class FakeWam:
     # ------------------------------------------------------------------ threaded
 
     def now(self) -> float:
-        """Simulation time (mapped from the wall clock in wall-clock threaded use)."""
+        """Returns the simulation time [s] (mapped from the wall clock in wall-clock threaded use)."""
         base = self._clock_base
         if base is None or self.tick_period is not None:
             return self.sim.t
         return base[1] + (self.clock() - base[0])
 
     def start(self, idle_wait: float = 0.0005) -> None:
+        """Run in a daemon thread of its own (no-op when it runs already).
+
+        Args:
+            idle_wait: wall seconds the thread waits for a frame before it looks at its clock again.
+        """
         if self._thread is not None:
             return
         self._stop.clear()
@@ -176,6 +205,7 @@ class FakeWam:
                 time.sleep(0.01)
 
     def stop(self) -> None:
+        """Stop the thread (waits up to 2 s for it)."""
         if self._thread is None:
             return
         self._stop.set()

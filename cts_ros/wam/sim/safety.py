@@ -40,7 +40,11 @@ class SafetyModule:
     # ------------------------------------------------------------------ pendant (the person at the arm)
 
     def activate(self) -> bool:
-        """Shift+Activate: only from IDLE with no fault showing; the module then puts the pucks in TORQUE."""
+        """Shift+Activate: only from IDLE with no fault showing; the module then puts the pucks in TORQUE.
+
+        Returns:
+            Whether the arm is now active.
+        """
         with self.lock:
             s = self.safety
             if s.mode != SAFETY_IDLE or any(f == PEN_FAULT for f in s.fields.values()):
@@ -76,7 +80,11 @@ class SafetyModule:
                 p.torque_cmd = 0
 
     def reset_puck(self, node_id: int) -> None:
-        """Fault injection: a puck reboots into monitor firmware (STAT 0, MODE IDLE)."""
+        """Fault injection: a puck reboots into monitor firmware (STAT 0, MODE IDLE).
+
+        Args:
+            node_id: the puck (1..7).
+        """
         with self.lock:
             self._reset_puck(self.pucks[node_id])
 

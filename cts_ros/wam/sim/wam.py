@@ -25,6 +25,7 @@ from .. import arm
 from .. import protocol as pr
 from ..properties import STAT_READY, STAT_RESET
 from ..protocol import MODE_IDLE, MODE_TORQUE
+from ..validation import HostFrameRules, validate_host_frame
 from .devices import Device, PEN_SAFE, PEN_WARNING, PuckSpec, SafetySpec, SimPuck, SimSafety, default_pucks
 from .dynamics import ArmDynamics, SimParams
 from .safety import SafetyModule
@@ -50,6 +51,9 @@ class FrameLog:
     Used like the deque it replaces (append, len, iteration, indexing and slices, clear), but stored as three
     deques of plain numbers and bytes: a long simulated run then adds no objects for Python's cyclic garbage
     collector to track and traverse (two per frame before), so its collections stay short and rare.
+
+    Args:
+        maxlen: the most frames kept; None: all.
     """
 
     def __init__(self, maxlen: Optional[int] = None):
@@ -59,12 +63,14 @@ class FrameLog:
         self._data: deque = deque(maxlen=maxlen)
 
     def append(self, item: tuple) -> None:
+        """Log one ``(t, Frame)``."""
         t, frame = item
         self._t.append(t)
         self._id.append(frame.arbitration_id)
         self._data.append(frame.data)
 
     def clear(self) -> None:
+        """Forget every frame."""
         self._t.clear()
         self._id.clear()
         self._data.clear()
@@ -87,6 +93,8 @@ class FrameLog:
 
 @dataclass
 class Violation:
+    """A host frame that broke the protocol: when, which, and why."""
+
     t: float
     frame: pr.Frame
     reason: str
@@ -98,7 +106,19 @@ class Violation:
 # --------------------------------------------------------------------------- the simulated arm
 
 class SimWam(ArmDynamics, SafetyModule):
-    """Seven pucks, the safety module and the arm, stepped with explicit times (seconds, any origin)."""
+    """Seven pucks, the safety module and the arm, stepped with explicit times (seconds, any origin).
+
+    Args:
+        model: the pinocchio model of the arm (copied: the rotors' inertia is added to it).
+        pucks: the 7 motor pucks; None: :func:`~cts_ros.wam.sim.devices.default_pucks`.
+        safety: the safety module; None: the defaults.
+        params: dynamics and puck behaviour; None: the defaults.
+        faults: fault injection; None: none.
+        t0: the start time [s].
+
+    Raises:
+        ValueError: not pucks 1..7, a model without 7 DOF, or ``sim_dt`` too large to be stable.
+    """
 
     def __init__(self, model, pucks: Optional[Sequence[PuckSpec]] = None, safety: Optional[SafetySpec] = None,
                  params: Optional[SimParams] = None, faults: Optional[FaultInjection] = None, t0: float = 0.0):
@@ -119,7 +139,7 @@ class SimWam(ArmDynamics, SafetyModule):
         self.received = FrameLog(maxlen=200000)   # (t, Frame) of every host frame, for tests
         self._targets: dict[int, list] = {}       # CAN ID -> the devices it reaches (cleared by every set)
         self._cts_key: Optional[tuple] = None
-        self._rules_cache: Optional[pr.HostFrameRules] = None
+        self._rules_cache: Optional[HostFrameRules] = None
         self._cts_arr = np.zeros(arm.DOF)
         self._get_verdicts: dict[tuple, Optional[str]] = {}   # a get's validation, by (ID, bytes, ext, remote)
         self.lock = threading.RLock()
@@ -137,7 +157,17 @@ class SimWam(ArmDynamics, SafetyModule):
 
     def handle(self, frame: pr.Frame, t: Optional[float] = None, is_extended: bool = False,
                is_remote: bool = False) -> list[tuple[float, pr.Frame]]:
-        """Process one frame the host sent at time t; returns ``[(due_time, reply_frame), …]``."""
+        """Process one frame the host sent; a frame that breaks the protocol is logged in :attr:`violations`.
+
+        Args:
+            frame: the host's frame.
+            t: its time [s]: the arm is first integrated to it; None: now (``self.t``).
+            is_extended: it has a 29-bit ID.
+            is_remote: it is a remote frame.
+
+        Returns:
+            The replies as ``[(due_time, reply_frame), …]`` (after fault injection).
+        """
         with self.lock:
             if t is not None:
                 self.advance_to(t)
@@ -150,12 +180,12 @@ class SimWam(ArmDynamics, SafetyModule):
             if len(data) == 1 and key in self._get_verdicts:
                 reason = self._get_verdicts[key]
             else:
-                reason = pr.validate_host_frame(arb, data, self._rules(), is_extended=is_extended, is_remote=is_remote)
+                reason = validate_host_frame(arb, data, self._rules(), is_extended=is_extended, is_remote=is_remote)
                 if len(data) == 1:
                     self._get_verdicts[key] = reason
             if reason:
-                shape = pr.validate_host_frame(arb, data, pr.HostFrameRules(torque_limit=None),
-                                               is_extended=is_extended, is_remote=is_remote)
+                shape = validate_host_frame(arb, data, HostFrameRules(torque_limit=None),
+                                            is_extended=is_extended, is_remote=is_remote)
                 self._violate(frame, shape or reason)
                 if shape:
                     return []
@@ -195,11 +225,11 @@ class SimWam(ArmDynamics, SafetyModule):
                 self._p_raw = None
             return self._apply_reply_faults(out)
 
-    def _rules(self) -> pr.HostFrameRules:
+    def _rules(self) -> HostFrameRules:
         # the host's torques must stay within the safety module's TL2 (§7.1): above it the arm faults
         limit = min(pr.MAX_PUCK_TORQUE, self.safety.props["TL2"])
         if self._rules_cache is None or self._rules_cache.torque_limit != limit:
-            self._rules_cache = pr.HostFrameRules(t_prop=None, torque_limit=limit)
+            self._rules_cache = HostFrameRules(t_prop=None, torque_limit=limit)
         return self._rules_cache
 
     def _is_p_get(self, frame: pr.Frame, cid: pr.CanId) -> bool:
