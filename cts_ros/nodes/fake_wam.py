@@ -168,6 +168,75 @@ def _run_command(sim: wamsim.SimWam, cmd: str, words: list, stop: threading.Even
         log.warning("unknown command %r", " ".join(words))
 
 
+def _build_sim(args: argparse.Namespace) -> wamsim.SimWam:
+    """The simulated arm the command line describes."""
+    from ..core.model import load_robot
+
+    model = load_robot(args.robot).model
+    safety = wamsim.SafetySpec(vers=args.safety_vers, heartbeat_timeout=args.heartbeat_timeout,
+                               velocity_escalation=args.velocity_escalation, zero=0 if args.unzeroed else 1)
+    faults = wamsim.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent),
+                                   corrupt_next=args.corrupt)
+    return wamsim.SimWam(model, pucks=wamsim.default_pucks(vers=args.vers, joint_encoders=args.joint_encoders),
+                         safety=safety, params=wamsim.SimParams(boot_time=args.boot_time, sim_dt=args.sim_dt),
+                         faults=faults)
+
+
+def _open_free_bus(args: argparse.Namespace):
+    """The bus, or None (said why on stderr) when it cannot be opened or something answers as the WAM already."""
+    try:
+        bus = open_bus(args.interface, args.channel)
+    except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
+        print(f"fake_wam: cannot open {args.interface}:{args.channel}: {e}", file=sys.stderr, flush=True)
+        return None
+    try:
+        why = bus_taken(bus)
+    except Exception as e:  # noqa: BLE001 - a bus that fails the question is no place to simulate on either
+        why = f"cannot ask the bus who is on it: {e}"
+    if why:
+        print(f"fake_wam: refusing to start on {args.interface}:{args.channel}: {why}", file=sys.stderr, flush=True)
+        bus.shutdown()
+        return None
+    return bus
+
+
+def _pendant(args: argparse.Namespace, sim: wamsim.SimWam, sim_now, stop: threading.Event,
+             log: logging.Logger) -> None:
+    """Until stopped (or ``--duration``): the simulated person at the arm (``--activate-after``,
+    ``--activate-when-polled``), and every new protocol violation logged."""
+    t0 = time.monotonic()
+    s0 = sim_now()
+    activated = args.activate_after < 0
+    on_poll = args.activate_when_polled >= 0
+    polled_since = last_poll = None
+    n_req = 0
+    n_viol = 0
+    while not stop.is_set():
+        stop.wait(0.05)
+        now = sim_now()
+        el = time.monotonic() - t0
+        if not activated and now - s0 >= args.activate_after:
+            activated = True
+            log.info("simulated pendant: Shift+Activate %s", "ok" if sim.activate() else "refused")
+        if on_poll:
+            n = sim.position_requests
+            if n > n_req:
+                n_req, last_poll = n, now
+                polled_since = now if polled_since is None else polled_since
+            elif last_poll is not None and now - last_poll > max(0.5, 2 * args.heartbeat_timeout):
+                polled_since = None  # a gap: the host is not (yet) running its loop
+            if polled_since is not None and now - polled_since >= args.activate_when_polled:
+                on_poll = False
+                log.info("simulated pendant: Shift+Activate (position requests for %.1f s) %s",
+                         now - polled_since, "ok" if sim.activate() else "refused")
+        if len(sim.violations) > n_viol:
+            for v in sim.violations[n_viol:]:
+                log.warning("protocol violation: %s", v)
+            n_viol = len(sim.violations)
+        if args.duration > 0 and el >= args.duration:
+            break
+
+
 def main(argv: Optional[list[str]] = None, stdin=None) -> int:
     """``stdin``: where ``--stdin`` reads its commands (default sys.stdin)."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
@@ -177,34 +246,15 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="[fake_wam] %(levelname)s %(message)s")
     log = logging.getLogger("fake_wam")
-    from ..core.model import load_robot
-
-    model = load_robot(args.robot).model
-    safety = wamsim.SafetySpec(vers=args.safety_vers, heartbeat_timeout=args.heartbeat_timeout,
-                               velocity_escalation=args.velocity_escalation, zero=0 if args.unzeroed else 1)
-    faults = wamsim.FaultInjection(drop_fraction=args.drop, delay=args.delay, silent=set(args.silent),
-                                   corrupt_next=args.corrupt)
-    sim = wamsim.SimWam(model, pucks=wamsim.default_pucks(vers=args.vers, joint_encoders=args.joint_encoders),
-                        safety=safety, params=wamsim.SimParams(boot_time=args.boot_time, sim_dt=args.sim_dt),
-                        faults=faults)
-    try:
-        bus = open_bus(args.interface, args.channel)
-    except Exception as e:  # noqa: BLE001 - e.g. no such CAN device
-        print(f"fake_wam: cannot open {args.interface}:{args.channel}: {e}", file=sys.stderr, flush=True)
-        return 2
-    try:
-        why = bus_taken(bus)
-    except Exception as e:  # noqa: BLE001 - a bus that fails the question is no place to simulate on either
-        why = f"cannot ask the bus who is on it: {e}"
-    if why:
-        print(f"fake_wam: refusing to start on {args.interface}:{args.channel}: {why}", file=sys.stderr, flush=True)
-        bus.shutdown()
+    sim = _build_sim(args)
+    bus = _open_free_bus(args)
+    if bus is None:
         return 2
     if args.tick_rate < 0:
         print("fake_wam: --tick-rate needs HZ >= 0", file=sys.stderr, flush=True)
         return 2
     fake = wamsim.FakeWam(bus, sim, max_catchup=args.max_catchup,
-                      tick_period=1.0 / args.tick_rate if args.tick_rate > 0 else None)
+                          tick_period=1.0 / args.tick_rate if args.tick_rate > 0 else None)
     # the pendant's timing is in the simulation's time (with --tick-rate: the host's ticks)
     sim_now = (lambda: sim.t) if args.tick_rate > 0 else time.monotonic
     stop = threading.Event()
@@ -226,38 +276,8 @@ def main(argv: Optional[list[str]] = None, stdin=None) -> int:
     log.info("simulating a WAM on %s:%s (pucks VERS %d, safety VERS %d)", args.interface, args.channel,
              args.vers, args.safety_vers)
     print("fake_wam: ready", flush=True)
-    t0 = time.monotonic()
-    s0 = sim_now()
-    activated = args.activate_after < 0
-    on_poll = args.activate_when_polled >= 0
-    polled_since = last_poll = None
-    n_req = 0
-    n_viol = 0
     try:
-        while not stop.is_set():
-            stop.wait(0.05)
-            now = sim_now()
-            el = time.monotonic() - t0
-            if not activated and now - s0 >= args.activate_after:
-                activated = True
-                log.info("simulated pendant: Shift+Activate %s", "ok" if sim.activate() else "refused")
-            if on_poll:
-                n = sim.position_requests
-                if n > n_req:
-                    n_req, last_poll = n, now
-                    polled_since = now if polled_since is None else polled_since
-                elif last_poll is not None and now - last_poll > max(0.5, 2 * args.heartbeat_timeout):
-                    polled_since = None  # a gap: the host is not (yet) running its loop
-                if polled_since is not None and now - polled_since >= args.activate_when_polled:
-                    on_poll = False
-                    log.info("simulated pendant: Shift+Activate (position requests for %.1f s) %s",
-                             now - polled_since, "ok" if sim.activate() else "refused")
-            if len(sim.violations) > n_viol:
-                for v in sim.violations[n_viol:]:
-                    log.warning("protocol violation: %s", v)
-                n_viol = len(sim.violations)
-            if args.duration > 0 and el >= args.duration:
-                break
+        _pendant(args, sim, sim_now, stop, log)
     finally:
         fake.stop()
         summary = report(fake)
