@@ -127,7 +127,6 @@ class WamDriverNode(LifecycleNode):
         self._activate_at: Optional[float] = None   # simulated pendant: Shift+Activate at this simulated time
         self._loop: Optional[threading.Thread] = None
         self._stop = threading.Event()
-        self._lock = threading.Lock()
         self.overruns = 0
         self.rate_measured = 0.0
         self.rtf = math.nan               # simulated seconds per wall second (sim time only)
