@@ -9,7 +9,7 @@ Two ways to run the driver against a simulated WAM, measured in turn in one proc
   :class:`cts_ros.wam.bus.SimBus`) on simulated time: each send hands the frame to the simulated pucks, each
   receive returns the replies that are due.
 * ``virtual`` (the baseline, simulate mode before the sim backend): python-can's ``virtual`` bus, which copies
-  every frame, with :class:`cts_ros.wam.pucks.FakeWam` answering inside the driver's sends (a wrapper pumps it
+  every frame, with :class:`cts_ros.wam.sim.FakeWam` answering inside the driver's sends (a wrapper pumps it
   after each burst, as the driver's old ``after_send`` hook did), on the wall clock.
 
 Reported per path: the CPU time of the ticking thread per tick, driver and simulation together (the mean over
@@ -32,8 +32,10 @@ import numpy as np
 from ..core.model import load_robot
 from ..wam import protocol as pr
 from ..wam.bus import SimBus, open_bus
-from ..wam.driver import MAX_LATE_PERIODS, DriverConfig, WamDriver
-from ..wam.pucks import FakeWam, SimWam
+from ..wam.config import DriverConfig
+from ..wam.driver import WamDriver
+from ..wam.pid import MAX_LATE_PERIODS
+from ..wam.sim import FakeWam, SimWam
 from ..wam.simtime import SimClock
 
 PATHS = ("virtual", "sim")

@@ -29,7 +29,7 @@ def test_whole_stack_on_vcan(candump, tmp_path):
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     domain = str(1 + (os.getpid() * 31) % 100)   # 0..101 only: ephemeral ports above
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "cts_ros.cts_demo", str(SCENARIO), "--bus", "vcan0", "--sim", "--out", str(out),
+    cmd = [sys.executable, "-m", "cts_ros.demo", str(SCENARIO), "--bus", "vcan0", "--sim", "--out", str(out),
            "--domain-id", domain, "--no-record", "--no-plots", "--timeout", "3000", "--startup-timeout", "1500",
            # the simulated pendant after 0.2 s (simulated) of polling, not 2 s: 900 fewer ticks in the VM
            "--set", "fake_wam.activate_when_polled=0.2"]
