@@ -16,3 +16,10 @@ MARKERS = "~/markers"
 # diagnostic_msgs/DiagnosticStatus.name of each node's status
 CONTROLLER_STATUS = "cts_ros: controller"
 DRIVER_STATUS = "wam_driver: driver"
+BUS_STATUS = "wam_driver: CAN bus"
+SAFETY_STATUS = "wam_driver: safety module"
+
+
+def puck_status(node_id: int) -> str:
+    """Status name of one puck's diagnostics."""
+    return f"wam_driver: puck {node_id}"

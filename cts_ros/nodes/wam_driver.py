@@ -547,18 +547,18 @@ class WamDriverNode(LifecycleNode):
         arr.status.append(DiagnosticStatus(level=level, name=names.DRIVER_STATUS, hardware_id="wam",
                                            message=d["fault"] or d["state"], values=kv({**d, **extra})))
         bus_level = DiagnosticStatus.OK if d["bus"] == "ok" else DiagnosticStatus.ERROR
-        arr.status.append(DiagnosticStatus(level=bus_level, name="wam_driver: CAN bus", hardware_id="wam",
+        arr.status.append(DiagnosticStatus(level=bus_level, name=names.BUS_STATUS, hardware_id="wam",
                                            message=d["bus"], values=kv({"interface": self.p("can_interface"),
                                                                         "channel": self.p("can_channel"),
                                                                         "frames_sent": d["frames_sent"]})))
         s_level = {"ACTIVE": DiagnosticStatus.OK, "IDLE": DiagnosticStatus.WARN}.get(d["safety_mode"],
                                                                                        DiagnosticStatus.ERROR)
-        arr.status.append(DiagnosticStatus(level=s_level, name="wam_driver: safety module", hardware_id="wam",
+        arr.status.append(DiagnosticStatus(level=s_level, name=names.SAFETY_STATUS, hardware_id="wam",
                                            message=d["safety_mode"], values=kv({"zero": d["safety_zero"],
                                                                                 "arm_active": d["arm_active"]})))
         for p in d["pucks"]:
             lv = DiagnosticStatus.OK if p["missed_now"] == 0 else DiagnosticStatus.WARN
-            arr.status.append(DiagnosticStatus(level=lv, name=f"wam_driver: puck {p['id']}", hardware_id="wam",
+            arr.status.append(DiagnosticStatus(level=lv, name=names.puck_status(p['id']), hardware_id="wam",
                                                message=f"missed {p['missed_total']}", values=kv(p)))
         return arr
 

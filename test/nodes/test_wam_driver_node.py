@@ -5,7 +5,7 @@ import time
 import numpy as np
 
 from conftest import ROOT, new_domain_id
-from cts_ros.names import DRIVER_STATUS
+from cts_ros.names import DRIVER_STATUS, SAFETY_STATUS
 
 
 # --------------------------------------------------------------------------- the ROS node
@@ -155,7 +155,7 @@ def test_node_simulated_closed_loop():
     assert drv[1] == "RUNNING" and drv[2]["rejected_commands"] != "0"
     # after the release the same commands are accepted again: nothing more refused
     assert drv[2]["held"] == "False" and drv[2]["rejected_commands"] == held["rejected_commands"], (held, drv[2])
-    assert out["diag"]["wam_driver: safety module"][1] == "ACTIVE"
+    assert out["diag"][SAFETY_STATUS][1] == "ACTIVE"
     assert "puck 7" in " ".join(out["diag"])
     assert "rejected" in log
 
