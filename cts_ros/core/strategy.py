@@ -157,6 +157,18 @@ class Decision:
         return "; ".join(parts)
 
 
+@dataclass
+class StepOutcome:
+    """What ``Planner.step`` found at one step of Algorithm 1."""
+
+    kind: str  # 'move' | 'decide' (Algorithm 1 line 3 holds: a decision is needed) | 'done' | 'collision'
+    q_next: np.ndarray | None = None
+    motion: Motion | None = None
+    gamma_h: float = math.nan
+    self_motion: bool = False
+    contact_hstar: float = math.inf  # 'collision': H* at the contact the swept check found
+
+
 class Planner:
     """CTS and baselines for one robot, obstacle set and task trajectory. Not thread-safe."""
 
@@ -232,7 +244,9 @@ class Planner:
                          z=z)
 
     def gamma_h(self, st: DistanceState, t: int) -> float:
-        """Gamma_h = grad H* . G1 x_dot at step t (eq. 8)."""
+        """Gamma_h = grad H* . G1 x_dot at step t (eq. 8); 0 without an obstacle in range (no grad H*)."""
+        if st.grad_hstar is None:
+            return 0.0
         return float(st.grad_hstar.dot(self.task_solution(st, t)[1]))
 
     def _obstacle_priority(self, st: DistanceState, J, G1, xdot) -> np.ndarray:
@@ -263,6 +277,44 @@ class Planner:
             dq = np.clip(q_next, self.lower, self.upper) - q
         return dq, limited
 
+    def step(self, st: DistanceState, t: int, w1: float | None = None) -> StepOutcome:
+        """One step of Algorithm 1 at step t from state ``st``: the one step shared by ``run``, the controller's
+        loop and its decision worker, so all of them compute bit-identical trajectories.
+
+        Args:
+            st: the state at step t (``evaluate``); its cached task solution is reused.
+            t: the step, 0 .. ``traj.steps`` - 1.
+            w1: inside a self-motion period (Algorithm 1 lines 17-20), its weight: the step is task motion plus
+                self motion Y(w1) grad H. None outside a period.
+
+        Returns:
+            ``done`` (t is past the task), ``decide`` (cts, line 3: H* < H_th and Gamma_h < 0, a decision by
+            ``decide`` is needed before this step), or the step's ``q_next`` and motion, ``collision`` if the
+            swept check (conservative advancement, collision_margin) finds contact on the way there, else
+            ``move``.
+
+        Raises:
+            numpy.linalg.LinAlgError: J J^T is singular at ``st``.
+        """
+        if t >= self.traj.steps:
+            return StepOutcome("done")
+        if w1 is not None:
+            mo = self.motion(st, t, w1, self_motion=True)
+            sm, gamma_h = True, mo.gamma_h
+        elif self.p.method == "cts":
+            gamma_h = self.gamma_h(st, t)
+            if self.self_motion_wanted(st, gamma_h):
+                return StepOutcome("decide", gamma_h=gamma_h)
+            mo = self.motion(st, t, self_motion=False)
+            sm = False
+        else:
+            sm = self.self_motion_wanted(st, 0.0)
+            mo = self.motion(st, t, None, self_motion=sm)
+            gamma_h = mo.gamma_h
+        q_next = st.q + mo.dq
+        hit, _, h_contact = self.field.swept_collision(st.q, q_next, st.hstar)
+        return StepOutcome("collision" if hit else "move", q_next, mo, gamma_h, sm, h_contact)
+
     def self_motion_wanted(self, st: DistanceState, gamma_h: float) -> bool:
         """Algorithm 1, line 3 (and the baselines' switches)."""
         m = self.p.method
@@ -286,16 +338,14 @@ class Planner:
             if u >= self.traj.steps:
                 out.reason = "end"
                 break
-            mo = self.motion(st, u, w1, self_motion=True)
-            q_next = st.q + mo.dq
-            hit, _, _ = self.field.swept_collision(st.q, q_next, st.hstar)
-            if hit:
+            step = self.step(st, u, w1)
+            if step.kind == "collision":
                 out.collision, out.reason = True, "collision"
                 break
-            st = self.evaluate(q_next)
-            out.q.append(q_next)
+            st = self.evaluate(step.q_next)
+            out.q.append(step.q_next)
             out.states.append(st)
-            out.motions.append(mo)
+            out.motions.append(step.motion)
             u += 1
             if self.gamma_h(st, u) >= 0:
                 out.reason = "gamma_h>=0"
@@ -488,42 +538,37 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
         if progress:
             progress(t)
         try:  # everything before the step is committed: a singular J J^T leaves the run as it was at t
-            if p.method == "cts":
-                if planner.self_motion_wanted(st, planner.gamma_h(st, t)):
-                    dec = planner.decide(st.q, t, st)
-                    if dec.no_solution:
-                        no_solution, no_solution_step, no_solution_reason = True, t, dec.reason
-                        break
-                    ro = dec.rollout
-                    for s_next, mo in zip(ro.states, ro.motions):
-                        commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
-                    periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
-                                    "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
-                    st = ro.states[-1]
-                    t += ro.tau
-                    continue
-                mo = planner.motion(st, t, self_motion=False)
-                w1, w1p = math.nan, math.nan
-            else:
-                on = planner.self_motion_wanted(st, 0.0)
-                mo = planner.motion(st, t, None, self_motion=on)
-                w1, w1p = (1.0 if on and p.method != "obstacle_priority" else math.nan), math.nan
-                if on:
-                    if periods and periods[-1]["end"] == t - 1:
-                        periods[-1]["end"] = t
-                    else:
-                        periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
-                                        "w1": w1, "w1_prime": math.nan})
+            out = planner.step(st, t)
+            if out.kind == "decide":
+                dec = planner.decide(st.q, t, st)
+                if dec.no_solution:
+                    no_solution, no_solution_step, no_solution_reason = True, t, dec.reason
+                    break
+                ro = dec.rollout
+                for s_next, mo in zip(ro.states, ro.motions):
+                    commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
+                periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
+                                "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
+                st = ro.states[-1]
+                t += ro.tau
+                continue
         except np.linalg.LinAlgError:
             singular, singular_step = True, t
             break
-        q_next = st.q + mo.dq
-        hit, _, h_contact = planner.field.swept_collision(st.q, q_next, st.hstar)
-        st = planner.evaluate(q_next)
+        mo = out.motion
+        w1, w1p = math.nan, math.nan
+        if p.method != "cts" and out.self_motion:  # a baseline's switch: its periods are the steps it is on
+            w1 = 1.0 if p.method != "obstacle_priority" else math.nan
+            if periods and periods[-1]["end"] == t - 1:
+                periods[-1]["end"] = t
+            else:
+                periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
+                                "w1": w1, "w1_prime": math.nan})
+        st = planner.evaluate(out.q_next)
         commit(st, mo, w1, w1p)
         t += 1
-        if hit:
-            collision, collision_step, contact = True, t - 1, h_contact
+        if out.kind == "collision":
+            collision, collision_step, contact = True, t - 1, out.contact_hstar
             break
     T = len(gh)
     task_completed = (not collision) and (not no_solution) and (not singular) and t0 + T >= N
