@@ -141,6 +141,11 @@ class DistanceState:
     task: tuple | None = None  # the planner's cached task solution at this state (see Planner.task_solution)
 
 
+def copy_obstacles(obstacles: Iterable[Obstacle]) -> list[Obstacle]:
+    """Independent copies (positions and rotations copied): for another thread or process, or a snapshot."""
+    return [Obstacle(o.shape, o.position.copy(), o.rotation.copy(), o.radius, o.length, o.size) for o in obstacles]
+
+
 def weights(d: np.ndarray, delta: float) -> np.ndarray:
     """beta_i = delta ** (d_i - d_min), eq. (5). A link without collision geometry has d_i = +inf and gets
     beta_i = 0; with no finite distance at all every weight is 0."""

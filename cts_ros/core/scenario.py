@@ -14,11 +14,13 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from .distance import DistanceField, Obstacle, rpy_to_matrix
+from .distance import DistanceField, Obstacle
+from .ik import ik
 from .model import Robot, load_robot, share_dir
 from .strategy import CTSParams, Planner
 from ..errors import ScenarioError
 from .trajectory import LineTrajectory
+from .transforms import rpy_to_matrix
 
 
 
@@ -38,23 +40,6 @@ def resolve(name_or_path: str) -> Path:
         return bundled
     raise ScenarioError(f"unknown scenario '{name_or_path}' (bundled: {', '.join(scenario_names())}; "
                         "or give a .yaml path)")
-
-
-def ik(robot: Robot, target, seed: np.ndarray, iters: int = 2000, tol: float = 1e-10) -> np.ndarray:
-    """Damped least-squares IK for the robot's task, within joint limits, from ``seed``."""
-    q = np.clip(np.asarray(seed, dtype=float), robot.lower, robot.upper)
-    from .trajectory import task_error
-
-    for _ in range(iters):
-        tip = robot.tip_pose(q)
-        actual = tip if robot.task == "pose" else robot.task_vector(tip)
-        e = task_error(robot.task, target, actual)
-        if float(e @ e) < tol:
-            return q
-        J = robot.task_jacobian(q)
-        dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(J.shape[0]), e)
-        q = np.clip(q + dq, robot.lower, robot.upper)
-    raise ScenarioError("IK did not reach the start pose from the given seed")
 
 
 @dataclass

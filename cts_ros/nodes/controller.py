@@ -18,7 +18,7 @@ the joint states itself and, with publish_at_deadline, publishes at each deadlin
 computed), the executor (obstacles, goals, timers, the service), the goal checker (IK), and the decision worker
 (a child process: Algorithm 2 rollouts, ahead of the loop). All of them but the worker share Python's GIL: the
 loop runs SCHED_FIFO at loop_priority and the others just below it (see config/controller.yaml).
-The math is in cts_ros.core; the per-tick logic in cts_ros.control.
+The math is in cts_ros.core; the per-tick logic in cts_ros.controller.
 """
 from __future__ import annotations
 
@@ -46,14 +46,17 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ._cli import help_requested, print_help
 from ._waitset import give_back_to_executor, own_subscription, take_from_executor, take_messages
-from ..control import (PARAM_NAMES, ConfigError, ControlCore, ControllerConfig, InputError, parse_goal,
-                       parse_joint_state, parse_obstacles, reachable, scenario_start)
+from ..controller.approach import scenario_start
+from ..controller.config import PARAM_NAMES, ControllerConfig
+from ..controller.core import ControlCore, Mode, MOVING
+from ..controller.inputs import parse_goal, parse_joint_state, parse_obstacles, reachable
+from ..errors import ConfigError, InputError
 from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
 from ..core.model import load_robot
 
-LEVELS = {"waiting_for_state": DiagnosticStatus.WARN, "idle": DiagnosticStatus.OK,
-          "tracking": DiagnosticStatus.OK, "self_motion": DiagnosticStatus.OK, "done": DiagnosticStatus.OK,
-          "no_solution": DiagnosticStatus.ERROR, "fault": DiagnosticStatus.ERROR}
+LEVELS = {Mode.WAITING_FOR_STATE: DiagnosticStatus.WARN, Mode.IDLE: DiagnosticStatus.OK,
+          Mode.TRACKING: DiagnosticStatus.OK, Mode.SELF_MOTION: DiagnosticStatus.OK, Mode.DONE: DiagnosticStatus.OK,
+          Mode.NO_SOLUTION: DiagnosticStatus.ERROR, Mode.FAULT: DiagnosticStatus.ERROR}
 CATCH_UP = 4  # ticks: a loop later than this resyncs instead of catching up
 IGNORED_OVERRIDES = ("use_sim_time", "qos_overrides", "start_type_description_service")
 
@@ -160,7 +163,7 @@ class ControllerNode(Node):
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         if not self.sim_time and cfg.host_check:
             # a real arm: a host too slow for the rate says so before anything moves
-            from ..control import host_speed_check, measure_step_cost
+            from ..controller.host import host_speed_check, measure_step_cost
 
             cost = measure_step_cost(cfg, robot)
             # CPU time: the host's speed, not a moment of load from another process
@@ -449,7 +452,7 @@ class ControllerNode(Node):
         self.core.on_goal(goal)
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        had_task = self.core.mode in ("tracking", "self_motion")
+        had_task = self.core.mode in MOVING
         self.core.request_stop()
         response.success = True
         response.message = "task cancelled: holding the current pose" if had_task else "no task: holding"

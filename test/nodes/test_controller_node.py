@@ -52,7 +52,7 @@ RATE = 500.0
 MAX_VEL = 1.0
 # the WAM driver's per-joint velocity limits (config/wam.yaml, the driver limits its reference to them): the WAM
 # scenarios run with these as max_joint_velocity, as the shipped config/controller.yaml does
-DRIVER_VEL = np.array(yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "wam.yaml").read_text())
+DRIVER_VEL = np.array(yaml.safe_load((Path(__file__).resolve().parents[2] / "config" / "wam.yaml").read_text())
                       ["/**"]["ros__parameters"]["velocity_limits"], dtype=float)
 # rad: tests that allow the arm process to stall up to state_timeout (a loaded machine) allow the tracking error
 # such a stall makes (the commands go on meanwhile) too; the default 0.1 rad is tested on its own

@@ -10,7 +10,6 @@ from conftest import first_trigger
 from cts_ros.core.distance import Obstacle
 from cts_ros.core.scenario import load_scenario
 from cts_ros.core.strategy import run
-from cts_ros.core.cts import weighted_pinv
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,307 @@
+"""The controller's parameters: ``ControllerConfig.from_params`` turns raw parameter values into a checked
+configuration, or a one-line ``ConfigError`` naming the parameter.
+
+Steps and time: one control tick is one step of the paper, dt = 1 / rate_hz; k, H_th and the task velocities
+are per step as in the paper. task_speed (m/s) and task_angular_speed (rad/s) set a goal's duration
+independently of the rate (see ``inputs.steps_for``). The paper's WAM task (0.6 m in 6000 steps at 500 Hz) is
+task_speed = 0.05.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ..core.distance import SHAPES, Obstacle
+from ..core.model import Robot, load_robot
+from ..core.strategy import METHODS, CTSParams
+from ..errors import ConfigError
+
+# Node-level parameters (name -> default). The CTS knobs are added from CTSParams below (except dt, which is
+# 1 / rate_hz). None means "the robot's default".
+NODE_DEFAULTS: dict[str, Any] = {
+    "robot": "wam7",
+    "task": None,  # 'pose' | 'position' | 'planar'; None: the robot's default
+    "base_frame": None,
+    "tip_frame": None,
+    "joint_names": None,
+    "rate_hz": 500.0,
+    "obstacle_shapes": None,  # list of YAML mappings, one per PoseArray index
+    "task_speed": 0.05,  # m/s along the line
+    "task_angular_speed": 0.5,  # rad/s about the geodesic axis
+    "max_joint_velocity": 1.0,  # rad/s: one number (every joint) or one per joint; the planner uses min(this, URDF)
+    "approach_velocity": 0.3,  # rad/s, fastest joint of the start_task approach line (capped by max_joint_velocity)
+    "max_tracking_error": 0.1,  # rad: |q_measured - q_commanded| above this during a task aborts it (fault)
+    # m: a step whose swept path comes within collision_margin + this of an obstacle is not sent (hold,
+    # no_solution): room for a real arm's tracking overshoot when the command stops at the obstacle; 0: off
+    "stop_clearance": 0.005,
+    "state_timeout": 0.1,  # s
+    "start_task": "",  # scenario name or YAML path
+    "start_lead_steps": 500,  # a task starts moving once this many steps are planned ahead (0: at once)
+    "obstacle_tolerance": 1e-4,  # m / rad: smaller pose changes are noise, not a new obstacle set
+    "goal_position_tolerance": 0.01,  # m, reported as goal_reached in diagnostics
+    "goal_orientation_tolerance": 0.02,  # rad
+    "diagnostics_rate_hz": 10.0,
+    "markers_rate_hz": 5.0,
+    "decision_worker": "process",  # 'process' (own GIL) or 'thread' (same process)
+    "loop_priority": 50,  # 1..99: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE, else a warning); 0: off
+    "publish_at_deadline": True,  # a tick publishes at its deadline the command computed in the tick before
+    "loop_wake_ahead": 2e-4,  # s: the loop wakes this early and waits out the rest of the period on the clock
+    "switch_interval": 1e-4,  # s: Python's GIL switch interval in the node's process (sys.setswitchinterval)
+    "worker_cpus": None,  # CPUs the decision worker process may run on (None / []: any)
+    # on the wall clock (a real arm), time the control step at start-up and refuse to start if its p99 (CPU
+    # time) exceeds half the period; false: skip the check
+    "host_check": True,
+}
+CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
+PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
+
+
+def _float(name: str, v: Any, lo: float | None = None, lo_open: bool = True) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{name} must be a number (got {v!r})")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} must be finite (got {v})")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(f"{name} must be {'>' if lo_open else '>='} {lo:g} (got {v:g})")
+    return v
+
+
+def _int_range(name: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or float(v) != int(v) or not lo <= int(v) <= hi:
+        raise ConfigError(f"{name} must be an integer in [{lo}, {hi}] (got {v!r})")
+    return int(v)
+
+
+def _bool(name: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise ConfigError(f"{name} must be true or false (got {v!r})")
+    return v
+
+
+def _cpus(name: str, v: Any) -> list[int]:
+    if v is None or (isinstance(v, (list, tuple)) and len(v) == 0):
+        return []
+    if not isinstance(v, (list, tuple)) or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0
+                                                   for c in v):
+        raise ConfigError(f"{name} must be a list of CPU numbers >= 0 (got {v!r})")
+    return sorted(set(int(c) for c in v))
+
+
+def _per_joint(name: str, v: Any, n: int) -> np.ndarray:
+    """One number for every joint, or a list of n numbers (joint_names order); each finite and > 0."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return np.full(n, _float(name, v, 0.0))
+    if isinstance(v, (str, bytes, dict)) or not hasattr(v, "__len__"):
+        raise ConfigError(f"{name} must be a number or a list of {n} numbers, one per joint (got {v!r})")
+    if len(v) != n:
+        raise ConfigError(f"{name} must be one number or a list of {n} (one per joint; got {len(v)} values)")
+    return np.array([_float(f"{name}[{i}]", x, 0.0) for i, x in enumerate(v)])
+
+
+def _str(name: str, v: Any) -> str:
+    if not isinstance(v, str):
+        raise ConfigError(f"{name} must be a string (got {v!r})")
+    return v
+
+
+def parse_shape(text: Any, index: int) -> dict:
+    """One ``obstacle_shapes`` entry: a YAML/JSON mapping such as ``{shape: cylinder, radius: 0.01, length: 0.7}``.
+    It may carry an initial pose (position/rpy/quaternion/bottom) used until the first ``obstacles`` message."""
+    where = f"obstacle_shapes[{index}]"
+    if isinstance(text, str):
+        try:
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{where}: not YAML ({str(exc).splitlines()[0]})") from None
+    else:
+        d = text
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: must be a mapping like {{shape: sphere, radius: 0.05}} (got {text!r})")
+    if d.get("shape") not in SHAPES:
+        raise ConfigError(f"{where}: shape must be one of {', '.join(SHAPES)} (got {d.get('shape')!r})")
+    probe = dict(d)
+    has_pose = any(k in probe for k in ("position", "bottom"))
+    if not has_pose:
+        probe["position"] = [0.0, 0.0, 0.0]
+    try:
+        Obstacle.from_dict(probe)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    d["_has_pose"] = has_pose
+    return d
+
+
+@dataclass
+class ControllerConfig:
+    robot: str
+    task: str | None
+    base_frame: str
+    tip_frame: str
+    joint_names: list[str]
+    rate_hz: float
+    shapes: list[dict]
+    task_speed: float
+    task_angular_speed: float
+    max_joint_velocity: np.ndarray  # (n,) rad/s per joint
+    approach_velocity: float
+    max_tracking_error: float
+    stop_clearance: float
+    state_timeout: float
+    start_task: str
+    obstacle_tolerance: float
+    goal_tolerance: tuple[float, float]
+    diagnostics_rate_hz: float
+    markers_rate_hz: float
+    loop_priority: int
+    publish_at_deadline: bool
+    loop_wake_ahead: float
+    switch_interval: float
+    worker_cpus: list[int]
+    decision_worker: str
+    start_lead_steps: int
+    params: CTSParams
+    host_check: bool = True
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def max_step(self) -> np.ndarray:
+        """(n,) rad: the largest command step per tick of each joint."""
+        return self.max_joint_velocity / self.rate_hz
+
+    @classmethod
+    def from_params(cls, values: dict[str, Any], robot: Robot | None = None) -> tuple["ControllerConfig", Robot]:
+        """Check every parameter; ``values`` maps names to raw values (None or missing = default). Returns the
+        configuration and the loaded robot (loading it is part of checking ``robot``/``tip_frame``/``task``)."""
+        unknown = set(values) - set(PARAM_NAMES)
+        if unknown:
+            raise ConfigError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        v = {**NODE_DEFAULTS, **{k: getattr(CTSParams(), k) for k in CTS_KNOBS}}
+        v.update({k: x for k, x in values.items() if x is not None})
+        robot_name = _str("robot", v["robot"])
+        task = None if v["task"] in (None, "") else _str("task", v["task"])
+        tip = None if v["tip_frame"] in (None, "") else _str("tip_frame", v["tip_frame"])
+        if robot is None:
+            try:
+                robot = load_robot(robot_name, tip_frame=tip, task=task)
+            except (ValueError, OSError, RuntimeError) as exc:
+                raise ConfigError(f"robot: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        base = robot.base_frame if v["base_frame"] in (None, "") else _str("base_frame", v["base_frame"])
+        names = v["joint_names"]
+        if names in (None, [], ()):
+            names = robot.joint_names
+        if not isinstance(names, (list, tuple)) or not all(isinstance(s, str) and s for s in names):
+            raise ConfigError(f"joint_names must be a list of non-empty strings (got {names!r})")
+        names = list(names)
+        if len(names) != robot.n:
+            raise ConfigError(f"joint_names has {len(names)} names, robot '{robot.name}' has {robot.n} joints")
+        if len(set(names)) != len(names):
+            raise ConfigError("joint_names has duplicates")
+        rate = _float("rate_hz", v["rate_hz"], 0.0)
+        if rate > 5000:
+            raise ConfigError(f"rate_hz must be <= 5000 (got {rate:g})")
+        raw_shapes = v["obstacle_shapes"] or []
+        if isinstance(raw_shapes, str):
+            raw_shapes = [raw_shapes]
+        if not isinstance(raw_shapes, (list, tuple)):
+            raise ConfigError("obstacle_shapes must be a list of YAML mappings")
+        shapes = [parse_shape(s, i) for i, s in enumerate(raw_shapes)]
+        method = _str("method", v["method"])
+        if method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)} (got '{method}')")
+        knobs: dict[str, Any] = {}
+        for f in fields(CTSParams):
+            if f.name == "dt":
+                continue
+            default = getattr(CTSParams(), f.name)
+            x = v[f.name]
+            if isinstance(default, str):
+                knobs[f.name] = _str(f.name, x)
+            elif isinstance(default, bool):
+                if not isinstance(x, bool):
+                    raise ConfigError(f"{f.name} must be true or false (got {x!r})")
+                knobs[f.name] = x
+            elif isinstance(default, int):
+                if isinstance(x, bool) or not isinstance(x, (int, float)) or float(x) != int(x):
+                    raise ConfigError(f"{f.name} must be an integer (got {x!r})")
+                knobs[f.name] = int(x)
+            else:
+                knobs[f.name] = _float(f.name, x)
+        params = CTSParams(**{**knobs, "dt": 1.0 / rate})
+        vmax = _per_joint("max_joint_velocity", v["max_joint_velocity"], robot.n)
+        # the planner's own velocity limit (model limit x scale) stays inside max_joint_velocity, so no planned
+        # step is ever clipped by the safety filter (clipping per joint would change the direction): the
+        # controller's models of the arm carry min(URDF, max_joint_velocity) per joint (velocity_limited), and
+        # through the params the scale also holds for the core's nested planners and the decision worker's. This is
+        # the planners' one max-step guard; safe_command is the last one before publishing
+        params.velocity_limit_scale = min(params.velocity_limit_scale, 0.999)
+        try:
+            params.validate(robot.n)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        start_task = _str("start_task", v["start_task"] or "")
+        cfg = cls(
+            robot=robot_name, task=task, base_frame=base, tip_frame=robot.tip_frame, joint_names=names,
+            rate_hz=rate, shapes=shapes,
+            task_speed=_float("task_speed", v["task_speed"], 0.0),
+            task_angular_speed=_float("task_angular_speed", v["task_angular_speed"], 0.0),
+            max_joint_velocity=vmax,
+            approach_velocity=_float("approach_velocity", v["approach_velocity"], 0.0),
+            max_tracking_error=_float("max_tracking_error", v["max_tracking_error"], 0.0),
+            stop_clearance=_float("stop_clearance", v["stop_clearance"], 0.0, lo_open=False),
+            state_timeout=_float("state_timeout", v["state_timeout"], 0.0),
+            start_task=start_task,
+            obstacle_tolerance=_float("obstacle_tolerance", v["obstacle_tolerance"], 0.0, lo_open=False),
+            goal_tolerance=(_float("goal_position_tolerance", v["goal_position_tolerance"], 0.0),
+                            _float("goal_orientation_tolerance", v["goal_orientation_tolerance"], 0.0)),
+            diagnostics_rate_hz=_float("diagnostics_rate_hz", v["diagnostics_rate_hz"], 0.0),
+            markers_rate_hz=_float("markers_rate_hz", v["markers_rate_hz"], 0.0, lo_open=False),
+            loop_priority=_int_range("loop_priority", v["loop_priority"], 0, 99),
+            publish_at_deadline=_bool("publish_at_deadline", v["publish_at_deadline"]),
+            loop_wake_ahead=_float("loop_wake_ahead", v["loop_wake_ahead"], 0.0, lo_open=False),
+            switch_interval=_float("switch_interval", v["switch_interval"], 0.0),
+            worker_cpus=_cpus("worker_cpus", v["worker_cpus"]),
+            decision_worker=_str("decision_worker", v["decision_worker"]),
+            start_lead_steps=_int_range("start_lead_steps", v["start_lead_steps"], 0, 10**9),
+            params=params,
+            host_check=_bool("host_check", v["host_check"]),
+        )
+        if cfg.decision_worker not in ("process", "thread"):
+            raise ConfigError(f"decision_worker must be 'process' or 'thread' (got '{cfg.decision_worker}')")
+        if cfg.loop_wake_ahead >= cfg.dt:
+            raise ConfigError(f"loop_wake_ahead must be < one period (1 / rate_hz = {cfg.dt:g} s; got "
+                              f"{cfg.loop_wake_ahead:g})")
+        if cfg.switch_interval > 0.1:
+            raise ConfigError(f"switch_interval must be <= 0.1 s (got {cfg.switch_interval:g})")
+        if cfg.diagnostics_rate_hz < 5.0:
+            raise ConfigError(f"diagnostics_rate_hz must be >= 5 (got {cfg.diagnostics_rate_hz:g})")
+        if cfg.max_tracking_error <= float(np.max(cfg.max_step)):
+            raise ConfigError(f"max_tracking_error must be > one step of the fastest joint (max_joint_velocity / "
+                              f"rate_hz = {float(np.max(cfg.max_step)):.3g} rad: the measured arm lags the command "
+                              f"by a tick or more; got {cfg.max_tracking_error:g})")
+        return cfg, robot
+
+    def initial_obstacles(self) -> list[Obstacle] | None:
+        """The obstacle set before any ``obstacles`` message: from the shapes' own poses if all have one, [] if
+        there are no shapes, else None (poses unknown: goals are refused until a message arrives)."""
+        if not self.shapes:
+            return []
+        if not all(s["_has_pose"] for s in self.shapes):
+            return None
+        return [Obstacle.from_dict({k: x for k, x in s.items() if k != "_has_pose"}) for s in self.shapes]
+
+    def shape_obstacles(self) -> list[Obstacle]:
+        """One Obstacle per shape at the origin (poses come from messages)."""
+        out = []
+        for s in self.shapes:
+            d = {k: x for k, x in s.items() if k not in ("_has_pose", "position", "bottom", "rpy", "quaternion")}
+            out.append(Obstacle.from_dict({**d, "position": [0.0, 0.0, 0.0]}))
+        return out
+

@@ -1,0 +1,655 @@
+"""ControlCore: the state machine the control loop runs once per tick (no rclpy here, so all of it is unit tested
+without DDS).
+
+It never waits for the decision worker on the wall clock: a step that needs a decision not yet made is held (the
+hold is published) and counted in ``decision_wait_ticks``; a new task starts moving once ``start_lead_steps`` are
+planned ahead, so an early decision is ready when its step comes. A decision made against an older obstacle set
+is rolled out again against the new one (``rechecks``), the arm holding meanwhile; if it now collides, Algorithm 1
+decides afresh at that step. Decision latency: ticks from the start of a decision's computation to its result
+(``decision_latency_ticks``); ``decision_lead_ticks``: ticks the result was ready before the loop used it.
+
+The loop integrates the *commanded* position (the usual resolved-rate scheme for position-controlled arms): the
+first command is the measured position, exactly; if it rests up to LIMIT_SLACK past the joint limits (the WAM home
+pose's J4), the following commands bring each such joint in at its velocity limit (max_step per tick, reported)
+before any task starts; measured states are then used for freshness (``state_timeout``), to check that the arm
+follows (a task is aborted, holding, beyond ``max_tracking_error``) and for ``goal_reached`` / ``done`` (the
+measured tip within the goal tolerance after the last command), not fed back into the integration, so a late or
+jittery state cannot make the command jump.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from enum import Enum, StrEnum
+from typing import Any, Callable
+
+import numpy as np
+import pinocchio as pin
+
+from ..core.distance import DistanceField, DistanceState, Obstacle
+from ..core.model import Robot
+from ..core.strategy import Planner
+from ..core.trajectory import LineTrajectory, error_norms
+from .approach import APPROACH_FOLLOW, Approach, TaskSpec
+from .config import ControllerConfig
+from .inputs import steps_for, task_point
+from .safety import LIMIT_SLACK, safe_command, velocity_limited
+from .worker import (SIM_WORKER_WAIT_S, WORKER_NICE, DecisionResult, DecisionWorker, Job, Period,
+                     ProcessDecisionWorker, WorkerBase, copy_obstacles)
+
+# s: after a task's last step the command holds until the measured tip is within the goal tolerance (goal_reached,
+# done); a driver's PID lags a few hundredths of a rad at speed and needs a moment to close the gap
+SETTLE_TIMEOUT = 5.0
+
+
+class Mode(StrEnum):
+    """The controller's state as published (diagnostics ``state``): each member is its published string."""
+
+    WAITING_FOR_STATE = "waiting_for_state"
+    IDLE = "idle"
+    TRACKING = "tracking"
+    SELF_MOTION = "self_motion"
+    DONE = "done"
+    NO_SOLUTION = "no_solution"
+    FAULT = "fault"
+
+
+MOVING = (Mode.TRACKING, Mode.SELF_MOTION)
+
+
+class Phase(Enum):
+    """Where a task is (internal; ``Status.phase`` is the published part). One field in place of four flags."""
+
+    NONE = "none"  # no task: idle, or finished (done, no_solution, fault)
+    APPROACH = "approach"  # the joint path to start_task's start
+    PLANNING = "planning"  # a CTS task waits at its start until the worker has planned start_lead_steps ahead
+    RUNNING = "running"  # a task's steps are being sent
+    RECHECK = "recheck"  # running, its active self motion being rolled out again against new obstacles (held)
+    SETTLING = "settling"  # the last step is sent: waiting for the measured arm to reach the goal
+
+
+@dataclass
+class Status:
+    """What diagnostics and markers show; written by the loop, read by the node's timers."""
+
+    state: Mode = Mode.WAITING_FOR_STATE
+    reason: str = ""
+    hstar: float = math.nan
+    gamma_h: float = math.nan
+    gamma_s: float = math.nan
+    w1: float = math.nan
+    w1_prime: float = math.nan
+    behavior: int = 0
+    nearest_link: int = 0  # 1-based as in the paper; 0 = none
+    step: int = 0
+    steps: int = 0
+    position_error: float = math.nan
+    orientation_error: float = math.nan
+    goal_reached: bool = False
+    phase: str = ""  # "approach" (joint line to the start_task's start) or "task" while a task runs
+    self_motion_periods: int = 0
+    decisions: int = 0
+    rechecks: int = 0
+    decision_latency_ticks: int = -1  # last
+    decision_latency_max_ticks: int = -1
+    decision_lead_ticks: int = 0  # last: ticks between the result being ready and the loop using it (>= 0)
+    decision_wait_ticks: int = 0  # total ticks the loop held mid-task waiting for a decision
+    start_wait_ticks: int = 0  # total ticks tasks waited at their start for the worker's plan-ahead
+    commands_filtered: int = 0
+    rejected_joint_states: int = 0
+    rejected_obstacles: int = 0
+    rejected_goals: int = 0
+    goals_accepted: int = 0  # tasks started
+    goal_rejection: str = ""
+    obstacle_version: int = 0
+    tracking_error: float = math.nan  # max |q_measured - q_commanded|
+    tracking_error_max: float = 0.0  # its largest value since the node's last diagnostics message (it resets it)
+    # rad the first measured position (the first command) was outside the joint limits by; the following commands
+    # brought it in at the joints' velocity limits
+    first_command_clip: float = 0.0
+    state_age: float = math.nan  # s, age of the newest joint state at the last command
+    st: DistanceState | None = None
+    traj: LineTrajectory | None = None
+    obstacles: list[Obstacle] = field(default_factory=list)
+
+
+class ControlCore:
+    """Everything the control loop does per tick, independent of ROS. Inputs arrive from other threads through
+    the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the loop thread only and returns the command to
+    publish (None: publish nothing, no valid joint state yet)."""
+
+    def __init__(self, cfg: ControllerConfig, robot: Robot, robot_factory: Callable[[], Robot],
+                 start_goal: Any = None, sim_time: bool = False) -> None:
+        self.cfg = cfg
+        # simulated time (a simulated arm's clock, which waits for this loop): a tick that needs the worker (its
+        # plan-ahead before a start, a decision) waits for it, up to this many wall seconds, instead of holding
+        # the arm; the clock stands still meanwhile, so the worker costs no simulated time and a slow host changes
+        # nothing the arm does. 0 (the wall clock, a real arm): never block, hold and count the wait
+        self.worker_wait = SIM_WORKER_WAIT_S if sim_time else 0.0
+        # every model the planners run on carries the per-joint limits (the worker's too, so both plan alike)
+        self.robot = robot = velocity_limited(robot, cfg.max_joint_velocity)
+        vmax = cfg.max_joint_velocity.copy()
+        factory = lambda: velocity_limited(robot_factory(), vmax)  # noqa: E731
+        # things worth one log line (level, text), for the node to log off the loop thread
+        self.events: collections.deque[tuple[str, str]] = collections.deque(maxlen=100)
+        p = cfg.params
+        self.field = DistanceField(robot, [], p.delta, p.beta_gradient, p.collision_margin)
+        self.lower, self.upper = robot.lower, robot.upper
+        self.max_step = cfg.max_step
+        self.status = Status()
+        self.ticks = 0
+        self._lock = threading.Lock()
+        # inputs (guarded by _lock)
+        self._q_meas: np.ndarray | None = None
+        self._rx_time = -math.inf
+        self._stamp = math.nan
+        self._pending_obstacles: tuple[np.ndarray, np.ndarray] | None = None
+        self._pending_goal: Any = None
+        self._stop_request = False
+        # loop state
+        self.q_cmd: np.ndarray | None = None
+        init = cfg.initial_obstacles()
+        self.obstacles_known = init is not None
+        self.field.set_obstacles(init if init is not None else cfg.shape_obstacles())
+        self.version = 0
+        self.task_id = 0
+        self.traj: LineTrajectory | None = None
+        self.goal = None
+        self.planner: Planner | None = None
+        self.t = 0
+        self.period: Period | None = None
+        self.mode = Mode.IDLE
+        self.phase = Phase.NONE
+        self.fault = False
+        self._approach: Approach | None = None  # phase APPROACH: the path being executed
+        self._settle_from = 0  # phase SETTLING: the tick the task's last step was sent
+        self._q_now: np.ndarray | None = None  # the measured position this tick
+        self._abort_reason = ""  # mode 'fault': why the task was aborted
+        self._requested: tuple | None = None  # (task_id, version, t) of the job posted for a decision at t
+        # while the first command (the measured position) is outside the joint limits: (start, target, ticks per
+        # joint, ticks done); see _into_limits_step
+        self._into_limits: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
+        self._idle_every = max(1, int(cfg.rate_hz / 10))
+        self._dirty = True
+        self.status.obstacles = copy_obstacles(self.field.obstacles)
+        self._start_goal = start_goal
+        if cfg.decision_worker == "process":
+            self.worker: WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, vmax,
+                                                            cfg.rate_hz, lambda: self.ticks,
+                                                            0 if cfg.loop_priority > 0 or sim_time else WORKER_NICE,
+                                                            cfg.worker_cpus)
+        else:
+            self.worker = DecisionWorker(factory, p, lambda: self.ticks)
+        self.worker.start()  # now, not in a tick: spawning a process takes a while
+
+    # --- inputs (any thread) ---------------------------------------------------------------------------
+    def on_joint_state(self, q: np.ndarray, rx_time: float, stamp: float) -> None:
+        """A joint state received at ``rx_time`` (monotonic), stamped ``stamp`` (0: unstamped). A state whose
+        nonzero stamp is not newer than the last one is the same (or an older) measurement again, e.g. a stuck
+        publisher re-sending it: it does not count as fresh, so a frozen arm state ends in ``fault``."""
+        with self._lock:
+            if stamp > 0 and self._stamp > 0 and not stamp > self._stamp:
+                return
+            self._q_meas, self._rx_time, self._stamp = q, rx_time, stamp
+
+    def on_obstacles(self, positions: np.ndarray, rotations: np.ndarray) -> None:
+        with self._lock:
+            self._pending_obstacles = (positions, rotations)
+
+    def on_goal(self, goal) -> None:
+        with self._lock:
+            self._pending_goal = goal
+
+    def request_stop(self) -> None:
+        with self._lock:
+            self._stop_request = True
+            self._pending_goal = None
+
+    def snapshot_command(self) -> np.ndarray | None:
+        q = self.q_cmd
+        return None if q is None else q.copy()
+
+    def can_accept_goal(self) -> str | None:
+        """Why a goal cannot be accepted now, or None."""
+        if self.q_cmd is None:
+            return "no valid joint state has arrived yet"
+        if self.fault:
+            return "joint states are stale (fault)"
+        te = self.status.tracking_error
+        if te > self.cfg.max_tracking_error:
+            return (f"the arm is not following the commands (tracking error {te:.3g} rad > max_tracking_error "
+                    f"{self.cfg.max_tracking_error:g} rad)")
+        if not self.obstacles_known and self._pending_obstacles is None:
+            return "no obstacles message yet (obstacle_shapes have no initial poses)"
+        return None
+
+    # --- one control tick (loop thread) ----------------------------------------------------------------
+    def tick(self, now: float, wall: float | None = None) -> np.ndarray | None:
+        """``now``: monotonic seconds (freshness, compared with ``rx_time``); ``wall``: the clock of the
+        states' header stamps (for the reported state age)."""
+        self.ticks += 1
+        with self._lock:
+            q_meas, rx, stamp = self._q_meas, self._rx_time, self._stamp
+        s = self.status
+        fresh = q_meas is not None and now - rx <= self.cfg.state_timeout
+        if self.q_cmd is None:
+            return self._first_command(q_meas if fresh else None)
+        into = self._into_limits is not None
+        with self._lock:
+            obstacles, self._pending_obstacles = self._pending_obstacles, None
+            if into:
+                goal = None  # it waits (kept pending) until every joint is inside its limits
+            else:
+                goal, self._pending_goal = self._pending_goal, None
+            stop, self._stop_request = self._stop_request, False
+        if self._start_goal is not None and self.obstacles_known and goal is None and not into:
+            # start_task: a callable of the first measured position
+            goal, self._start_goal = self._start_goal(self.q_cmd), None
+        s.state_age = (wall - stamp) if (wall is not None and math.isfinite(stamp) and stamp > 0) else now - rx
+        if q_meas is not None:
+            s.tracking_error = te = float(np.max(np.abs(q_meas - self.q_cmd)))
+            if te > s.tracking_error_max:
+                s.tracking_error_max = te
+        self._q_now = q_meas
+        if self.fault and fresh:
+            s.reason = self._abort_reason if self.mode == Mode.FAULT else ""  # fresh states: a paused task resumes
+        self.fault = not fresh
+        if obstacles is not None:
+            try:
+                self._apply_obstacles(*obstacles)
+            except Exception as exc:  # noqa: BLE001 - keep the previous set
+                s.rejected_obstacles += 1
+                s.reason = f"obstacles rejected: {type(exc).__name__}: {exc}"
+        if stop:
+            self._cancel("stopped")
+        if goal is not None:
+            try:
+                self._start_task(goal)
+            except Exception as exc:  # noqa: BLE001 - a goal that cannot become a task is rejected, not fatal
+                s.rejected_goals += 1
+                s.goal_rejection = f"cannot start the task: {type(exc).__name__}: {exc}"
+                self._cancel("goal rejected")
+        if self.fault:
+            s.state, s.reason = Mode.FAULT, f"joint_states older than state_timeout ({self.cfg.state_timeout:g} s)"
+            return self.q_cmd  # hold; the task (if any) is paused and resumes when fresh states return
+        if self.mode in MOVING and s.tracking_error > self.cfg.max_tracking_error:
+            self._abort_not_following(s.tracking_error)
+        q_next = self.q_cmd
+        if self.mode not in MOVING and (self.ticks % self._idle_every == 0 or self._dirty):
+            # holding: distances for diagnostics and markers only, at ~10 Hz
+            self._dirty = False
+            st = self.field.evaluate(self.q_cmd, "none")
+            s.st, s.hstar = st, st.hstar
+            s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
+        if into:
+            q_next = self._into_limits_step()  # mode idle: no task runs meanwhile
+        elif self.mode in MOVING:
+            try:
+                q_next = self._step()
+            except Exception as exc:  # noqa: BLE001 - never crash the loop: hold and say why
+                self._finish(Mode.NO_SOLUTION, f"internal error: {type(exc).__name__}: {exc}")
+                q_next = self.q_cmd
+        cmd, modified = safe_command(self.q_cmd, q_next, self.lower, self.upper, self.max_step)
+        s.commands_filtered += int(modified and q_next is not self.q_cmd)
+        self.q_cmd = cmd
+        if into and np.all(cmd >= self.lower) and np.all(cmd <= self.upper):
+            self._into_limits = None  # inside: a pending goal or start_task starts from the next tick
+        s.state = self.mode
+        return cmd
+
+    # --- helpers ---------------------------------------------------------------------------------------
+    def _first_command(self, q_meas: np.ndarray | None) -> np.ndarray | None:
+        """The first command: the measured position ``q_meas`` (None: no fresh state yet), exactly."""
+        s = self.status
+        if q_meas is None:
+            s.state = Mode.WAITING_FOR_STATE
+            return None
+        q_meas = np.array(q_meas, dtype=float)
+        target = np.clip(q_meas, self.lower, self.upper)
+        clip = float(np.max(np.abs(target - q_meas)))
+        if clip > LIMIT_SLACK:
+            s.state, s.reason = Mode.WAITING_FOR_STATE, "measured position is outside the joint limits"
+            return None
+        # the first command is the measured position, exactly, even up to LIMIT_SLACK past the joint limits:
+        # a joint out there is brought in at its velocity limit by the following ticks (_into_limits_step),
+        # never in one jump; goals and obstacles from the next tick, tasks once every joint is inside
+        self.q_cmd = q_meas.copy()
+        self.mode = s.state = Mode.IDLE
+        s.reason = ""
+        if clip > 0:
+            out = np.flatnonzero(target != q_meas)
+            n = np.zeros(len(q_meas), dtype=int)
+            n[out] = np.ceil(np.abs(target - q_meas)[out] / self.max_step[out]).astype(int)
+            self._into_limits = (q_meas.copy(), target, n, 0)
+            joints = ", ".join(f"{self.cfg.joint_names[j]} {q_meas[j]:.4g} "
+                               f"{'>' if q_meas[j] > target[j] else '<'} {target[j]:.4g}" for j in out)
+            ticks = int(n.max())
+            s.first_command_clip = clip
+            s.reason = (f"measured position outside the joint limits by {clip:.3g} rad ({joints}): "
+                        f"brought in at the joint velocity limit over {ticks} ticks "
+                        f"({ticks / self.cfg.rate_hz:.3g} s) before any task")
+            self.events.append(("warn", f"first command: {s.reason}"))
+        return self.q_cmd.copy()
+
+    def _into_limits_step(self) -> np.ndarray:
+        """The next command while the first one (the measured position) is outside the joint limits: each joint
+        out there moves straight in at max_step per tick, reaching its limit exactly after ceil(excess /
+        max_step) ticks (computed from the start, so no rounding piles up); the others hold. ~/stop does not
+        stop it (holding outside the limits is not a safe state to keep); stale states pause it (the caller
+        holds)."""
+        q0, target, n, k = self._into_limits
+        k += 1
+        self._into_limits = (q0, target, n, k)
+        toward = np.sign(target - q0)
+        q = q0 + toward * (k * self.max_step)
+        q = np.where(toward > 0, np.minimum(q, target), np.maximum(q, target))  # never past the limit
+        return np.where(k >= n, target, q)
+
+    def _abort_not_following(self, te: float) -> None:
+        """The measured arm is more than max_tracking_error from the command (a driver that rejects commands,
+        e.g. an arm not activated, or lags far behind, or an arm held back): the task (approach, task or settle)
+        is aborted and the current command held. It does not resume by itself: the arm, once it follows again,
+        moves at most max_tracking_error (+ a step) to the held command, and nothing further without a new goal
+        (accepted once the tracking error is back within max_tracking_error) or ~/stop."""
+        self._abort_reason = (f"arm not following the commands (tracking error {te:.3g} rad > max_tracking_error "
+                              f"{self.cfg.max_tracking_error:g} rad): task aborted, holding the last command")
+        self._finish(Mode.FAULT, self._abort_reason)
+        self.status.goal_reached = False
+        self.events.append(("error", self._abort_reason))
+
+    def _apply_obstacles(self, positions: np.ndarray, rotations: np.ndarray) -> None:
+        obs = self.field.obstacles
+        if self.obstacles_known and len(obs) == len(positions):
+            dp = max((float(np.max(np.abs(o.position - positions[i]))) for i, o in enumerate(obs)), default=0.0)
+            dr = max((float(np.max(np.abs(o.rotation - rotations[i]))) for i, o in enumerate(obs)), default=0.0)
+            if max(dp, dr) <= self.cfg.obstacle_tolerance:
+                return  # noise: keep the set (and every decision made against it)
+        self.field.set_obstacle_poses(positions, rotations)
+        self.obstacles_known = True
+        self.version += 1
+        self._dirty = True
+        self.status.obstacle_version = self.version
+        self.status.obstacles = copy_obstacles(self.field.obstacles)
+        if self.mode in MOVING and self._task_running():
+            # anticipations made against the old set are void; an active self motion is checked again (an
+            # approach checks each of its steps against the current set itself, and has no job)
+            recheck = self.period is not None and self.period.start <= self.t <= self.period.end
+            self._post(recheck=recheck)
+
+    def _task_running(self) -> bool:
+        """A task's own steps (not an approach, not the wait for the arm after its last step) are due."""
+        return self.phase in (Phase.PLANNING, Phase.RUNNING, Phase.RECHECK)
+
+    def _post(self, recheck: bool = False) -> None:
+        """Ask the worker to anticipate from (t, q_cmd); ``recheck``: first roll the active period out again."""
+        if self.cfg.params.method != "cts" or not self._task_running():
+            return
+        self.worker.post(Job(self.task_id, self.version, copy_obstacles(self.field.obstacles), self.traj,
+                             self.t, self.q_cmd.copy(), self.period if recheck else None, recheck))
+        self._requested = (self.task_id, self.version, self.t) if recheck else None
+        if recheck:
+            self.phase = Phase.RECHECK
+            self.period = None  # paused until the recheck returns as a decision at this step
+        elif self.phase is Phase.RECHECK:
+            self.phase = Phase.RUNNING
+
+    def _start_approach(self, ap: Approach) -> None:
+        """A joint path q_cmd -> ap.q_target at approach_velocity, swept-checked whole before moving."""
+        s = self.status
+        self.worker.cancel()
+        self.traj = self.planner = None
+        self.period = None
+        self.phase, self._approach = Phase.NONE, None
+        # the fastest joint at approach_velocity, none above its own max_joint_velocity
+        step = np.minimum(self.cfg.approach_velocity, self.cfg.max_joint_velocity) / self.cfg.rate_hz
+        why = ap.plan(self.robot, self.field.obstacles, self.cfg.params, self.q_cmd.copy(), step)
+        if why is not None:
+            self._finish(Mode.NO_SOLUTION, why)
+            return
+        self.phase, self._approach = Phase.APPROACH, ap
+        self.t = 0
+        self.mode = Mode.TRACKING
+        s.phase, s.steps, s.step, s.reason, s.goal_reached = "approach", ap.steps, 0, "", False
+        s.position_error = s.orientation_error = math.nan
+        s.traj = None
+
+    def _approach_step(self) -> np.ndarray:
+        q, s = self.q_cmd, self.status
+        q_next = self._approach.command(self.t)
+        if q_next is None:
+            # at the start (q_cmd is q_target exactly): hand over to the scenario's own task, holding this tick
+            then = self._approach.then
+            self.phase, self._approach = Phase.NONE, None
+            self._start_task(then(q))
+            return q
+        if not s.tracking_error <= min(APPROACH_FOLLOW, 0.5 * self.cfg.max_tracking_error):
+            s.reason = (f"approach: waiting for the arm to follow (|q_measured - q_commanded| = "
+                        f"{s.tracking_error:.3g} rad)")
+            return q
+        s.reason = ""
+        # every step again: the obstacles may have moved since the path was checked
+        hit, _, h = self.field.swept_collision(q, q_next)
+        s.hstar = h
+        if hit:
+            self._finish(Mode.NO_SOLUTION, f"approach: the next step would collide (H* = {h:.3g} m): holding")
+            return q
+        self.t += 1
+        s.step = self.t
+        return q_next
+
+    def _start_task(self, goal: Any) -> None:
+        """A new task: ``goal`` is an Approach, a TaskSpec or an SE3 goal pose (a line from the tip)."""
+        if isinstance(goal, Approach):
+            self._start_approach(goal)
+            return
+        self.phase, self._approach = Phase.NONE, None
+        note = self.worker.recover()  # a failure during an earlier task must not fail this one
+        if note:
+            self.events.append(("warn", note))
+        r = self.robot
+        start = task_point(r, r.tip_pose(self.q_cmd))
+        angle_path = "shortest" if r.task == "planar" else "as_given"
+        if isinstance(goal, TaskSpec):
+            target = goal.target
+            n = goal.steps or steps_for(r, start, target, self.cfg)
+            if goal.start is not None:
+                start = goal.start
+            angle_path = goal.angle_path or angle_path
+        else:
+            target = task_point(r, goal)
+            n = steps_for(r, start, target, self.cfg)
+        self.traj = LineTrajectory(r.task, start, target, n, angle_path)
+        self.goal = target
+        # its step limits are the per-joint velocity limits (velocity_limited) x dt x velocity_limit_scale (<= 0.999,
+        # ControllerConfig), so a planned step never reaches max_step and the safety filter never clips one
+        self.planner = Planner(r, self.field, self.cfg.params, self.traj)
+        self.task_id += 1
+        self.t = 0
+        self.period = None
+        self.mode = Mode.TRACKING
+        # only CTS needs decisions (Algorithm 2); the baselines run without the worker
+        go = self.cfg.start_lead_steps <= 0 or self.cfg.params.method != "cts"
+        self.phase = Phase.RUNNING if go else Phase.PLANNING
+        s = self.status
+        s.goals_accepted += 1
+        s.phase = "task"
+        s.steps, s.step, s.reason, s.goal_reached = n, 0, "", False
+        s.position_error = s.orientation_error = math.nan
+        s.traj = self.traj
+        self._post()
+
+    def _cancel(self, reason: str) -> None:
+        self.phase, self._approach = Phase.NONE, None
+        self.worker.cancel()
+        self.traj = self.planner = None
+        self.period = None
+        self.mode = Mode.IDLE
+        self.status.reason = reason
+
+    def _finish(self, mode: Mode, reason: str) -> None:
+        self.phase, self._approach = Phase.NONE, None
+        self.worker.cancel()
+        self.period = None
+        self.mode = mode
+        self.status.reason = reason
+
+    def _step(self) -> np.ndarray:
+        """One tick of a running task (approach, task or settle): the next command (q_cmd: hold)."""
+        if self.phase is Phase.APPROACH:
+            return self._approach_step()
+        pl, s, q = self.planner, self.status, self.q_cmd
+        st = pl.evaluate(q)
+        s.st = st
+        s.hstar = st.hstar
+        s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
+        if self.phase is Phase.SETTLING:
+            return self._settle()
+        if self.worker.error:
+            self._finish(Mode.NO_SOLUTION, f"decision worker failed: {self.worker.error}")
+            return q
+        if self.phase is Phase.PLANNING:
+            # start moving once the worker has planned start_lead_steps ahead (decisions included), so that a
+            # decision needed early is ready when its step comes instead of stopping the arm mid-motion
+            lead = min(pl.traj.steps, self.cfg.start_lead_steps)
+            mine = (self.task_id, self.version)
+            self._wait_worker(lambda: self.worker.frontier[:2] == mine and self.worker.frontier[2] >= lead)
+            fr = self.worker.frontier
+            if fr[:2] != mine or fr[2] < lead:
+                s.reason = f"planning ahead ({max(0, min(fr[2], lead)) if fr[:2] == (self.task_id, self.version) else 0}/{lead} steps)"
+                s.start_wait_ticks += 1
+                return q
+            self.phase = Phase.RUNNING
+            s.reason = ""
+        if self.period is not None and self.t > self.period.end:
+            self.period = None
+        out = pl.step(st, self.t, self.period.w1_at(self.t) if self.period is not None else None)
+        if self.phase is Phase.RECHECK and out.kind != "decide":
+            # with the new obstacles no self motion is wanted here: the recheck is moot, re-anticipate from here
+            self._post()
+        if out.kind == "decide":
+            res = self._decision()
+            if res is None:
+                s.reason = "holding: waiting for the self-motion decision (Algorithm 2)"
+                return q  # hold this step until the decision is ready
+            s.reason = ""
+            if res.behavior == 0:
+                self._finish(Mode.NO_SOLUTION, "no collision-free self motion (Algorithm 1 line 12)")
+                return q
+            self.period = res.period()
+            s.self_motion_periods += 1
+            s.w1, s.w1_prime, s.behavior = res.w1, res.w1_prime, res.behavior
+            out = pl.step(st, self.t, self.period.w1)  # the same state: its task solution is reused
+        if out.kind == "done":
+            self._trajectory_sent(st.tip)
+            return q
+        if out.kind == "collision":
+            self._finish(Mode.NO_SOLUTION, "the next step would collide: holding")
+            return q
+        if self.cfg.stop_clearance > 0:
+            # the planner's own check (Planner.step) is against collision_margin; what is sent keeps stop_clearance
+            # more, since a real arm overshoots a command that stops short of an obstacle
+            hit, _, h = pl.field.swept_collision(q, out.q_next, st.hstar,
+                                                 margin=pl.p.collision_margin + self.cfg.stop_clearance)
+            if hit:
+                self._finish(Mode.NO_SOLUTION, f"the next step would come within stop_clearance "
+                                            f"{self.cfg.stop_clearance:g} m of an obstacle (H* = {h:.3g} m): holding")
+                return q
+        mo = out.motion
+        s.gamma_h, s.gamma_s = mo.gamma_h, mo.gamma_s
+        if not out.self_motion:
+            s.w1 = s.w1_prime = math.nan
+            s.behavior = 0
+        self.mode = Mode.SELF_MOTION if out.self_motion else Mode.TRACKING
+        self.t += 1
+        s.step = self.t
+        if self.t >= pl.traj.steps:
+            self._trajectory_sent(self.robot.tip_pose(out.q_next))
+        return out.q_next
+
+    def _goal_error(self, tip: pin.SE3) -> tuple[float, float, bool]:
+        e_p, e_o = error_norms(self.robot.task, self.goal, task_point(self.robot, tip))
+        return e_p, e_o, e_p <= self.cfg.goal_tolerance[0] and e_o <= self.cfg.goal_tolerance[1]
+
+    def _trajectory_sent(self, tip_cmd: pin.SE3) -> None:
+        """The task's last command is out: `done` once the measured arm is there (``_settle``), at once (not
+        reached) if the command itself ends outside the goal tolerance."""
+        s = self.status
+        s.step = self.t
+        self.worker.cancel()
+        self.period = None
+        e_p, e_o, ok = self._goal_error(tip_cmd)
+        if not ok:
+            s.position_error, s.orientation_error, s.goal_reached = e_p, e_o, False
+            self._finish(Mode.DONE, f"trajectory finished outside the goal tolerance (commanded tip {e_p:.3g} m, "
+                                 f"{e_o:.3g} rad from the goal)")
+            return
+        self.phase, self._settle_from = Phase.SETTLING, self.ticks
+        self.mode = Mode.TRACKING
+        s.reason = "the last command is sent: waiting for the measured arm to reach the goal"
+
+    def _settle(self) -> np.ndarray:
+        """After the last step: hold until the measured tip is within the goal tolerance (``goal_reached``,
+        ``done``), or SETTLE_TIMEOUT (``done``, not reached; the tracking error check aborts a stuck arm first)."""
+        s = self.status
+        e_p, e_o, ok = self._goal_error(self.robot.tip_pose(self._q_now))
+        s.position_error, s.orientation_error = e_p, e_o
+        if ok:
+            s.goal_reached = True
+            self._finish(Mode.DONE, "goal reached")
+        elif self.ticks - self._settle_from > SETTLE_TIMEOUT * self.cfg.rate_hz:
+            self._finish(Mode.DONE, f"trajectory finished, but the measured tip is {e_p:.3g} m, {e_o:.3g} rad from the "
+                                 f"goal after {SETTLE_TIMEOUT:g} s (outside the goal tolerance)")
+        else:
+            s.reason = f"the last command is sent: waiting for the measured arm ({e_p:.3g} m, {e_o:.3g} rad from the goal)"
+        return self.q_cmd
+
+    def _wait_worker(self, ready: Callable[[], bool]) -> bool:
+        """Simulated time only (worker_wait > 0): wait (wall clock) until ``ready()`` or the worker fails."""
+        if self.worker_wait <= 0:
+            return ready()
+        end = time.monotonic() + self.worker_wait
+        while not ready():
+            if self.worker.error or time.monotonic() > end:
+                return False
+            time.sleep(0.0005)
+        return True
+
+    def _decision(self) -> DecisionResult | None:
+        """The decision for (t, q_cmd): the anticipated one if ready, else ask for it and hold (on the wall clock
+        never block; on simulated time wait for it, see worker_wait)."""
+        s, w = self.status, self.worker
+        key = (self.task_id, self.version, self.t)
+        fr = w.frontier  # read before the result: the worker publishes a result before moving its frontier
+        res = w.get(*key)
+        if res is None and self.worker_wait > 0:
+            def ready() -> bool:
+                nonlocal fr, res
+                fr = w.frontier
+                res = w.get(*key)
+                if res is None and not (fr[:2] == key[:2] and fr[2] <= self.t) and self._requested != key:
+                    self._post()         # the anticipation did not predict this state: ask for exactly this step
+                    self._requested = key
+                return res is not None
+            self._wait_worker(ready)
+        if res is not None and np.max(np.abs(res.q - self.q_cmd)) <= 1e-7:
+            s.decisions += 1
+            s.rechecks += int(res.rechecked)
+            s.decision_latency_ticks = res.latency_ticks
+            s.decision_latency_max_ticks = max(s.decision_latency_max_ticks, res.latency_ticks)
+            s.decision_lead_ticks = self.ticks - res.ready_tick
+            self._requested = None
+            if self.phase is Phase.RECHECK:
+                self.phase = Phase.RUNNING
+            return res
+        s.decision_wait_ticks += 1
+        on_track = fr[:2] == key[:2] and fr[2] <= self.t and res is None
+        if not on_track and self._requested != key:
+            # the worker's anticipation did not predict this state (or predicted no decision here): ask for
+            # exactly this step
+            self._post()
+            self._requested = key
+        return None
+

@@ -1,0 +1,97 @@
+"""The decision worker's child process: ``python -m cts_ros.controller.worker_main --decision-worker FD``."""
+from __future__ import annotations
+
+import os
+import time
+
+from ..core.model import load_robot
+from .safety import velocity_limited
+from .worker import FRONTIER_EVERY, Anticipator, DecisionResult, Job
+
+
+def worker_main(fd: int) -> None:
+    """The child process of ProcessDecisionWorker: jobs in, results and frontiers out, pickled over the socket
+    ``fd``. No ROS here."""
+    import signal
+    from multiprocessing.connection import Connection
+
+    try:  # Linux: die with the node (PR_SET_PDEATHSIG), and yield the CPU to the loop and DDS
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+    conn = Connection(fd)
+    _, robot_args, params, rate_hz, nice, vmax = conn.recv()
+    try:  # normal scheduling even if started from the real-time loop thread (a restart after a failure)
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:  # without a real-time loop, yield the CPU to the loop and DDS; with one, compete fairly (faster decisions)
+        os.nice(nice)
+    except OSError:
+        pass
+    robot = velocity_limited(load_robot(robot_args[0], tip_frame=robot_args[1], task=robot_args[2]), vmax)
+    latest = {"gen": 0, "job": None, "stop": False}
+    last_frontier = [0]
+
+    def drain() -> None:
+        while conn.poll():
+            msg = conn.recv()
+            if msg[0] == "stop":
+                latest["stop"] = True
+            else:  # ("job", gen, job) or ("cancel", gen, None)
+                latest["gen"], latest["job"] = msg[1], msg[2]
+
+    def current(g: int) -> bool:
+        drain()
+        return g == latest["gen"] and not latest["stop"]
+
+    def publish(g: int, res: DecisionResult) -> bool:
+        if not current(g):
+            return False
+        conn.send(("result", g, res))
+        return True
+
+    def frontier(g: int, job: Job, t: int, force: bool = False) -> bool:
+        if not current(g):
+            return False
+        if force or t - last_frontier[0] >= FRONTIER_EVERY or t < last_frontier[0] or t >= job.traj.steps:
+            last_frontier[0] = t
+            conn.send(("frontier", g, (job.task_id, job.version, t)))
+        return True
+
+    # ticks here are the monotonic clock in control periods; the parent stamps the loop's own tick on receipt
+    engine = Anticipator(robot, params, lambda: time.monotonic() * rate_hz, publish, frontier, current)
+    try:
+        while True:
+            if latest["job"] is None and not latest["stop"]:
+                msg = conn.recv()  # block until there is work
+                if msg[0] == "stop":
+                    return
+                latest["gen"], latest["job"] = msg[1], msg[2]
+            drain()
+            if latest["stop"]:
+                return
+            g, job = latest["gen"], latest["job"]
+            latest["job"] = None
+            if job is None:
+                continue
+            last_frontier[0] = job.t
+            try:
+                engine.run(job, g)
+            except Exception as exc:  # noqa: BLE001 - reported in diagnostics; the loop then holds
+                conn.send(("error", g, f"{type(exc).__name__}: {exc}"))
+    except (EOFError, OSError, KeyboardInterrupt):
+        return  # the node went away
+
+
+if __name__ == "__main__":
+    import sys
+
+    # the pickled messages name the classes of cts_ros.controller.worker (imported above), none of this module's
+    if len(sys.argv) == 3 and sys.argv[1] == "--decision-worker":
+        worker_main(int(sys.argv[2]))
+    else:
+        sys.exit("usage: python -m cts_ros.controller.worker_main --decision-worker FD  (started by the "
+                 "controller node)")
