@@ -22,9 +22,7 @@ The math is in cts_ros.core; the per-tick logic in cts_ros.controller.
 """
 from __future__ import annotations
 
-import gc
 import math
-import os
 import sys
 import threading
 import time
@@ -34,7 +32,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
@@ -45,20 +43,24 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ._cli import help_requested, print_help
-from ._waitset import give_back_to_executor, own_subscription, take_from_executor, take_messages
+from ._executor import freeze_startup_objects, own_clock, spin_until_shutdown, unknown_overrides
+from ._waitset import give_back_to_executor, take_from_executor, take_messages
 from ..controller.approach import scenario_start
 from ..controller.config import PARAM_NAMES, ControllerConfig
-from ..controller.core import ControlCore, Mode, MOVING
+from ..controller.core import ControlCore
+from ..controller.status import MOVING, Mode
 from ..controller.inputs import parse_goal, parse_joint_state, parse_obstacles, reachable
 from ..errors import ConfigError, InputError
 from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
 from ..core.model import load_robot
+from ..core.transforms import matrix_to_quat_xyzw
+from ..names import CONTROLLER_STATUS, DIAGNOSTICS, GOAL_POSE, JOINT_COMMANDS, JOINT_STATES, MARKERS, OBSTACLES
+from ..rt import DeadlineLoop, LoopStats, set_fifo, set_fifo_all
 
 LEVELS = {Mode.WAITING_FOR_STATE: DiagnosticStatus.WARN, Mode.IDLE: DiagnosticStatus.OK,
           Mode.TRACKING: DiagnosticStatus.OK, Mode.SELF_MOTION: DiagnosticStatus.OK, Mode.DONE: DiagnosticStatus.OK,
           Mode.NO_SOLUTION: DiagnosticStatus.ERROR, Mode.FAULT: DiagnosticStatus.ERROR}
-CATCH_UP = 4  # ticks: a loop later than this resyncs instead of catching up
-IGNORED_OVERRIDES = ("use_sim_time", "qos_overrides", "start_type_description_service")
+CATCH_UP = 4  # periods: a tick later than this drops the deadlines it missed (cts_ros.rt's catch-up rule)
 
 
 def _fmt(x) -> str:
@@ -69,62 +71,13 @@ def _fmt(x) -> str:
     return str(x)
 
 
-class LoopStats:
-    """Tick timing of the control loop: periods between tick starts, lateness, compute time."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.ticks = 0
-        self.overruns = 0
-        self.skipped = 0
-        self.sum = 0.0
-        self.count = 0
-        self.max = 0.0
-        self.compute_max = 0.0
-        self.total_max = 0.0
-        self.lat_sum = 0.0
-        self.lat_count = 0
-        self.lat_max = 0.0
-
-    def add_latency(self, latency: float) -> None:
-        with self.lock:
-            self.lat_sum += latency
-            self.lat_count += 1
-            self.lat_max = max(self.lat_max, latency)
-
-    def latency_window(self) -> tuple[float, float]:
-        """(mean, max) joint_state stamp -> command publish, since the last call, in seconds."""
-        with self.lock:
-            out = (self.lat_sum / self.lat_count if self.lat_count else math.nan,
-                   self.lat_max if self.lat_count else math.nan)
-            self.lat_sum, self.lat_count, self.lat_max = 0.0, 0, 0.0
-        return out
-
-    def add(self, period: float, compute: float) -> None:
-        with self.lock:
-            self.sum += period
-            self.count += 1
-            self.max = max(self.max, period)
-            self.total_max = max(self.total_max, period)
-            self.compute_max = max(self.compute_max, compute)
-
-    def window(self) -> tuple[float, float, float]:
-        """(mean, max, compute max) since the last call, in seconds."""
-        with self.lock:
-            mean = self.sum / self.count if self.count else math.nan
-            out = (mean, self.max if self.count else math.nan, self.compute_max)
-            self.sum, self.count, self.max, self.compute_max = 0.0, 0, 0.0, 0.0
-        return out
-
-
 class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
         dyn = ParameterDescriptor(dynamic_typing=True)
         for name in PARAM_NAMES:
             self.declare_parameter(name, None, dyn)
-        overrides = set(getattr(self, "_parameter_overrides", {}) or {})
-        unknown = sorted(n for n in overrides - set(PARAM_NAMES) if not n.startswith(IGNORED_OVERRIDES))
+        unknown = unknown_overrides(self, PARAM_NAMES)
         if unknown:
             raise ConfigError(f"unknown parameter(s): {', '.join(unknown)}")
         values = {n: self.get_parameter(n).value for n in PARAM_NAMES}
@@ -148,7 +101,7 @@ class ControllerNode(Node):
                 if k not in ("dt", "method") and k in values:
                     values[k] = x
             values["obstacle_shapes"] = [
-                {**o.shape_dict(), "position": o.position.tolist(), "quaternion": _quat_xyzw(o.rotation)}
+                {**o.shape_dict(), "position": o.position.tolist(), "quaternion": matrix_to_quat_xyzw(o.rotation)}
                 for o in scenario.obstacles]
         cfg, robot = ControllerConfig.from_params(values)
         if scenario is not None:
@@ -181,17 +134,17 @@ class ControllerNode(Node):
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # best effort matches both reliable and best-effort state publishers
-        self._state_sub = self.create_subscription(JointState, "joint_states", self._on_joint_state,
+        self._state_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_state,
                                                    qos_profile_sensor_data)
         # the loop takes the joint states itself at each tick (see take_from_executor)
         self._states_in_loop = take_from_executor(self, self._state_sub)
-        self.create_subscription(PoseArray, "obstacles", self._on_obstacles, reliable)
-        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, reliable)
+        self.create_subscription(PoseArray, OBSTACLES, self._on_obstacles, reliable)
+        self.create_subscription(PoseStamped, GOAL_POSE, self._on_goal, reliable)
         # deep history (2 s at 500 Hz): a reliable reader that falls behind for a moment still sees every command
-        self.cmd_pub = self.create_publisher(Float64MultiArray, "joint_commands",
+        self.cmd_pub = self.create_publisher(Float64MultiArray, JOINT_COMMANDS,
                                              QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
-        self.marker_pub = self.create_publisher(MarkerArray, "~/markers", reliable)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, reliable)
+        self.marker_pub = self.create_publisher(MarkerArray, MARKERS, reliable)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics)
         if cfg.markers_rate_hz > 0:
@@ -205,13 +158,11 @@ class ControllerNode(Node):
             self._jump_handle = ros_clock.create_jump_callback(
                 JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None, on_clock_change=True),
                 post_callback=self._on_time_jump)
-            # the loop takes /clock itself (the time source's own subscription, kept out of the executor): in
-            # lockstep every tick waits for it, so the executor's hand-over would be in every tick's time
-            ts = getattr(self, "_time_source", None)
-            sub = getattr(ts, "_clock_sub", None)
-            self._clock_waiter = own_subscription(self, sub) if sub is not None else None
-            if self._clock_waiter is not None:
-                self._clock_sub, self._clock_feed = sub, ts.clock_callback
+            # the loop takes /clock itself (see own_clock)
+            clock = own_clock(self)
+            self._clock_waiter = None if clock is None else clock[0]
+            if clock is not None:
+                self._clock_sub, self._clock_feed = clock[1], clock[2]
         else:
             self._now, self._wall = time.monotonic, time.time
         self._running = False
@@ -235,11 +186,9 @@ class ControllerNode(Node):
         The decision worker is a separate process with normal scheduling."""
         if self.cfg.loop_priority <= 0:
             return
-        try:
-            for tid in os.listdir("/proc/self/task"):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(self._helper_priority()))
-        except (AttributeError, OSError) as exc:
-            self.get_logger().warning(f"real-time priority not applied ({exc}): normal scheduling")
+        why = set_fifo_all(self._helper_priority())
+        if why:
+            self.get_logger().warning(f"real-time priority not applied ({why}): normal scheduling")
 
     def _helper_priority(self) -> int:
         return max(1, self.cfg.loop_priority - 1)
@@ -279,46 +228,33 @@ class ControllerNode(Node):
     def _loop(self) -> None:
         cfg = self.cfg
         if cfg.loop_priority > 0:
-            try:  # Linux: pid 0 is the calling thread
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.loop_priority))
+            why = set_fifo(cfg.loop_priority)
+            if why is None:
                 self.get_logger().info(f"control loop thread: SCHED_FIFO priority {cfg.loop_priority}")
-            except (AttributeError, OSError) as exc:
-                self.get_logger().warning(f"loop_priority {cfg.loop_priority} not applied ({exc}): the control "
+            else:
+                self.get_logger().warning(f"loop_priority {cfg.loop_priority} not applied ({why}): the control "
                                           "loop runs with normal scheduling")
         period = 1.0 / cfg.rate_hz
-        ahead = cfg.loop_wake_ahead
         at_deadline = cfg.publish_at_deadline
         clock, wall_clock, sim = self._now, self._wall, self.sim_time
         msg = Float64MultiArray()
         stats = self.stats
         pending = None  # publish_at_deadline: (command, state age, wall time) computed by the tick before
+        wait_until = None
         if sim:
             self._wait_until(1e-9)  # the first /clock: simulated time starts when the simulation runs
-        deadline = clock() + period
-        last = None
+            # the simulation's clock: no wall-clock deadline, no busy wait. Half a period early: the clock arrives
+            # in whole nanoseconds and the deadline is a sum of float periods, so "exactly at the deadline" can
+            # read a hair before it, and a tick the driver's lockstep waits for would be missed
+            wait_until = lambda deadline: self._wait_until(deadline - 0.5 * period)  # noqa: E731
+        # the wall clock: the last loop_wake_ahead on the clock (waking up, and getting the GIL, is not in the
+        # period). A late tick is caught up on (the command rate, and the task's duration, hold through short
+        # delays; every message is still one step <= max_step) up to CATCH_UP periods, beyond which the missed
+        # deadlines are dropped rather than a burst of steps sent
+        loop = DeadlineLoop(period, first=clock() + period, clock=clock, catch_up=CATCH_UP,
+                            wake_ahead=cfg.loop_wake_ahead, wait_until=wait_until, stats=stats)
         while self._running and rclpy.ok(context=self.context):
-            if sim:
-                # the simulation's clock: no wall-clock deadline, no busy wait. Half a period early: the clock
-                # arrives in whole nanoseconds and the deadline is a sum of float periods, so "exactly at the
-                # deadline" can read a hair before it, and a tick the driver's lockstep waits for would be missed
-                self._wait_until(deadline - 0.5 * period)
-            else:
-                delay = deadline - clock() - ahead
-                if delay > 0:
-                    time.sleep(delay)  # releases the GIL
-                while clock() < deadline:
-                    pass  # the last loop_wake_ahead on the clock: waking up (and getting the GIL) is not in the period
-            start = clock()
-            late = start - deadline
-            if late > period:  # later than one period: an overrun
-                stats.overruns += 1
-            if late > CATCH_UP * period:
-                # far behind (a stall): resync and drop the missed slots rather than send a burst of steps
-                stats.skipped += int(late / period)
-                deadline += math.floor(late / period) * period
-            # else: the next ticks follow at once until the schedule is met again, so the command rate (and
-            # the task's duration) holds through short delays; every message is still one step <= max_step
-            deadline += period
+            start = loop.wait()
             if at_deadline and pending is not None:
                 # the command computed by the last tick goes out first, at the deadline: how long a tick
                 # computes (and how that varies) does not move the publication
@@ -338,11 +274,7 @@ class ControllerNode(Node):
                     pending = (cmd, self.core.status.state_age, wall)
                 elif not self._publish_command(msg, cmd, self.core.status.state_age, wall):
                     break
-            end = clock()
-            if last is not None:
-                stats.add(start - last, end - start)
-            stats.ticks += 1
-            last = start
+            stats.tick_done(start, clock())
 
     def _publish_command(self, msg: Float64MultiArray, cmd: np.ndarray, age: float, wall: float) -> bool:
         """Publish one command; False if the context is shutting down. ``age``: the joint state's age when the
@@ -417,10 +349,7 @@ class ControllerNode(Node):
 
     def _goal_checker(self) -> None:
         if self.cfg.loop_priority > 0:  # it holds the GIL through IK: see raise_priorities
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._helper_priority()))
-            except (AttributeError, OSError):
-                pass  # raise_priorities already said so
+            set_fifo(self._helper_priority())  # if refused, raise_priorities already said so
         while self._running:
             with self._goal_cv:
                 while self._goal_msg is None and self._running:
@@ -496,7 +425,7 @@ class ControllerNode(Node):
             "goal_rejection": s.goal_rejection, "obstacle_version": s.obstacle_version,
             "method": self.cfg.params.method,
         }
-        st = DiagnosticStatus(level=LEVELS.get(s.state, DiagnosticStatus.WARN), name="cts_ros: controller",
+        st = DiagnosticStatus(level=LEVELS.get(s.state, DiagnosticStatus.WARN), name=CONTROLLER_STATUS,
                               message=s.state + (f": {s.reason}" if s.reason else ""),
                               hardware_id=self.robot.name,
                               values=[KeyValue(key=k, value=_fmt(v)) for k, v in kv.items()])
@@ -536,7 +465,7 @@ class ControllerNode(Node):
                     "box": Marker.CUBE}[o.shape]
             m = self._marker("obstacles", i, kind)
             m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in o.position)
-            qx, qy, qz, qw = _quat_xyzw(o.rotation)
+            qx, qy, qz, qw = matrix_to_quat_xyzw(o.rotation)
             m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = qx, qy, qz, qw
             if o.shape == "cylinder":
                 m.scale.x = m.scale.y = 2 * o.radius
@@ -579,13 +508,6 @@ class ControllerNode(Node):
         return path
 
 
-def _quat_xyzw(R: np.ndarray) -> list[float]:
-    import pinocchio as pin
-
-    q = pin.Quaternion(np.asarray(R, dtype=float))
-    return [float(q.x), float(q.y), float(q.z), float(q.w)]
-
-
 def main(argv: list[str] | None = None) -> int:
     if help_requested(argv):
         return print_help("controller", __doc__, 'config/controller.yaml')
@@ -602,25 +524,10 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     node.raise_priorities()
-    # everything allocated at start-up (models, messages, modules: ~40k objects) is permanent: a full garbage
-    # collection would otherwise walk it all, hundreds of ms holding the GIL, while the loop runs
-    gc.collect()
-    gc.freeze()
+    freeze_startup_objects()
     node.start_loop()
     try:
-        # spin_once in our own loop: an exception out of rclpy (seen once under heavy load: a message that
-        # failed to convert in take_message) must not end the node; the control loop holds meanwhile anyway
-        while rclpy.ok(context=node.context):
-            try:
-                executor.spin_once(timeout_sec=0.1)
-            except (KeyboardInterrupt, ExternalShutdownException):
-                break
-            except Exception as exc:  # noqa: BLE001
-                if not rclpy.ok(context=node.context):
-                    break
-                node.get_logger().error(f"executor: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
-    except KeyboardInterrupt:
-        pass
+        spin_until_shutdown(executor, node)  # the control loop holds meanwhile if the executor stumbles
     finally:
         node.stop_loop()
         executor.shutdown(timeout_sec=1.0)

@@ -16,10 +16,8 @@ SCHED_FIFO for the process's threads, as a real driver would run; default 0, nor
 """
 from __future__ import annotations
 
-import os
 import sys
 import threading
-import time
 
 import numpy as np
 import rclpy
@@ -33,6 +31,8 @@ from std_msgs.msg import Float64MultiArray
 from ._cli import help_requested, print_help
 from ._waitset import give_back_to_executor, take_from_executor, take_messages
 from ..core.model import load_robot
+from ..names import JOINT_COMMANDS, JOINT_STATES
+from ..rt import DeadlineLoop, set_fifo, set_fifo_all
 
 
 class IdealArm(Node):
@@ -67,10 +67,9 @@ class IdealArm(Node):
         self.q_pub = q0.copy()
         self.dt = 1.0 / rate
         self.lock = threading.Lock()
-        self.commands = 0
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub = self.create_publisher(JointState, "joint_states", qos)
-        self.sub = self.create_subscription(Float64MultiArray, "joint_commands", self._on_command, qos)
+        self.pub = self.create_publisher(JointState, JOINT_STATES, qos)
+        self.sub = self.create_subscription(Float64MultiArray, JOINT_COMMANDS, self._on_command, qos)
         self.priority = int(p["priority"])
         self._own_loop = take_from_executor(self, self.sub)
         if not self._own_loop:  # this rclpy cannot leave the subscription to us: the executor delivers
@@ -96,21 +95,13 @@ class IdealArm(Node):
 
     def _loop(self) -> None:
         if self.priority > 0:  # like a real arm driver's loop
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
-            except (AttributeError, OSError):
-                pass  # main() already said so
-        deadline = time.monotonic()
+            set_fifo(self.priority)  # if refused, main() already said so
+        loop = DeadlineLoop(self.dt, catch_up=4)  # the first period at once; after a stall, no burst of states
         while self._running and rclpy.ok(context=self.context):
+            loop.wait()
             for msg, _ in take_messages(self.sub):
                 self._on_command(msg)
             self._publish()
-            deadline += self.dt
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -4 * self.dt:  # far behind (a stall): resync
-                deadline = time.monotonic()
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         q = np.asarray(msg.data, dtype=float)
@@ -122,7 +113,6 @@ class IdealArm(Node):
             q = np.clip(q, self.lower, self.upper)
         with self.lock:
             self.q = q
-            self.commands += 1
 
     def _publish(self) -> None:
         msg = JointState()
@@ -150,11 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     if node.priority > 0:  # like a real arm driver: SCHED_FIFO for every thread (executor, DDS)
-        try:
-            for tid in os.listdir("/proc/self/task"):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(node.priority))
-        except (AttributeError, OSError) as exc:
-            node.get_logger().warning(f"priority {node.priority} not applied: {exc}")
+        why = set_fifo_all(node.priority)
+        if why:
+            node.get_logger().warning(f"priority {node.priority} not applied: {why}")
     node.start()
     try:
         executor.spin()
