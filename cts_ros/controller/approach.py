@@ -55,8 +55,18 @@ class Approach:
 
     def plan(self, robot: Robot, obstacles: Sequence[Obstacle], params: CTSParams, q_from: np.ndarray,
              step: np.ndarray) -> str | None:
-        """Plan the path from ``q_from`` with at most ``step`` rad per tick per joint (the fastest joint at
-        it). Returns None when planned, else why there is no approach."""
+        """Plan the path from ``q_from``, cut into straight segments of whole ticks.
+
+        Args:
+            robot: the controller's robot.
+            obstacles: the current obstacle set (copied).
+            params: the knobs (the path keeps collision_margin + APPROACH_CLEARANCE).
+            q_from: the current command.
+            step: (n,) the most rad per tick per joint (the fastest joint at it).
+
+        Returns:
+            None when planned, else why there is no approach.
+        """
         q_to = np.asarray(self.q_target, dtype=float)
         if np.any(q_to < robot.lower) or np.any(q_to > robot.upper):
             return "approach: the scenario's start configuration is outside the joint limits"
@@ -70,7 +80,14 @@ class Approach:
         return None
 
     def command(self, t: int) -> np.ndarray | None:
-        """The command after approach step ``t`` (t steps done), or None: the path is done."""
+        """The command after approach step ``t``.
+
+        Args:
+            t: the approach steps done.
+
+        Returns:
+            The next command, or None: the path is done (the last command was ``q_target`` exactly).
+        """
         q_from, q_to, n = self.segments[self.segment]
         done_before = sum(m for *_, m in self.segments[:self.segment])
         if t - done_before >= n:
@@ -85,10 +102,22 @@ class Approach:
 
 def approach_path(robot: Robot, obstacles: Sequence[Obstacle], params: CTSParams, q_from: np.ndarray,
                   q_to: np.ndarray) -> list[np.ndarray] | None:
-    """Waypoints of a collision-free joint path q_from -> q_to: the straight line if it keeps
-    APPROACH_CLEARANCE, else one via point (q_to with the base joint turned aside, so the arm unfolds beside the
-    obstacles and then swings in; from the WAM home pose the straight line to the paper's starts passes through
-    the pole). None if no candidate is free."""
+    """Waypoints of a collision-free joint path q_from -> q_to.
+
+    The straight line if it keeps APPROACH_CLEARANCE, else one via point (q_to with the base joint turned aside,
+    so the arm unfolds beside the obstacles and then swings in; from the WAM home pose the straight line to the
+    paper's starts passes through the pole).
+
+    Args:
+        robot: the robot.
+        obstacles: the obstacles (copied).
+        params: the knobs (delta, beta_gradient, collision_margin).
+        q_from: the start.
+        q_to: the end.
+
+    Returns:
+        The waypoints, or None if no candidate is free.
+    """
     f = DistanceField(robot, copy_obstacles(obstacles), params.delta, params.beta_gradient,
                       params.collision_margin + APPROACH_CLEARANCE)
 
@@ -106,8 +135,16 @@ def approach_path(robot: Robot, obstacles: Sequence[Obstacle], params: CTSParams
 
 
 def scenario_start(robot: Robot, scenario: Any, q: np.ndarray) -> TaskSpec | Approach:
-    """``start_task``: the scenario's own task if the arm is at its start configuration, else first an approach
-    to it."""
+    """``start_task``: the scenario's own task if the arm is at its start configuration, else first an approach to it.
+
+    Args:
+        robot: the controller's robot.
+        scenario: the scenario.
+        q: the first command (the measured position).
+
+    Returns:
+        The task, or the approach followed by it.
+    """
     if np.max(np.abs(np.asarray(q) - scenario.q0)) <= AT_START:
         return scenario_task(robot, scenario, q)
     return Approach(np.asarray(scenario.q0, dtype=float).copy(), lambda qq: scenario_task(robot, scenario, qq))
@@ -115,7 +152,16 @@ def scenario_start(robot: Robot, scenario: Any, q: np.ndarray) -> TaskSpec | App
 
 def scenario_task(robot: Robot, scenario: Any, q: np.ndarray) -> TaskSpec:
     """``start_task``: the scenario's own task (its start, steps and angle path) when the arm is at its start
-    configuration, else a line from the current tip to the scenario's goal at the configured speeds."""
+    configuration, else a line from the current tip to the scenario's goal at the configured speeds.
+
+    Args:
+        robot: the controller's robot.
+        scenario: the scenario.
+        q: the current command.
+
+    Returns:
+        The task.
+    """
     if np.max(np.abs(np.asarray(q) - scenario.q0)) <= AT_START:
         return TaskSpec(scenario.goal, scenario.steps, scenario.start, scenario.angle_path)
     return TaskSpec(scenario.goal)

@@ -111,7 +111,19 @@ def _str(name: str, v: Any) -> str:
 
 def parse_shape(text: Any, index: int) -> dict:
     """One ``obstacle_shapes`` entry: a YAML/JSON mapping such as ``{shape: cylinder, radius: 0.01, length: 0.7}``.
-    It may carry an initial pose (position/rpy/quaternion/bottom) used until the first ``obstacles`` message."""
+
+    It may carry an initial pose (position/rpy/quaternion/bottom) used until the first ``obstacles`` message.
+
+    Args:
+        text: the entry (YAML text or a mapping).
+        index: its index, for the message.
+
+    Returns:
+        The mapping, with ``_has_pose`` added.
+
+    Raises:
+        ConfigError: not a mapping of a known shape with valid dimensions.
+    """
     where = f"obstacle_shapes[{index}]"
     if isinstance(text, str):
         try:
@@ -138,6 +150,7 @@ def parse_shape(text: Any, index: int) -> dict:
 
 @dataclass
 class ControllerConfig:
+    """The controller's checked configuration (``from_params``); ``params`` holds the CTS knobs."""
     robot: str
     task: str | None
     base_frame: str
@@ -169,6 +182,7 @@ class ControllerConfig:
 
     @property
     def dt(self) -> float:
+        """Seconds per tick, 1 / rate_hz: one step of the paper."""
         return 1.0 / self.rate_hz
 
     @property
@@ -178,8 +192,18 @@ class ControllerConfig:
 
     @classmethod
     def from_params(cls, values: dict[str, Any], robot: Robot | None = None) -> tuple["ControllerConfig", Robot]:
-        """Check every parameter; ``values`` maps names to raw values (None or missing = default). Returns the
-        configuration and the loaded robot (loading it is part of checking ``robot``/``tip_frame``/``task``)."""
+        """Check every parameter.
+
+        Args:
+            values: parameter names to raw values (None or missing: the default).
+            robot: the robot, if loaded already (else it is loaded from ``robot``/``tip_frame``/``task``).
+
+        Returns:
+            The configuration and the robot (loading it is part of checking ``robot``/``tip_frame``/``task``).
+
+        Raises:
+            ConfigError: an unknown parameter or a bad value (one line, naming the parameter).
+        """
         unknown = set(values) - set(PARAM_NAMES)
         if unknown:
             raise ConfigError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
@@ -289,8 +313,12 @@ class ControllerConfig:
         return cfg, robot
 
     def initial_obstacles(self) -> list[Obstacle] | None:
-        """The obstacle set before any ``obstacles`` message: from the shapes' own poses if all have one, [] if
-        there are no shapes, else None (poses unknown: goals are refused until a message arrives)."""
+        """The obstacle set before any ``obstacles`` message.
+
+        Returns:
+            The shapes at their own poses if all have one, [] if there are no shapes, else None (poses unknown:
+            goals are refused until a message arrives).
+        """
         if not self.shapes:
             return []
         if not all(s["_has_pose"] for s in self.shapes):
@@ -298,7 +326,11 @@ class ControllerConfig:
         return [Obstacle.from_dict({k: x for k, x in s.items() if k != "_has_pose"}) for s in self.shapes]
 
     def shape_obstacles(self) -> list[Obstacle]:
-        """One Obstacle per shape at the origin (poses come from messages)."""
+        """One Obstacle per shape at the origin (poses come from messages).
+
+        Returns:
+            The obstacles.
+        """
         out = []
         for s in self.shapes:
             d = {k: x for k, x in s.items() if k not in ("_has_pose", "position", "bottom", "rpy", "quaternion")}

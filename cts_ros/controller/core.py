@@ -22,21 +22,20 @@ import collections
 import math
 import threading
 import time
-from dataclasses import dataclass, field
-from enum import Enum, StrEnum
 from typing import Any, Callable
 
 import numpy as np
 import pinocchio as pin
 
-from ..core.distance import DistanceField, DistanceState, Obstacle
+from ..core.distance import DistanceField
 from ..core.model import Robot
 from ..core.strategy import Planner
 from ..core.trajectory import LineTrajectory, error_norms
 from .approach import APPROACH_FOLLOW, Approach, TaskSpec
 from .config import ControllerConfig
 from .inputs import steps_for, task_point
-from .safety import LIMIT_SLACK, safe_command, velocity_limited
+from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
+from .status import MOVING, Mode, Phase, Status
 from .worker import (SIM_WORKER_WAIT_S, WORKER_NICE, DecisionResult, DecisionWorker, Job, Period,
                      ProcessDecisionWorker, WorkerBase, copy_obstacles)
 
@@ -45,81 +44,20 @@ from .worker import (SIM_WORKER_WAIT_S, WORKER_NICE, DecisionResult, DecisionWor
 SETTLE_TIMEOUT = 5.0
 
 
-class Mode(StrEnum):
-    """The controller's state as published (diagnostics ``state``): each member is its published string."""
-
-    WAITING_FOR_STATE = "waiting_for_state"
-    IDLE = "idle"
-    TRACKING = "tracking"
-    SELF_MOTION = "self_motion"
-    DONE = "done"
-    NO_SOLUTION = "no_solution"
-    FAULT = "fault"
-
-
-MOVING = (Mode.TRACKING, Mode.SELF_MOTION)
-
-
-class Phase(Enum):
-    """Where a task is (internal; ``Status.phase`` is the published part). One field in place of four flags."""
-
-    NONE = "none"  # no task: idle, or finished (done, no_solution, fault)
-    APPROACH = "approach"  # the joint path to start_task's start
-    PLANNING = "planning"  # a CTS task waits at its start until the worker has planned start_lead_steps ahead
-    RUNNING = "running"  # a task's steps are being sent
-    RECHECK = "recheck"  # running, its active self motion being rolled out again against new obstacles (held)
-    SETTLING = "settling"  # the last step is sent: waiting for the measured arm to reach the goal
-
-
-@dataclass
-class Status:
-    """What diagnostics and markers show; written by the loop, read by the node's timers."""
-
-    state: Mode = Mode.WAITING_FOR_STATE
-    reason: str = ""
-    hstar: float = math.nan
-    gamma_h: float = math.nan
-    gamma_s: float = math.nan
-    w1: float = math.nan
-    w1_prime: float = math.nan
-    behavior: int = 0
-    nearest_link: int = 0  # 1-based as in the paper; 0 = none
-    step: int = 0
-    steps: int = 0
-    position_error: float = math.nan
-    orientation_error: float = math.nan
-    goal_reached: bool = False
-    phase: str = ""  # "approach" (joint line to the start_task's start) or "task" while a task runs
-    self_motion_periods: int = 0
-    decisions: int = 0
-    rechecks: int = 0
-    decision_latency_ticks: int = -1  # last
-    decision_latency_max_ticks: int = -1
-    decision_lead_ticks: int = 0  # last: ticks between the result being ready and the loop using it (>= 0)
-    decision_wait_ticks: int = 0  # total ticks the loop held mid-task waiting for a decision
-    start_wait_ticks: int = 0  # total ticks tasks waited at their start for the worker's plan-ahead
-    commands_filtered: int = 0
-    rejected_joint_states: int = 0
-    rejected_obstacles: int = 0
-    rejected_goals: int = 0
-    goals_accepted: int = 0  # tasks started
-    goal_rejection: str = ""
-    obstacle_version: int = 0
-    tracking_error: float = math.nan  # max |q_measured - q_commanded|
-    tracking_error_max: float = 0.0  # its largest value since the node's last diagnostics message (it resets it)
-    # rad the first measured position (the first command) was outside the joint limits by; the following commands
-    # brought it in at the joints' velocity limits
-    first_command_clip: float = 0.0
-    state_age: float = math.nan  # s, age of the newest joint state at the last command
-    st: DistanceState | None = None
-    traj: LineTrajectory | None = None
-    obstacles: list[Obstacle] = field(default_factory=list)
-
-
 class ControlCore:
-    """Everything the control loop does per tick, independent of ROS. Inputs arrive from other threads through
-    the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the loop thread only and returns the command to
-    publish (None: publish nothing, no valid joint state yet)."""
+    """Everything the control loop does per tick, independent of ROS.
+
+    Inputs arrive from other threads through the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the
+    loop thread only and returns the command to publish.
+
+    Args:
+        cfg: the configuration.
+        robot: the loop's robot (its velocity limits are set to the configured ones).
+        robot_factory: makes another model of the same robot (the thread worker's own: pinocchio Data is not
+            thread-safe).
+        start_goal: ``start_task``: a callable of the first command giving the first task (TaskSpec or Approach).
+        sim_time: simulated time (the arm's clock waits for this loop): a tick that needs the worker waits for it.
+    """
 
     def __init__(self, cfg: ControllerConfig, robot: Robot, robot_factory: Callable[[], Robot],
                  start_goal: Any = None, sim_time: bool = False) -> None:
@@ -169,9 +107,10 @@ class ControlCore:
         self._q_now: np.ndarray | None = None  # the measured position this tick
         self._abort_reason = ""  # mode 'fault': why the task was aborted
         self._requested: tuple | None = None  # (task_id, version, t) of the job posted for a decision at t
-        # while the first command (the measured position) is outside the joint limits: (start, target, ticks per
-        # joint, ticks done); see _into_limits_step
-        self._into_limits: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
+        # while the first command (the measured position) is outside the joint limits: the commands bringing it
+        # in. ~/stop does not stop them (holding outside the limits is not a safe state to keep); stale states
+        # pause them (the tick holds)
+        self._into_limits: IntoLimits | None = None
         self._idle_every = max(1, int(cfg.rate_hz / 10))
         self._dirty = True
         self.status.obstacles = copy_obstacles(self.field.obstacles)
@@ -187,33 +126,61 @@ class ControlCore:
 
     # --- inputs (any thread) ---------------------------------------------------------------------------
     def on_joint_state(self, q: np.ndarray, rx_time: float, stamp: float) -> None:
-        """A joint state received at ``rx_time`` (monotonic), stamped ``stamp`` (0: unstamped). A state whose
-        nonzero stamp is not newer than the last one is the same (or an older) measurement again, e.g. a stuck
-        publisher re-sending it: it does not count as fresh, so a frozen arm state ends in ``fault``."""
+        """A joint state (any thread).
+
+        A state whose nonzero stamp is not newer than the last one is the same (or an older) measurement again, e.g.
+        a stuck publisher re-sending it: it does not count as fresh, so a frozen arm state ends in ``fault``.
+
+        Args:
+            q: (n,) positions in joint_names order.
+            rx_time: when it was received (the loop's clock).
+            stamp: its header stamp (0: unstamped).
+        """
         with self._lock:
             if stamp > 0 and self._stamp > 0 and not stamp > self._stamp:
                 return
             self._q_meas, self._rx_time, self._stamp = q, rx_time, stamp
 
     def on_obstacles(self, positions: np.ndarray, rotations: np.ndarray) -> None:
+        """New obstacle poses (any thread), applied at the next tick.
+
+        Args:
+            positions: (k, 3).
+            rotations: (k, 3, 3).
+        """
         with self._lock:
             self._pending_obstacles = (positions, rotations)
 
     def on_goal(self, goal) -> None:
+        """A checked goal (any thread), started at the next tick.
+
+        Args:
+            goal: an SE3 goal pose, a TaskSpec or an Approach.
+        """
         with self._lock:
             self._pending_goal = goal
 
     def request_stop(self) -> None:
+        """Cancel the task (and a pending goal) at the next tick; the arm holds (any thread)."""
         with self._lock:
             self._stop_request = True
             self._pending_goal = None
 
     def snapshot_command(self) -> np.ndarray | None:
+        """A copy of the last command (any thread).
+
+        Returns:
+            (n,) the command, or None before the first.
+        """
         q = self.q_cmd
         return None if q is None else q.copy()
 
     def can_accept_goal(self) -> str | None:
-        """Why a goal cannot be accepted now, or None."""
+        """Why a goal cannot be accepted now (any thread).
+
+        Returns:
+            The reason, or None.
+        """
         if self.q_cmd is None:
             return "no valid joint state has arrived yet"
         if self.fault:
@@ -228,8 +195,15 @@ class ControlCore:
 
     # --- one control tick (loop thread) ----------------------------------------------------------------
     def tick(self, now: float, wall: float | None = None) -> np.ndarray | None:
-        """``now``: monotonic seconds (freshness, compared with ``rx_time``); ``wall``: the clock of the
-        states' header stamps (for the reported state age)."""
+        """One control tick (the loop thread only).
+
+        Args:
+            now: the loop's clock, seconds (freshness, compared with ``rx_time``).
+            wall: the clock of the states' header stamps (for the reported state age).
+
+        Returns:
+            The command to publish; None: publish nothing (no valid joint state yet).
+        """
         self.ticks += 1
         with self._lock:
             q_meas, rx, stamp = self._q_meas, self._rx_time, self._stamp
@@ -285,7 +259,7 @@ class ControlCore:
             s.st, s.hstar = st, st.hstar
             s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
         if into:
-            q_next = self._into_limits_step()  # mode idle: no task runs meanwhile
+            q_next = self._into_limits.step()  # mode idle: no task runs meanwhile
         elif self.mode in MOVING:
             try:
                 q_next = self._step()
@@ -308,22 +282,22 @@ class ControlCore:
             s.state = Mode.WAITING_FOR_STATE
             return None
         q_meas = np.array(q_meas, dtype=float)
-        target = np.clip(q_meas, self.lower, self.upper)
+        into = IntoLimits.of(q_meas, self.lower, self.upper, self.max_step)
+        target = into.target
         clip = float(np.max(np.abs(target - q_meas)))
         if clip > LIMIT_SLACK:
             s.state, s.reason = Mode.WAITING_FOR_STATE, "measured position is outside the joint limits"
             return None
         # the first command is the measured position, exactly, even up to LIMIT_SLACK past the joint limits:
-        # a joint out there is brought in at its velocity limit by the following ticks (_into_limits_step),
+        # a joint out there is brought in at its velocity limit by the following ticks (IntoLimits),
         # never in one jump; goals and obstacles from the next tick, tasks once every joint is inside
         self.q_cmd = q_meas.copy()
         self.mode = s.state = Mode.IDLE
         s.reason = ""
         if clip > 0:
             out = np.flatnonzero(target != q_meas)
-            n = np.zeros(len(q_meas), dtype=int)
-            n[out] = np.ceil(np.abs(target - q_meas)[out] / self.max_step[out]).astype(int)
-            self._into_limits = (q_meas.copy(), target, n, 0)
+            n = into.ticks
+            self._into_limits = into
             joints = ", ".join(f"{self.cfg.joint_names[j]} {q_meas[j]:.4g} "
                                f"{'>' if q_meas[j] > target[j] else '<'} {target[j]:.4g}" for j in out)
             ticks = int(n.max())
@@ -333,20 +307,6 @@ class ControlCore:
                         f"({ticks / self.cfg.rate_hz:.3g} s) before any task")
             self.events.append(("warn", f"first command: {s.reason}"))
         return self.q_cmd.copy()
-
-    def _into_limits_step(self) -> np.ndarray:
-        """The next command while the first one (the measured position) is outside the joint limits: each joint
-        out there moves straight in at max_step per tick, reaching its limit exactly after ceil(excess /
-        max_step) ticks (computed from the start, so no rounding piles up); the others hold. ~/stop does not
-        stop it (holding outside the limits is not a safe state to keep); stale states pause it (the caller
-        holds)."""
-        q0, target, n, k = self._into_limits
-        k += 1
-        self._into_limits = (q0, target, n, k)
-        toward = np.sign(target - q0)
-        q = q0 + toward * (k * self.max_step)
-        q = np.where(toward > 0, np.minimum(q, target), np.maximum(q, target))  # never past the limit
-        return np.where(k >= n, target, q)
 
     def _abort_not_following(self, te: float) -> None:
         """The measured arm is more than max_tracking_error from the command (a driver that rejects commands,

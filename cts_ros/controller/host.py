@@ -66,21 +66,28 @@ def _measuring_configuration(robot: Robot, samples: int = 32) -> np.ndarray:
 
 
 def measure_step_cost(cfg: ControllerConfig, robot: Robot, steps: int = 300) -> dict:
-    """Time the control loop's per-tick work of a task on ``robot`` (the configured one) on this host: what
-    ``ControlCore._step`` and ``tick`` run for a task step of a self-motion period (``Planner.step``: distances,
-    task and self motion with the period's w1, limits, the swept check; then the stop_clearance check and the
-    safety filter), ``steps`` ticks after a warm-up. As ``cts_bench`` times its CTS step: the same code on the
-    configurations of a real motion, wall and thread CPU time. Self-motion ticks are the loop's costliest kind
-    (outside a period a tick computes the task motion only, after Algorithm 1 line 3's Gamma_h test).
+    """Time the control loop's per-tick work of a task on ``robot`` (the configured one) on this host.
+
+    What ``ControlCore._step`` and ``tick`` run for a task step of a self-motion period (``Planner.step``:
+    distances, task and self motion with the period's w1, limits, the swept check; then the stop_clearance check
+    and the safety filter), ``steps`` ticks after a warm-up. As ``cts_bench`` times its CTS step: the same code on
+    the configurations of a real motion, wall and thread CPU time. Self-motion ticks are the loop's costliest
+    kind (outside a period a tick computes the task motion only, after Algorithm 1 line 3's Gamma_h test).
 
     The ticks integrate a straight line at ``task_speed`` from a configuration well inside the joint limits.
     Obstacles: the configured shapes at their initial poses if they all have one and the arm is clear of them
     there, else the configured shapes (a 0.7 m pole if none) beside the arm, within h_threshold.
-    ``robot`` is not changed (its planner gets the node's per-joint step limits), but its pinocchio Data is
-    used: call this before a ControlCore on the same robot runs (at configure time).
 
-    Returns seconds: ``median``, ``p99``, ``mean``, ``max`` (wall clock), ``cpu_median``, ``cpu_p99`` (this
-    thread's CPU time, without the time other processes held the core), and ``steps``, ``obstacles``."""
+    Args:
+        cfg: the configuration.
+        robot: the configured robot. It is not changed (its planner gets the node's per-joint step limits), but its
+            pinocchio Data is used: call this before a ControlCore on the same robot runs (at configure time).
+        steps: the ticks timed.
+
+    Returns:
+        Seconds: ``median``, ``p99``, ``mean``, ``max`` (wall clock), ``cpu_median``, ``cpu_p99`` (this thread's
+        CPU time, without the time other processes held the core), and ``steps``, ``obstacles``.
+    """
     steps = max(1, int(steps))
     p = cfg.params
     q = _measuring_configuration(robot)
@@ -139,9 +146,16 @@ def _ms(seconds: float) -> str:
 
 
 def host_speed_check(cost: dict, rate_hz: float) -> str | None:
-    """None if this host's control step (``measure_step_cost``) leaves half the period free at ``rate_hz`` (p99 <=
-    period / 2), else the one-line reason to refuse to start, naming the rate it can hold: floor(0.5 / p99)
-    rounded down to two significant digits."""
+    """Whether this host's control step leaves half the period free at ``rate_hz`` (p99 <= period / 2).
+
+    Args:
+        cost: ``measure_step_cost``'s figures (its ``p99`` is used).
+        rate_hz: the rate to hold.
+
+    Returns:
+        None if it does, else the one-line reason to refuse to start, naming the rate it can hold: floor(0.5 / p99)
+        rounded down to two significant digits.
+    """
     p99 = float(cost.get("p99", math.nan))
     period = 1.0 / float(rate_hz)
     if not (math.isfinite(p99) and p99 >= 0):

@@ -18,8 +18,20 @@ POSITION_LIMIT = 1e3  # m: poses farther than this are garbage, not obstacles or
 
 def parse_joint_state(names: Sequence[str], positions: Sequence[float], joint_names: Sequence[str],
                       index_cache: dict | None = None) -> np.ndarray:
-    """Positions in ``joint_names`` order; extra joints are ignored. Raises InputError on wrong lengths, missing
-    (unknown) names or non-finite values of our joints."""
+    """Positions in ``joint_names`` order from a JointState's names and positions; extra joints are ignored.
+
+    Args:
+        names: the message's joint names.
+        positions: its positions.
+        joint_names: the controller's joints, in q's order.
+        index_cache: a dict to keep the name lookup of each names list in (up to 16).
+
+    Returns:
+        (n,) positions.
+
+    Raises:
+        InputError: wrong lengths, missing (unknown) names or non-finite values of our joints.
+    """
     names = list(names)
     if len(positions) != len(names):
         raise InputError(f"{len(names)} names but {len(positions)} positions")
@@ -41,7 +53,18 @@ def parse_joint_state(names: Sequence[str], positions: Sequence[float], joint_na
 
 def parse_obstacles(poses: Sequence[tuple[Sequence[float], Sequence[float]]], count: int
                     ) -> tuple[np.ndarray, np.ndarray]:
-    """(positions (k,3), rotations (k,3,3)) from (position xyz, quaternion xyzw) pairs. Raises InputError."""
+    """Obstacle poses from a PoseArray's (position xyz, quaternion xyzw) pairs, one per configured shape.
+
+    Args:
+        poses: the pairs, in ``obstacle_shapes`` order.
+        count: the number of configured shapes.
+
+    Returns:
+        (positions (k, 3), rotations (k, 3, 3)).
+
+    Raises:
+        InputError: a wrong count, a non-finite or absurdly far position, or a bad quaternion.
+    """
     if len(poses) != count:
         raise InputError(f"{len(poses)} poses but {count} obstacle_shapes")
     pos = np.zeros((count, 3))
@@ -59,7 +82,20 @@ def parse_obstacles(poses: Sequence[tuple[Sequence[float], Sequence[float]]], co
 
 
 def parse_goal(frame_id: str, base_frame: str, position: Sequence[float], xyzw: Sequence[float]) -> pin.SE3:
-    """The goal pose in the base frame. Raises InputError (tf is not available: no frame is transformed)."""
+    """The goal pose in the base frame (tf is not available: no frame is transformed).
+
+    Args:
+        frame_id: the goal's header frame.
+        base_frame: the controller's base frame.
+        position: (x, y, z).
+        xyzw: the orientation as a quaternion.
+
+    Returns:
+        The goal pose.
+
+    Raises:
+        InputError: another frame, a non-finite or absurdly far pose, or a bad quaternion.
+    """
     if frame_id != base_frame:
         raise InputError(f"goal frame '{frame_id}' is not the base frame '{base_frame}' (frames are not transformed)")
     p = np.asarray(position, dtype=float)
@@ -76,11 +112,30 @@ def parse_goal(frame_id: str, base_frame: str, position: Sequence[float], xyzw: 
 
 
 def task_point(robot: Robot, pose: pin.SE3):
+    """The task point of a tip pose: the pose itself for the pose task, else its task vector.
+
+    Args:
+        robot: the robot.
+        pose: the tip pose.
+
+    Returns:
+        An SE3 pose or a task vector.
+    """
     return pose if robot.task == "pose" else robot.task_vector(pose)
 
 
 def steps_for(robot: Robot, start, goal, cfg: ControllerConfig) -> int:
-    """N = ceil(max(distance / task_speed, angle / task_angular_speed) * rate_hz), at least 1."""
+    """N = ceil(max(distance / task_speed, angle / task_angular_speed) * rate_hz), at least 1.
+
+    Args:
+        robot: the robot (its task).
+        start: the start task point.
+        goal: the goal task point.
+        cfg: the configuration (speeds, rate).
+
+    Returns:
+        The number of steps of the line.
+    """
     if robot.task == "pose":
         dist = float(np.linalg.norm(goal.translation - start.translation))
         angle = float(np.linalg.norm(pin.log3(start.rotation.T @ goal.rotation)))
@@ -96,7 +151,20 @@ def steps_for(robot: Robot, start, goal, cfg: ControllerConfig) -> int:
 
 
 def reachable(robot: Robot, goal: pin.SE3, seed: np.ndarray, iters: int = 1000) -> np.ndarray:
-    """IK for the goal from ``seed`` within joint limits (damped least squares); InputError if out of reach."""
+    """IK for the goal from ``seed`` within joint limits (damped least squares, ``core.ik``).
+
+    Args:
+        robot: the goal checker's own robot model.
+        goal: the goal pose.
+        seed: the configuration to start from (the current command).
+        iters: the most iterations.
+
+    Returns:
+        A configuration reaching the goal.
+
+    Raises:
+        InputError: the goal is out of reach.
+    """
     try:
         return ik(robot, task_point(robot, goal), seed, iters=iters, tol=1e-8)
     except ScenarioError:

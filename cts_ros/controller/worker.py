@@ -36,7 +36,14 @@ class Period:
     version: int  # obstacle set it was verified against
 
     def w1_at(self, t: int) -> float | None:
-        """The period's weight at step t if t is one of its steps, else None (``Planner.step``'s w1)."""
+        """The period's weight at step t.
+
+        Args:
+            t: the step.
+
+        Returns:
+            w1 if t is one of its steps, else None (``Planner.step``'s w1).
+        """
         return self.w1 if self.start <= t <= self.end else None
 
 
@@ -111,8 +118,12 @@ class Anticipator:
                               now - t0, now, rechecked)
 
     def run(self, job: Job, gen: int) -> None:
-        """Anticipate ``job`` (generation ``gen``) until the task ends, a decision finds no solution, or the
-        job is superseded."""
+        """Anticipate ``job`` until the task ends, a decision finds no solution, or the job is superseded.
+
+        Args:
+            job: the job.
+            gen: its generation (``current(gen)`` false: superseded).
+        """
         try:
             self._run(job, gen)
         finally:
@@ -176,6 +187,16 @@ class WorkerBase:
         self.setup_error: str | None = None  # e.g. a CPU affinity not applied (the node logs it)
 
     def get(self, task_id: int, version: int, t: int) -> DecisionResult | None:
+        """The result for a step, if the worker has published it.
+
+        Args:
+            task_id: the task.
+            version: the obstacle set.
+            t: the step.
+
+        Returns:
+            The result, or None.
+        """
         return self.results.get((task_id, version, t))
 
     def _new_job(self, job: Job | None) -> int:
@@ -207,9 +228,14 @@ class WorkerBase:
                 self.error = reason
 
     def recover(self) -> str | None:
-        """Before a new task: an earlier task's failure must not poison it. Voids the current job, clears the
-        error and restarts a worker that can no longer serve (its process or thread ended). Returns a line for
-        the log if something was wrong, else None."""
+        """Before a new task: an earlier task's failure must not poison it.
+
+        Voids the current job, clears the error and restarts a worker that can no longer serve (its process or
+        thread ended).
+
+        Returns:
+            A line for the log if something was wrong, else None.
+        """
         with self._lock:
             self._gen += 1
             self.results, self.frontier = {}, (-1, -1, -1)
@@ -241,6 +267,7 @@ class DecisionWorker(WorkerBase):
         self._thread = threading.Thread(target=self._run, name="cts-decision-worker", daemon=True)
 
     def start(self) -> None:
+        """Start the thread."""
         self._thread.start()
 
     def _restart_if_dead(self) -> bool:
@@ -251,6 +278,7 @@ class DecisionWorker(WorkerBase):
         return True
 
     def stop(self) -> None:
+        """Stop the thread (a rollout running finishes first; up to 5 s)."""
         with self._cv:
             self._stop = True
             self._cv.notify()
@@ -259,12 +287,18 @@ class DecisionWorker(WorkerBase):
             self._thread.join(timeout=5.0)
 
     def post(self, job: Job) -> None:
+        """Anticipate ``job``, superseding the current one.
+
+        Args:
+            job: the job.
+        """
         gen = self._new_job(job)
         with self._cv:
             self._job = (gen, job)
             self._cv.notify()
 
     def cancel(self) -> None:
+        """Drop the current job."""
         self._new_job(None)
         with self._cv:
             self._job = None
@@ -310,6 +344,7 @@ class ProcessDecisionWorker(WorkerBase):
         self._stopping = False
 
     def start(self) -> None:
+        """Start the child process (``worker_main``) and the threads that talk to it."""
         import socket
         import subprocess
         import sys
@@ -387,16 +422,23 @@ class ProcessDecisionWorker(WorkerBase):
             self._tx_cv.notify()
 
     def post(self, job: Job) -> None:
+        """Anticipate ``job``, superseding the current one (sent from a thread of its own: never blocks).
+
+        Args:
+            job: the job.
+        """
         gen = self._new_job(job)
         if self._conn is not None:
             self._queue(("job", gen, job))
 
     def cancel(self) -> None:
+        """Drop the current job."""
         gen = self._new_job(None)
         if self._conn is not None:
             self._queue(("cancel", gen, None))
 
     def stop(self) -> None:
+        """Stop the child process (terminated, then killed, if it does not end)."""
         self._stopping = True
         self._new_job(None)
         if self._proc is None:

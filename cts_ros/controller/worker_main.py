@@ -5,13 +5,19 @@ import os
 import time
 
 from ..core.model import load_robot
+from ..rt import set_fifo
 from .safety import velocity_limited
 from .worker import FRONTIER_EVERY, Anticipator, DecisionResult, Job
 
 
 def worker_main(fd: int) -> None:
-    """The child process of ProcessDecisionWorker: jobs in, results and frontiers out, pickled over the socket
-    ``fd``. No ROS here."""
+    """The child process of ProcessDecisionWorker: jobs in, results and frontiers out, pickled over one socket.
+
+    No ROS here. It dies with the node (PR_SET_PDEATHSIG) and runs with normal scheduling.
+
+    Args:
+        fd: the socket's file descriptor, inherited from the node.
+    """
     import signal
     from multiprocessing.connection import Connection
 
@@ -23,10 +29,7 @@ def worker_main(fd: int) -> None:
         pass
     conn = Connection(fd)
     _, robot_args, params, rate_hz, nice, vmax = conn.recv()
-    try:  # normal scheduling even if started from the real-time loop thread (a restart after a failure)
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
+    set_fifo(0)  # normal scheduling even if started from the real-time loop thread (a restart after a failure)
     try:  # without a real-time loop, yield the CPU to the loop and DDS; with one, compete fairly (faster decisions)
         os.nice(nice)
     except OSError:

@@ -41,7 +41,18 @@ def _inv(a: np.ndarray) -> np.ndarray:
 
 
 def weighted_pinv(J: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-    """G = N^-1 J^T (J N^-1 J^T)^-1 with N = diag(w) (eq. 10); w = None gives the Moore-Penrose inverse."""
+    """G = N^-1 J^T (J N^-1 J^T)^-1 with N = diag(w) (eq. 10).
+
+    Args:
+        J: (m, n) task Jacobian of full row rank.
+        w: (n,) positive weights; None gives the Moore-Penrose inverse (N = I).
+
+    Returns:
+        The (n, m) weighted generalized inverse.
+
+    Raises:
+        numpy.linalg.LinAlgError: J N^-1 J^T is singular.
+    """
     if w is None:
         return J.T.dot(_inv(J.dot(J.T)))
     Ninv = 1.0 / np.asarray(w, dtype=float)
@@ -50,7 +61,16 @@ def weighted_pinv(J: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
 
 
 def self_motion_matrix(J: np.ndarray, k: float, w: np.ndarray | None = None) -> np.ndarray:
-    """Y = k (I - G2 J), eq. (12)."""
+    """Y = k (I - G2 J), eq. (12).
+
+    Args:
+        J: (m, n) task Jacobian.
+        k: the self-motion gain (per step).
+        w: (n,) the weights of N2 (eq. 10); None: N2 = I.
+
+    Returns:
+        The (n, n) matrix Y.
+    """
     n = J.shape[1]
     return k * (np.eye(n) - weighted_pinv(J, w) @ J)
 
@@ -62,7 +82,17 @@ def null_vector(J: np.ndarray) -> np.ndarray:
     """Unit basis vector z of null(J) for redundancy 1 (sign fixed so that its largest entry is positive).
 
     z_i = (-1)^i det(J without column i) (the generalized cross product): one batched determinant, several
-    times cheaper than an SVD, and exact for a full-row-rank J."""
+    times cheaper than an SVD, and exact for a full-row-rank J.
+
+    Args:
+        J: (n - 1, n) task Jacobian.
+
+    Returns:
+        z, (n,), |z| = 1, J z = 0.
+
+    Raises:
+        ValueError: J does not have redundancy 1.
+    """
     m, n = J.shape
     if n - m != 1:
         raise ValueError("null_vector needs redundancy 1")
@@ -76,8 +106,21 @@ def null_vector(J: np.ndarray) -> np.ndarray:
 
 def self_motion(J: np.ndarray, k: float, grad_h: np.ndarray, w: np.ndarray | None = None,
                 z: np.ndarray | None = None) -> np.ndarray:
-    """Y grad H. For redundancy 1, (I - G2 J) is the projector z (z^T N2) / (z^T N2 z) onto null(J) along
-    range(N2^-1 J^T), so Y grad H = k z (sum w_i z_i g_i) / (sum w_i z_i^2) without any inverse."""
+    """Y grad H (eq. 12), the self motion.
+
+    For redundancy 1, (I - G2 J) is the projector z (z^T N2) / (z^T N2 z) onto null(J) along range(N2^-1 J^T),
+    so Y grad H = k z (sum w_i z_i g_i) / (sum w_i z_i^2) without any inverse.
+
+    Args:
+        J: (m, n) task Jacobian.
+        k: the self-motion gain (per step).
+        grad_h: (n,) grad H.
+        w: (n,) the weights of N2; None: N2 = I.
+        z: the unit null vector of J (redundancy 1) if the caller has it; computed otherwise.
+
+    Returns:
+        (n,) joint motion in null(J).
+    """
     if J.shape[1] - J.shape[0] != 1:
         return self_motion_matrix(J, k, w) @ grad_h
     z = null_vector(J) if z is None else z
@@ -90,9 +133,21 @@ _EYE: dict[int, np.ndarray] = {}
 
 def self_motion_one_weight(z: np.ndarray, grad_h: np.ndarray, k: float, w1: float | None = None,
                            joint: int = 0) -> np.ndarray:
-    """``self_motion`` for redundancy 1 with N2 = diag(1, .., w1 at ``joint``, .., 1) (w1 = None: N2 = I), from
-    the unit null vector z: sum_i w_i z_i g_i = z.g + (w1 - 1) z_j g_j and sum_i w_i z_i^2 = 1 + (w1 - 1) z_j^2,
-    so no weight vector is built."""
+    """``self_motion`` for redundancy 1 with N2 = diag(1, .., w1 at ``joint``, .., 1).
+
+    From the unit null vector z: sum_i w_i z_i g_i = z.g + (w1 - 1) z_j g_j and sum_i w_i z_i^2 = 1 + (w1 - 1)
+    z_j^2, so no weight vector is built.
+
+    Args:
+        z: (n,) the unit null vector of J.
+        grad_h: (n,) grad H.
+        k: the self-motion gain (per step).
+        w1: the weight at ``joint``; None: N2 = I.
+        joint: the 0-based joint carrying w1 (``weight_joint``).
+
+    Returns:
+        (n,) Y(w1) grad H.
+    """
     zg = float(z.dot(grad_h))
     if w1 is None:
         return (k * zg) * z
@@ -101,8 +156,21 @@ def self_motion_one_weight(z: np.ndarray, grad_h: np.ndarray, k: float, w1: floa
 
 
 def task_and_null(J: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """(G1 x_dot, z) from one inverse of J J^T: the least-norm task motion and, for redundancy 1, the unit
-    null vector z (the largest column of the projector I - J+ J = z z^T; sign as in ``null_vector``)."""
+    """(G1 x_dot, z) from one inverse of J J^T.
+
+    The least-norm task motion (N1 = I) and, for redundancy 1, the unit null vector z (the largest
+    column of the projector I - J+ J = z z^T; sign as in ``null_vector``).
+
+    Args:
+        J: (m, n) task Jacobian.
+        xdot: (m,) task velocity per step.
+
+    Returns:
+        (dq_h, z): the (n,) task motion, and z ((n,), or None for redundancy other than 1).
+
+    Raises:
+        numpy.linalg.LinAlgError: J J^T is singular.
+    """
     m, n = J.shape
     # (6 x 6 inverse: cheaper here than a factorization with 8 right-hand sides; .dot is the same BLAS product as
     # @ on these 2-D operands, without the ufunc dispatch)
@@ -121,25 +189,56 @@ def task_and_null(J: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def task_motion(J: np.ndarray, xdot: np.ndarray) -> np.ndarray:
-    """G1 x_dot with N1 = I: the least-norm solution J^T (J J^T)^-1 x_dot."""
+    """G1 x_dot with N1 = I: the least-norm solution J^T (J J^T)^-1 x_dot.
+
+    Args:
+        J: (m, n) task Jacobian.
+        xdot: (m,) task velocity per step.
+
+    Returns:
+        (n,) joint motion.
+    """
     return J.T @ np.linalg.solve(J @ J.T, xdot)
 
 
 def sigma_about(J: np.ndarray, joint: int) -> np.ndarray:
-    """sigma relative to column ``joint`` (sigma_joint = 1); ``sigma`` is the joint = 0 case."""
+    """sigma relative to column ``joint`` (sigma_joint = 1); ``sigma`` is the joint = 0 case (eq. 13).
+
+    Args:
+        J: (n - 1, n) task Jacobian.
+        joint: the reference column.
+
+    Returns:
+        (n,) sigma.
+    """
     Y = self_motion_matrix(J, 1.0)
     return Y[joint] / Y[joint, joint]
 
 
 def sigma(J: np.ndarray) -> np.ndarray:
-    """sigma_i of eq. (13) with N2 = I: column i of Y is sigma_i times column 1 (redundancy 1 only)."""
+    """sigma_i of eq. (13) with N2 = I: column i of Y is sigma_i times column 1 (redundancy 1 only).
+
+    Args:
+        J: (n - 1, n) task Jacobian.
+
+    Returns:
+        (n,) sigma, sigma_0 = 1.
+    """
     return sigma_about(J, 0)
 
 
 def w1_prime(J: np.ndarray, grad_h: np.ndarray, joint: int = 0) -> float:
     """w1' solving eq. (16): sum_i w_i sigma_i dH_i = 0 with all w_i = 1 except w_joint (redundancy 1).
 
-    Returns nan when w_joint has no influence (sigma_joint * dH_joint = 0)."""
+    Args:
+        J: (n - 1, n) task Jacobian.
+        grad_h: (n,) grad H.
+        joint: the 0-based joint carrying the weight.
+
+    Returns:
+        w1', the weight at which Gamma_s changes sign; nan when w_joint has no influence
+        (sigma_joint * dH_joint = 0).
+    """
     s = sigma_about(J, joint)
     g = np.asarray(grad_h, dtype=float)
     denom = s[joint] * g[joint]
@@ -154,6 +253,7 @@ _NO_WEIGHT = "no weight gives the requested sign"
 
 @dataclass
 class WeightChoice:
+    """Algorithm 1's choice of w1 for one behaviour: the weight and the Gamma_s it gives."""
     w1: float  # the chosen weight (nan if the requested sign is unreachable)
     w1_prime: float
     gamma_s: float  # Gamma_s obtained with w1 (computed, not assumed)
@@ -162,6 +262,16 @@ class WeightChoice:
 
 
 def weights_vector(n: int, w1: float, joint: int = 0) -> np.ndarray:
+    """The weights of N2 = diag(w): all 1, w1 at ``joint``.
+
+    Args:
+        n: the number of joints.
+        w1: the weight at ``joint``.
+        joint: its 0-based index.
+
+    Returns:
+        (n,) weights.
+    """
     w = np.ones(n)
     w[joint] = w1
     return w
@@ -169,6 +279,19 @@ def weights_vector(n: int, w1: float, joint: int = 0) -> np.ndarray:
 
 def gamma_s_of(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: float, w1: float,
                joint: int = 0) -> float:
+    """Gamma_s = grad H* . Y(w1) grad H, through the matrix Y (any redundancy).
+
+    Args:
+        J: (m, n) task Jacobian.
+        grad_h: (n,) grad H.
+        grad_hstar: (n,) grad H*.
+        k: the self-motion gain.
+        w1: the weight at ``joint``.
+        joint: its 0-based index.
+
+    Returns:
+        Gamma_s.
+    """
     w = weights_vector(J.shape[1], w1, joint)
     return float(grad_hstar @ (self_motion_matrix(J, k, w) @ grad_h))
 
@@ -176,14 +299,13 @@ def gamma_s_of(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: flo
 def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: float, sign: int,
               factor: float = 4.0, joint: int = 0, grid: np.ndarray | None = None,
               prefer_identity: bool = True, z: np.ndarray | None = None) -> WeightChoice:
-    """Choose w1 > 0 so that Gamma_s = grad H* . Y(w1) grad H has the requested sign (+1: behaviour 1,
-    -1: behaviour 2).
+    """Choose w1 > 0 so that Gamma_s = grad H* . Y(w1) grad H has the requested sign (Algorithm 1's weight choice:
+    +1 for behaviour 1, -1 for behaviour 2).
 
     Redundancy 1 (the paper): Gamma_s(w1) = k (grad H*. z) z_j g_j (w1 - w1') / (w1 z_j^2 + Q), so its sign
-    flips exactly at w1'. w1 = w1' * factor or w1' / factor, on the side where the computed Gamma_s has the
-    requested sign. If w1' <= 0 only one side exists among positive weights: w1 = factor there, or nothing. If
-    w1 has no influence (z_j g_j = 0, w1' = nan), Gamma_s is the same for all w1: w1 = 1 if its sign fits.
-    Not ok (w1 = nan, ``reason`` set) means no positive w1 gives the requested sign.
+    flips exactly at w1' (eq. 16). w1 = w1' * factor or w1' / factor, on the side where the computed Gamma_s has
+    the requested sign. If w1' <= 0 only one side exists among positive weights: w1 = factor there, or nothing.
+    If w1 has no influence (z_j g_j = 0, w1' = nan), Gamma_s is the same for all w1: w1 = 1 if its sign fits.
     With ``prefer_identity`` and sign +1, w1 = 1 (plain gradient projection, N2 = I) is taken whenever its
     computed Gamma_s is positive: behaviour (1) is what gradient projection intends.
 
@@ -191,7 +313,23 @@ def choose_w1(J: np.ndarray, grad_h: np.ndarray, grad_hstar: np.ndarray, k: floa
     w1 in [1e-4, 1e4] as the value with the requested sign and the largest |Gamma_s|; w1' is reported as the
     sign change nearest 1 (nan if none).
 
-    ``z``: the unit null vector of J when the caller has it already (redundancy 1); computed otherwise.
+    Args:
+        J: (m, n) task Jacobian.
+        grad_h: (n,) grad H.
+        grad_hstar: (n,) grad H*.
+        k: the self-motion gain.
+        sign: +1 (behaviour 1) or -1 (behaviour 2).
+        factor: w1 is this factor away from w1' (``w1_factor``).
+        joint: the 0-based joint carrying the weight (``weight_joint``).
+        grid: the w1 grid for redundancy > 1 (default: 81 values, log-spaced over [1e-4, 1e4]).
+        prefer_identity: take w1 = 1 for behaviour (1) whenever it gives Gamma_s > 0.
+        z: the unit null vector of J when the caller has it already (redundancy 1); computed otherwise.
+
+    Returns:
+        The choice; not ``ok`` (w1 = nan, ``reason`` set) when no positive w1 gives the requested sign.
+
+    Raises:
+        ValueError: ``sign`` is not +1 or -1.
     """
     if sign not in (1, -1):
         raise ValueError("sign must be +1 or -1")

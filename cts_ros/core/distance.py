@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from .model import Robot
-from .transforms import quat_to_matrix, rpy_to_matrix  # noqa: F401  (re-exported for callers)
+from .transforms import quat_to_matrix, rpy_to_matrix
 
 SHAPES = ("point", "sphere", "cylinder", "box")
 
@@ -71,9 +71,11 @@ class Obstacle:
 
     @property
     def placement(self) -> pin.SE3:
+        """Its pose in the world (base) frame."""
         return pin.SE3(self.rotation, self.position)
 
     def geometry(self) -> coal.CollisionGeometry:
+        """Its collision geometry (coal), at the origin."""
         if self.shape == "point":
             return coal.Sphere(0.0)
         if self.shape == "sphere":
@@ -83,6 +85,11 @@ class Obstacle:
         return coal.Box(*self.size)
 
     def shape_dict(self) -> dict:
+        """Its shape alone (no pose), as ``from_dict`` reads it.
+
+        Returns:
+            {shape, and radius, length or size as the shape has them}.
+        """
         d = {"shape": self.shape}
         if self.shape in ("sphere", "cylinder"):
             d["radius"] = self.radius
@@ -147,8 +154,18 @@ def copy_obstacles(obstacles: Iterable[Obstacle]) -> list[Obstacle]:
 
 
 def weights(d: np.ndarray, delta: float) -> np.ndarray:
-    """beta_i = delta ** (d_i - d_min), eq. (5). A link without collision geometry has d_i = +inf and gets
-    beta_i = 0; with no finite distance at all every weight is 0."""
+    """beta_i = delta ** (d_i - d_min), eq. (5).
+
+    A link without collision geometry has d_i = +inf and gets beta_i = 0; with no finite distance at all every
+    weight is 0.
+
+    Args:
+        d: (n_links,) link-obstacle distances.
+        delta: Delta in (0, 1).
+
+    Returns:
+        (n_links,) weights beta.
+    """
     fin = np.isfinite(d)
     if fin.all():
         return np.power(delta, d - d.min())
@@ -159,8 +176,17 @@ def weights(d: np.ndarray, delta: float) -> np.ndarray:
 
 
 def h_of(d: np.ndarray, delta: float) -> float:
-    """H = sum beta_i d_i over the links that have a distance (+inf if none has: no obstacle in reach of any
-    geometry). Summing the +inf of a link without geometry would give 0 * inf = NaN."""
+    """H = sum beta_i d_i over the links that have a distance (eq. 5).
+
+    Summing the +inf of a link without geometry would give 0 * inf = NaN, so such links are left out.
+
+    Args:
+        d: (n_links,) link-obstacle distances.
+        delta: Delta in (0, 1).
+
+    Returns:
+        H; +inf if no link has a distance (no obstacle in reach of any geometry).
+    """
     fin = np.isfinite(d)
     if fin.all():
         return float(weights(d, delta).dot(d))
@@ -189,7 +215,11 @@ class DistanceField:
 
     # --- obstacles ------------------------------------------------------------------------------------
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
-        """Rebuild the geometry model: robot link geometries + obstacles (fixed to the world)."""
+        """Rebuild the geometry model: robot link geometries + obstacles (fixed to the world).
+
+        Args:
+            obstacles: the new set (kept, not copied).
+        """
         gm = pin.GeometryModel()
         for g in self.robot.geom_model.geometryObjects:
             gm.addGeometryObject(g.copy())
@@ -234,7 +264,12 @@ class DistanceField:
                 self._support[i, model.joints[j].idx_v] = 1.0
 
     def set_obstacle_poses(self, positions: np.ndarray, rotations: np.ndarray | None = None) -> None:
-        """Move the existing obstacles (shapes unchanged), e.g. from a PoseArray."""
+        """Move the existing obstacles (shapes unchanged), e.g. from a PoseArray.
+
+        Args:
+            positions: (k, 3), one per obstacle, in order.
+            rotations: (k, 3, 3); None keeps the rotations.
+        """
         positions = np.asarray(positions, dtype=float).reshape(-1, 3)
         if len(positions) != len(self.obstacles):
             raise ValueError(f"{len(positions)} poses for {len(self.obstacles)} obstacles")
@@ -264,7 +299,14 @@ class DistanceField:
         return np.array([dist[k] for k in best]), best
 
     def hstar(self, q: np.ndarray) -> float:
-        """H*(q) only (no gradients): for swept checks and audits."""
+        """H*(q) only (no gradients): for swept checks and audits.
+
+        Args:
+            q: (n,) configuration.
+
+        Returns:
+            H*, the smallest link-obstacle distance; +inf without obstacles.
+        """
         if not self.obstacles:
             return np.inf
         r = self.robot
@@ -273,12 +315,17 @@ class DistanceField:
         # computeDistances returns the index of the nearest pair
         return float(self._results[pin.computeDistances(self.geom_model, self.geom_data)].min_distance)
 
-    def h_value(self, q: np.ndarray) -> float:
-        d, _ = self._distances(q, with_jacobians=False)
-        return h_of(d, self.delta)
-
     def evaluate(self, q: np.ndarray, gradient: str = "analytic", fd_step: float = 1e-6) -> DistanceState:
-        """Distances, H, H*, their gradients ('analytic', 'fd' (eq. 6) or 'none') and the task Jacobian."""
+        """The state at q: distances, H, H*, their gradients and the task Jacobian.
+
+        Args:
+            q: (n,) configuration.
+            gradient: 'analytic', 'fd' (forward differences, eq. 6) or 'none' (no gradients: diagnostics only).
+            fd_step: the step of 'fd', per joint.
+
+        Returns:
+            The state (grad_h and grad_hstar None with gradient 'none').
+        """
         r = self.robot
         q = np.asarray(q, dtype=float)
         n = self.n_links
@@ -365,7 +412,17 @@ class DistanceField:
         return dd
 
     def fd_gradients(self, q: np.ndarray, h: float, hstar: float, step: float) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. (6): forward differences of H and H* with a constant step per joint."""
+        """Eq. (6): forward differences of H and H* with a constant step per joint.
+
+        Args:
+            q: (n,) configuration.
+            h: H at q.
+            hstar: H* at q.
+            step: the difference step, per joint.
+
+        Returns:
+            (grad H, grad H*).
+        """
         grad_h = np.zeros(self.robot.n)
         grad_hstar = np.zeros(self.robot.n)
         for j in range(self.robot.n):
@@ -382,9 +439,19 @@ class DistanceField:
                         margin: float | None = None) -> tuple[bool, float, float]:
         """Is H* <= margin (the field's, unless given) anywhere on the straight joint-space segment q0 -> q1?
 
-        Conservative advancement: any arm point moves at most L = sum_j reach_j |dq_j| over the segment, so
-        from a configuration with clearance c above the margin we may advance c / L of it without contact.
-        Returns (collision, s, H* at s) with s in [0, 1] the first parameter found in contact (1 if none).
+        Conservative advancement: any arm point moves at most L = sum_j reach_j |dq_j| over the segment, so from a
+        configuration with clearance c above the margin we may advance c / L of it without contact.
+
+        Args:
+            q0: (n,) start of the segment.
+            q1: (n,) its end.
+            hstar0: H* at q0, if the caller has it.
+            tol: H* within this of the margin counts as contact.
+            max_iter: the most advancement steps; a segment not certified by then counts as contact.
+            margin: the clearance to keep (default: the field's collision margin).
+
+        Returns:
+            (collision, s, H* at s), s in [0, 1] the first parameter found in contact (1 if none).
         """
         if not self.obstacles:
             return False, 1.0, np.inf

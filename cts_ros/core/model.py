@@ -23,7 +23,11 @@ TASKS = {"pose": 6, "position": 3, "planar": 3}
 
 
 def share_dir() -> Path:
-    """Directory holding urdf/ and config/: the source tree, or share/cts_ros of an installed package."""
+    """Directory holding urdf/ and config/: the source tree, or share/cts_ros of an installed package.
+
+    Returns:
+        The directory.
+    """
     here = Path(__file__).resolve().parents[2]
     if (here / "urdf").is_dir():
         return here
@@ -83,35 +87,59 @@ class Robot:
     # --- sizes and limits -------------------------------------------------------------------------------
     @property
     def n(self) -> int:
+        """The number of joints."""
         return self.model.nv
 
     @property
     def m(self) -> int:
+        """The task dimension (rows of the task Jacobian)."""
         return TASKS[self.task]
 
     @property
     def joint_names(self) -> list[str]:
+        """The joint names, in q's order."""
         return [self.model.names[i] for i in range(1, self.model.njoints)]
 
     @property
     def lower(self) -> np.ndarray:
+        """(n,) lower joint limits (rad)."""
         return self.model.lowerPositionLimit.copy()
 
     @property
     def upper(self) -> np.ndarray:
+        """(n,) upper joint limits (rad)."""
         return self.model.upperPositionLimit.copy()
 
     @property
     def velocity_limit(self) -> np.ndarray:
+        """(n,) velocity limits of the model (rad/s; the URDF's unless a caller set them)."""
         return self.model.velocityLimit.copy()
 
     # --- kinematics -----------------------------------------------------------------------------------
     def tip_pose(self, q: np.ndarray) -> pin.SE3:
+        """Forward kinematics: the tip frame's pose in the base frame at q.
+
+        Args:
+            q: (n,) configuration.
+
+        Returns:
+            The tip pose; the joint placements in ``data`` are updated too.
+        """
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.tip_id].copy()
 
     def task_vector(self, pose: pin.SE3) -> np.ndarray:
-        """Task coordinates of a tip pose for 'planar' and 'position' tasks (the pose task has none)."""
+        """Task coordinates of a tip pose for 'planar' and 'position' tasks (the pose task has none).
+
+        Args:
+            pose: the tip pose.
+
+        Returns:
+            (x, y, angle about z) for 'planar', the position for 'position'.
+
+        Raises:
+            ValueError: the task is 'pose'.
+        """
         if self.task == "planar":
             R = pose.rotation
             return np.array([pose.translation[0], pose.translation[1], np.arctan2(R[1, 0], R[0, 0])])
@@ -122,7 +150,12 @@ class Robot:
     def task_jacobian(self, q: np.ndarray, compute: bool = True) -> np.ndarray:
         """J (m x n) mapping q_dot to the task velocity: world-aligned [v; w] at the tip, rows per task.
 
-        With ``compute=False`` it reuses the joint Jacobians already in ``data`` (computeJointJacobians).
+        Args:
+            q: (n,) configuration.
+            compute: False reuses the joint Jacobians already in ``data`` (computeJointJacobians).
+
+        Returns:
+            The task Jacobian.
         """
         if compute:
             pin.computeJointJacobians(self.model, self.data, q)
@@ -135,6 +168,14 @@ class Robot:
         return J[[0, 1, 5]]
 
     def joint_origin(self, link: int) -> np.ndarray:
+        """The origin of joint ``link`` (0-based) in the base frame, at the configuration of the last forward kinematics.
+
+        Args:
+            link: the joint.
+
+        Returns:
+            (3,) position.
+        """
         return self.data.oMi[link + 1].translation
 
     def _reach_bounds(self) -> np.ndarray:
@@ -169,7 +210,21 @@ def _capsulize(geom_model: pin.GeometryModel) -> None:
 
 def load_robot(name: str, tip_frame: str | None = None, base_frame: str | None = None,
                task: str | None = None, capsules: bool = True) -> Robot:
-    """Load a bundled robot ('planar4', 'wam7') or a URDF file path."""
+    """Load a bundled robot ('planar4', 'wam7') or a URDF file path.
+
+    Args:
+        name: a bundled robot's name or a URDF path.
+        tip_frame: the task's frame (default: the bundled robot's; required for a URDF).
+        base_frame: the frame tasks and obstacles are given in (default: the bundled robot's, or the model's first).
+        task: 'pose', 'position' or 'planar' (default: the bundled robot's, or 'pose').
+        capsules: replace the URDF's cylinders by capsules of the same radius and segment (smoother distances).
+
+    Returns:
+        The robot.
+
+    Raises:
+        ValueError: an unknown name, or a URDF without ``tip_frame``.
+    """
     if name in BUNDLED:
         spec = BUNDLED[name]
         path = share_dir() / spec.urdf

@@ -26,10 +26,26 @@ from .transforms import rpy_to_matrix
 
 
 def scenario_names() -> list[str]:
+    """The bundled scenarios.
+
+    Returns:
+        Their names, sorted.
+    """
     return sorted(p.stem for p in (share_dir() / "config" / "scenarios").glob("*.yaml"))
 
 
 def resolve(name_or_path: str) -> Path:
+    """A scenario's file.
+
+    Args:
+        name_or_path: a bundled scenario's name or a .yaml path.
+
+    Returns:
+        The path.
+
+    Raises:
+        ScenarioError: no such file or bundled scenario.
+    """
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml"):
         if not p.is_file():
@@ -44,6 +60,7 @@ def resolve(name_or_path: str) -> Path:
 
 @dataclass
 class Scenario:
+    """A loaded scenario: robot, start (by IK), straight-line task, obstacles, knobs and tolerance."""
     name: str
     robot: Robot
     obstacles: list[Obstacle]
@@ -57,9 +74,26 @@ class Scenario:
     description: str = ""
 
     def trajectory(self, steps: int | None = None) -> LineTrajectory:
+        """The scenario's task line.
+
+        Args:
+            steps: in place of the scenario's step count.
+
+        Returns:
+            The trajectory.
+        """
         return LineTrajectory(self.robot.task, self.start, self.goal, steps or self.steps, self.angle_path)
 
     def planner(self, method: str | None = None, **overrides) -> Planner:
+        """A planner for the scenario, with its own copies of the knobs and obstacles.
+
+        Args:
+            method: in place of the scenario's method.
+            **overrides: knobs in place of the scenario's.
+
+        Returns:
+            The planner.
+        """
         params = CTSParams(**{f.name: getattr(self.params, f.name) for f in fields(CTSParams)})
         if method:
             params.method = method
@@ -111,7 +145,17 @@ def _task_point(robot: Robot, d, what: str):
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    """Load and check a scenario; every problem becomes a one-line ScenarioError."""
+    """Load and check a scenario.
+
+    Args:
+        name_or_path: a bundled scenario's name or a .yaml path.
+
+    Returns:
+        The scenario.
+
+    Raises:
+        ScenarioError: any problem, in one line.
+    """
     path = resolve(name_or_path)
     try:
         doc = yaml.safe_load(path.read_text())

@@ -40,6 +40,7 @@ METHODS = ("cts", "gradient_projection", "gradient_projection_threshold", "obsta
 
 @dataclass
 class CTSParams:
+    """The CTS knobs (Section V) and the documented choices for the paper's ambiguities (see the module)."""
     method: str = "cts"
     k: float = 0.01
     h_threshold: float = 0.1
@@ -59,7 +60,14 @@ class CTSParams:
     lookahead: str = "paper"  # or 'trajectory' (extension for note 9, see Planner.decide)
 
     def validate(self, n_joints: int | None = None) -> None:
-        """ValueError (one line) on a bad value; with ``n_joints`` also checks that weight_joint is a joint."""
+        """Check every knob.
+
+        Args:
+            n_joints: the robot's joint count, to check that ``weight_joint`` is a joint; None skips that check.
+
+        Raises:
+            ValueError: a bad value (the message, one line, names the knob).
+        """
         if self.method not in METHODS:
             raise ValueError(f"unknown method '{self.method}' (one of {', '.join(METHODS)})")
         checks = [
@@ -117,11 +125,13 @@ class Rollout:
 
     @property
     def tau(self) -> int:
+        """tau: the steps executed (Algorithm 2)."""
         return len(self.q)
 
 
 @dataclass
 class Decision:
+    """The outcome of Algorithm 1, lines 4-16 at one step: the behaviour chosen, its weight and rollout."""
     behavior: int  # 1, 2, or 0 for no solution
     choice: WeightChoice | None
     rollout: Rollout | None
@@ -131,6 +141,7 @@ class Decision:
 
     @property
     def no_solution(self) -> bool:
+        """No collision-free self motion (Algorithm 1 line 12): behaviour 0."""
         return self.behavior == 0
 
     @property
@@ -170,7 +181,17 @@ class StepOutcome:
 
 
 class Planner:
-    """CTS and baselines for one robot, obstacle set and task trajectory. Not thread-safe."""
+    """CTS and the baselines for one robot, obstacle set and task trajectory. Not thread-safe.
+
+    Args:
+        robot: the robot (its velocity limits x ``dt`` x ``velocity_limit_scale`` are the step limits).
+        field_: the distance field of the obstacles.
+        params: the knobs (validated here).
+        trajectory: the task, one reference per step.
+
+    Raises:
+        ValueError: a bad knob (``CTSParams.validate``).
+    """
 
     def __init__(self, robot: Robot, field_: DistanceField, params: CTSParams,
                  trajectory: LineTrajectory) -> None:
@@ -195,9 +216,26 @@ class Planner:
 
     # --- one step -------------------------------------------------------------------------------------
     def evaluate(self, q: np.ndarray) -> DistanceState:
+        """The state at q: distances, H, H* and their gradients (by ``params.gradient``), tip and task Jacobian.
+
+        Args:
+            q: (n,) configuration.
+
+        Returns:
+            The state; ``task_solution`` caches the task motion on it.
+        """
         return self.field.evaluate(q, self.p.gradient, self.p.fd_step)
 
     def task_velocity(self, st: DistanceState, t: int) -> np.ndarray:
+        """x_dot at step t: the trajectory's velocity, plus ``drift_gain`` times the task error (0: the paper's open loop).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+
+        Returns:
+            (m,) task velocity per step.
+        """
         xdot = self.traj.velocity(t)
         if self.p.drift_gain > 0:
             actual = st.tip if self.robot.task == "pose" else self.robot.task_vector(st.tip)
@@ -205,9 +243,21 @@ class Planner:
         return xdot
 
     def task_solution(self, st: DistanceState, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(x_dot, G1 x_dot, z) at state ``st`` and step t, from one inverse of J J^T (z: the unit null vector
-        for redundancy 1, else None). Cached on the state: a rollout asks for Gamma_h at the next state and
-        then for the motion from it, and both need the same task motion."""
+        """(x_dot, G1 x_dot, z) at state ``st`` and step t, from one inverse of J J^T.
+
+        Cached on the state: a rollout asks for Gamma_h at the next state and then for the motion from it, and the
+        controller's tick for Gamma_h and then the motion, all needing the same task motion.
+
+        Args:
+            st: the state.
+            t: the step.
+
+        Returns:
+            x_dot, the task motion G1 x_dot, and z, the unit null vector for redundancy 1 (else None).
+
+        Raises:
+            numpy.linalg.LinAlgError: J J^T is singular.
+        """
         c = st.task
         if c is not None and c[0] is self.traj and c[1] == t and c[2] == self.p.drift_gain:
             return c[3], c[4], c[5]
@@ -217,8 +267,21 @@ class Planner:
         return xdot, dq_h, z
 
     def motion(self, st: DistanceState, t: int, w1: float | None = None, self_motion: bool = False) -> Motion:
-        """The step's joint motion: task motion, plus self motion Y(w1) grad H when ``self_motion`` (w1 = None
-        is plain gradient projection, N2 = I). ``obstacle_priority`` ignores w1."""
+        """The step's joint motion: task motion, plus self motion Y(w1) grad H when ``self_motion`` (eq. 12), within the
+        velocity and position limits (``limit``).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+            w1: the weight (Algorithm 1); None is plain gradient projection (N2 = I). ``obstacle_priority`` ignores it.
+            self_motion: add the self motion.
+
+        Returns:
+            The motion, with Gamma_h and Gamma_s of its parts.
+
+        Raises:
+            numpy.linalg.LinAlgError: J J^T is singular.
+        """
         J = st.J
         xdot, dq_h, z = self.task_solution(st, t)
         if not self_motion:
@@ -238,13 +301,30 @@ class Planner:
         return Motion(dq, dq_h, dq_s, gh, gs, limited)
 
     def weight_choice(self, st: DistanceState, t: int, sign: int) -> WeightChoice:
-        """Algorithm 1's choice of w1 for behaviour (1) (sign +1) or (2) (sign -1) at this state."""
+        """Algorithm 1's choice of w1 for behaviour (1) (sign +1) or (2) (sign -1) at this state (``choose_w1``).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+            sign: +1 or -1.
+
+        Returns:
+            The weight choice.
+        """
         z = self.task_solution(st, t)[2]
         return choose_w1(st.J, st.grad_h, st.grad_hstar, self.p.k, sign, self.p.w1_factor, self.p.weight_joint,
                          z=z)
 
     def gamma_h(self, st: DistanceState, t: int) -> float:
-        """Gamma_h = grad H* . G1 x_dot at step t (eq. 8); 0 without an obstacle in range (no grad H*)."""
+        """Gamma_h = grad H* . G1 x_dot at step t (eq. 8).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+
+        Returns:
+            Gamma_h; 0 without an obstacle in range (no grad H*).
+        """
         if st.grad_hstar is None:
             return 0.0
         return float(st.grad_hstar.dot(self.task_solution(st, t)[1]))
@@ -261,7 +341,15 @@ class Planner:
         return (Jo_pinv[:, 0] * xo) + Po @ (np.linalg.pinv(JP, rcond=1e-8) @ (xdot - J @ Jo_pinv[:, 0] * xo))
 
     def limit(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits."""
+        """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits.
+
+        Args:
+            q: (n,) configuration.
+            dq: (n,) the step wanted.
+
+        Returns:
+            (dq, limited): the step, and whether a limit changed it.
+        """
         limited = False
         a = np.abs(dq)
         a *= self._inv_step_limit
@@ -316,7 +404,15 @@ class Planner:
         return StepOutcome("collision" if hit else "move", q_next, mo, gamma_h, sm, h_contact)
 
     def self_motion_wanted(self, st: DistanceState, gamma_h: float) -> bool:
-        """Algorithm 1, line 3 (and the baselines' switches)."""
+        """Algorithm 1, line 3 (and the baselines' switches): H* < H_th and Gamma_h < 0 for cts.
+
+        Args:
+            st: the state.
+            gamma_h: Gamma_h at it (ignored by the baselines).
+
+        Returns:
+            True if self motion is wanted at this state.
+        """
         m = self.p.method
         if m == "gradient_projection":
             return True
@@ -328,8 +424,21 @@ class Planner:
     # --- Algorithm 2 -----------------------------------------------------------------------------------
     def rollout(self, q: np.ndarray, t: int, w1: float, st: DistanceState | None = None,
                 max_steps: int | None = None) -> Rollout:
-        """GenerateSelfMotion: roll out q_dot_h + q_dot_s(w1) from step t for up to Delta steps, checking swept
-        collision, until Gamma_h >= 0 (or H* >= H_th with self_motion_stop='threshold') or the task ends."""
+        """GenerateSelfMotion (Algorithm 2): roll out q_dot_h + q_dot_s(w1) from step t.
+
+        Up to Delta (``lookahead_steps``) steps, each checked for swept collision, until Gamma_h >= 0 (or H* >= H_th
+        with self_motion_stop='threshold') or the task ends.
+
+        Args:
+            q: the configuration at step t.
+            t: the step.
+            w1: the weight.
+            st: the state at q, if the caller has it.
+            max_steps: the look-ahead in place of Delta.
+
+        Returns:
+            collisionFlag, tau and the rolled-out states.
+        """
         st = self.evaluate(q) if st is None else st
         limit = self.p.lookahead_steps if max_steps is None else max_steps
         out = Rollout(False, [], [], [], "delta")
@@ -363,6 +472,14 @@ class Planner:
         collision-free rollout is accepted only if, from where it ends, the greedy strategy (behaviour (1) only,
         paper look-ahead) also finishes the task without collision or "no solution". If neither behaviour passes
         that deeper test, the first collision-free one by the paper's test is taken, as the paper would.
+
+        Args:
+            q: the configuration at step t.
+            t: the step.
+            st: the state at q, if the caller has it.
+
+        Returns:
+            The decision; behaviour 0 (``no_solution``) if neither behaviour gives a collision-free rollout.
         """
         st = self.evaluate(q) if st is None else st
         dec = Decision(0, None, None)
@@ -397,6 +514,7 @@ class Planner:
 
 @dataclass
 class RunResult:
+    """A whole run of ``run``: the executed configurations, distances and indicators, and its outcome."""
     method: str
     steps: int
     q: np.ndarray  # (T+1, n)
@@ -447,9 +565,14 @@ class RunResult:
         return "task error above tolerance" + clipped
 
     def summary(self) -> dict:
-        """The run's metrics. ``nearest_link`` periods count configurations 0..T (T executed steps), while
-        ``self_motion`` periods count steps 0..T-1; with no obstacle seen (H* = inf throughout) there is no
-        nearest link and the list is empty."""
+        """The run's metrics.
+
+        ``nearest_link`` periods count configurations 0..T (T executed steps), while ``self_motion`` periods count
+        steps 0..T-1; with no obstacle seen (H* = inf throughout) there is no nearest link and the list is empty.
+
+        Returns:
+            A JSON-ready dict (cts_sim --json prints it).
+        """
         periods = []
         link = self.nearest
         start = 0
@@ -485,14 +608,29 @@ class RunResult:
 def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2, 1e-2),
         progress: Callable[[int], None] | None = None, t0: int = 0,
         st0: DistanceState | None = None, track_error: bool = True) -> RunResult:
-    """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0.
+    """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0, one ``Planner.step`` at a
+    time.
 
     Every executed step is checked for swept collision by the same conservative-advancement test (the rollouts
     of CTS already were; baselines are checked here). The run stops at a collision, at "no solution" or at a
     singular task Jacobian met while computing step t (at the state or in its look-ahead): ``singular`` and
     ``singular_step = t``, a result like "no solution", not an exception.
-    ``track_error=False`` skips the task-error bookkeeping (the errors are then nan and ``success`` only means
-    completed without collision): for look-ahead runs that only ask whether the task can be finished.
+
+    Args:
+        planner: the planner (robot, obstacles, knobs, trajectory).
+        q0: the start configuration.
+        tolerance: (position, orientation) task error bounds for ``success``.
+        progress: called with each step t before it is computed.
+        t0: the first step (a look-ahead run starts mid-task).
+        st0: the state at q0, if the caller has it.
+        track_error: False skips the task-error bookkeeping (the errors are then nan and ``success`` only means
+            completed without collision): for look-ahead runs that only ask whether the task can be finished.
+
+    Returns:
+        The run.
+
+    Raises:
+        ValueError: q0 is outside the joint limits.
     """
     p, robot, traj = planner.p, planner.robot, planner.traj
     N = traj.steps

@@ -21,6 +21,12 @@ import pinocchio as pin
 
 @dataclass
 class LineTrajectory:
+    """A straight task-space line from ``start`` to ``goal`` in ``steps`` equal steps (the paper's tasks): position
+    linear, orientation along the geodesic.
+
+    Raises:
+        ValueError: fewer than 1 step, or an unknown ``angle_path``.
+    """
     task: str  # 'pose' | 'position' | 'planar'
     start: pin.SE3 | np.ndarray
     goal: pin.SE3 | np.ndarray
@@ -49,23 +55,45 @@ class LineTrajectory:
 
     @property
     def length(self) -> float:
+        """The path length (m), orientation not counted."""
         return float(np.linalg.norm(self._dp if self.task == "pose" else self._dx[:2 if self.task == "planar" else 3]))
 
     def reference(self, t: int):
-        """Desired task point at step t (0..steps)."""
+        """Desired task point at step t.
+
+        Args:
+            t: the step, clamped to 0..steps.
+
+        Returns:
+            An SE3 pose (task 'pose') or a task vector.
+        """
         s = min(max(t, 0), self.steps) / self.steps
         if self.task == "pose":
             return pin.SE3(self._R0 @ pin.exp3(s * self._axis), self._p0 + s * self._dp)
         return self._x0 + s * self._dx
 
     def velocity(self, t: int) -> np.ndarray:
-        """Feed-forward task velocity per step, for the step t -> t+1 (zero after the end)."""
+        """Feed-forward task velocity per step, for the step t -> t+1.
+
+        Args:
+            t: the step.
+
+        Returns:
+            (m,) velocity (world [v; w] for 'pose'); zero after the end.
+        """
         if t >= self.steps:
             return np.zeros_like(self._vel)
         return self._vel.copy()
 
     def positions(self, num: int = 100) -> np.ndarray:
-        """Sampled reference positions (for plots and markers)."""
+        """Sampled reference positions (for plots and markers).
+
+        Args:
+            num: the number of samples, start and goal included.
+
+        Returns:
+            (num, 3) positions for 'pose', else (num, m) task vectors.
+        """
         ts = np.linspace(0, self.steps, num)
         if self.task == "pose":
             return np.array([self.reference(t).translation for t in ts])
@@ -73,7 +101,16 @@ class LineTrajectory:
 
 
 def task_error(task: str, desired, actual) -> np.ndarray:
-    """desired - actual in task velocity coordinates: world [dp; log3(Rd R^T)], or dx (angle wrapped)."""
+    """desired - actual in task velocity coordinates.
+
+    Args:
+        task: 'pose', 'position' or 'planar'.
+        desired: the desired task point.
+        actual: the actual one.
+
+    Returns:
+        World [dp; log3(Rd R^T)] for 'pose', else dx (the planar angle wrapped).
+    """
     if task == "pose":
         return np.concatenate([desired.translation - actual.translation,
                                pin.log3(desired.rotation @ actual.rotation.T)])
@@ -84,7 +121,16 @@ def task_error(task: str, desired, actual) -> np.ndarray:
 
 
 def error_norms(task: str, desired, actual) -> tuple[float, float]:
-    """(position error, orientation error) between a desired and an actual task point."""
+    """(position error, orientation error) between a desired and an actual task point.
+
+    Args:
+        task: 'pose', 'position' or 'planar'.
+        desired: the desired task point.
+        actual: the actual one.
+
+    Returns:
+        (m, rad); the orientation error is 0 for 'position'.
+    """
     e = task_error(task, desired, actual)
     if task == "pose":
         return float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
