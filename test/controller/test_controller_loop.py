@@ -10,6 +10,7 @@ from controller_sim import (LOWER, UPPER, WAM_HOME, Sim, assert_steps_within, in
 
 from cts_ros.controller.approach import TaskSpec
 from cts_ros.controller.safety import LIMIT_SLACK
+from cts_ros.core.scenario import load_scenario
 from cts_ros.core.strategy import run
 
 
@@ -98,23 +99,39 @@ def test_online_loop_reproduces_offline_algorithm_1(scenario, worker, lead):
         core.worker.stop()
 
 
+def swept_clearance(field, cmds: np.ndarray, samples: int = 11) -> float:
+    """min H* along the joint-space segments between consecutive commands (the path the arm sweeps), sampled
+    ``samples`` points a segment, ends included: an independent check of what the swept test promises."""
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    return min(field.hstar(q) for a, b in zip(cmds[:-1], cmds[1:]) for q in a + s * (b - a))
+
+
 def test_obstacle_moved_onto_the_path_stops_without_collision():
+    """An obstacle moved onto the end-effector's path ahead (not onto the arm: it is clear of the arm when it
+    arrives), under gradient projection, which cannot steer the tip around it: the loop stops short of it
+    (no_solution, holding), every command and the path swept between them keeping collision_margin +
+    stop_clearance from it."""
     sc, core = make_core("planar_point", method="gradient_projection")
     sim = Sim(core, sc.q0)
     try:
         sim.tick()
         core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
         sim.tick(50)
-        # put the point obstacle right on the arm's current link 2
-        st = core.field.evaluate(core.q_cmd, "none")
-        on_link = core.robot.model  # noqa: F841 - readability
-        target = st.p_link[1] + np.array([0.0, 0.0, 0.0])
-        core.on_obstacles(target.reshape(1, 3), np.eye(3).reshape(1, 3, 3))
-        sim.tick(20)
-        assert core.mode == "no_solution"
+        ahead = np.asarray(core.traj.reference(core.t + 30), dtype=float)  # the tip's reference 30 steps on
+        core.on_obstacles(np.array([[ahead[0], ahead[1], 0.0]]), np.eye(3).reshape(1, 3, 3))
+        n0 = len(sim.cmds)
+        sim.tick()
+        assert core.version == 1 and core.field.hstar(core.q_cmd) > 0.1  # ahead of the arm, not on it
+        sim.tick(60)
+        assert core.mode == "no_solution" and "stop_clearance" in core.status.reason, core.status.reason
+        assert core.t < 50 + 30  # it stopped before the tip got there
         held = sim.cmds[-1]
         sim.tick(10)
         assert np.array_equal(sim.cmds[-1], held)
+        margin = core.cfg.params.collision_margin + core.cfg.stop_clearance
+        cmds = np.array(sim.cmds[n0 - 1:])  # from the last command before the move
+        assert swept_clearance(core.field, cmds) > margin
+        assert not any(core.field.swept_collision(a, b, margin=margin)[0] for a, b in zip(cmds[:-1], cmds[1:]))
     finally:
         core.worker.stop()
 
@@ -131,8 +148,12 @@ def test_commands_keep_stop_clearance_from_obstacles(stop_clearance):
         core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
         sim.run_until(("done", "no_solution"), 20000)
         assert core.mode == "no_solution"
-        h = [core.field.hstar(q) for q in sim.cmds[-300:]]
+        cmds = np.array(sim.cmds[-300:])
+        h = [core.field.hstar(q) for q in cmds]
         assert min(h) > stop_clearance  # every command sent keeps the clearance
+        # and so does the path the arm sweeps between them (README: a step whose swept path comes within
+        # collision_margin + stop_clearance is not sent), sampled independently of the controller's swept check
+        assert swept_clearance(core.field, cmds) > core.cfg.params.collision_margin + stop_clearance
         if stop_clearance > 0:
             assert "stop_clearance" in core.status.reason
         else:
@@ -170,11 +191,19 @@ def test_obstacle_change_during_self_motion_is_rechecked():
         core.worker.stop()
 
 
+def sc_tolerance(name: str) -> tuple[float, float]:
+    return load_scenario(name).tolerance
+
+
 @pytest.mark.parametrize("worker", ["process", "thread"])
 def test_loop_off_the_predicted_path_asks_for_its_own_decision(worker):
     """If the loop's state is not the one the worker predicted (here: nudged by 1e-6 rad after the start), the
     anticipated decision does not apply; the loop asks for one at exactly its own (t, q), and is not stuck."""
-    sc, core = make_core("planar_point", decision_worker=worker, start_lead_steps=0)
+    sc, core = make_core("planar_point", decision_worker=worker, start_lead_steps=0,
+                         goal_position_tolerance=sc_tolerance("planar_point")[0],
+                         goal_orientation_tolerance=sc_tolerance("planar_point")[1])
+    offline = run(sc.planner(), sc.q0, sc.tolerance)
+    assert offline.success  # offline, Algorithm 1 reaches the goal: a 1e-6 rad nudge must not change that
     sim = Sim(core, sc.q0)
     try:
         sim.tick()
@@ -182,7 +211,7 @@ def test_loop_off_the_predicted_path_asks_for_its_own_decision(worker):
         sim.tick(3)
         core.q_cmd = core.q_cmd + 1e-6  # off the worker's predicted path (the next step absorbs it)
         sim.run_until(("done", "no_solution"), 400000)
-        assert core.mode in ("done", "no_solution")
+        assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
         assert core.status.decisions >= 1 and core.status.self_motion_periods >= 1
     finally:
         core.worker.stop()

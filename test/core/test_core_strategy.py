@@ -1,7 +1,13 @@
 """Section V: Algorithms 1 and 2 on constructed cases, and the bundled scenarios as measured.
 
-The scenario expectations are what we measured (see README, "Results"); where they differ from the paper's
-claims the README says so. They are not tuned to pass.
+The scenario expectations ("as measured") are of two kinds, marked on each assertion:
+- independent: what the paper claims for its set-up (CTS passes, gradient projection collides, obstacle priority
+  avoids the obstacle but loses the task), or a property checked by other means than the verdict under test
+  (a swept re-check, the premise a scenario was built for). Such an assertion can fail if the code is wrong.
+- pinned: what this code measured, copied from its own output (step counts of periods, which behaviour, where
+  it differs from the paper). It only guards today's behaviour against unintended change; it is not evidence
+  that the behaviour is right. Where it differs from the paper's claims the README says so.
+None of them is tuned to pass.
 """
 import numpy as np
 import pytest
@@ -56,12 +62,13 @@ def test_self_motion_only_below_threshold_with_negative_gamma_h(planar):
 
 def test_planar_point_as_measured(planar):
     cts = run(planar.planner("cts"), planar.q0, planar.tolerance)
-    assert cts.success and not cts.collision and cts.hstar.min() > 0
-    assert any(p["behavior"] == 2 for p in cts.self_motion)  # the paper's behaviour (2) is what solves it
+    assert cts.success and not cts.collision and cts.hstar.min() > 0  # independent: the paper's claim
+    assert any(p["behavior"] == 2 for p in cts.self_motion)  # independent: the paper's behaviour (2) solves it
     gp = run(planar.planner("gradient_projection"), planar.q0, planar.tolerance)
-    assert gp.collision and not gp.success  # the paper: methods that only increase the distance fail here
+    assert gp.collision and not gp.success  # independent: the paper, methods that only increase the distance fail
     op = run(planar.planner("obstacle_priority"), planar.q0, planar.tolerance)
-    assert not op.collision and not op.success and op.position_error.max() > 1.0  # avoids, loses the task
+    # independent: avoids, loses the task (the paper); pinned: the 1.0 bound on how far off it ends
+    assert not op.collision and not op.success and op.position_error.max() > 1.0
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +77,8 @@ def one_pole():
 
 
 def _baselines_as_measured(sc, op_error: float | None = None) -> None:
-    """As the paper says of its WAM set-ups: gradient projection collides; obstacle priority avoids the obstacle
-    but loses the task (and, with ``op_error``, ends more than that far off the line)."""
+    """As the paper says of its WAM set-ups (independent): gradient projection collides; obstacle priority avoids
+    the obstacle but loses the task (and, with ``op_error``, pinned: ends more than that far off the line)."""
     gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
     assert gp.collision
     op = run(sc.planner("obstacle_priority"), sc.q0, sc.tolerance)
@@ -83,9 +90,9 @@ def _baselines_as_measured(sc, op_error: float | None = None) -> None:
 def test_wam_one_pole_as_measured(one_pole):
     sc = one_pole
     cts = run(sc.planner("cts"), sc.q0, sc.tolerance)
-    assert cts.success and cts.hstar.min() > 0
-    assert [p["behavior"] for p in cts.self_motion] == [2]  # one behaviour (2) period, over the pole
-    # the paper's own look-ahead (note 9) ends in "no solution" here
+    assert cts.success and cts.hstar.min() > 0  # independent: the paper's claim
+    assert [p["behavior"] for p in cts.self_motion] == [2]  # pinned: one behaviour (2) period, over the pole
+    # pinned (differs from the paper): the paper's own look-ahead (note 9) ends in "no solution" here
     paper = run(sc.planner("cts", lookahead="paper"), sc.q0, sc.tolerance)
     assert paper.no_solution and not paper.collision
     _baselines_as_measured(sc, op_error=0.1)
@@ -94,8 +101,9 @@ def test_wam_one_pole_as_measured(one_pole):
 def test_wam_two_poles_as_measured():
     sc = load_scenario("wam_two_poles")
     cts = run(sc.planner("cts"), sc.q0, sc.tolerance)
+    # independent: the paper's claim; pinned: at least two self-motion periods
     assert cts.success and cts.hstar.min() > 0 and len(cts.self_motion) >= 2
-    # differs from the paper (which reports a local minimum for plain gradient projection): here GP succeeds
+    # pinned, differs from the paper (which reports a local minimum for plain gradient projection): GP succeeds
     gp = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
     assert gp.success
 
@@ -106,8 +114,8 @@ def _task_only(sc):
 
 
 def test_elbow_up_starts_are_trivial(one_pole):
-    # note 12, as measured: from the elbow-up starts of wam_one_pole and wam_two_poles, task motion alone already
-    # clears the poles, so those runs do not test the paper's claim (the _swivel scenarios do)
+    # pinned (note 12, as measured): from the elbow-up starts of wam_one_pole and wam_two_poles, task motion alone
+    # already clears the poles, so those runs do not test the paper's claim (the _swivel scenarios do)
     for sc in (one_pole, load_scenario("wam_two_poles")):
         res = _task_only(sc)
         assert res.success and not res.self_motion and res.hstar.min() > 0, sc.name
@@ -121,15 +129,15 @@ def one_pole_swivel():
 def test_wam_one_pole_swivel_as_measured(one_pole_swivel):
     sc = one_pole_swivel
     task_only = _task_only(sc)
-    assert task_only.collision  # the case the paper claims CTS solves
-    # as measured, CTS (with or without our extensions) does not solve it: "no collision-free solution", and
-    # the arm stops short of the pole rather than hitting it
+    assert task_only.collision  # independent: the premise the scenario was built for (the paper's hard case)
+    # pinned (differs from the paper): CTS (with or without our extensions) does not solve it, "no
+    # collision-free solution"; independent: the arm stops short of the pole rather than hitting it
     for overrides in ({}, {"self_motion_stop": "threshold", "lookahead": "paper"}):
         cts = run(sc.planner("cts", **overrides), sc.q0, sc.tolerance)
         assert cts.no_solution and not cts.collision and cts.hstar.min() > 0, overrides
         assert all(p["behavior"] == 1 for p in cts.self_motion), overrides
-    # a look-ahead over the whole rest of the task (note 5) instead of Delta = 1000 steps finds it, through a
-    # behaviour (2) period; the paper's own Algorithm 2 with that look-ahead still does not
+    # pinned: a look-ahead over the whole rest of the task (note 5) instead of Delta = 1000 steps finds it,
+    # through a behaviour (2) period; the paper's own Algorithm 2 with that look-ahead still does not
     to_end = run(sc.planner("cts", lookahead_steps=sc.steps), sc.q0, sc.tolerance)
     assert to_end.success and to_end.hstar.min() > 0
     assert any(p["behavior"] == 2 for p in to_end.self_motion)
@@ -141,8 +149,8 @@ def test_wam_one_pole_swivel_as_measured(one_pole_swivel):
 
 def test_wam_two_poles_swivel_as_measured():
     sc = load_scenario("wam_two_poles_swivel")
-    assert _task_only(sc).collision
-    # agrees with the paper: gradient projection collides, CTS passes with a behaviour (2) period
+    assert _task_only(sc).collision  # independent: the premise the scenario was built for
+    # independent, agrees with the paper: gradient projection collides, CTS passes with a behaviour (2) period
     for overrides in ({}, {"self_motion_stop": "threshold", "lookahead": "paper"}):
         cts = run(sc.planner("cts", **overrides), sc.q0, sc.tolerance)
         assert cts.success and cts.hstar.min() > 0, overrides
