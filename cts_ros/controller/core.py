@@ -31,13 +31,12 @@ from ..core.distance import DistanceField
 from ..core.model import Robot
 from ..core.strategy import Planner
 from ..core.trajectory import LineTrajectory, error_norms
-from .approach import APPROACH_FOLLOW, Approach, TaskSpec
+from .approach import APPROACH_FOLLOW, Approach
 from .config import ControllerConfig
-from .inputs import steps_for, task_point
+from .inputs import task_line, task_point
 from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
 from .status import MOVING, Mode, Phase, Status
-from .worker import (SIM_WORKER_WAIT_S, WORKER_NICE, DecisionResult, DecisionWorker, Job, Period,
-                     ProcessDecisionWorker, WorkerBase, copy_obstacles)
+from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, copy_obstacles, make_worker
 
 # s: after a task's last step the command holds until the measured tip is within the goal tolerance (goal_reached,
 # done); a driver's PID lags a few hundredths of a rad at speed and needs a moment to close the gap
@@ -115,13 +114,7 @@ class ControlCore:
         self._dirty = True
         self.status.obstacles = copy_obstacles(self.field.obstacles)
         self._start_goal = start_goal
-        if cfg.decision_worker == "process":
-            self.worker: WorkerBase = ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), p, vmax,
-                                                            cfg.rate_hz, lambda: self.ticks,
-                                                            0 if cfg.loop_priority > 0 or sim_time else WORKER_NICE,
-                                                            cfg.worker_cpus)
-        else:
-            self.worker = DecisionWorker(factory, p, lambda: self.ticks)
+        self.worker: WorkerBase = make_worker(cfg, factory, lambda: self.ticks, sim_time)
         self.worker.start()  # now, not in a tick: spawning a process takes a while
 
     # --- inputs (any thread) ---------------------------------------------------------------------------
@@ -410,19 +403,8 @@ class ControlCore:
         if note:
             self.events.append(("warn", note))
         r = self.robot
-        start = task_point(r, r.tip_pose(self.q_cmd))
-        angle_path = "shortest" if r.task == "planar" else "as_given"
-        if isinstance(goal, TaskSpec):
-            target = goal.target
-            n = goal.steps or steps_for(r, start, target, self.cfg)
-            if goal.start is not None:
-                start = goal.start
-            angle_path = goal.angle_path or angle_path
-        else:
-            target = task_point(r, goal)
-            n = steps_for(r, start, target, self.cfg)
-        self.traj = LineTrajectory(r.task, start, target, n, angle_path)
-        self.goal = target
+        self.traj = task_line(r, self.q_cmd, goal, self.cfg)
+        self.goal, n = self.traj.goal, self.traj.steps
         # its step limits are the per-joint velocity limits (velocity_limited) x dt x velocity_limit_scale (<= 0.999,
         # ControllerConfig), so a planned step never reaches max_step and the safety filter never clips one
         self.planner = Planner(r, self.field, self.cfg.params, self.traj)

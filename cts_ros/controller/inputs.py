@@ -2,15 +2,17 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pinocchio as pin
 
 from ..core.ik import ik
 from ..core.model import Robot
+from ..core.trajectory import LineTrajectory
 from ..core.transforms import quat_to_matrix
 from ..errors import InputError, ScenarioError
+from .approach import TaskSpec
 from .config import ControllerConfig
 
 POSITION_LIMIT = 1e3  # m: poses farther than this are garbage, not obstacles or goals
@@ -170,3 +172,29 @@ def reachable(robot: Robot, goal: pin.SE3, seed: np.ndarray, iters: int = 1000) 
     except ScenarioError:
         raise InputError("goal is out of reach (IK within joint limits did not converge)") from None
 
+
+def task_line(robot: Robot, q_cmd: np.ndarray, goal: Any, cfg: ControllerConfig) -> LineTrajectory:
+    """The task of a goal: a straight line in task space.
+
+    Args:
+        robot: the controller's robot.
+        q_cmd: the current command (the line starts at its tip unless the goal gives a start).
+        goal: an SE3 goal pose (N from the speeds, ``steps_for``) or a TaskSpec (its target, and its own steps,
+            start and angle path where given).
+        cfg: the configuration.
+
+    Returns:
+        The trajectory; its ``goal`` is the target in task coordinates.
+    """
+    start = task_point(robot, robot.tip_pose(q_cmd))
+    angle_path = "shortest" if robot.task == "planar" else "as_given"
+    if isinstance(goal, TaskSpec):
+        target = goal.target
+        n = goal.steps or steps_for(robot, start, target, cfg)
+        if goal.start is not None:
+            start = goal.start
+        angle_path = goal.angle_path or angle_path
+    else:
+        target = task_point(robot, goal)
+        n = steps_for(robot, start, target, cfg)
+    return LineTrajectory(robot.task, start, target, n, angle_path)

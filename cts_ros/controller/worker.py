@@ -15,8 +15,10 @@ import numpy as np
 from ..core.cts import WeightChoice
 from ..core.distance import DistanceField, Obstacle, copy_obstacles
 from ..core.model import Robot
-from ..core.strategy import CTSParams, Decision, Planner
+from ..core.results import Decision
+from ..core.strategy import CTSParams, Planner
 from ..core.trajectory import LineTrajectory
+from .config import ControllerConfig
 
 WORKER_NICE = 10
 SIM_WORKER_WAIT_S = 120.0  # simulated time: wall s a tick may wait for the decision worker
@@ -477,3 +479,23 @@ class ProcessDecisionWorker(WorkerBase):
             elif kind == "error":
                 self._fail(gen, payload)
 
+
+def make_worker(cfg: ControllerConfig, robot_factory: Callable[[], Robot], tick: Callable[[], int],
+                sim_time: bool) -> WorkerBase:
+    """The configured decision worker (``decision_worker``), not yet started.
+
+    Args:
+        cfg: the configuration.
+        robot_factory: a new model of the robot with the loop's velocity limits (the thread worker's own).
+        tick: the loop's tick count now.
+        sim_time: simulated time (the worker process then competes fairly for the CPU: the clock waits for it).
+
+    Returns:
+        A ProcessDecisionWorker ('process') or a DecisionWorker ('thread').
+    """
+    if cfg.decision_worker == "process":
+        # without a real-time loop (or simulated time), the child yields the CPU to the loop and DDS
+        nice = 0 if cfg.loop_priority > 0 or sim_time else WORKER_NICE
+        return ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), cfg.params, cfg.max_joint_velocity.copy(),
+                                     cfg.rate_hz, tick, nice, cfg.worker_cpus)
+    return DecisionWorker(robot_factory, cfg.params, tick)
