@@ -109,6 +109,39 @@ def _str(name: str, v: Any) -> str:
     return v
 
 
+def _cts_params(v: dict[str, Any], rate: float) -> CTSParams:
+    """The CTS knobs of ``v`` (each checked for its type; ranges by CTSParams.validate), dt = 1 / rate."""
+    method = _str("method", v["method"])
+    if method not in METHODS:
+        raise ConfigError(f"method must be one of {', '.join(METHODS)} (got '{method}')")
+    knobs: dict[str, Any] = {}
+    for f in fields(CTSParams):
+        if f.name == "dt":
+            continue
+        default = getattr(CTSParams(), f.name)
+        x = v[f.name]
+        if isinstance(default, str):
+            knobs[f.name] = _str(f.name, x)
+        elif isinstance(default, bool):
+            if not isinstance(x, bool):
+                raise ConfigError(f"{f.name} must be true or false (got {x!r})")
+            knobs[f.name] = x
+        elif isinstance(default, int):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or float(x) != int(x):
+                raise ConfigError(f"{f.name} must be an integer (got {x!r})")
+            knobs[f.name] = int(x)
+        else:
+            knobs[f.name] = _float(f.name, x)
+    params = CTSParams(**{**knobs, "dt": 1.0 / rate})
+    # the planner's own velocity limit (model limit x scale) stays inside max_joint_velocity, so no planned step
+    # is ever clipped by the safety filter (clipping per joint would change the direction): the controller's
+    # models of the arm carry min(URDF, max_joint_velocity) per joint (velocity_limited), and through the params
+    # the scale also holds for the core's nested planners and the decision worker's. This is the planners' one
+    # max-step guard; safe_command is the last one before publishing
+    params.velocity_limit_scale = min(params.velocity_limit_scale, 0.999)
+    return params
+
+
 def parse_shape(text: Any, index: int) -> dict:
     """One ``obstacle_shapes`` entry: a YAML/JSON mapping such as ``{shape: cylinder, radius: 0.01, length: 0.7}``.
 
@@ -237,35 +270,8 @@ class ControllerConfig:
         if not isinstance(raw_shapes, (list, tuple)):
             raise ConfigError("obstacle_shapes must be a list of YAML mappings")
         shapes = [parse_shape(s, i) for i, s in enumerate(raw_shapes)]
-        method = _str("method", v["method"])
-        if method not in METHODS:
-            raise ConfigError(f"method must be one of {', '.join(METHODS)} (got '{method}')")
-        knobs: dict[str, Any] = {}
-        for f in fields(CTSParams):
-            if f.name == "dt":
-                continue
-            default = getattr(CTSParams(), f.name)
-            x = v[f.name]
-            if isinstance(default, str):
-                knobs[f.name] = _str(f.name, x)
-            elif isinstance(default, bool):
-                if not isinstance(x, bool):
-                    raise ConfigError(f"{f.name} must be true or false (got {x!r})")
-                knobs[f.name] = x
-            elif isinstance(default, int):
-                if isinstance(x, bool) or not isinstance(x, (int, float)) or float(x) != int(x):
-                    raise ConfigError(f"{f.name} must be an integer (got {x!r})")
-                knobs[f.name] = int(x)
-            else:
-                knobs[f.name] = _float(f.name, x)
-        params = CTSParams(**{**knobs, "dt": 1.0 / rate})
+        params = _cts_params(v, rate)
         vmax = _per_joint("max_joint_velocity", v["max_joint_velocity"], robot.n)
-        # the planner's own velocity limit (model limit x scale) stays inside max_joint_velocity, so no planned
-        # step is ever clipped by the safety filter (clipping per joint would change the direction): the
-        # controller's models of the arm carry min(URDF, max_joint_velocity) per joint (velocity_limited), and
-        # through the params the scale also holds for the core's nested planners and the decision worker's. This is
-        # the planners' one max-step guard; safe_command is the last one before publishing
-        params.velocity_limit_scale = min(params.velocity_limit_scale, 0.999)
         try:
             params.validate(robot.n)
         except ValueError as exc:
