@@ -14,20 +14,38 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from .distance import DistanceField, Obstacle, rpy_to_matrix
+from .distance import DistanceField, Obstacle
+from .ik import ik
 from .model import Robot, load_robot, share_dir
 from .strategy import CTSParams, Planner
 from ..errors import ScenarioError
 from .trajectory import LineTrajectory
+from .transforms import rpy_to_matrix
 
 
 
 
 def scenario_names() -> list[str]:
+    """The bundled scenarios.
+
+    Returns:
+        Their names, sorted.
+    """
     return sorted(p.stem for p in (share_dir() / "config" / "scenarios").glob("*.yaml"))
 
 
 def resolve(name_or_path: str) -> Path:
+    """A scenario's file.
+
+    Args:
+        name_or_path: a bundled scenario's name or a .yaml path.
+
+    Returns:
+        The path.
+
+    Raises:
+        ScenarioError: no such file or bundled scenario.
+    """
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml"):
         if not p.is_file():
@@ -40,25 +58,9 @@ def resolve(name_or_path: str) -> Path:
                         "or give a .yaml path)")
 
 
-def ik(robot: Robot, target, seed: np.ndarray, iters: int = 2000, tol: float = 1e-10) -> np.ndarray:
-    """Damped least-squares IK for the robot's task, within joint limits, from ``seed``."""
-    q = np.clip(np.asarray(seed, dtype=float), robot.lower, robot.upper)
-    from .trajectory import task_error
-
-    for _ in range(iters):
-        tip = robot.tip_pose(q)
-        actual = tip if robot.task == "pose" else robot.task_vector(tip)
-        e = task_error(robot.task, target, actual)
-        if float(e @ e) < tol:
-            return q
-        J = robot.task_jacobian(q)
-        dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(J.shape[0]), e)
-        q = np.clip(q + dq, robot.lower, robot.upper)
-    raise ScenarioError("IK did not reach the start pose from the given seed")
-
-
 @dataclass
 class Scenario:
+    """A loaded scenario: robot, start (by IK), straight-line task, obstacles, knobs and tolerance."""
     name: str
     robot: Robot
     obstacles: list[Obstacle]
@@ -72,9 +74,26 @@ class Scenario:
     description: str = ""
 
     def trajectory(self, steps: int | None = None) -> LineTrajectory:
+        """The scenario's task line.
+
+        Args:
+            steps: in place of the scenario's step count.
+
+        Returns:
+            The trajectory.
+        """
         return LineTrajectory(self.robot.task, self.start, self.goal, steps or self.steps, self.angle_path)
 
     def planner(self, method: str | None = None, **overrides) -> Planner:
+        """A planner for the scenario, with its own copies of the knobs and obstacles.
+
+        Args:
+            method: in place of the scenario's method.
+            **overrides: knobs in place of the scenario's.
+
+        Returns:
+            The planner.
+        """
         params = CTSParams(**{f.name: getattr(self.params, f.name) for f in fields(CTSParams)})
         if method:
             params.method = method
@@ -126,7 +145,17 @@ def _task_point(robot: Robot, d, what: str):
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    """Load and check a scenario; every problem becomes a one-line ScenarioError."""
+    """Load and check a scenario.
+
+    Args:
+        name_or_path: a bundled scenario's name or a .yaml path.
+
+    Returns:
+        The scenario.
+
+    Raises:
+        ScenarioError: any problem, in one line.
+    """
     path = resolve(name_or_path)
     try:
         doc = yaml.safe_load(path.read_text())

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import operator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -33,6 +33,7 @@ from .cts import WeightChoice, choose_w1, self_motion_one_weight, task_and_null,
 from .cts import self_motion as null_space_motion
 from .distance import DistanceField, DistanceState
 from .model import Robot
+from .results import Decision, Motion, Rollout, RunResult, StepOutcome
 from .trajectory import LineTrajectory, error_norms, task_error
 
 METHODS = ("cts", "gradient_projection", "gradient_projection_threshold", "obstacle_priority")
@@ -40,6 +41,7 @@ METHODS = ("cts", "gradient_projection", "gradient_projection_threshold", "obsta
 
 @dataclass
 class CTSParams:
+    """The CTS knobs (Section V) and the documented choices for the paper's ambiguities (see the module)."""
     method: str = "cts"
     k: float = 0.01
     h_threshold: float = 0.1
@@ -59,7 +61,14 @@ class CTSParams:
     lookahead: str = "paper"  # or 'trajectory' (extension for note 9, see Planner.decide)
 
     def validate(self, n_joints: int | None = None) -> None:
-        """ValueError (one line) on a bad value; with ``n_joints`` also checks that weight_joint is a joint."""
+        """Check every knob.
+
+        Args:
+            n_joints: the robot's joint count, to check that ``weight_joint`` is a joint; None skips that check.
+
+        Raises:
+            ValueError: a bad value (the message, one line, names the knob).
+        """
         if self.method not in METHODS:
             raise ValueError(f"unknown method '{self.method}' (one of {', '.join(METHODS)})")
         checks = [
@@ -93,72 +102,18 @@ class CTSParams:
                              f"joints), got {w!r}")
 
 
-@dataclass
-class Motion:
-    """One step's joint motion and its indicators."""
-
-    dq: np.ndarray
-    dq_h: np.ndarray
-    dq_s: np.ndarray
-    gamma_h: float
-    gamma_s: float
-    limited: bool  # velocity scaling or a joint position limit changed the step
-
-
-@dataclass
-class Rollout:
-    """Algorithm 2's result: collisionFlag, tau and the rolled-out states."""
-
-    collision: bool
-    q: list[np.ndarray]  # configurations after each executed step
-    states: list[DistanceState]
-    motions: list[Motion]
-    reason: str  # why it stopped: 'gamma_h>=0', 'hstar>=h_th', 'delta', 'end', 'collision'
-
-    @property
-    def tau(self) -> int:
-        return len(self.q)
-
-
-@dataclass
-class Decision:
-    behavior: int  # 1, 2, or 0 for no solution
-    choice: WeightChoice | None
-    rollout: Rollout | None
-    # (behaviour, choice, collided): collided is True only when the behaviour's rollout collided; a behaviour
-    # for which no weight gives the requested sign has collided False and choice.ok False (choice.reason says why)
-    tried: list[tuple[int, WeightChoice, bool]] = field(default_factory=list)
-
-    @property
-    def no_solution(self) -> bool:
-        return self.behavior == 0
-
-    @property
-    def reason(self) -> str:
-        """Why there is no solution ('' when there is one): per behaviour tried, 'no weight gives the requested
-        sign' or 'the rollout collides'; 'both rollouts collide' when both behaviours were rolled out and
-        collided."""
-        if not self.no_solution:
-            return ""
-        if not self.tried:
-            return "no behaviour tried"
-        if len(self.tried) > 1 and all(c.ok and hit for _, c, hit in self.tried):
-            return "both rollouts collide"
-        if all(not c.ok for _, c, _ in self.tried):
-            return "no weight gives the requested sign"
-        parts = []
-        for b, c, hit in self.tried:
-            if not c.ok:
-                parts.append(f"behaviour ({b}): no weight gives the requested sign")
-            elif hit:
-                parts.append(f"behaviour ({b}): the rollout collides")
-            else:  # collision-free, rejected by lookahead='trajectory' (not reached: the fallback is taken)
-                parts.append(f"behaviour ({b}): rejected")
-        return "; ".join(parts)
-
-
 class Planner:
-    """CTS and baselines for one robot, obstacle set and task trajectory. Not thread-safe."""
+    """CTS and the baselines for one robot, obstacle set and task trajectory. Not thread-safe.
+
+    Args:
+        robot: the robot (its velocity limits x ``dt`` x ``velocity_limit_scale`` are the step limits).
+        field_: the distance field of the obstacles.
+        params: the knobs (validated here).
+        trajectory: the task, one reference per step.
+
+    Raises:
+        ValueError: a bad knob (``CTSParams.validate``).
+    """
 
     def __init__(self, robot: Robot, field_: DistanceField, params: CTSParams,
                  trajectory: LineTrajectory) -> None:
@@ -183,9 +138,26 @@ class Planner:
 
     # --- one step -------------------------------------------------------------------------------------
     def evaluate(self, q: np.ndarray) -> DistanceState:
+        """The state at q: distances, H, H* and their gradients (by ``params.gradient``), tip and task Jacobian.
+
+        Args:
+            q: (n,) configuration.
+
+        Returns:
+            The state; ``task_solution`` caches the task motion on it.
+        """
         return self.field.evaluate(q, self.p.gradient, self.p.fd_step)
 
     def task_velocity(self, st: DistanceState, t: int) -> np.ndarray:
+        """x_dot at step t: the trajectory's velocity, plus ``drift_gain`` times the task error (0: the paper's open loop).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+
+        Returns:
+            (m,) task velocity per step.
+        """
         xdot = self.traj.velocity(t)
         if self.p.drift_gain > 0:
             actual = st.tip if self.robot.task == "pose" else self.robot.task_vector(st.tip)
@@ -193,9 +165,21 @@ class Planner:
         return xdot
 
     def task_solution(self, st: DistanceState, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(x_dot, G1 x_dot, z) at state ``st`` and step t, from one inverse of J J^T (z: the unit null vector
-        for redundancy 1, else None). Cached on the state: a rollout asks for Gamma_h at the next state and
-        then for the motion from it, and both need the same task motion."""
+        """(x_dot, G1 x_dot, z) at state ``st`` and step t, from one inverse of J J^T.
+
+        Cached on the state: a rollout asks for Gamma_h at the next state and then for the motion from it, and the
+        controller's tick for Gamma_h and then the motion, all needing the same task motion.
+
+        Args:
+            st: the state.
+            t: the step.
+
+        Returns:
+            x_dot, the task motion G1 x_dot, and z, the unit null vector for redundancy 1 (else None).
+
+        Raises:
+            numpy.linalg.LinAlgError: J J^T is singular.
+        """
         c = st.task
         if c is not None and c[0] is self.traj and c[1] == t and c[2] == self.p.drift_gain:
             return c[3], c[4], c[5]
@@ -205,8 +189,21 @@ class Planner:
         return xdot, dq_h, z
 
     def motion(self, st: DistanceState, t: int, w1: float | None = None, self_motion: bool = False) -> Motion:
-        """The step's joint motion: task motion, plus self motion Y(w1) grad H when ``self_motion`` (w1 = None
-        is plain gradient projection, N2 = I). ``obstacle_priority`` ignores w1."""
+        """The step's joint motion: task motion, plus self motion Y(w1) grad H when ``self_motion`` (eq. 12), within the
+        velocity and position limits (``limit``).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+            w1: the weight (Algorithm 1); None is plain gradient projection (N2 = I). ``obstacle_priority`` ignores it.
+            self_motion: add the self motion.
+
+        Returns:
+            The motion, with Gamma_h and Gamma_s of its parts.
+
+        Raises:
+            numpy.linalg.LinAlgError: J J^T is singular.
+        """
         J = st.J
         xdot, dq_h, z = self.task_solution(st, t)
         if not self_motion:
@@ -226,13 +223,32 @@ class Planner:
         return Motion(dq, dq_h, dq_s, gh, gs, limited)
 
     def weight_choice(self, st: DistanceState, t: int, sign: int) -> WeightChoice:
-        """Algorithm 1's choice of w1 for behaviour (1) (sign +1) or (2) (sign -1) at this state."""
+        """Algorithm 1's choice of w1 for behaviour (1) (sign +1) or (2) (sign -1) at this state (``choose_w1``).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+            sign: +1 or -1.
+
+        Returns:
+            The weight choice.
+        """
         z = self.task_solution(st, t)[2]
         return choose_w1(st.J, st.grad_h, st.grad_hstar, self.p.k, sign, self.p.w1_factor, self.p.weight_joint,
                          z=z)
 
     def gamma_h(self, st: DistanceState, t: int) -> float:
-        """Gamma_h = grad H* . G1 x_dot at step t (eq. 8)."""
+        """Gamma_h = grad H* . G1 x_dot at step t (eq. 8).
+
+        Args:
+            st: the state at step t.
+            t: the step.
+
+        Returns:
+            Gamma_h; 0 without an obstacle in range (no grad H*).
+        """
+        if st.grad_hstar is None:
+            return 0.0
         return float(st.grad_hstar.dot(self.task_solution(st, t)[1]))
 
     def _obstacle_priority(self, st: DistanceState, J, G1, xdot) -> np.ndarray:
@@ -247,7 +263,15 @@ class Planner:
         return (Jo_pinv[:, 0] * xo) + Po @ (np.linalg.pinv(JP, rcond=1e-8) @ (xdot - J @ Jo_pinv[:, 0] * xo))
 
     def limit(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits."""
+        """Joint velocity limits by uniform scaling (keeps the direction), then joint position limits.
+
+        Args:
+            q: (n,) configuration.
+            dq: (n,) the step wanted.
+
+        Returns:
+            (dq, limited): the step, and whether a limit changed it.
+        """
         limited = False
         a = np.abs(dq)
         a *= self._inv_step_limit
@@ -263,8 +287,54 @@ class Planner:
             dq = np.clip(q_next, self.lower, self.upper) - q
         return dq, limited
 
+    def step(self, st: DistanceState, t: int, w1: float | None = None) -> StepOutcome:
+        """One step of Algorithm 1 at step t from state ``st``: the one step shared by ``run``, the controller's
+        loop and its decision worker, so all of them compute bit-identical trajectories.
+
+        Args:
+            st: the state at step t (``evaluate``); its cached task solution is reused.
+            t: the step, 0 .. ``traj.steps`` - 1.
+            w1: inside a self-motion period (Algorithm 1 lines 17-20), its weight: the step is task motion plus
+                self motion Y(w1) grad H. None outside a period.
+
+        Returns:
+            ``done`` (t is past the task), ``decide`` (cts, line 3: H* < H_th and Gamma_h < 0, a decision by
+            ``decide`` is needed before this step), or the step's ``q_next`` and motion, ``collision`` if the
+            swept check (conservative advancement, collision_margin) finds contact on the way there, else
+            ``move``.
+
+        Raises:
+            numpy.linalg.LinAlgError: J J^T is singular at ``st``.
+        """
+        if t >= self.traj.steps:
+            return StepOutcome("done")
+        if w1 is not None:
+            mo = self.motion(st, t, w1, self_motion=True)
+            sm, gamma_h = True, mo.gamma_h
+        elif self.p.method == "cts":
+            gamma_h = self.gamma_h(st, t)
+            if self.self_motion_wanted(st, gamma_h):
+                return StepOutcome("decide", gamma_h=gamma_h)
+            mo = self.motion(st, t, self_motion=False)
+            sm = False
+        else:
+            sm = self.self_motion_wanted(st, 0.0)
+            mo = self.motion(st, t, None, self_motion=sm)
+            gamma_h = mo.gamma_h
+        q_next = st.q + mo.dq
+        hit, _, h_contact = self.field.swept_collision(st.q, q_next, st.hstar)
+        return StepOutcome("collision" if hit else "move", q_next, mo, gamma_h, sm, h_contact)
+
     def self_motion_wanted(self, st: DistanceState, gamma_h: float) -> bool:
-        """Algorithm 1, line 3 (and the baselines' switches)."""
+        """Algorithm 1, line 3 (and the baselines' switches): H* < H_th and Gamma_h < 0 for cts.
+
+        Args:
+            st: the state.
+            gamma_h: Gamma_h at it (ignored by the baselines).
+
+        Returns:
+            True if self motion is wanted at this state.
+        """
         m = self.p.method
         if m == "gradient_projection":
             return True
@@ -276,8 +346,21 @@ class Planner:
     # --- Algorithm 2 -----------------------------------------------------------------------------------
     def rollout(self, q: np.ndarray, t: int, w1: float, st: DistanceState | None = None,
                 max_steps: int | None = None) -> Rollout:
-        """GenerateSelfMotion: roll out q_dot_h + q_dot_s(w1) from step t for up to Delta steps, checking swept
-        collision, until Gamma_h >= 0 (or H* >= H_th with self_motion_stop='threshold') or the task ends."""
+        """GenerateSelfMotion (Algorithm 2): roll out q_dot_h + q_dot_s(w1) from step t.
+
+        Up to Delta (``lookahead_steps``) steps, each checked for swept collision, until Gamma_h >= 0 (or H* >= H_th
+        with self_motion_stop='threshold') or the task ends.
+
+        Args:
+            q: the configuration at step t.
+            t: the step.
+            w1: the weight.
+            st: the state at q, if the caller has it.
+            max_steps: the look-ahead in place of Delta.
+
+        Returns:
+            collisionFlag, tau and the rolled-out states.
+        """
         st = self.evaluate(q) if st is None else st
         limit = self.p.lookahead_steps if max_steps is None else max_steps
         out = Rollout(False, [], [], [], "delta")
@@ -286,16 +369,14 @@ class Planner:
             if u >= self.traj.steps:
                 out.reason = "end"
                 break
-            mo = self.motion(st, u, w1, self_motion=True)
-            q_next = st.q + mo.dq
-            hit, _, _ = self.field.swept_collision(st.q, q_next, st.hstar)
-            if hit:
+            step = self.step(st, u, w1)
+            if step.kind == "collision":
                 out.collision, out.reason = True, "collision"
                 break
-            st = self.evaluate(q_next)
-            out.q.append(q_next)
+            st = self.evaluate(step.q_next)
+            out.q.append(step.q_next)
             out.states.append(st)
-            out.motions.append(mo)
+            out.motions.append(step.motion)
             u += 1
             if self.gamma_h(st, u) >= 0:
                 out.reason = "gamma_h>=0"
@@ -313,6 +394,14 @@ class Planner:
         collision-free rollout is accepted only if, from where it ends, the greedy strategy (behaviour (1) only,
         paper look-ahead) also finishes the task without collision or "no solution". If neither behaviour passes
         that deeper test, the first collision-free one by the paper's test is taken, as the paper would.
+
+        Args:
+            q: the configuration at step t.
+            t: the step.
+            st: the state at q, if the caller has it.
+
+        Returns:
+            The decision; behaviour 0 (``no_solution``) if neither behaviour gives a collision-free rollout.
         """
         st = self.evaluate(q) if st is None else st
         dec = Decision(0, None, None)
@@ -345,104 +434,32 @@ class Planner:
         return not (res.collision or res.no_solution or res.singular)
 
 
-@dataclass
-class RunResult:
-    method: str
-    steps: int
-    q: np.ndarray  # (T+1, n)
-    d: np.ndarray  # (T+1, n_links)
-    hstar: np.ndarray
-    gamma_h: np.ndarray  # (T,) per executed step
-    gamma_s: np.ndarray
-    w1: np.ndarray  # nan where no self motion
-    w1_prime: np.ndarray
-    nearest: np.ndarray  # (T+1,) 0-based
-    position_error: np.ndarray
-    orientation_error: np.ndarray
-    self_motion: list[dict]
-    collision: bool
-    collision_step: int | None
-    no_solution: bool
-    no_solution_step: int | None
-    task_completed: bool
-    limited_steps: int
-    success: bool
-    tolerance: tuple[float, float]
-    no_solution_reason: str = ""  # Decision.reason at no_solution_step
-    singular: bool = False  # the task Jacobian was singular (J J^T not invertible): the run stopped
-    singular_step: int | None = None
-    contact_hstar: float = math.inf  # H* where the swept check of the colliding step found contact
-
-    @property
-    def min_clearance(self) -> float:
-        """min H* over the executed configurations and, for a run that collided, the H* at the contact the
-        swept check found inside the colliding step (<= collision_margin + the check's 1e-6 tolerance)."""
-        return float(min(np.min(self.hstar), self.contact_hstar))
-
-    @property
-    def failure_reason(self) -> str | None:
-        """Why the run did not succeed, in one phrase (None if it succeeded)."""
-        if self.success:
-            return None
-        if self.collision:
-            return f"collision at step {self.collision_step}"
-        if self.no_solution:
-            return f"no collision-free solution at step {self.no_solution_step}" + (
-                f": {self.no_solution_reason}" if self.no_solution_reason else "")
-        if self.singular:
-            return f"singular task Jacobian at step {self.singular_step}"
-        clipped = f" (joint limits clipped {self.limited_steps} steps)" if self.limited_steps else ""
-        if not self.task_completed:
-            return "task not completed" + clipped
-        return "task error above tolerance" + clipped
-
-    def summary(self) -> dict:
-        """The run's metrics. ``nearest_link`` periods count configurations 0..T (T executed steps), while
-        ``self_motion`` periods count steps 0..T-1; with no obstacle seen (H* = inf throughout) there is no
-        nearest link and the list is empty."""
-        periods = []
-        link = self.nearest
-        start = 0
-        if not np.isfinite(self.hstar).any():
-            link = []
-        for i in range(1, len(link) + 1):
-            if i == len(link) or link[i] != link[start]:
-                periods.append({"start": int(start), "end": int(i - 1), "link": int(link[start]) + 1})
-                start = i
-        return {
-            "method": self.method,
-            "success": bool(self.success),
-            "collision": bool(self.collision),
-            "collision_step": self.collision_step,
-            "task_completed": bool(self.task_completed),
-            "no_solution": bool(self.no_solution),
-            "no_solution_step": self.no_solution_step,
-            "steps": int(len(self.gamma_h)),
-            "planned_steps": int(self.steps),
-            "min_clearance": self.min_clearance,
-            "max_position_error": float(np.max(self.position_error)),
-            "max_orientation_error": float(np.max(self.orientation_error)),
-            "final_position_error": float(self.position_error[-1]),
-            "limited_steps": int(self.limited_steps),
-            "singular": bool(self.singular),
-            "singular_step": self.singular_step,
-            "failure_reason": self.failure_reason,
-            "self_motion": self.self_motion,
-            "nearest_link": periods,
-        }
-
-
 def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2, 1e-2),
         progress: Callable[[int], None] | None = None, t0: int = 0,
         st0: DistanceState | None = None, track_error: bool = True) -> RunResult:
-    """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0.
+    """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0, one ``Planner.step`` at a
+    time.
 
     Every executed step is checked for swept collision by the same conservative-advancement test (the rollouts
     of CTS already were; baselines are checked here). The run stops at a collision, at "no solution" or at a
     singular task Jacobian met while computing step t (at the state or in its look-ahead): ``singular`` and
     ``singular_step = t``, a result like "no solution", not an exception.
-    ``track_error=False`` skips the task-error bookkeeping (the errors are then nan and ``success`` only means
-    completed without collision): for look-ahead runs that only ask whether the task can be finished.
+
+    Args:
+        planner: the planner (robot, obstacles, knobs, trajectory).
+        q0: the start configuration.
+        tolerance: (position, orientation) task error bounds for ``success``.
+        progress: called with each step t before it is computed.
+        t0: the first step (a look-ahead run starts mid-task).
+        st0: the state at q0, if the caller has it.
+        track_error: False skips the task-error bookkeeping (the errors are then nan and ``success`` only means
+            completed without collision): for look-ahead runs that only ask whether the task can be finished.
+
+    Returns:
+        The run.
+
+    Raises:
+        ValueError: q0 is outside the joint limits.
     """
     p, robot, traj = planner.p, planner.robot, planner.traj
     N = traj.steps
@@ -488,42 +505,37 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
         if progress:
             progress(t)
         try:  # everything before the step is committed: a singular J J^T leaves the run as it was at t
-            if p.method == "cts":
-                if planner.self_motion_wanted(st, planner.gamma_h(st, t)):
-                    dec = planner.decide(st.q, t, st)
-                    if dec.no_solution:
-                        no_solution, no_solution_step, no_solution_reason = True, t, dec.reason
-                        break
-                    ro = dec.rollout
-                    for s_next, mo in zip(ro.states, ro.motions):
-                        commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
-                    periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
-                                    "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
-                    st = ro.states[-1]
-                    t += ro.tau
-                    continue
-                mo = planner.motion(st, t, self_motion=False)
-                w1, w1p = math.nan, math.nan
-            else:
-                on = planner.self_motion_wanted(st, 0.0)
-                mo = planner.motion(st, t, None, self_motion=on)
-                w1, w1p = (1.0 if on and p.method != "obstacle_priority" else math.nan), math.nan
-                if on:
-                    if periods and periods[-1]["end"] == t - 1:
-                        periods[-1]["end"] = t
-                    else:
-                        periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
-                                        "w1": w1, "w1_prime": math.nan})
+            out = planner.step(st, t)
+            if out.kind == "decide":
+                dec = planner.decide(st.q, t, st)
+                if dec.no_solution:
+                    no_solution, no_solution_step, no_solution_reason = True, t, dec.reason
+                    break
+                ro = dec.rollout
+                for s_next, mo in zip(ro.states, ro.motions):
+                    commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
+                periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
+                                "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
+                st = ro.states[-1]
+                t += ro.tau
+                continue
         except np.linalg.LinAlgError:
             singular, singular_step = True, t
             break
-        q_next = st.q + mo.dq
-        hit, _, h_contact = planner.field.swept_collision(st.q, q_next, st.hstar)
-        st = planner.evaluate(q_next)
+        mo = out.motion
+        w1, w1p = math.nan, math.nan
+        if p.method != "cts" and out.self_motion:  # a baseline's switch: its periods are the steps it is on
+            w1 = 1.0 if p.method != "obstacle_priority" else math.nan
+            if periods and periods[-1]["end"] == t - 1:
+                periods[-1]["end"] = t
+            else:
+                periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
+                                "w1": w1, "w1_prime": math.nan})
+        st = planner.evaluate(out.q_next)
         commit(st, mo, w1, w1p)
         t += 1
-        if hit:
-            collision, collision_step, contact = True, t - 1, h_contact
+        if out.kind == "collision":
+            collision, collision_step, contact = True, t - 1, out.contact_hstar
             break
     T = len(gh)
     task_completed = (not collision) and (not no_solution) and (not singular) and t0 + T >= N
