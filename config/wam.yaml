@@ -12,6 +12,8 @@
     autostart: true               # configure + activate at launch (it is a lifecycle node)
     listen_only: false
     rate_hz: 500.0                # libbarrett's default (§8.4); the bus allows about 1 kHz at most (§9)
+    loop_priority: 0              # a real arm: SCHED_FIFO priority (1-99) of the control loop thread, above the
+                                  # controller's (50), as libbarrett runs it; cts_wam_real.launch.py sets 60
 
     # PC-side joint PID, libbarrett wam7w.conf joint_position_control (§8.5), output in joint N·m
     kp: [900.0, 2500.0, 600.0, 500.0, 50.0, 50.0, 8.0]

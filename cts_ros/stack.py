@@ -32,7 +32,6 @@ class NodeSpec:
     parameters: dict[str, Any] = field(default_factory=dict)
     arguments: tuple[str, ...] = ()
     ros: bool = True
-    rt_priority: int = 0  # SCHED_FIFO priority to start the process with where permitted (0: normal)
 
     def params_paths(self, share: Path) -> list[Path]:
         return [Path(share) / p for p in self.params_files]
@@ -101,8 +100,8 @@ def stack_nodes(scenario: str | None, method: str | None = None, bus: str | None
     else:
         # a real arm: the wall clock, the driver real-time as libbarrett runs its loop, never a simulator
         nodes.append(NodeSpec("wam_driver", "wam_driver", ("config/wam.yaml",),
-                              {"can_interface": "socketcan", "can_channel": bus, "listen_only": bool(listen_only)},
-                              rt_priority=DRIVER_RT_PRIORITY))
+                              {"can_interface": "socketcan", "can_channel": bus, "listen_only": bool(listen_only),
+                               "loop_priority": DRIVER_RT_PRIORITY}))
     nodes.append(NodeSpec("controller", "controller", ("config/controller.yaml",), ctl))
     return nodes
 
@@ -172,14 +171,13 @@ def apply_sets(specs: list[NodeSpec], sets: list[str]) -> list[NodeSpec]:
 
 
 def without_realtime(specs: list[NodeSpec]) -> list[NodeSpec]:
-    """Every process on normal scheduling: no SCHED_FIFO start for the driver, controller ``loop_priority: 0``. For
+    """Every process on normal scheduling: ``loop_priority: 0`` for the controller and the driver. For
     a machine too slow for real-time threads (an emulated VM: a busy SCHED_FIFO driver there starves fake_wam)."""
     import dataclasses
 
     out = []
     for s in specs:
-        s = dataclasses.replace(s, rt_priority=0)
-        if s.name == "controller":
+        if s.name in ("controller", "wam_driver"):
             s = dataclasses.replace(s, parameters={**s.parameters, "loop_priority": 0})
         out.append(s)
     return out

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import names
+from ..rt import set_fifo
 from .common import diag_float, node_command, obstacle_poses
 
 ARM_PRIORITY_BELOW = 5  # ideal_arm (the test robot, Python) at loop_priority - 5
@@ -142,12 +143,17 @@ def _raise_own_priorities(loop_priority: int) -> None:
     instrument that waited for the controller's CPU time would measure its own scheduling; the Python threads
     (callbacks, goals) below it, so that collecting the figures does not delay the controller."""
     try:
-        for tid in os.listdir("/proc/self/task"):
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return
+    for tid in tids:
+        try:
             dds = Path(f"/proc/self/task/{tid}/comm").read_text().startswith("dds.")
-            prio = loop_priority + BENCH_DDS_PRIORITY_ABOVE if dds else loop_priority - 20
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(min(99, max(1, prio))))
-    except (AttributeError, OSError):
-        pass
+        except OSError:
+            continue    # the thread is gone
+        prio = loop_priority + BENCH_DDS_PRIORITY_ABOVE if dds else loop_priority - 20
+        if set_fifo(min(99, max(1, prio)), int(tid)) is not None:
+            return      # not permitted: no thread will be
 
 
 def _measure(probe: _Probe, procs: list, sc, duration: float, log_dir: Path) -> dict:

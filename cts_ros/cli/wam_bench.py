@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -30,6 +31,7 @@ import time
 import numpy as np
 
 from ..core.model import load_robot
+from ..rt import DeadlineLoop, set_fifo
 from ..wam import protocol as pr
 from ..wam.bus import SimBus, open_bus
 from ..wam.config import DriverConfig
@@ -116,17 +118,14 @@ def _turn(rig: _Rig, rate: float, duration: float) -> tuple[float, list[float], 
     n0 = len(rig.sim.received)
     k0 = len(rig.drv.tick_times)
     stamps = []
-    period = 1.0 / rate
-    t_next = time.perf_counter()
-    t_end = t_next + duration
+    # never drops a deadline: every turn runs the same number of ticks
+    loop = DeadlineLoop(1.0 / rate, clock=time.perf_counter, catch_up=math.inf)
+    t_end = loop.deadline + duration
     c0 = time.thread_time()     # one reading per turn: a thread's CPU clock is a system call, ~30 us on some VMs
-    while t_next < t_end:
+    while loop.deadline < t_end:
+        loop.wait()
         rig.tick()
         stamps.append(time.perf_counter())
-        t_next += period
-        delay = t_next - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
     cpu_mean = (time.thread_time() - c0) / max(1, len(stamps))
     frames = list(rig.sim.received)[n0:]
     host_bits = sum(pr.frame_bits(len(f.data)) for _, f in frames)
@@ -138,11 +137,9 @@ def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0)
     model = load_robot("wam7").model
     scheduling = "normal"
     if loop_priority > 0:
-        try:  # Linux: pid 0 is the calling thread
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority))
-            scheduling = f"SCHED_FIFO {loop_priority}"
-        except (AttributeError, OSError) as e:
-            scheduling = f"normal (SCHED_FIFO {loop_priority} not applied: {e})"
+        why = set_fifo(loop_priority)
+        scheduling = f"SCHED_FIFO {loop_priority}" if why is None else \
+            f"normal (SCHED_FIFO {loop_priority} not applied: {why})"
     rigs = {p: _Rig(p, model, rate) for p in PATHS}
     acc = {p: {"cpu": [], "means": [], "ticks": 0, "wall": 0.0, "bits": 0} for p in PATHS}
     try:
@@ -163,7 +160,7 @@ def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0)
         for rig in rigs.values():
             rig.close()
         if scheduling.startswith("SCHED_FIFO"):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            set_fifo(0)
     out: dict = {"rate_hz": rate, "rounds": rounds, "duration_per_turn_s": duration, "scheduling": scheduling,
                  "load_average": list(os.getloadavg())}
     for p in PATHS:

@@ -202,7 +202,7 @@ def _start_children(ex, demo: DemoNode, specs: list[NodeSpec], children: list[Ch
             over.write_text(params_yaml(s))
         cmd = command_line(s, lib, share, over)
         children.append(Child(s, cmd, env, out / "logs" / f"{s.name}.log"))
-        print(f"  started {s.name} (pid {children[-1].p.pid}, {children[-1].rt}): {' '.join(cmd)}", flush=True)
+        print(f"  started {s.name} (pid {children[-1].p.pid}): {' '.join(cmd)}", flush=True)
         if s.name == "wam_driver":
             # the controller starts on an arm that is up and active: commands sent before the driver can
             # take them would let its integration run ahead of the arm

@@ -26,21 +26,7 @@ class Child:
         self.name, self.log = spec.name, log
         self._fh = open(log, "w")
         # own session: a terminal's Ctrl-C reaches the demo only, which stops the children in order
-        self.rt = "normal scheduling"
-        prio = spec.rt_priority
-        if prio > 0:
-            try:  # threads inherit it: set in the demo before the exec, undone in the demo at once
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-                self.rt = f"SCHED_FIFO {prio}"
-            except (AttributeError, OSError) as exc:
-                self.rt = f"normal scheduling (SCHED_FIFO {prio} not permitted: {exc})"
-                prio = 0
-        try:
-            self.p = subprocess.Popen(cmd, env=env, stdout=self._fh, stderr=subprocess.STDOUT,
-                                      start_new_session=True)
-        finally:
-            if prio > 0:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        self.p = subprocess.Popen(cmd, env=env, stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True)
 
     def alive(self) -> bool:
         """True while the process runs."""

@@ -56,6 +56,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from .. import names
 from ..errors import ConfigureError
+from ..rt import DeadlineLoop, set_fifo
 from ..wam import arm
 from ..wam.bus import SIM_INTERFACE, open_bus
 from ..wam.config import DriverConfig
@@ -89,6 +90,8 @@ DEFAULTS = {
     "sim_lockstep": False,          # simulated time: each tick waits for the command to the tick before (a
                                     # controller on this /clock: the full stack), up to sim_lockstep_timeout wall s
     "sim_lockstep_timeout": 60.0,   # a controller busy in one tick (planning its approach on a slow host) keeps it
+    "loop_priority": 0,             # wall clock (a real arm): SCHED_FIFO priority of the control loop thread
+                                    # (1-99, needs CAP_SYS_NICE, else a warning; 0: normal). Simulated time: ignored
     "sim_auto_activate": True,
     "sim_activate_delay": 0.5,
     "sim_heartbeat_timeout": 0.1,   # simulated safety module's heartbeat (§7.1), in simulated time
@@ -303,6 +306,11 @@ class WamDriverNode(LifecycleNode):
             if res.fresh:
                 self._publish_js(res)
         except Exception as e:  # noqa: BLE001 - the loop must never die with the pucks on the last torque
+            if not rclpy.ok(context=self.context):
+                # Ctrl-C: the context went away under the loop (publishing fails). Not a fault: the loop ends,
+                # and main() zeroes the torques and idles the pucks (core.stop) right after
+                self._stop.set()
+                return
             self.loop_exceptions += 1
             if not self._crashed:     # once per activation, with the traceback; the loop then runs on, faulted
                 self._crashed = True
@@ -419,24 +427,26 @@ class WamDriverNode(LifecycleNode):
                 + (" (simulated time runs slower than real time)" if self.sim_clock is not None else ""))
 
     def _run(self) -> None:
+        """The wall clock (a real arm): absolute deadlines; a tick more than one period late drops the deadlines
+        it missed rather than send a burst of torques (rt.DeadlineLoop, catch_up=1)."""
         core = self.core
-        period = core.cfg.period
-        nxt = time.monotonic()
+        prio = int(self.p("loop_priority"))
+        if prio > 0:
+            why = set_fifo(prio)   # this thread only: the executor and DDS threads stay below the loop
+            if why is not None:
+                self.get_logger().warning(f"loop_priority {prio}: SCHED_FIFO not applied ({why}); the control loop "
+                                          f"runs with normal scheduling")
+        loop = DeadlineLoop(core.cfg.period, catch_up=1.0)
         n, t_start = 0, time.monotonic()
         self._crashed, self._was_fault, self._overspeed = False, False, core.overspeed_warnings
         while not self._stop.is_set():
+            loop.wait()
             self._tick_body(core)
+            self.overruns = loop.stats.overruns
             n += 1
             if n % 500 == 0:
                 self.rate_measured = n / (time.monotonic() - t_start)
                 self._check_tick_cost(core)
-            nxt += period
-            delay = nxt - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -period:     # fell more than a period behind: start again from now
-                self.overruns += 1
-                nxt = time.monotonic()
 
     def _publish_js(self, res) -> None:
         msg = JointState()

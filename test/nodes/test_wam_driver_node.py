@@ -254,3 +254,54 @@ def test_node_configure_fails_with_reason_without_bus():
         log = node.stop()
     assert node.proc.returncode == 1
     assert "configure failed" in log
+
+
+def test_node_on_the_wall_clock_as_on_a_real_arm():
+    """A real arm's configuration: no simulated time, the loop on the wall clock (rt.DeadlineLoop) with
+    ``loop_priority``. The arm here is fake_wam's main() on a python-can virtual channel in the node's own process
+    (a virtual channel does not cross processes), following the wall clock as real pucks do."""
+    import subprocess
+    import sys
+    import uuid
+
+    chan = f"wam-wall-{uuid.uuid4().hex}"
+    env = _ros_env(0)
+    code = (
+        "import sys, threading\n"
+        "from cts_ros.nodes import fake_wam, wam_driver\n"
+        "threading.Thread(target=fake_wam.main, daemon=True, kwargs=dict(argv=['--interface', 'virtual', "
+        f"'--channel', '{chan}', '--duration', '600', '--activate-when-polled', '0.5', '--boot-time', '0.1'])).start()\n"
+        "sys.exit(wam_driver.main(sys.argv))\n")
+    args = [sys.executable, "-c", code, "--ros-args", "-p", "can_interface:=virtual", "-p", f"can_channel:={chan}",
+            "-p", "loop_priority:=10", "-p", "wake_wait:=0.3", "-p", "reply_timeout:=0.5",
+            "-p", "max_missed_ticks:=200"]  # a fake in a Python thread, not pucks: replies come when it gets the GIL
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        out = _probe(env, '''
+            t0 = time.time()
+            while time.time() - t0 < 60 and len(js) < 300:
+                spin(0.1)
+            out["n"] = len(js)
+            out["stamps"] = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in js]
+            out["wall"] = time.time()
+            t0 = time.time()
+            while time.time() - t0 < 30 and not any(s.name == names.DRIVER_STATUS for a in diag for s in a.status):
+                spin(0.1)
+            out["drv"] = [{kv.key: kv.value for kv in s.values} for a in diag for s in a.status
+                          if s.name == names.DRIVER_STATUS]
+        ''')
+    finally:
+        proc.send_signal(2)
+        try:
+            log = proc.communicate(timeout=15)[0]
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            log = proc.communicate()[0]
+    assert out["n"] >= 300, log
+    st = out["stamps"]
+    assert all(b > a for a, b in zip(st, st[1:])), "joint_states stamps must increase"
+    # wall-clock stamps (seconds since the epoch), not simulated time starting near zero
+    assert st[0] > 1e9 and st[-1] <= out["wall"] + 1.0
+    assert out["drv"] and out["drv"][-1]["state"] not in ("FAULT", "UNCONFIGURED"), (out["drv"][-1], log)
+    assert "Traceback" not in log and "loop exception" not in log, log
+    assert "/clock" not in log, log   # no simulated time on this path

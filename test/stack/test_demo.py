@@ -26,7 +26,7 @@ from conftest import ROOT, new_domain_id, ros_env
 from stack_run import DemoOutput, measured_clearance, read_bag
 
 from cts_ros.names import DIAGNOSTICS, DRIVER_STATUS, JOINT_STATES, OBSTACLES
-from cts_ros.stack import command_line, params_yaml, stack_nodes
+from cts_ros.stack import DRIVER_RT_PRIORITY, command_line, params_yaml, stack_nodes
 
 RUN_TIMEOUT = 900  # s: generous, a loaded machine is slow; no timing is asserted
 
@@ -143,7 +143,7 @@ def test_set_overrides_reach_the_nodes_and_bad_ones_are_refused(tmp_path):
             apply_sets(specs, [bad])
     # a simulated stack takes no real-time priority from the processes it simulates for; without_realtime keeps it so
     rt = without_realtime(specs)
-    assert all(s.rt_priority == 0 for s in rt) and all(s.rt_priority == 0 for s in specs)
+    assert all(s.parameters.get("loop_priority", 0) == 0 for s in rt + specs)
     assert next(s for s in rt if s.name == "controller").parameters["loop_priority"] == 0
     assert next(s for s in specs if s.name == "controller").parameters["loop_priority"] == 0
     # the demo refuses a bad override before starting anything
@@ -168,8 +168,12 @@ def test_a_bus_alone_never_starts_a_simulator_and_the_real_arm_launch_has_none(m
     real = stack_nodes(None, None, "can0", sim=False)
     assert [s.name for s in real] == ["wam_driver", "controller"]
     drv, ctl = real
-    assert drv.parameters == {"can_interface": "socketcan", "can_channel": "can0", "listen_only": False}
-    assert drv.rt_priority > 0 and "use_sim_time" not in ctl.parameters and "start_task" not in ctl.parameters
+    assert drv.parameters == {"can_interface": "socketcan", "can_channel": "can0", "listen_only": False,
+                              "loop_priority": DRIVER_RT_PRIORITY}
+    # the driver's loop above the controller's, as libbarrett runs it (a parameter: the launch file applies it too)
+    ctl_priority = yaml.safe_load((ROOT / "config" / "controller.yaml").read_text())["/**"]["ros__parameters"][
+        "loop_priority"]
+    assert DRIVER_RT_PRIORITY > ctl_priority > 0 and "use_sim_time" not in ctl.parameters and "start_task" not in ctl.parameters
     share = ROOT
     mod = _load_launch_file(monkeypatch, share, "cts_wam_real.launch.py")
     entities = mod.generate_launch_description()
