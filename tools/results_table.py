@@ -57,7 +57,8 @@ def periods(res) -> str:
     return f"{len(sm)}: (1)x{b.count(1)}, (2)x{b.count(2)}; first {first['start']}-{first['end']} b{first['behavior']}"
 
 
-FULL_STACK_SCENARIOS = ("wam_one_pole", "wam_two_poles", "wam_one_pole_swivel", "wam_two_poles_swivel")  # planar4 has no driver: the full stack is the WAM's
+# planar4 has no driver: the full stack is the WAM's
+FULL_STACK_SCENARIOS = ("wam_one_pole", "wam_two_poles", "wam_one_pole_swivel", "wam_two_poles_swivel")
 FULL_STACK_METHODS = ("cts", "gradient_projection", "obstacle_priority")
 
 

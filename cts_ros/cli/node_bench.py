@@ -6,8 +6,9 @@
 With --loop-priority > 0 (default 50) the controller, the arm (at loop priority - 5) and this process run
 SCHED_FIFO, as a real set-up would; this process's DDS threads, which timestamp the commands' reception, at loop
 priority + 5 (like a driver's, above the controller: a lower one would wait for the controller's own CPU time
-and measure that), its Python threads at loop priority - 20; 0 measures plain scheduling. For each rate it starts both executables as their own processes (resolved like `ros2 run`, else with
-`python -m`), on a ROS_DOMAIN_ID of its own with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, keeps the controller busy
+and measure that), its Python threads at loop priority - 20; 0 measures plain scheduling. For each rate it
+starts both executables as their own processes (resolved like `ros2 run`, else with `python -m`), on a
+ROS_DOMAIN_ID of its own with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, keeps the controller busy
 with the scenario's task (obstacles + goal_pose, back and forth, so the decision worker runs too), and reports:
 - achieved command rate: the commands this process (a third DDS participant) received in the window;
 - tick period p50/p99/max and the p99 period error |period - 1/rate| between consecutive commands, at three

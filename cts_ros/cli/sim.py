@@ -42,7 +42,8 @@ def parse_overrides(items: list[str]) -> dict:
             raise ScenarioError(f"--set needs KEY=VALUE, got '{item}'")
         key, value = item.split("=", 1)
         if key not in types or key == "method":
-            raise ScenarioError(f"--set: unknown parameter '{key}' (one of {', '.join(sorted(set(types) - {'method'}))})")
+            known = ", ".join(sorted(set(types) - {"method"}))
+            raise ScenarioError(f"--set: unknown parameter '{key}' (one of {known})")
         default = getattr(CTSParams(), key)
         try:
             out[key] = type(default)(value) if not isinstance(default, bool) else value.lower() in ("1", "true")
@@ -95,7 +96,8 @@ def human_summary(m: dict) -> str:
     if sm:
         b = [p["behavior"] for p in sm]
         lines.append(f"  self motion: {len(sm)} period(s), behaviour (1) x{b.count(1)}, (2) x{b.count(2)}; first: "
-                     + ", ".join(f"[{p['start']}-{p['end']}] b{p['behavior']} w1={p['w1'] if p['w1'] is not None else float('nan'):.3g}"
+                     + ", ".join(f"[{p['start']}-{p['end']}] b{p['behavior']} "
+                                 f"w1={p['w1'] if p['w1'] is not None else float('nan'):.3g}"
                                  for p in sm[:4]) + (" ..." if len(sm) > 4 else ""))
     else:
         lines.append("  self motion: none")

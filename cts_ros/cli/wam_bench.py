@@ -201,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     for p in PATHS:
         x, t = r[p], r[p]["tick_cpu_us"]
         print(f"{p:8s} driver + simulation CPU per tick  mean {t['mean']:6.1f} us  median {t['median']:6.1f} us  "
-              f"p99 {t['p99']:6.1f} us  ({t['samples']} sampled); {x['achieved_rate_hz']:6.1f} Hz of {r['rate_hz']:.0f}; "
+              f"p99 {t['p99']:6.1f} us  ({t['samples']} sampled); "
+              f"{x['achieved_rate_hz']:6.1f} Hz of {r['rate_hz']:.0f}; "
               f"{x['bits_per_tick']:.0f} bits/tick, {100 * x['bus_load']:.1f} % of 1 Mbit/s")
     q = r["ratio_sim_vs_virtual"]
     print(f"sim / virtual: mean {q['mean']:.2f}, median {q['median']:.2f}, p99 {q['p99']:.2f}   (target <= 0.5)")

@@ -460,7 +460,8 @@ class ControlCore:
             self._wait_worker(lambda: self.worker.frontier[:2] == mine and self.worker.frontier[2] >= lead)
             fr = self.worker.frontier
             if fr[:2] != mine or fr[2] < lead:
-                s.reason = f"planning ahead ({max(0, min(fr[2], lead)) if fr[:2] == (self.task_id, self.version) else 0}/{lead} steps)"
+                done = max(0, min(fr[2], lead)) if fr[:2] == (self.task_id, self.version) else 0
+                s.reason = f"planning ahead ({done}/{lead} steps)"
                 s.start_wait_ticks += 1
                 return q
             self.phase = Phase.RUNNING
@@ -545,7 +546,8 @@ class ControlCore:
             self._finish(Mode.DONE, f"trajectory finished, but the measured tip is {e_p:.3g} m, {e_o:.3g} rad from the "
                                  f"goal after {SETTLE_TIMEOUT:g} s (outside the goal tolerance)")
         else:
-            s.reason = f"the last command is sent: waiting for the measured arm ({e_p:.3g} m, {e_o:.3g} rad from the goal)"
+            s.reason = (f"the last command is sent: waiting for the measured arm "
+                        f"({e_p:.3g} m, {e_o:.3g} rad from the goal)")
         return self.q_cmd
 
     def _wait_worker(self, ready: Callable[[], bool]) -> bool:

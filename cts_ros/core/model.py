@@ -168,7 +168,8 @@ class Robot:
         return J[[0, 1, 5]]
 
     def joint_origin(self, link: int) -> np.ndarray:
-        """The origin of joint ``link`` (0-based) in the base frame, at the configuration of the last forward kinematics.
+        """The origin of joint ``link`` (0-based) in the base frame, at the configuration of the last forward
+        kinematics.
 
         Args:
             link: the joint.

@@ -149,7 +149,8 @@ class Planner:
         return self.field.evaluate(q, self.p.gradient, self.p.fd_step)
 
     def task_velocity(self, st: DistanceState, t: int) -> np.ndarray:
-        """x_dot at step t: the trajectory's velocity, plus ``drift_gain`` times the task error (0: the paper's open loop).
+        """x_dot at step t: the trajectory's velocity, plus ``drift_gain`` times the task error (0: the paper's open
+        loop).
 
         Args:
             st: the state at step t.

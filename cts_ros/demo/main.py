@@ -66,7 +66,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random 1-100)")
     ap.add_argument("--timeout", type=float, default=300.0, help="s until the run is given up (default 300)")
     ap.add_argument("--startup-timeout", type=float, default=ARM_ACTIVE_TIMEOUT_S,
-                    help=f"s for fake_wam to come up, then for the arm to become active (default {ARM_ACTIVE_TIMEOUT_S:g})")
+                    help="s for fake_wam to come up, then for the arm to become active "
+                         f"(default {ARM_ACTIVE_TIMEOUT_S:g})")
     ap.add_argument("--no-realtime", action="store_true",
                     help="every process on normal scheduling (no SCHED_FIFO driver / control loop): for an emulated "
                          "or very slow machine, where a busy real-time process starves the others")

@@ -25,7 +25,8 @@ def print_summary(res: dict, success: bool, why: str, out: Path, part: str = "")
     if part and not success:
         p(f"failed part:          {part}")
     p(f"controller final:     {res.get('final_state')} {res.get('final_reason', '')}".rstrip())
-    p(f"goal reached:         {res.get('goal_reached')} (final error {fmt_value(res.get('final_position_error', math.nan), ' m')}, "
+    p(f"goal reached:         {res.get('goal_reached')} "
+      f"(final error {fmt_value(res.get('final_position_error', math.nan), ' m')}, "
       f"{fmt_value(res.get('final_orientation_error', math.nan), ' rad')})")
     p(f"measured final tip:   {fmt_value(res.get('measured_final_position_error', math.nan), ' m')}, "
       f"{fmt_value(res.get('measured_final_orientation_error', math.nan), ' rad')} from the goal (joint_states)")
@@ -38,13 +39,17 @@ def print_summary(res: dict, success: bool, why: str, out: Path, part: str = "")
     p(f"phases:               approach until {fmt_value(res.get('task_start_s', math.nan), ' s')}, task until "
       f"{fmt_value(res.get('task_end_s', math.nan), ' s')}")
     p(f"control loop:         period mean {fmt_value(res.get('loop_period_mean_ms', math.nan), ' ms')}, max "
-      f"{fmt_value(res.get('loop_period_max_ms', math.nan), ' ms')}, compute max {fmt_value(res.get('loop_compute_max_ms', math.nan), ' ms')}, "
+      f"{fmt_value(res.get('loop_period_max_ms', math.nan), ' ms')}, "
+      f"compute max {fmt_value(res.get('loop_compute_max_ms', math.nan), ' ms')}, "
       f"overruns {res.get('overruns', 0)}, skipped {res.get('skipped_ticks', 0)}, decision waits "
       f"{res.get('decision_wait_ticks', 0)} ticks")
     p(f"topics (task phase):  joint_commands {fmt_value(res.get('command_rate_hz', math.nan), ' Hz')}, joint_states "
-      f"{fmt_value(res.get('state_rate_hz', math.nan), ' Hz')} ({res.get('joint_commands', 0)} / {res.get('joint_states', 0)} messages)")
-    p(f"wam_driver:           {res.get('driver_state')}, {fmt_value(res.get('driver_rate_hz', math.nan), ' Hz')}, cycle p99 "
-      f"{fmt_value(res.get('driver_cycle_p99_us', math.nan), ' us')}, rejected commands {res.get('driver_rejected_commands', 0)}, "
+      f"{fmt_value(res.get('state_rate_hz', math.nan), ' Hz')} "
+      f"({res.get('joint_commands', 0)} / {res.get('joint_states', 0)} messages)")
+    p(f"wam_driver:           {res.get('driver_state')}, "
+      f"{fmt_value(res.get('driver_rate_hz', math.nan), ' Hz')}, cycle p99 "
+      f"{fmt_value(res.get('driver_cycle_p99_us', math.nan), ' us')}, "
+      f"rejected commands {res.get('driver_rejected_commands', 0)}, "
       f"missed replies {res.get('driver_missed_replies', 0)}")
     if "real_time_factor" in res:
         cpu = ", ".join(f"{k} {v:.3g}" for k, v in res.get("cpu_per_sim_second", {}).items())

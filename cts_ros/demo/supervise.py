@@ -203,7 +203,8 @@ def supervise(ex, demo: DemoNode, children: list[Child], stop: dict, timeout: fl
         if demo.rec.drv:
             d = demo.rec.drv[-1][1]
             if d.get("state") == "FAULT":
-                print(f"  [{demo.sim_now():6.1f} s] wam_driver: FAULT ({d.get('fault') or d.get('message')})", flush=True)
+                print(f"  [{demo.sim_now():6.1f} s] wam_driver: FAULT ({d.get('fault') or d.get('message')})",
+                      flush=True)
                 return Outcome(False, driver_fault_report(ex, demo, *_first_fault(demo)), "wam_driver")
             active = d.get("arm_active") == "True"
             if drv_active and not active:

@@ -11,8 +11,8 @@ driver runs with ``sim_time: true`` and publishes that time on /clock).
 
 The pendant: ``--activate-after S`` presses Shift+Activate S seconds after start (negative: never);
 ``--activate-when-polled S`` presses it once a host (the driver's control loop) has sent position requests
-without a gap for S seconds (simulated seconds with ``--tick-rate``), as the person at the arm does once the driver runs (pressed before that, the safety
-module's heartbeat check idles the arm again at once); at run time
+without a gap for S seconds (simulated seconds with ``--tick-rate``), as the person at the arm does once the
+driver runs (pressed before that, the safety module's heartbeat check idles the arm again at once); at run time
 SIGUSR1 = Shift+Activate, SIGUSR2 = Shift+Idle, or, with ``--stdin``, the lines ``activate``, ``idle``,
 ``estop``, ``reset N``, ``silent N…``, ``corrupt N`` (the next N motor-puck replies corrupted: a position reply
 cut to 2 bytes, a property reply with byte 1 ≠ 0), ``quit``. Fault injection: ``--drop``, ``--delay``,

@@ -475,7 +475,8 @@ class WamDriver(Startup, Commands, Feedback):
         """
         tt = np.array(self.tick_times[-1000:]) if self.tick_times else np.zeros(1)
         state = "FAULT" if self.fault else ("LISTEN_ONLY" if self.cfg.listen_only and self.running else
-                                             ("RUNNING" if self.running else ("CONFIGURED" if self.configured else "UNCONFIGURED")))
+                                             ("RUNNING" if self.running else
+                                              ("CONFIGURED" if self.configured else "UNCONFIGURED")))
         return {
             "state": state,
             "fault": self.fault or "",

@@ -193,7 +193,8 @@ class PropertyTable:
         wide: the names of the 32-bit properties (their replies have DLC 6).
     """
 
-    def __init__(self, puck_type: PuckType, vers: Optional[int], names: Mapping[str, int], wide: frozenset = frozenset()):
+    def __init__(self, puck_type: PuckType, vers: Optional[int], names: Mapping[str, int],
+                 wide: frozenset = frozenset()):
         self.puck_type = puck_type
         self.vers = vers
         self._by_name = dict(names)

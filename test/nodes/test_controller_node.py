@@ -278,8 +278,8 @@ def assert_safe(cmds: np.ndarray, robot, max_step, first: np.ndarray | None = No
 
 
 def assert_one_command_per_tick(probe: Probe, deficit0: int, ctl: Proc, timeout: float = 120.0) -> None:
-    """Since ``deficit0`` (Probe.settled_tick_deficit) was read, the controller published one command per tick of its own
-    counter: never more commands received than ticks counted, and ticks minus commands received returns to
+    """Since ``deficit0`` (Probe.settled_tick_deficit) was read, the controller published one command per tick of its
+    own counter: never more commands received than ticks counted, and ticks minus commands received returns to
     ``deficit0`` (within the commands in flight; polled, so a probe that lags behind the stream may catch up).
     A tick without a command, or a tick with two, moves it for good."""
     with probe.lock:

@@ -162,7 +162,8 @@ def test_fake_wam_corrupt_flag_and_stdin_command(model, tmp_path):
     assert summary["corrupted_replies"] == 5       # 2 at start-up (--corrupt 2) + 3 on command
     # the three go to the next motor-puck replies: position replies cut to 2 bytes (counted as corrupt), or
     # puck 1's MODE reply to a status read with byte 1 != 0 (an unexpected frame)
-    got = (after["corrupt_replies"] - before["corrupt_replies"]) + (after["unexpected_frames"] - before["unexpected_frames"])
+    got = ((after["corrupt_replies"] - before["corrupt_replies"])
+           + (after["unexpected_frames"] - before["unexpected_frames"]))
     assert got == 3 and after["corrupt_replies"] >= 2, (before, after)
     assert drv.fault is None
 

@@ -270,7 +270,8 @@ def test_node_on_the_wall_clock_as_on_a_real_arm():
         "import sys, threading\n"
         "from cts_ros.nodes import fake_wam, wam_driver\n"
         "threading.Thread(target=fake_wam.main, daemon=True, kwargs=dict(argv=['--interface', 'virtual', "
-        f"'--channel', '{chan}', '--duration', '600', '--activate-when-polled', '0.5', '--boot-time', '0.1'])).start()\n"
+        f"'--channel', '{chan}', '--duration', '600', '--activate-when-polled', '0.5', "
+        "'--boot-time', '0.1'])).start()\n"
         "sys.exit(wam_driver.main(sys.argv))\n")
     args = [sys.executable, "-c", code, "--ros-args", "-p", "can_interface:=virtual", "-p", f"can_channel:={chan}",
             "-p", "loop_priority:=10", "-p", "wake_wait:=0.3", "-p", "reply_timeout:=0.5",

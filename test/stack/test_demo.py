@@ -173,7 +173,8 @@ def test_a_bus_alone_never_starts_a_simulator_and_the_real_arm_launch_has_none(m
     # the driver's loop above the controller's, as libbarrett runs it (a parameter: the launch file applies it too)
     ctl_priority = yaml.safe_load((ROOT / "config" / "controller.yaml").read_text())["/**"]["ros__parameters"][
         "loop_priority"]
-    assert DRIVER_RT_PRIORITY > ctl_priority > 0 and "use_sim_time" not in ctl.parameters and "start_task" not in ctl.parameters
+    assert (DRIVER_RT_PRIORITY > ctl_priority > 0 and "use_sim_time" not in ctl.parameters
+            and "start_task" not in ctl.parameters)
     share = ROOT
     mod = _load_launch_file(monkeypatch, share, "cts_wam_real.launch.py")
     entities = mod.generate_launch_description()

@@ -35,7 +35,8 @@ def test_whole_stack_on_vcan(candump, tmp_path):
            "--set", "fake_wam.activate_when_polled=0.2"]
     r = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=3600,
                        cwd=tmp_path)
-    logs = "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in sorted((out / "logs").glob("*.log")))
+    logs = "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}"
+                     for p in sorted((out / "logs").glob("*.log")))
     assert r.returncode == 0 and "success:              yes" in r.stdout, r.stdout + logs
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] and summary["goal_reached"] and summary["min_clearance"] > 0, summary

@@ -376,7 +376,8 @@ def test_motor_version_boundaries_section_2_2():
 def test_safety_tables_section_2_4():
     # §2.4: >=61 and 51-60 columns
     new, old = table_for(PuckType.SAFETY, 61), table_for(PuckType.SAFETY, 60)
-    assert {k: new.number(k) for k in ("MODE", "ZERO", "PEN", "SAFE", "VL1", "VL2", "TL1", "TL2", "IFAULT", "VNOM")} == \
+    assert {k: new.number(k)
+            for k in ("MODE", "ZERO", "PEN", "SAFE", "VL1", "VL2", "TL1", "TL2", "IFAULT", "VNOM")} == \
         {"MODE": 8, "ZERO": 42, "PEN": 43, "SAFE": 44, "VL1": 45, "VL2": 46, "TL1": 47, "TL2": 48, "IFAULT": 55,
          "VNOM": 56}
     assert {k: old.number(k) for k in ("ZERO", "PEN", "SAFE", "VL1", "VL2", "TL1", "TL2", "IFAULT")} == \

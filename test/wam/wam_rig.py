@@ -65,7 +65,7 @@ class Rig:
 
     def run(self, n, command=None):
         out = []
-        for k in range(n):
+        for _ in range(n):
             if command is not None:
                 ok, why = self.drv.set_command(command(self.t) if callable(command) else command, self.t)
                 assert ok, why
