@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, PoseArray, PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -39,11 +39,12 @@ from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import ColorRGBA, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from ._cli import help_requested, print_help
+from ._markers import clearance_marker, obstacle_markers, path_marker
 from ._executor import freeze_startup_objects, own_clock, spin_until_shutdown, unknown_overrides
 from ._waitset import give_back_to_executor, take_from_executor, take_messages
 from ..controller.approach import scenario_start
@@ -448,71 +449,16 @@ class ControllerNode(Node):
         s = self.core.status
         stamp = self.get_clock().now().to_msg()
         cache = self._marker_cache
-        obstacles, traj = s.obstacles, s.traj
+        obstacles, traj, frame = s.obstacles, s.traj, self.cfg.base_frame
         if cache.get("obstacles_of") is not obstacles:
-            cache["obstacles"], cache["obstacles_of"] = self._obstacle_markers(obstacles), obstacles
+            cache["obstacles"], cache["obstacles_of"] = obstacle_markers(frame, obstacles), obstacles
         if "path" not in cache or cache.get("path_of") is not traj:
-            cache["path"], cache["path_of"] = self._path_marker(traj), traj
-        out = MarkerArray(markers=[*cache["obstacles"], self._clearance_marker(s.st), cache["path"]])
+            cache["path"], cache["path_of"] = path_marker(frame, traj), traj
+        out = MarkerArray(markers=[*cache["obstacles"], clearance_marker(frame, s.st, self.cfg.params.h_threshold),
+                                   cache["path"]])
         for m in out.markers:
             m.header.stamp = stamp
         self.marker_pub.publish(out)
-
-    def _marker(self, ns: str, mid: int, mtype: int) -> Marker:
-        m = Marker()
-        m.header.frame_id = self.cfg.base_frame
-        m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
-        m.pose.orientation.w = 1.0
-        return m
-
-    def _obstacle_markers(self, obstacles) -> list[Marker]:
-        out = []
-        for i, o in enumerate(obstacles):
-            kind = {"point": Marker.SPHERE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER,
-                    "box": Marker.CUBE}[o.shape]
-            m = self._marker("obstacles", i, kind)
-            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in o.position)
-            qx, qy, qz, qw = matrix_to_quat_xyzw(o.rotation)
-            m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = qx, qy, qz, qw
-            if o.shape == "cylinder":
-                m.scale.x = m.scale.y = 2 * o.radius
-                m.scale.z = o.length
-            elif o.shape == "box":
-                m.scale.x, m.scale.y, m.scale.z = (float(x) for x in o.size)
-            else:
-                m.scale.x = m.scale.y = m.scale.z = 2 * o.radius if o.shape == "sphere" else 0.02
-            m.color = ColorRGBA(r=0.6, g=0.6, b=0.6, a=0.8)
-            out.append(m)
-        return out
-
-    def _clearance_marker(self, st) -> Marker:
-        seg = self._marker("clearance", 0, Marker.LINE_LIST)
-        seg.scale.x = 0.004
-        if st is not None and math.isfinite(st.hstar):
-            h_th = self.cfg.params.h_threshold
-            for i in range(len(st.d)):
-                if not math.isfinite(st.d[i]):
-                    continue
-                c = float(np.clip(st.d[i] / h_th, 0.0, 1.0))  # red at contact, green at H_th and beyond
-                col = ColorRGBA(r=1.0 - c, g=c, b=0.0, a=1.0)
-                for p in (st.p_link[i], st.p_obs[i]):
-                    seg.points.append(Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
-                    seg.colors.append(col)
-        if not seg.points:
-            seg.action = Marker.DELETE
-        return seg
-
-    def _path_marker(self, traj) -> Marker:
-        path = self._marker("task_path", 0, Marker.LINE_STRIP)
-        path.scale.x = 0.003
-        path.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=1.0)
-        if traj is not None:
-            for p in traj.positions(50):
-                z = float(p[2]) if len(p) > 2 and traj.task != "planar" else 0.0
-                path.points.append(Point(x=float(p[0]), y=float(p[1]), z=z))
-        else:
-            path.action = Marker.DELETE
-        return path
 
 
 def main(argv: list[str] | None = None) -> int:
