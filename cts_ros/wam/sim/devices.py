@@ -147,11 +147,19 @@ class Device:
         self.stat = stat
         self.boot_done_at: Optional[float] = None
         self.props: dict[str, int] = {}
+        self._table_key: Optional[tuple] = None
+        self._table: Optional[PropertyTable] = None
 
     @property
     def table(self) -> PropertyTable:
         """The property table it answers from now (§2.2: the monitor's in STAT 0)."""
-        return table_for(PuckType.MONITOR if self.stat == STAT_RESET else self.puck_type, self.vers)
+        # looked up on every frame (~15 a tick): kept until STAT, VERS or the type changes (table_for's own cache
+        # hashes the PuckType enum in Python, ~0.2 us a call)
+        key = (self.stat == STAT_RESET, self.vers, self.puck_type)
+        if key != self._table_key:
+            self._table_key = key
+            self._table = table_for(PuckType.MONITOR if key[0] else self.puck_type, self.vers)
+        return self._table
 
     def groups(self) -> tuple:
         """Returns its groups ``(GRPA, GRPB, GRPC)`` (§1.4)."""

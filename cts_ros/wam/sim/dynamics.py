@@ -19,6 +19,8 @@ from .. import arm
 from ..properties import STAT_READY
 from ..protocol import MODE_TORQUE
 
+_add_reduce = np.add.reduce     # ndarray.sum's own kernel (same pairwise sum), called directly in _step
+
 if TYPE_CHECKING:
     from .devices import SimPuck
 
@@ -56,6 +58,7 @@ class ArmDynamics:
             ValueError: the model has not 7 DOF, or ``sim_dt`` is too large for the friction and brake model.
         """
         pin = self._pin
+        self._aba = pin.aba      # bound once: _step calls it every sim_dt
         # dynamics: reflected rotor inertia on the diagonal (pinocchio's armature, honoured by ABA/CRBA)
         self.model = model.copy() if hasattr(model, "copy") else model
         if self.model.nv != arm.DOF:
@@ -129,7 +132,7 @@ class ArmDynamics:
                 self._last_points = None
 
     def _cts(self) -> np.ndarray:
-        key = tuple(p.props["CTS"] for p in self.pucks.values())
+        key = tuple([p.props["CTS"] for p in self.pucks.values()])
         if key != self._cts_key:         # CTS is an EEPROM constant: built once (again only if a set changed it)
             self._cts_key, self._cts_arr = key, np.array(key, dtype=float)
         return self._cts_arr
@@ -143,10 +146,10 @@ class ArmDynamics:
                 out[i] = max(-mt, min(mt, p.torque_cmd)) / p.props["IPNM"]
         return out
 
-    def _motor_inputs(self) -> tuple[np.ndarray, Optional[np.ndarray]]:
-        """(joint torque from the pucks' motor torques, the idle brake's joint damping matrix or None) as the
-        pucks are now: a puck in TORQUE mode applies its packed command clamped to MT; in IDLE/E-stop its motor
-        windings brake resistively (§5 "Idle behaviour")."""
+    def _motor_inputs(self) -> tuple[np.ndarray, Optional[np.ndarray], list]:
+        """(joint torque from the pucks' motor torques, the idle brake's joint damping matrix or None, the joint
+        torque as a list) as the pucks are now: a puck in TORQUE mode applies its packed command clamped to MT; in
+        IDLE/E-stop its motor windings brake resistively (§5 "Idle behaviour")."""
         tm = [0.0] * arm.DOF
         braking = [0.0] * arm.DOF
         for i, p in enumerate(self.pucks.values()):
@@ -160,16 +163,16 @@ class ArmDynamics:
         brake = None
         if any(braking):
             brake = self._j2mpT @ ((self._brake_m * np.array(braking))[:, None] * self.j2mp)
-        return tau, brake
+        return tau, brake, tau.tolist()     # the list: _step's float arithmetic, once for all substeps
 
     def _step(self, dt: float, inputs: Optional[tuple] = None) -> None:
-        tau_m, brake = self._motor_inputs() if inputs is None else inputs
+        tau_m, brake, tau_ml = self._motor_inputs() if inputs is None else inputs
         self.applied_joint_torque = tau_m
         v, q = self.v, self.q
         # the 7-element friction and stop terms in Python floats (cheaper than a dozen numpy calls); ABA in C++
         vl, ql = v.tolist(), q.tolist()
         inv_eps, tanh = self._inv_eps, math.tanh
-        tau = [t - c * x - k * tanh(x * inv_eps) for t, c, k, x in zip(tau_m.tolist(), self._visc_l, self._coul_l, vl)]
+        tau = [t - c * x - k * tanh(x * inv_eps) for t, c, k, x in zip(tau_ml, self._visc_l, self._coul_l, vl)]
         if brake is not None:
             tau = [t - b for t, b in zip(tau, (brake @ v).tolist())]
         # mechanical stops: a stiff spring-damper outside the limits
@@ -181,11 +184,12 @@ class ArmDynamics:
                     tau[j] -= k[j] * (qj - up[j]) + d[j] * max(vj, 0.0)
                 elif qj < lo[j]:
                     tau[j] -= k[j] * (qj - lo[j]) + d[j] * min(vj, 0.0)
-        a = self._pin.aba(self.model, self.data, q, v, np.array(tau))
+        a = self._aba(self.model, self.data, q, v, np.array(tau))
         v = v + dt * a               # semi-implicit Euler: velocity first, then position with the new velocity
         q = q + dt * v
         self.v, self.q = v, q
-        if not math.isfinite(float(v.sum()) + float(q.sum())):   # NaN or inf anywhere (inf - inf is NaN)
+        # NaN or inf anywhere (inf - inf is NaN); np.add.reduce is ndarray.sum without its Python wrapper
+        if not math.isfinite(float(_add_reduce(v)) + float(_add_reduce(q))):
             raise FloatingPointError("the simulated arm diverged: reduce sim_dt")
 
     # ------------------------------------------------------------------ the encoders

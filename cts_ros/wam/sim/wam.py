@@ -307,7 +307,7 @@ class SimWam(ArmDynamics, SafetyModule):
         for dev in targets:
             if isinstance(dev, SimSafety):
                 # §7.1: the module checks the commanded torques against TL1 (warning) and TL2 (fault)
-                worst = max(abs(v) for v in vals)
+                worst = max(map(abs, vals))
                 if worst > dev.props["TL2"]:
                     self._fault("TORQUE")
                 elif worst > dev.props["TL1"] and dev.fields["TORQUE"] == PEN_SAFE:
