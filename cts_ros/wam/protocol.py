@@ -125,12 +125,20 @@ def host_to_group(group: int) -> int:
 
 def property_reply_id(node: int) -> int:
     """Returns the ID of node ``node``'s property replies: from the node to group 6 (§1.5)."""
-    return make_id(node, GROUP_PROPERTY, group=True)
+    i = _PROPERTY_REPLY_IDS.get(node) if type(node) is int else None
+    return make_id(node, GROUP_PROPERTY, group=True) if i is None else i
 
 
 def position_reply_id(node: int) -> int:
     """Returns the ID of puck ``node``'s packed position replies: from the puck to group 3 (§1.5)."""
-    return make_id(node, GROUP_POSITION, group=True)
+    i = _POSITION_REPLY_IDS.get(node) if type(node) is int else None
+    return make_id(node, GROUP_POSITION, group=True) if i is None else i
+
+
+# the two reply IDs of every node, built once: seven position replies a tick are built with them (make_id, with
+# its range check, stays the path for anything else, e.g. the ValueError of a node out of 0..31)
+_PROPERTY_REPLY_IDS = {n: make_id(n, GROUP_PROPERTY, group=True) for n in range(MAX_NODE_ID + 1)}
+_POSITION_REPLY_IDS = {n: make_id(n, GROUP_POSITION, group=True) for n in range(MAX_NODE_ID + 1)}
 
 
 # --------------------------------------------------------------------------- properties (§2.1)
@@ -394,11 +402,9 @@ def decode_packed_torques(data: bytes) -> tuple[int, tuple[int, int, int, int]]:
     if not data[0] & SET_FLAG:
         raise ProtocolError("packed torque header needs bit 7 set")
     field = int.from_bytes(data[1:], "big")
-    vals = []
-    for slot in range(4):
-        raw = (field >> (TORQUE_BITS * (3 - slot))) & 0x3FFF
-        vals.append(raw - (1 << TORQUE_BITS) if raw & (1 << (TORQUE_BITS - 1)) else raw)
-    return data[0] & PROP_MASK, (vals[0], vals[1], vals[2], vals[3])
+    # slot 1 in the top 14 bits ... slot 4 in the lowest; (raw ^ 0x2000) - 0x2000 sign-extends a 14-bit field
+    return data[0] & PROP_MASK, ((((field >> 42) & 0x3FFF) ^ 0x2000) - 0x2000, (((field >> 28) & 0x3FFF) ^ 0x2000) - 0x2000,
+                                 (((field >> 14) & 0x3FFF) ^ 0x2000) - 0x2000, ((field & 0x3FFF) ^ 0x2000) - 0x2000)
 
 
 _DEFAULT_PIDX = (1, 2, 3, 4, 1, 2, 3)

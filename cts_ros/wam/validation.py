@@ -80,9 +80,9 @@ def validate_host_frame(arbitration_id: int, data: bytes, rules: HostFrameRules 
             _, vals = decode_packed_torques(data)
         except ProtocolError as e:
             return str(e)
-        if any(v == TORQUE_FIELD_MIN for v in vals):
+        if TORQUE_FIELD_MIN in vals:
             return "packed torque slot = -8192: libbarrett never sends it (§5)"
-        if rules.torque_limit is not None and any(abs(v) > rules.torque_limit for v in vals):
+        if rules.torque_limit is not None and max(map(abs, vals)) > rules.torque_limit:
             return f"packed torque {vals} exceeds the limit {rules.torque_limit}"
         return None
     return f"DLC {n}: no host message has that length (§2.1, §5)"
