@@ -21,6 +21,8 @@ import can
 
 from . import protocol as pr
 
+_heappush, _heappop = heapq.heappush, heapq.heappop
+
 SIM_INTERFACE = "sim"
 INTERFACES = ("socketcan", "virtual", SIM_INTERFACE)
 
@@ -65,11 +67,12 @@ class SimBus(can.BusABC):
         """
         if self._is_shutdown:
             raise can.CanOperationError("the simulated bus is shut down")
+        queue, order, to_message = self._due, self._order, pr.to_message   # seven replies a tick
         for due, frame in self.sim.handle(pr.from_message(msg), self.clock(), is_extended=msg.is_extended_id,
                                           is_remote=msg.is_remote_frame):
-            reply = pr.to_message(frame)
+            reply = to_message(frame)
             reply.timestamp = due
-            heapq.heappush(self._due, (due, next(self._order), reply))
+            _heappush(queue, (due, next(order), reply))
 
     def deliver(self, msg: can.Message) -> None:
         """Fault injection: a frame the host receives now as if it came off the bus (e.g. an error frame).
@@ -89,8 +92,13 @@ class SimBus(can.BusABC):
         Returns:
             The reply (its ``timestamp`` the simulated time it was due), or None.
         """
-        msg, _ = self._recv_internal(timeout)
-        return msg
+        # _recv_internal's body, inline: eight calls a tick (the driver's collect loop)
+        queue = self._due
+        if not queue:
+            return None
+        if timeout is not None and queue[0][0] > self.clock() + timeout + 1e-12:
+            return None
+        return _heappop(queue)[2]
 
     def _recv_internal(self, timeout: Optional[float]) -> tuple[Optional[can.Message], bool]:
         if not self._due:
