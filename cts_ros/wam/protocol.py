@@ -107,10 +107,22 @@ def parse_id(arbitration_id: int) -> CanId:
     Raises:
         ProtocolError: not an 11-bit ID.
     """
+    # a CanId is immutable: each of the 2048 IDs is decoded once (a frozen dataclass costs ~0.5 us to build, and
+    # every frame of the loop is parsed, by the validator and by the simulated pucks)
+    if type(arbitration_id) is int:
+        cid = _CAN_IDS.get(arbitration_id)
+        if cid is not None:
+            return cid
     if not 0 <= arbitration_id <= MAX_STD_ID:
         raise ProtocolError(f"not an 11-bit ID: {arbitration_id:#x}")
-    return CanId(bool(arbitration_id & GROUP_FLAG), (arbitration_id & FROM_MASK) >> NODE_ID_WIDTH,
-                 arbitration_id & TO_MASK)
+    cid = CanId(bool(arbitration_id & GROUP_FLAG), (arbitration_id & FROM_MASK) >> NODE_ID_WIDTH,
+                arbitration_id & TO_MASK)
+    if type(arbitration_id) is int:
+        _CAN_IDS[arbitration_id] = cid
+    return cid
+
+
+_CAN_IDS: dict[int, CanId] = {}     # parse_id's decoded IDs (at most MAX_STD_ID + 1)
 
 
 def host_to_node(node: int) -> int:

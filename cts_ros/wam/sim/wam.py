@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import arm
 from .. import protocol as pr
-from ..properties import STAT_READY, STAT_RESET
+from ..properties import ROLE_OPT_JOINT_ENCODER, STAT_READY, STAT_RESET
 from ..protocol import MODE_IDLE, MODE_TORQUE
 from ..validation import HostFrameRules, validate_host_frame
 from .devices import Device, PEN_SAFE, PEN_WARNING, PuckSpec, SafetySpec, SimPuck, SimSafety, default_pucks
@@ -329,11 +329,14 @@ class SimWam(ArmDynamics, SafetyModule):
 
     # ------------------------------------------------------------------ frames out
     def _position_reply(self, p: SimPuck) -> pr.Frame:
+        # seven a tick: has_joint_encoder and _raw_counts written out here (two calls fewer per reply)
+        i = p.node_id - 1
         sec = None
-        if p.has_joint_encoder:
-            jc = arm.JOINT_ENCODER_COUNTS[p.node_id - 1]
-            sec = int(round(self.q[p.node_id - 1] * jc / arm.TWO_PI)) if jc else 0
-        return pr.position_reply(p.node_id, self._raw_counts(p) + p.offset, sec, self.params.position_header)
+        if p.role & ROLE_OPT_JOINT_ENCODER:
+            jc = arm.JOINT_ENCODER_COUNTS[i]
+            sec = int(round(self.q[i] * jc / arm.TWO_PI)) if jc else 0
+        raw = self._p_raw if self._p_raw is not None else self._all_raw_counts()
+        return pr.position_reply(p.node_id, raw[i] + p.offset, sec, self.params.position_header)
 
     def _apply_reply_faults(self, out: list[tuple[float, pr.Frame]]) -> list[tuple[float, pr.Frame]]:
         f = self.faults
