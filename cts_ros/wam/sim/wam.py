@@ -169,7 +169,7 @@ class SimWam(ArmDynamics, SafetyModule):
             The replies as ``[(due_time, reply_frame), …]`` (after fault injection).
         """
         with self.lock:
-            if t is not None:
+            if t is not None and t > self.t:     # advance_to(t) does nothing otherwise (the torque frames' case)
                 self.advance_to(t)
             self.received.append((self.t, frame))
             # shape errors: the frame is dropped; limit errors (torque over TL2): logged, and still delivered,
