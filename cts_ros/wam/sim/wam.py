@@ -213,12 +213,17 @@ class SimWam(ArmDynamics, SafetyModule):
                 # every puck's reading at this instant, once for the replies and the safety module's check
                 self._p_raw = self._all_raw_counts()
             try:
+                last_table, is_p = None, False     # P's number, looked up once per distinct table (all pucks share one)
                 for dev in targets:
                     if p_get and type(dev) is SimPuck and dev.powered and dev.boot_done_at is None and \
-                            dev.stat == STAT_READY and dev.table.get("P") == data[0]:
-                        out.append((self.t, self._position_reply(dev)))   # _device_frame's answer, directly
-                    else:
-                        out.extend(self._device_frame(dev, frame, cid))
+                            dev.stat == STAT_READY:
+                        table = dev.table
+                        if table is not last_table:
+                            last_table, is_p = table, table.get("P") == data[0]
+                        if is_p:
+                            out.append((self.t, self._position_reply(dev)))   # _device_frame's answer, directly
+                            continue
+                    out.extend(self._device_frame(dev, frame, cid))
                 if p_get:
                     self._check_velocity()
             finally:
@@ -304,6 +309,7 @@ class SimWam(ArmDynamics, SafetyModule):
     def _packed_torque(self, frame: pr.Frame, targets: Iterable[Device]) -> None:
         t_prop, vals = pr.decode_packed_torques(frame.data)
         self.torque_frames += 1
+        last_table, t_num = None, None
         for dev in targets:
             if isinstance(dev, SimSafety):
                 # §7.1: the module checks the commanded torques against TL1 (warning) and TL2 (fault)
@@ -316,7 +322,10 @@ class SimWam(ArmDynamics, SafetyModule):
             assert isinstance(dev, SimPuck)
             if not dev.powered or dev.stat != STAT_READY or dev.boot_done_at is not None:
                 continue
-            if t_prop != dev.table.get("T"):
+            table = dev.table
+            if table is not last_table:           # T's number, looked up once per distinct table
+                last_table, t_num = table, table.get("T")
+            if t_prop != t_num:
                 self._violate(frame, f"packed torque header {frame.data[0]:#04x} does not name T of puck {dev.node_id}")
                 continue
             slot = dev.props.get("PIDX", 0)
