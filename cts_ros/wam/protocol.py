@@ -415,8 +415,10 @@ def decode_packed_torques(data: bytes) -> tuple[int, tuple[int, int, int, int]]:
         raise ProtocolError("packed torque header needs bit 7 set")
     field = int.from_bytes(data[1:], "big")
     # slot 1 in the top 14 bits ... slot 4 in the lowest; (raw ^ 0x2000) - 0x2000 sign-extends a 14-bit field
-    return data[0] & PROP_MASK, ((((field >> 42) & 0x3FFF) ^ 0x2000) - 0x2000, (((field >> 28) & 0x3FFF) ^ 0x2000) - 0x2000,
-                                 (((field >> 14) & 0x3FFF) ^ 0x2000) - 0x2000, ((field & 0x3FFF) ^ 0x2000) - 0x2000)
+    return data[0] & PROP_MASK, ((((field >> 42) & 0x3FFF) ^ 0x2000) - 0x2000,
+                                 (((field >> 28) & 0x3FFF) ^ 0x2000) - 0x2000,
+                                 (((field >> 14) & 0x3FFF) ^ 0x2000) - 0x2000,
+                                 ((field & 0x3FFF) ^ 0x2000) - 0x2000)
 
 
 _DEFAULT_PIDX = (1, 2, 3, 4, 1, 2, 3)
