@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import arm
 from .. import protocol as pr
-from ..properties import STAT_READY, STAT_RESET
+from ..properties import ROLE_OPT_JOINT_ENCODER, STAT_READY, STAT_RESET
 from ..protocol import MODE_IDLE, MODE_TORQUE
 from ..validation import HostFrameRules, validate_host_frame
 from .devices import Device, PEN_SAFE, PEN_WARNING, PuckSpec, SafetySpec, SimPuck, SimSafety, default_pucks
@@ -169,7 +169,7 @@ class SimWam(ArmDynamics, SafetyModule):
             The replies as ``[(due_time, reply_frame), …]`` (after fault injection).
         """
         with self.lock:
-            if t is not None:
+            if t is not None and t > self.t:     # advance_to(t) does nothing otherwise (the torque frames' case)
                 self.advance_to(t)
             self.received.append((self.t, frame))
             # shape errors: the frame is dropped; limit errors (torque over TL2): logged, and still delivered,
@@ -213,12 +213,17 @@ class SimWam(ArmDynamics, SafetyModule):
                 # every puck's reading at this instant, once for the replies and the safety module's check
                 self._p_raw = self._all_raw_counts()
             try:
+                last_table, is_p = None, False     # P's number, looked up once per distinct table (all pucks share one)
                 for dev in targets:
                     if p_get and type(dev) is SimPuck and dev.powered and dev.boot_done_at is None and \
-                            dev.stat == STAT_READY and dev.table.get("P") == data[0]:
-                        out.append((self.t, self._position_reply(dev)))   # _device_frame's answer, directly
-                    else:
-                        out.extend(self._device_frame(dev, frame, cid))
+                            dev.stat == STAT_READY:
+                        table = dev.table
+                        if table is not last_table:
+                            last_table, is_p = table, table.get("P") == data[0]
+                        if is_p:
+                            out.append((self.t, self._position_reply(dev)))   # _device_frame's answer, directly
+                            continue
+                    out.extend(self._device_frame(dev, frame, cid))
                 if p_get:
                     self._check_velocity()
             finally:
@@ -304,10 +309,11 @@ class SimWam(ArmDynamics, SafetyModule):
     def _packed_torque(self, frame: pr.Frame, targets: Iterable[Device]) -> None:
         t_prop, vals = pr.decode_packed_torques(frame.data)
         self.torque_frames += 1
+        last_table, t_num = None, None
         for dev in targets:
             if isinstance(dev, SimSafety):
                 # §7.1: the module checks the commanded torques against TL1 (warning) and TL2 (fault)
-                worst = max(abs(v) for v in vals)
+                worst = max(map(abs, vals))
                 if worst > dev.props["TL2"]:
                     self._fault("TORQUE")
                 elif worst > dev.props["TL1"] and dev.fields["TORQUE"] == PEN_SAFE:
@@ -316,7 +322,10 @@ class SimWam(ArmDynamics, SafetyModule):
             assert isinstance(dev, SimPuck)
             if not dev.powered or dev.stat != STAT_READY or dev.boot_done_at is not None:
                 continue
-            if t_prop != dev.table.get("T"):
+            table = dev.table
+            if table is not last_table:           # T's number, looked up once per distinct table
+                last_table, t_num = table, table.get("T")
+            if t_prop != t_num:
                 self._violate(frame, f"packed torque header {frame.data[0]:#04x} does not name T of puck {dev.node_id}")
                 continue
             slot = dev.props.get("PIDX", 0)
@@ -329,11 +338,14 @@ class SimWam(ArmDynamics, SafetyModule):
 
     # ------------------------------------------------------------------ frames out
     def _position_reply(self, p: SimPuck) -> pr.Frame:
+        # seven a tick: has_joint_encoder and _raw_counts written out here (two calls fewer per reply)
+        i = p.node_id - 1
         sec = None
-        if p.has_joint_encoder:
-            jc = arm.JOINT_ENCODER_COUNTS[p.node_id - 1]
-            sec = int(round(self.q[p.node_id - 1] * jc / arm.TWO_PI)) if jc else 0
-        return pr.position_reply(p.node_id, self._raw_counts(p) + p.offset, sec, self.params.position_header)
+        if p.role & ROLE_OPT_JOINT_ENCODER:
+            jc = arm.JOINT_ENCODER_COUNTS[i]
+            sec = int(round(self.q[i] * jc / arm.TWO_PI)) if jc else 0
+        raw = self._p_raw if self._p_raw is not None else self._all_raw_counts()
+        return pr.position_reply(p.node_id, raw[i] + p.offset, sec, self.params.position_header)
 
     def _apply_reply_faults(self, out: list[tuple[float, pr.Frame]]) -> list[tuple[float, pr.Frame]]:
         f = self.faults
