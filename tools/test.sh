@@ -4,6 +4,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# lint first: configured once in ruff.toml
+.venv/bin/ruff check .
 .venv/bin/colcon build --base-paths . --build-base build --install-base install >/dev/null
 # test/vcan needs a real SocketCAN bus: it runs inside the VM stage (tools/vcan_vm.sh), not here
 .venv/bin/python -m pytest -q -ra test --ignore=test/vcan "$@"

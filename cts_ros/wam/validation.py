@@ -73,7 +73,8 @@ def validate_host_frame(arbitration_id: int, data: bytes, rules: HostFrameRules 
         return None
     if n == 8:
         if not (cid.group and cid.dst in rules.torque_groups):
-            return f"DLC 8 frame to {'group' if cid.group else 'node'} {cid.dst}: only packed torques to groups 1/2 (§5)"
+            to = "group" if cid.group else "node"
+            return f"DLC 8 frame to {to} {cid.dst}: only packed torques to groups 1/2 (§5)"
         if rules.t_prop is not None and data[0] != (rules.t_prop | SET_FLAG):
             return f"packed torque header {data[0]:#04x}, expected {rules.t_prop | SET_FLAG:#04x} (§5)"
         try:

@@ -120,7 +120,8 @@ class SafetySpec:
     zero: int = 1                       # 1 = positions already defined (§3.2 step 8)
     starts_ready: bool = True           # ⚠ whether it powers up in STAT 0 is not documented
     heartbeat_timeout: float = 0.100    # ⚠ not documented; ≤ 100 ms from OWD (§7.1)
-    velocity_escalation: float = 0.5    # WIKI-SAFE: E-STOP if still over VL2 0.5 s after the fall-back to IDLE; 0 = at once
+    # WIKI-SAFE: E-STOP if still over VL2 0.5 s after the fall-back to IDLE; 0 = at once
+    velocity_escalation: float = 0.5
     config_spacing: float = 0.010       # WIKI-SAFE: ≥ 10 ms between configuration messages to ID 10
     # Points whose speed is checked (§7.1): the elbow and the wrist centre (wrist motion excluded)
     velocity_joints: tuple = ("wam_j4", "wam_j6")

@@ -38,7 +38,8 @@ class SimParams:
     idle_brake: Sequence[float] = (0.02, 0.02, 0.02, 0.02, 0.005, 0.005, 0.005)  # motor N·m·s/rad when idle ⚠
     n56: float = arm.N56_LIBBARRETT
     boot_time: float = 0.3              # STAT 0 -> 2 after a wake (libbarrett waits 1 s, §3.2 step 4)
-    monitor_answers: str = "libbarrett"  # "libbarrett": the monitor table answers; "manual": only STAT and VERS (§3.1 ⚔)
+    # "libbarrett": the monitor table answers; "manual": only STAT and VERS (§3.1 ⚔)
+    monitor_answers: str = "libbarrett"
     position_header: int = 0x80          # §4 advice: bit 7 = 1, bit 6 = 0
     short_dlc: int = 4                   # DLC of 16-bit property replies
     # mechanical stops at the §8.2 values, widened to take in q0 (home J4 = 3.13 rests past the 3.1 value)
