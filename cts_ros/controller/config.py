@@ -59,6 +59,81 @@ NODE_DEFAULTS: dict[str, Any] = {
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
 PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
 
+_INF = math.inf
+# name -> (kind, one-line meaning, range, read_only): the parameters' descriptors (nodes/_params.py). read_only:
+# read once at start-up (the models, the loop, the worker, the timers are built from them): a restart
+INFO_NODE: dict[str, tuple] = {
+    "robot": ("string", "wam7, planar4, or a URDF path (then tip_frame is required)", None, True),
+    "task": ("any", "pose, position or planar; empty: the robot's default", None, True),
+    "base_frame": ("any", "frame of goals and obstacle messages (nothing is transformed); empty: the robot's base",
+                   None, True),
+    "tip_frame": ("any", "end-effector frame of the task; empty: the robot's tip", None, True),
+    "joint_names": ("any", "joint names matched in joint_states, the order of joint_commands; empty: the URDF's",
+                    None, True),
+    "rate_hz": ("double", "control ticks per second (one tick is one step of the paper), Hz", (0.0, 5000.0), True),
+    "obstacle_shapes": ("any", "one YAML mapping per index of the obstacles PoseArray ({shape, radius, ...})",
+                        None, True),
+    "task_speed": ("double", "speed along a goal's straight line, m/s (from the next task)", (0.0, _INF), False),
+    "task_angular_speed": ("double", "rotation speed about the geodesic axis, rad/s (from the next task)",
+                           (0.0, _INF), False),
+    "max_joint_velocity": ("any", "per-joint command velocity limit, rad/s (one number or one per joint)", None,
+                           True),
+    "approach_velocity": ("double", "speed of the fastest joint on the approach to start_task's start, rad/s "
+                          "(from the next approach)", (0.0, _INF), False),
+    "max_tracking_error": ("double", "a task is aborted when the measured arm is farther than this from the "
+                           "command, rad (at once)", (0.0, _INF), False),
+    "stop_clearance": ("double", "a step whose swept path comes within collision_margin + this of an obstacle is "
+                       "not sent, m; 0: off (at once)", (0.0, _INF), False),
+    "state_timeout": ("double", "a joint state is fresh this long, s (at once)", (0.0, _INF), False),
+    "start_task": ("string", "a scenario name or YAML path run once the first joint state arrives", None, True),
+    "start_lead_steps": ("integer", "a CTS task starts moving once the decision worker has planned this many "
+                         "steps ahead (from the next task)", (0, 10**9), False),
+    "obstacle_tolerance": ("double", "obstacle pose changes smaller than this are noise, m and rad (at once)",
+                           (0.0, _INF), False),
+    "goal_position_tolerance": ("double", "goal_reached: the measured tip within this of the goal, m (at once)",
+                                (0.0, _INF), False),
+    "goal_orientation_tolerance": ("double", "goal_reached: and within this, rad (at once)", (0.0, _INF), False),
+    "diagnostics_rate_hz": ("double", "rate of /diagnostics, Hz (>= 5)", (5.0, _INF), True),
+    "markers_rate_hz": ("double", "rate of ~/markers, Hz; 0: off", (0.0, _INF), True),
+    "decision_worker": ("string", "Algorithm 2 in a child 'process' or a 'thread' of the node", None, True),
+    "loop_priority": ("integer", "SCHED_FIFO priority of the control loop; 0: normal scheduling", (0, 99), True),
+    "publish_at_deadline": ("bool", "publish at each deadline the command the tick before computed", None, True),
+    "loop_wake_ahead": ("double", "the loop wakes this much before a deadline and waits out the rest, s",
+                        (0.0, _INF), True),
+    "switch_interval": ("double", "Python's GIL switch interval for the node's process, s", (0.0, 0.1), True),
+    "worker_cpus": ("any", "CPUs the decision worker process may run on; empty: any", None, True),
+    "host_check": ("bool", "time the control step at start-up and refuse a host too slow for rate_hz", None,
+                   True),
+}
+# the CTS knobs: all from the next task (the planner, the distance field and the decision worker take them there)
+INFO_CTS: dict[str, tuple] = {
+    "method": ("string", "cts, gradient_projection, gradient_projection_threshold or obstacle_priority", None),
+    "k": ("double", "gain of the null-space term k(I - G2 J) grad H, per step", (0.0, _INF)),
+    "h_threshold": ("double", "H_th: self motion is considered only while H* < H_th, m", (0.0, _INF)),
+    "delta": ("double", "delta of beta_i = delta^(d_i - d_min) (eq. 5), in (0, 1)", (0.0, 1.0)),
+    "beta_gradient": ("string", "full or frozen: whether the analytic gradient differentiates beta_i", None),
+    "lookahead_steps": ("integer", "Delta, the longest Algorithm 2 rollout, steps", (1, 10**9)),
+    "collision_margin": ("double", "H* <= this counts as a collision, m", (0.0, _INF)),
+    "gradient": ("string", "analytic or fd (eq. 6)", None),
+    "fd_step": ("double", "forward-difference step of gradient: fd, rad", (0.0, _INF)),
+    "w1_factor": ("double", "f: w1 = w1' f or w1' / f (> 1)", (1.0, _INF)),
+    "weight_joint": ("integer", "the joint whose weight in N2 carries the parameter (0: the paper's w1)",
+                     (0, 10**6)),
+    "self_motion_stop": ("string", "threshold (H* >= H_th) or gamma_h (once Gamma_h >= 0)", None),
+    "lookahead": ("string", "paper or trajectory: how a rollout is accepted", None),
+    "drift_gain": ("double", "closed-loop correction of the task error per step; 0: the paper's open loop",
+                   (0.0, 1.0)),
+    "obstacle_gain": ("double", "obstacle_priority only: rate of moving away, m per step", (0.0, _INF)),
+    "velocity_limit_scale": ("double", "scales the planner's joint velocity limits (capped at 0.999)",
+                             (0.0, _INF)),
+}
+PARAM_INFO: dict[str, tuple] = {**INFO_NODE, **{k: (*v, False) for k, v in INFO_CTS.items()}}
+# live changes: the checks of every tick take these at once; the others (and the CTS knobs) are read when a
+# task or an approach starts
+LIVE_AT_ONCE = ("max_tracking_error", "stop_clearance", "state_timeout", "obstacle_tolerance",
+                "goal_position_tolerance", "goal_orientation_tolerance")
+LIVE_NEXT_TASK = ("task_speed", "task_angular_speed", "approach_velocity", "start_lead_steps", *CTS_KNOBS)
+
 
 def _float(name: str, v: Any, lo: float | None = None, lo_open: bool = True) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -343,3 +418,43 @@ class ControllerConfig:
             out.append(Obstacle.from_dict({**d, "position": [0.0, 0.0, 0.0]}))
         return out
 
+
+
+def effective_values(values: dict[str, Any]) -> dict[str, Any]:
+    """``values`` with each None replaced by its default (those whose default is None, "the robot's", stay None).
+
+    Args:
+        values: parameter name -> raw value (None: not given).
+
+    Returns:
+        Every parameter's value.
+    """
+    v = {**NODE_DEFAULTS, **{k: getattr(CTSParams(), k) for k in CTS_KNOBS}}
+    v.update({k: x for k, x in values.items() if x is not None})
+    return v
+
+
+def live_change(values: dict[str, Any], changes: dict[str, Any], robot: Robot) -> tuple[ControllerConfig, str]:
+    """Check a live parameter change (``ros2 param set``) with the start-up code, on the merged values.
+
+    Args:
+        values: the values in effect (start_task's scenario applied).
+        changes: the parameters to change, name -> new value.
+        robot: the controller's robot (robot, task and frames are read-only).
+
+    Returns:
+        The new configuration and when it applies: "applied at once", "applies from the next task", or both,
+        each naming its parameters.
+
+    Raises:
+        ConfigError: refused: a parameter read only at start-up, or a bad value (from_params' message).
+    """
+    restart = sorted(n for n in changes if n not in LIVE_AT_ONCE and n not in LIVE_NEXT_TASK)
+    if restart:
+        raise ConfigError(f"{', '.join(restart)}: read only at start-up; restart the node to change it")
+    cfg, _ = ControllerConfig.from_params({**values, **changes}, robot=robot)
+    now = [n for n in changes if n in LIVE_AT_ONCE]
+    later = [n for n in changes if n in LIVE_NEXT_TASK]
+    parts = ([f"{', '.join(now)}: applied at once"] if now else []) + (
+        [f"{', '.join(later)}: applies from the next task"] if later else [])
+    return cfg, "; ".join(parts)

@@ -19,6 +19,7 @@ jittery state cannot make the command jump.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import threading
 import time
@@ -70,6 +71,11 @@ class ControlCore:
         self.robot = robot = velocity_limited(robot, cfg.max_joint_velocity)
         vmax = cfg.max_joint_velocity.copy()
         factory = lambda: velocity_limited(robot_factory(), vmax)  # noqa: E731
+        self._factory, self._sim_time = factory, sim_time
+        # a live change of the CTS knobs (reconfigure): the params and the decision worker (started with them) that
+        # the next task or approach takes (guarded by _lock)
+        self._next_params: Any = None
+        self._next_worker: WorkerBase | None = None
         # things worth one log line (level, text), for the node to log off the loop thread
         self.events: collections.deque[tuple[str, str]] = collections.deque(maxlen=100)
         p = cfg.params
@@ -116,6 +122,55 @@ class ControlCore:
         self._start_goal = start_goal
         self.worker: WorkerBase = make_worker(cfg, factory, lambda: self.ticks, sim_time)
         self.worker.start()  # now, not in a tick: spawning a process takes a while
+
+    # --- live parameter changes (any thread) -----------------------------------------------------------
+    def reconfigure(self, cfg: ControllerConfig) -> None:
+        """A checked live change (``config.live_change``; robot, joints, rate and worker kind unchanged).
+
+        The per-tick checks (max_tracking_error, stop_clearance, state_timeout, tolerances) use ``cfg`` from the
+        next tick; task_speed, approach_velocity and start_lead_steps are read when a task starts anyway. The CTS
+        knobs are held by the running task's planner, the distance field and the decision worker, so they apply
+        from the next task (or approach): a new worker starts with them now (a process takes a moment) and
+        replaces the old one then.
+
+        Args:
+            cfg: the new configuration.
+        """
+        with self._lock:
+            params_now = self._next_params if self._next_params is not None else self.cfg.params
+            self.cfg = dataclasses.replace(cfg, params=self.cfg.params)
+            if cfg.params == params_now:
+                return
+        worker = make_worker(cfg, self._factory, lambda: self.ticks, self._sim_time)
+        worker.start()
+        if worker.setup_error:
+            self.events.append(("warn", worker.setup_error))
+        with self._lock:
+            old, self._next_worker, self._next_params = self._next_worker, worker, cfg.params
+        if old is not None:
+            threading.Thread(target=old.stop, name="cts-worker-stop", daemon=True).start()
+
+    def _take_next_params(self) -> None:
+        """At a task's or an approach's start (loop thread): the CTS knobs of a live change, and their worker."""
+        with self._lock:
+            params, worker = self._next_params, self._next_worker
+            self._next_params = self._next_worker = None
+            if params is None:
+                return
+            self.cfg = dataclasses.replace(self.cfg, params=params)
+        old, self.worker = self.worker, worker
+        self.field = DistanceField(self.robot, self.field.obstacles, params.delta, params.beta_gradient,
+                                   params.collision_margin)
+        threading.Thread(target=old.stop, name="cts-worker-stop", daemon=True).start()  # it may wait a second
+        self.events.append(("info", "the CTS parameters of a live change apply from this task"))
+
+    def stop_workers(self) -> None:
+        """Stop the decision worker (and one started for a pending change)."""
+        with self._lock:
+            nxt, self._next_worker, self._next_params = self._next_worker, None, None
+        self.worker.stop()
+        if nxt is not None:
+            nxt.stop()
 
     # --- inputs (any thread) ---------------------------------------------------------------------------
     def on_joint_state(self, q: np.ndarray, rx_time: float, stamp: float) -> None:
@@ -351,6 +406,7 @@ class ControlCore:
 
     def _start_approach(self, ap: Approach) -> None:
         """A joint path q_cmd -> ap.q_target at approach_velocity, swept-checked whole before moving."""
+        self._take_next_params()
         s = self.status
         self.worker.cancel()
         self.traj = self.planner = None
@@ -399,6 +455,7 @@ class ControlCore:
             self._start_approach(goal)
             return
         self.phase, self._approach = Phase.NONE, None
+        self._take_next_params()
         note = self.worker.recover()  # a failure during an earlier task must not fail this one
         if note:
             self.events.append(("warn", note))

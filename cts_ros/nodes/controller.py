@@ -33,6 +33,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.parameter import Parameter
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.clock import JumpThreshold
@@ -46,9 +47,10 @@ from visualization_msgs.msg import MarkerArray
 from ._cli import help_requested, print_help
 from ._markers import clearance_marker, obstacle_markers, path_marker
 from ._executor import freeze_startup_objects, own_clock, spin_until_shutdown, unknown_overrides
+from ._params import SaysWhen, describe, refused
 from ._waitset import give_back_to_executor, take_from_executor, take_messages
 from ..controller.approach import scenario_start
-from ..controller.config import PARAM_NAMES, ControllerConfig
+from ..controller.config import CTS_KNOBS, PARAM_INFO, PARAM_NAMES, ControllerConfig, effective_values, live_change
 from ..controller.core import ControlCore
 from ..controller.status import MOVING, Mode
 from ..controller.inputs import parse_goal, parse_joint_state, parse_obstacles, reachable
@@ -98,7 +100,7 @@ def _apply_start_task(values: dict) -> Any:
     return scenario
 
 
-class ControllerNode(Node):
+class ControllerNode(SaysWhen, Node):
     def __init__(self) -> None:
         super().__init__("controller")
         dyn = ParameterDescriptor(dynamic_typing=True)
@@ -135,6 +137,12 @@ class ControllerNode(Node):
         self.core = ControlCore(cfg, robot, make_robot, start_goal, sim_time=self.sim_time)
         if self.core.worker.setup_error:
             self.get_logger().warning(self.core.worker.setup_error)
+        # the parameters say what is in effect: the defaults of those not given, start_task's scenario's knobs
+        self._values = effective_values(values)  # a live change is checked on these merged with it
+        self.set_parameters([Parameter(k, value=self._values[k]) for k in PARAM_NAMES if self._values[k] is not None
+                             and (values[k] is None or (scenario is not None and k in CTS_KNOBS))])
+        describe(self, PARAM_INFO)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.stats = LoopStats()
         self._index_cache: dict = {}
         self._marker_cache: dict = {}
@@ -184,6 +192,19 @@ class ControllerNode(Node):
             f"{np.array2string(cfg.max_step, precision=4, separator=', ')} rad per joint, max tracking error "
             f"{cfg.max_tracking_error:g} rad")
 
+    def _on_set_parameters(self, params: list[Parameter]):
+        """``ros2 param set``: checked with the start-up code (config.live_change); applied at once or from the
+        next task, as the result's reason says, or refused with the reason (read-only ones rclpy refuses)."""
+        changes = {p.name: p.value for p in params}
+        try:
+            cfg, when = live_change(self._values, changes, self.robot)
+        except ConfigError as exc:
+            return refused(str(exc))
+        self.core.reconfigure(cfg)
+        self._values.update(changes)
+        self.get_logger().info(f"parameters {', '.join(changes)} set: {when}")
+        return self.accepted(when)
+
     # --- the control loop ------------------------------------------------------------------------------
     def raise_priorities(self) -> None:
         """With loop_priority > 0, every other thread of this process (executor, DDS receive threads, the decision
@@ -211,7 +232,7 @@ class ControllerNode(Node):
             self._goal_cv.notify()
         if self._loop_thread.is_alive():
             self._loop_thread.join(timeout=2.0)
-        self.core.worker.stop()
+        self.core.stop_workers()
 
     def _on_time_jump(self, _jump) -> None:
         with self._time_cv:
@@ -425,13 +446,13 @@ class ControllerNode(Node):
             "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks,
             "rate_hz": self.cfg.rate_hz,
             "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error, "tracking_error_max": te_max,
-            "max_tracking_error": self.cfg.max_tracking_error, "first_command_clip": s.first_command_clip,
+            "max_tracking_error": self.core.cfg.max_tracking_error, "first_command_clip": s.first_command_clip,
             "state_to_command_mean_ms": lat_mean * 1e3, "state_to_command_max_ms": lat_max * 1e3,
             "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
             "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
             "goals_accepted": s.goals_accepted,
             "goal_rejection": s.goal_rejection, "obstacle_version": s.obstacle_version,
-            "method": self.cfg.params.method,
+            "method": self.core.cfg.params.method,
         }
         st = DiagnosticStatus(level=LEVELS.get(s.state, DiagnosticStatus.WARN), name=CONTROLLER_STATUS,
                               message=s.state + (f": {s.reason}" if s.reason else ""),
@@ -454,7 +475,7 @@ class ControllerNode(Node):
             cache["obstacles"], cache["obstacles_of"] = obstacle_markers(frame, obstacles), obstacles
         if "path" not in cache or cache.get("path_of") is not traj:
             cache["path"], cache["path_of"] = path_marker(frame, traj), traj
-        out = MarkerArray(markers=[*cache["obstacles"], clearance_marker(frame, s.st, self.cfg.params.h_threshold),
+        out = MarkerArray(markers=[*cache["obstacles"], clearance_marker(frame, s.st, self.core.cfg.params.h_threshold),
                                    cache["path"]])
         for m in out.markers:
             m.header.stamp = stamp
