@@ -59,10 +59,12 @@ from ..errors import ConfigureError
 from ..rt import DeadlineLoop, set_fifo
 from ..wam import arm
 from ..wam.bus import SIM_INTERFACE, open_bus
-from ..wam.config import DriverConfig
+from ..errors import ConfigError
+from ..wam.config import GAINS_AND_LIMITS, NODE_PARAM_INFO, DriverConfig, driver_change, driver_config
 from ..wam.driver import WamDriver
 from ..wam.simtime import SimClock
 from ._cli import help_requested, print_help
+from ._params import SaysWhen, describe, refused
 from ._wam_sim import SimulatedTime
 
 # node parameter -> default; per-joint lists are the driver's DriverConfig fields of the same name
@@ -107,22 +109,17 @@ DEFAULTS = {
     "diagnostics_rate": 2.0,
     "frame_id": "",
 }
-_CFG_KEYS = ("rate_hz", "kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits",
-             "velocity_limits", "velocity_fault_factor", "joint_lower", "joint_upper", "command_timeout",
-             "max_joint_step", "gravity_compensation", "listen_only", "n56", "max_missed_ticks", "reply_deadline",
-             "wake_wait", "reply_timeout", "fix_groups", "define_home_if_unzeroed")
 
 
-def _f(x):
-    return tuple(float(v) for v in x) if isinstance(x, (list, tuple)) else x
-
-
-class WamDriverNode(SimulatedTime, LifecycleNode):
+class WamDriverNode(SimulatedTime, SaysWhen, LifecycleNode):
     def __init__(self) -> None:
         super().__init__("wam_driver")
         dyn = ParameterDescriptor(dynamic_typing=True)
         for k, v in DEFAULTS.items():
             self.declare_parameter(k, v, dyn)
+        describe(self, NODE_PARAM_INFO)
+        self._configured: dict = {}  # the gains and limits the core was configured with
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.core: Optional[WamDriver] = None
         self.bus = None
         self.sim = None                      # the simulated arm (SimWam) behind can_interface: sim
@@ -173,17 +170,20 @@ class WamDriverNode(SimulatedTime, LifecycleNode):
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         try:
-            cfg = DriverConfig(**{k: _f(self.p(k)) for k in _CFG_KEYS})
-            cfg.validate()      # one line naming the parameter; NaN/inf refused
-            cfg.max_missed_ticks = int(cfg.max_missed_ticks)
+            cfg = driver_config({k: self.p(k) for k in DEFAULTS})  # one line naming the parameter; NaN/inf refused
         except (ValueError, TypeError) as e:
             self.get_logger().error(f"bad parameter: {e}")
             return TransitionCallbackReturn.FAILURE
+        from ..core.model import load_robot
+
         model = None
         if cfg.gravity_compensation or self.simulated():
-            from ..core.model import load_robot
-
             model = load_robot(str(self.p("robot"))).model
+        else:
+            try:  # so that gravity_compensation can be switched on live
+                model = load_robot(str(self.p("robot"))).model
+            except (ValueError, OSError, RuntimeError) as e:
+                self.get_logger().warning(f"no gravity model (robot: {e}): gravity_compensation stays off")
         try:
             kw = self._open_bus(model)
             self.core = WamDriver(self.bus, cfg, model=model, **kw)
@@ -196,6 +196,7 @@ class WamDriverNode(SimulatedTime, LifecycleNode):
             self.get_logger().error(f"configure failed: {type(e).__name__}: {e}")
             self._close_bus()
             return TransitionCallbackReturn.FAILURE
+        self._configured = {k: self.p(k) for k in GAINS_AND_LIMITS}
         d = self.core.diagnostics()
         self.get_logger().info(
             f"WAM found: pucks VERS {[p['vers'] for p in d['pucks']]}, IPNM {[p['ipnm'] for p in d['pucks']]}, "
@@ -251,7 +252,30 @@ class WamDriverNode(SimulatedTime, LifecycleNode):
                 pass
             self.bus = None
 
+    def _pending(self) -> list[str]:
+        """Gains and limits set since the last configure (used from the next one)."""
+        return [k for k in GAINS_AND_LIMITS if self._configured and self.p(k) != self._configured.get(k)]
+
+    def _on_set_parameters(self, params):
+        """``ros2 param set``: gains and limits while the arm is not active (used at the next configure),
+        gravity_compensation and frame_id at any time (at once); refused otherwise, with the reason."""
+        changes = {p.name: p.value for p in params}
+        active = self.core is not None and self.core.running
+        try:
+            when = driver_change({k: self.p(k) for k in DEFAULTS}, changes, active)
+            if changes.get("gravity_compensation") and self.core is not None and self.core.model is None:
+                raise ConfigError("gravity_compensation: no gravity model was loaded at configure (see the log)")
+        except ConfigError as e:
+            return refused(str(e))
+        if "gravity_compensation" in changes and self.core is not None:
+            self.core.cfg.gravity_compensation = bool(changes["gravity_compensation"])  # read by every tick
+        self.get_logger().info(f"parameters {', '.join(changes)} set: {when}")
+        return self.accepted(when)
+
     def on_activate(self, state: State) -> TransitionCallbackReturn:
+        if self._pending():
+            self.get_logger().warning(f"{', '.join(self._pending())} set since configure: not in use until the "
+                                      f"next configure (cleanup, configure)")
         self.core.start()
         self.fault_stamp = None
         self._stop.clear()
@@ -437,7 +461,9 @@ class WamDriverNode(SimulatedTime, LifecycleNode):
                  "holdable_rate_hz": round(min(1000.0, 0.9 / cost), 0) if cost > 0 else "",
                  "rate_held": bool(cost <= self.core.cfg.period) if cost > 0 else True,
                  "joint_states_published": self.js_published, "loop_exceptions": self.loop_exceptions,
-                 "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}"}
+                 "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}",
+                 "gravity_compensation": self.core.cfg.gravity_compensation,
+                 "max_joint_step": self.core.cfg.max_joint_step, "parameters_pending": ", ".join(self._pending())}
         arr.status.append(DiagnosticStatus(level=level, name=names.DRIVER_STATUS, hardware_id="wam",
                                            message=d["fault"] or d["state"], values=kv({**d, **extra})))
         bus_level = DiagnosticStatus.OK if d["bus"] == "ok" else DiagnosticStatus.ERROR

@@ -154,3 +154,115 @@ class DriverConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= pr.MAX_NODE_ID:
                 raise ConfigError(f"{name}: group {v!r} outside 0..{pr.MAX_NODE_ID}")
+
+
+_INF = math.inf
+_J = "one number or 7 (one per joint)"
+# the wam_driver node's parameters: name -> (kind, one-line meaning, range, read_only) for their descriptors
+# (nodes/_params.py). Gains and limits may change while the arm is not active (used at the next configure);
+# gravity_compensation and frame_id at any time, at once; the rest need a restart
+NODE_PARAM_INFO: dict[str, tuple] = {
+    "can_interface": ("string", "socketcan (a real arm or vcan), virtual (tests) or sim (the simulated WAM)", None,
+                      True),
+    "can_channel": ("string", "the SocketCAN channel", None, True),
+    "rate_hz": ("double", "control loop rate, Hz", (1.0, 1000.0), True),
+    "kp": ("any", f"PID proportional gain, N·m/rad, {_J}, >= 0", None, False),
+    "ki": ("any", f"PID integral gain, N·m/(rad·s), {_J}, >= 0", None, False),
+    "kd": ("any", f"PID derivative gain, N·m/(rad/s), {_J}, >= 0", None, False),
+    "control_signal_limit": ("any", f"clamp of the PID output, N·m, {_J}, > 0", None, False),
+    "integrator_limit": ("any", f"clamp of the integral term, N·m, {_J}, >= 0", None, False),
+    "torque_limits": ("any", f"total joint torque limit (PID + gravity), N·m, {_J}, > 0", None, False),
+    "velocity_limits": ("any", f"the PID's reference never moves faster, rad/s, {_J}, > 0", None, False),
+    "velocity_fault_factor": ("double", "a measured speed above factor x velocity_limits is a fault", (0.0, _INF),
+                              False),
+    "joint_lower": ("any", f"commands below are rejected, rad, {_J}", None, False),
+    "joint_upper": ("any", f"commands above are rejected, rad, {_J}", None, False),
+    "command_timeout": ("double", "no command for this long: hold the measured position, s", (0.0, _INF), False),
+    "max_joint_step": ("double", "a command farther than this from the current target is rejected, rad",
+                       (0.0, _INF), False),
+    "gravity_compensation": ("bool", "add the model's gravity torques (at once, at any time)", None, False),
+    "listen_only": ("bool", "read and publish positions, never send a torque", None, True),
+    "simulate": ("bool", "the same as can_interface: sim", None, True),
+    "sim_time": ("bool", "fake_wam on a vcan channel: its ticks are the clock, published on /clock", None, True),
+    "sim_real_time": ("bool", "simulated time never runs ahead of real time", None, True),
+    "sim_reply_wall_wait": ("double", "sim_time on CAN: wall s a tick waits for replies due in simulated time",
+                            (0.0, _INF), True),
+    "sim_lockstep": ("bool", "each simulated tick waits for the controller's command to the tick before", None,
+                     True),
+    "sim_lockstep_timeout": ("double", "the longest lockstep wait, wall s", (0.0, _INF), True),
+    "loop_priority": ("integer", "wall clock: SCHED_FIFO priority of the control loop thread; 0: normal",
+                      (0, 99), True),
+    "sim_auto_activate": ("bool", "can_interface sim: press Shift+Activate after activation", None, True),
+    "sim_activate_delay": ("double", "how long after activation, simulated s", (0.0, _INF), True),
+    "sim_heartbeat_timeout": ("double", "the simulated safety module's heartbeat timeout, simulated s",
+                              (0.0, _INF), True),
+    "autostart": ("bool", "configure and activate at launch", None, True),
+    "robot": ("string", "the model for gravity compensation and the simulated arm", None, True),
+    "n56": ("double", "wrist differential ratio: 9.7 (libbarrett) or 9.48 (older wrists)", (0.0, _INF), True),
+    "max_missed_ticks": ("integer", "consecutive ticks without a puck's position reply before a fault",
+                         (1, 10**6), True),
+    "reply_deadline": ("double", "how long a tick waits for the position replies, fraction of the period",
+                       (0.0, 1.0), True),
+    "wake_wait": ("double", "wait after waking the pucks, s", (0.0, _INF), True),
+    "reply_timeout": ("double", "wait for one property reply during start-up, s", (0.0, _INF), True),
+    "fix_groups": ("bool", "rewrite GRPB/GRPC/PIDX to the driver's layout instead of refusing", None, True),
+    "define_home_if_unzeroed": ("bool", "an unzeroed arm: define the current pose (the home pose) as home", None,
+                                True),
+    "diagnostics_rate": ("double", "rate of /diagnostics, Hz (at least 0.1)", (0.0, _INF), True),
+    "frame_id": ("string", "header.frame_id of joint_states (at once)", None, False),
+}
+GAINS_AND_LIMITS = ("kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits",
+                    "velocity_limits", "velocity_fault_factor", "joint_lower", "joint_upper", "command_timeout",
+                    "max_joint_step")
+LIVE_AT_ONCE = ("gravity_compensation", "frame_id")
+
+
+def driver_config(values: dict) -> DriverConfig:
+    """A checked :class:`DriverConfig` from the node's parameter values (lists as tuples of floats).
+
+    Args:
+        values: parameter name -> value; the DriverConfig fields among them are used.
+
+    Returns:
+        The configuration (``max_missed_ticks`` an int).
+
+    Raises:
+        ConfigError: (a ValueError) a bad value, naming the parameter; TypeError: a value of no usable type.
+    """
+    keys = {f for f in DriverConfig.__dataclass_fields__ if f in values}
+    cfg = DriverConfig(**{k: tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v
+                          for k, v in values.items() if k in keys})
+    cfg.validate()
+    cfg.max_missed_ticks = int(cfg.max_missed_ticks)
+    return cfg
+
+
+def driver_change(values: dict, changes: dict, active: bool) -> str:
+    """Check a live parameter change of the wam_driver node with the configure-time validation.
+
+    Args:
+        values: the parameter values now.
+        changes: name -> new value.
+        active: the lifecycle state is active (the arm is controlled).
+
+    Returns:
+        When it applies (the set result's reason).
+
+    Raises:
+        ConfigError: refused, with the reason.
+    """
+    other = sorted(n for n in changes if n not in GAINS_AND_LIMITS and n not in LIVE_AT_ONCE)
+    if other:
+        raise ConfigError(f"{', '.join(other)}: read only at start-up; restart the node to change it")
+    gains = [n for n in changes if n in GAINS_AND_LIMITS]
+    if gains and active:
+        raise ConfigError(f"{', '.join(gains)}: the arm is active; deactivate first (gains and limits change only "
+                          f"while it is not controlled)")
+    try:
+        driver_config({**values, **changes})
+    except (TypeError, ValueError) as e:
+        raise ConfigError(str(e)) from None
+    now = [n for n in changes if n in LIVE_AT_ONCE]
+    parts = ([f"{', '.join(now)}: applied at once"] if now else []) + (
+        [f"{', '.join(gains)}: applies at the next configure (cleanup, configure, activate)"] if gains else [])
+    return "; ".join(parts)
