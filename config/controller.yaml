@@ -4,6 +4,8 @@
 # reason. Steps: one control tick is one step of the paper (dt = 1 / rate_hz); k, h_threshold and the task
 # velocities are per step. A goal's line gets N = ceil(max(distance / task_speed, angle / task_angular_speed)
 # * rate_hz) steps, so the paper's WAM task (0.6 m in 6000 steps at 500 Hz) is task_speed 0.05.
+# Live (ros2 param set): the per-tick checks at once, task speeds and CTS knobs from the next task, the rest
+# read-only (restart); see doc/parameters.md.
 /**:
   ros__parameters:
     robot: wam7                 # wam7, planar4, or a URDF path (then tip_frame is required)

@@ -2,6 +2,8 @@
 #   ros2 run cts_ros wam_driver --ros-args --params-file config/wam.yaml
 # Sections (§) refer to the Barrett WAM CAN fact sheet (shared/reference/barrett-wam-can.md).
 # First contact with a real arm: listen_only: true (reads and publishes positions, never sends a torque).
+# Live (ros2 param set): gravity_compensation at once; gains and limits only while not active, used at the next
+# configure; the rest read-only (restart); see doc/parameters.md.
 /**:
   ros__parameters:
     can_interface: socketcan      # socketcan | virtual
