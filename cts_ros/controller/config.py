@@ -18,7 +18,7 @@ import yaml
 from ..core.distance import SHAPES, Obstacle
 from ..core.model import Robot, load_robot
 from ..core.strategy import METHODS, CTSParams
-from ..errors import ConfigError
+from ..errors import ConfigError, ScenarioError
 
 # Node-level parameters (name -> default). The CTS knobs are added from CTSParams below (except dt, which is
 # 1 / rate_hz). None means "the robot's default".
@@ -458,3 +458,29 @@ def live_change(values: dict[str, Any], changes: dict[str, Any], robot: Robot) -
     parts = ([f"{', '.join(now)}: applied at once"] if now else []) + (
         [f"{', '.join(later)}: applies from the next task"] if later else [])
     return cfg, "; ".join(parts)
+
+
+def apply_start_task(values: dict[str, Any]) -> Any:
+    """``start_task``: load its scenario and take from it the robot, the CTS knobs (not the method: the
+    ``method`` parameter picks the baseline to compare, e.g. cts_demo --method) and the obstacles (shapes and
+    initial poses; ``obstacles`` messages may then move them), so a demo runs the scenario as specified.
+    Returns the scenario (None without start_task); ConfigError if it cannot be used."""
+    if not values.get("start_task"):
+        return None
+    from ..core.scenario import load_scenario
+    from ..core.transforms import matrix_to_quat_xyzw
+
+    try:
+        scenario = load_scenario(str(values["start_task"]))
+    except ScenarioError as exc:
+        raise ConfigError(f"start_task: {exc}") from None
+    if values.get("robot") not in (None, scenario.robot.name):
+        raise ConfigError(f"start_task: scenario robot '{scenario.robot.name}' is not robot '{values.get('robot')}'")
+    values["robot"] = scenario.robot.name
+    for k, x in scenario.params.__dict__.items():
+        if k not in ("dt", "method") and k in values:
+            values[k] = x
+    values["obstacle_shapes"] = [
+        {**o.shape_dict(), "position": o.position.tolist(), "quaternion": matrix_to_quat_xyzw(o.rotation)}
+        for o in scenario.obstacles]
+    return scenario

@@ -19,6 +19,9 @@ from typing import Any
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
                                 ParameterValue, SetParametersResult)
 
+from ..errors import ConfigError
+from ..wam.config import GAINS_AND_LIMITS, NODE_PARAM_INFO, driver_change
+
 KINDS = {"double": ParameterType.PARAMETER_DOUBLE, "integer": ParameterType.PARAMETER_INTEGER,
          "bool": ParameterType.PARAMETER_BOOL, "string": ParameterType.PARAMETER_STRING,
          "string_array": ParameterType.PARAMETER_STRING_ARRAY}
@@ -109,3 +112,28 @@ class SaysWhen:
         if result.successful and not result.reason:
             result.reason = self._when
         return result
+
+
+class DriverParams(SaysWhen):
+    """The wam_driver node's live parameters (a mixin of WamDriverNode: it uses the node's ``core``, ``p`` and
+    ``_configured``, the gains and limits the core was configured with)."""
+
+    def _pending(self) -> list[str]:
+        """Gains and limits set since the last configure (used from the next one)."""
+        return [k for k in GAINS_AND_LIMITS if self._configured and self.p(k) != self._configured.get(k)]
+
+    def _on_set_parameters(self, params):
+        """``ros2 param set``: gains and limits while the arm is not active (used at the next configure),
+        gravity_compensation and frame_id at any time (at once); refused otherwise, with the reason."""
+        changes = {p.name: p.value for p in params}
+        active = self.core is not None and self.core.running
+        try:
+            when = driver_change({k: self.p(k) for k in NODE_PARAM_INFO}, changes, active)
+            if changes.get("gravity_compensation") and self.core is not None and self.core.model is None:
+                raise ConfigError("gravity_compensation: no gravity model was loaded at configure (see the log)")
+        except ConfigError as e:
+            return refused(str(e))
+        if "gravity_compensation" in changes and self.core is not None:
+            self.core.cfg.gravity_compensation = bool(changes["gravity_compensation"])  # read by every tick
+        self.get_logger().info(f"parameters {', '.join(changes)} set: {when}")
+        return self.accepted(when)

@@ -26,7 +26,6 @@ import math
 import sys
 import threading
 import time
-from typing import Any
 
 import numpy as np
 import rclpy
@@ -50,14 +49,14 @@ from ._executor import freeze_startup_objects, own_clock, spin_until_shutdown, u
 from ._params import SaysWhen, describe, refused
 from ._waitset import give_back_to_executor, take_from_executor, take_messages
 from ..controller.approach import scenario_start
-from ..controller.config import CTS_KNOBS, PARAM_INFO, PARAM_NAMES, ControllerConfig, effective_values, live_change
+from ..controller.config import (CTS_KNOBS, PARAM_INFO, PARAM_NAMES, ControllerConfig, apply_start_task,
+                                 effective_values, live_change)
 from ..controller.core import ControlCore
 from ..controller.status import MOVING, Mode
 from ..controller.inputs import parse_goal, parse_joint_state, parse_obstacles, reachable
-from ..errors import ConfigError, InputError, ScenarioError
+from ..errors import ConfigError, InputError
 from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
 from ..core.model import load_robot
-from ..core.transforms import matrix_to_quat_xyzw
 from ..names import CONTROLLER_STATUS, DIAGNOSTICS, GOAL_POSE, JOINT_COMMANDS, JOINT_STATES, MARKERS, OBSTACLES
 from ..rt import DeadlineLoop, LoopStats, set_fifo, set_fifo_all
 
@@ -75,31 +74,6 @@ def _fmt(x) -> str:
     return str(x)
 
 
-def _apply_start_task(values: dict) -> Any:
-    """``start_task``: load its scenario and take from it the robot, the CTS knobs (not the method: the
-    ``method`` parameter picks the baseline to compare, e.g. cts_demo --method) and the obstacles (shapes and
-    initial poses; ``obstacles`` messages may then move them), so a demo runs the scenario as specified.
-    Returns the scenario (None without start_task); ConfigError if it cannot be used."""
-    if not values.get("start_task"):
-        return None
-    from ..core.scenario import load_scenario
-
-    try:
-        scenario = load_scenario(str(values["start_task"]))
-    except ScenarioError as exc:
-        raise ConfigError(f"start_task: {exc}") from None
-    if values.get("robot") not in (None, scenario.robot.name):
-        raise ConfigError(f"start_task: scenario robot '{scenario.robot.name}' is not robot '{values.get('robot')}'")
-    values["robot"] = scenario.robot.name
-    for k, x in scenario.params.__dict__.items():
-        if k not in ("dt", "method") and k in values:
-            values[k] = x
-    values["obstacle_shapes"] = [
-        {**o.shape_dict(), "position": o.position.tolist(), "quaternion": matrix_to_quat_xyzw(o.rotation)}
-        for o in scenario.obstacles]
-    return scenario
-
-
 class ControllerNode(SaysWhen, Node):
     def __init__(self) -> None:
         super().__init__("controller")
@@ -111,7 +85,7 @@ class ControllerNode(SaysWhen, Node):
             raise ConfigError(f"unknown parameter(s): {', '.join(unknown)}")
         values = {n: self.get_parameter(n).value for n in PARAM_NAMES}
         start_goal = None
-        scenario = _apply_start_task(values)
+        scenario = apply_start_task(values)
         cfg, robot = ControllerConfig.from_params(values)
         if scenario is not None:
             start_goal = lambda q: scenario_start(robot, scenario, q)  # noqa: E731  (approach first if away)

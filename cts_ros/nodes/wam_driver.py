@@ -59,12 +59,11 @@ from ..errors import ConfigureError
 from ..rt import DeadlineLoop, set_fifo
 from ..wam import arm
 from ..wam.bus import SIM_INTERFACE, open_bus
-from ..errors import ConfigError
-from ..wam.config import GAINS_AND_LIMITS, NODE_PARAM_INFO, DriverConfig, driver_change, driver_config
+from ..wam.config import GAINS_AND_LIMITS, NODE_PARAM_INFO, DriverConfig, driver_config
 from ..wam.driver import WamDriver
 from ..wam.simtime import SimClock
 from ._cli import help_requested, print_help
-from ._params import SaysWhen, describe, refused
+from ._params import DriverParams, describe
 from ._wam_sim import SimulatedTime
 
 # node parameter -> default; per-joint lists are the driver's DriverConfig fields of the same name
@@ -111,7 +110,7 @@ DEFAULTS = {
 }
 
 
-class WamDriverNode(SimulatedTime, SaysWhen, LifecycleNode):
+class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
     def __init__(self) -> None:
         super().__init__("wam_driver")
         dyn = ParameterDescriptor(dynamic_typing=True)
@@ -176,14 +175,13 @@ class WamDriverNode(SimulatedTime, SaysWhen, LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         from ..core.model import load_robot
 
-        model = None
-        if cfg.gravity_compensation or self.simulated():
+        try:  # with gravity_compensation off too, so that it can be switched on live
             model = load_robot(str(self.p("robot"))).model
-        else:
-            try:  # so that gravity_compensation can be switched on live
-                model = load_robot(str(self.p("robot"))).model
-            except (ValueError, OSError, RuntimeError) as e:
-                self.get_logger().warning(f"no gravity model (robot: {e}): gravity_compensation stays off")
+        except (ValueError, OSError, RuntimeError) as e:
+            if cfg.gravity_compensation or self.simulated():
+                raise
+            model = None
+            self.get_logger().warning(f"no gravity model (robot: {e}): gravity_compensation stays off")
         try:
             kw = self._open_bus(model)
             self.core = WamDriver(self.bus, cfg, model=model, **kw)
@@ -251,26 +249,6 @@ class WamDriverNode(SimulatedTime, SaysWhen, LifecycleNode):
             except Exception:  # noqa: BLE001
                 pass
             self.bus = None
-
-    def _pending(self) -> list[str]:
-        """Gains and limits set since the last configure (used from the next one)."""
-        return [k for k in GAINS_AND_LIMITS if self._configured and self.p(k) != self._configured.get(k)]
-
-    def _on_set_parameters(self, params):
-        """``ros2 param set``: gains and limits while the arm is not active (used at the next configure),
-        gravity_compensation and frame_id at any time (at once); refused otherwise, with the reason."""
-        changes = {p.name: p.value for p in params}
-        active = self.core is not None and self.core.running
-        try:
-            when = driver_change({k: self.p(k) for k in DEFAULTS}, changes, active)
-            if changes.get("gravity_compensation") and self.core is not None and self.core.model is None:
-                raise ConfigError("gravity_compensation: no gravity model was loaded at configure (see the log)")
-        except ConfigError as e:
-            return refused(str(e))
-        if "gravity_compensation" in changes and self.core is not None:
-            self.core.cfg.gravity_compensation = bool(changes["gravity_compensation"])  # read by every tick
-        self.get_logger().info(f"parameters {', '.join(changes)} set: {when}")
-        return self.accepted(when)
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         if self._pending():
