@@ -28,13 +28,14 @@ KINDS = {"double": ParameterType.PARAMETER_DOUBLE, "integer": ParameterType.PARA
 RESTART = " (read-only: restart the node to change it)"
 
 
-def descriptor(name: str, info: tuple, dynamic: bool = False) -> ParameterDescriptor:
+def descriptor(name: str, info: tuple, dynamic: bool = False, ranged: bool = True) -> ParameterDescriptor:
     """The descriptor of one parameter from its table entry.
 
     Args:
         name: the parameter.
         info: ``(kind, description, range, read_only)``.
         dynamic: dynamic typing even for a typed kind (its value has another type).
+        ranged: with its range (not for a value outside it, e.g. NaN, which the node's own check refuses).
 
     Returns:
         The descriptor.
@@ -45,7 +46,7 @@ def descriptor(name: str, info: tuple, dynamic: bool = False) -> ParameterDescri
         d.type = KINDS[kind]
     else:
         d.dynamic_typing = True
-    if rng is not None:
+    if rng is not None and ranged:
         lo, hi = rng
         if kind == "integer":
             d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
@@ -68,8 +69,8 @@ def _coerced(kind: str, value: Any) -> ParameterValue | None:
 def describe(node: Any, table: dict[str, tuple]) -> None:
     """Give every declared parameter of ``table`` its descriptor (after the start-up validation).
 
-    A value whose type is not the kind's (and cannot be converted) keeps dynamic typing, with the rest of its
-    descriptor.
+    A value whose type is not the kind's (and cannot be converted) keeps dynamic typing, and one outside the
+    range (NaN: the node's own check then refuses it, with its reason) gets no range.
 
     Args:
         node: the node (its parameters already declared, with dynamic typing).
@@ -81,8 +82,11 @@ def describe(node: Any, table: dict[str, tuple]) -> None:
         value = node.get_parameter(name).value
         try:
             node.set_descriptor(name, descriptor(name, info), _coerced(info[0], value))
-        except Exception:  # noqa: BLE001 - rclpy's InvalidParameterValueException: a value of another type
-            node.set_descriptor(name, descriptor(name, info, dynamic=True))
+        except Exception:  # noqa: BLE001 - rclpy's InvalidParameterValueException: another type, out of range
+            try:
+                node.set_descriptor(name, descriptor(name, info, dynamic=True))
+            except Exception:  # noqa: BLE001
+                node.set_descriptor(name, descriptor(name, info, dynamic=True, ranged=False))
 
 
 def refused(reason: str) -> SetParametersResult:
