@@ -26,13 +26,13 @@ import math
 import sys
 import threading
 import time
-from typing import Any
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.parameter import Parameter
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.clock import JumpThreshold
@@ -46,16 +46,17 @@ from visualization_msgs.msg import MarkerArray
 from ._cli import help_requested, print_help
 from ._markers import clearance_marker, obstacle_markers, path_marker
 from ._executor import freeze_startup_objects, own_clock, spin_until_shutdown, unknown_overrides
+from ._params import SaysWhen, describe, refused
 from ._waitset import give_back_to_executor, take_from_executor, take_messages
 from ..controller.approach import scenario_start
-from ..controller.config import PARAM_NAMES, ControllerConfig
+from ..controller.config import (CTS_KNOBS, PARAM_INFO, PARAM_NAMES, ControllerConfig, apply_start_task,
+                                 effective_values, live_change)
 from ..controller.core import ControlCore
 from ..controller.status import MOVING, Mode
 from ..controller.inputs import parse_goal, parse_joint_state, parse_obstacles, reachable
-from ..errors import ConfigError, InputError, ScenarioError
+from ..errors import ConfigError, InputError
 from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
 from ..core.model import load_robot
-from ..core.transforms import matrix_to_quat_xyzw
 from ..names import CONTROLLER_STATUS, DIAGNOSTICS, GOAL_POSE, JOINT_COMMANDS, JOINT_STATES, MARKERS, OBSTACLES
 from ..rt import DeadlineLoop, LoopStats, set_fifo, set_fifo_all
 
@@ -73,32 +74,7 @@ def _fmt(x) -> str:
     return str(x)
 
 
-def _apply_start_task(values: dict) -> Any:
-    """``start_task``: load its scenario and take from it the robot, the CTS knobs (not the method: the
-    ``method`` parameter picks the baseline to compare, e.g. cts_demo --method) and the obstacles (shapes and
-    initial poses; ``obstacles`` messages may then move them), so a demo runs the scenario as specified.
-    Returns the scenario (None without start_task); ConfigError if it cannot be used."""
-    if not values.get("start_task"):
-        return None
-    from ..core.scenario import load_scenario
-
-    try:
-        scenario = load_scenario(str(values["start_task"]))
-    except ScenarioError as exc:
-        raise ConfigError(f"start_task: {exc}") from None
-    if values.get("robot") not in (None, scenario.robot.name):
-        raise ConfigError(f"start_task: scenario robot '{scenario.robot.name}' is not robot '{values.get('robot')}'")
-    values["robot"] = scenario.robot.name
-    for k, x in scenario.params.__dict__.items():
-        if k not in ("dt", "method") and k in values:
-            values[k] = x
-    values["obstacle_shapes"] = [
-        {**o.shape_dict(), "position": o.position.tolist(), "quaternion": matrix_to_quat_xyzw(o.rotation)}
-        for o in scenario.obstacles]
-    return scenario
-
-
-class ControllerNode(Node):
+class ControllerNode(SaysWhen, Node):
     def __init__(self) -> None:
         super().__init__("controller")
         dyn = ParameterDescriptor(dynamic_typing=True)
@@ -109,7 +85,7 @@ class ControllerNode(Node):
             raise ConfigError(f"unknown parameter(s): {', '.join(unknown)}")
         values = {n: self.get_parameter(n).value for n in PARAM_NAMES}
         start_goal = None
-        scenario = _apply_start_task(values)
+        scenario = apply_start_task(values)
         cfg, robot = ControllerConfig.from_params(values)
         if scenario is not None:
             start_goal = lambda q: scenario_start(robot, scenario, q)  # noqa: E731  (approach first if away)
@@ -135,6 +111,12 @@ class ControllerNode(Node):
         self.core = ControlCore(cfg, robot, make_robot, start_goal, sim_time=self.sim_time)
         if self.core.worker.setup_error:
             self.get_logger().warning(self.core.worker.setup_error)
+        # the parameters say what is in effect: the defaults of those not given, start_task's scenario's knobs
+        self._values = effective_values(values)  # a live change is checked on these merged with it
+        self.set_parameters([Parameter(k, value=self._values[k]) for k in PARAM_NAMES if self._values[k] is not None
+                             and (values[k] is None or (scenario is not None and k in CTS_KNOBS))])
+        describe(self, PARAM_INFO)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.stats = LoopStats()
         self._index_cache: dict = {}
         self._marker_cache: dict = {}
@@ -184,6 +166,19 @@ class ControllerNode(Node):
             f"{np.array2string(cfg.max_step, precision=4, separator=', ')} rad per joint, max tracking error "
             f"{cfg.max_tracking_error:g} rad")
 
+    def _on_set_parameters(self, params: list[Parameter]):
+        """``ros2 param set``: checked with the start-up code (config.live_change); applied at once or from the
+        next task, as the result's reason says, or refused with the reason (read-only ones rclpy refuses)."""
+        changes = {p.name: p.value for p in params}
+        try:
+            cfg, when = live_change(self._values, changes, self.robot)
+        except ConfigError as exc:
+            return refused(str(exc))
+        self.core.reconfigure(cfg)
+        self._values.update(changes)
+        self.get_logger().info(f"parameters {', '.join(changes)} set: {when}")
+        return self.accepted(when)
+
     # --- the control loop ------------------------------------------------------------------------------
     def raise_priorities(self) -> None:
         """With loop_priority > 0, every other thread of this process (executor, DDS receive threads, the decision
@@ -211,7 +206,7 @@ class ControllerNode(Node):
             self._goal_cv.notify()
         if self._loop_thread.is_alive():
             self._loop_thread.join(timeout=2.0)
-        self.core.worker.stop()
+        self.core.stop_workers()
 
     def _on_time_jump(self, _jump) -> None:
         with self._time_cv:
@@ -425,13 +420,13 @@ class ControllerNode(Node):
             "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks,
             "rate_hz": self.cfg.rate_hz,
             "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error, "tracking_error_max": te_max,
-            "max_tracking_error": self.cfg.max_tracking_error, "first_command_clip": s.first_command_clip,
+            "max_tracking_error": self.core.cfg.max_tracking_error, "first_command_clip": s.first_command_clip,
             "state_to_command_mean_ms": lat_mean * 1e3, "state_to_command_max_ms": lat_max * 1e3,
             "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
             "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
             "goals_accepted": s.goals_accepted,
             "goal_rejection": s.goal_rejection, "obstacle_version": s.obstacle_version,
-            "method": self.cfg.params.method,
+            "method": self.core.cfg.params.method,
         }
         st = DiagnosticStatus(level=LEVELS.get(s.state, DiagnosticStatus.WARN), name=CONTROLLER_STATUS,
                               message=s.state + (f": {s.reason}" if s.reason else ""),
@@ -454,7 +449,7 @@ class ControllerNode(Node):
             cache["obstacles"], cache["obstacles_of"] = obstacle_markers(frame, obstacles), obstacles
         if "path" not in cache or cache.get("path_of") is not traj:
             cache["path"], cache["path_of"] = path_marker(frame, traj), traj
-        out = MarkerArray(markers=[*cache["obstacles"], clearance_marker(frame, s.st, self.cfg.params.h_threshold),
+        out = MarkerArray(markers=[*cache["obstacles"], clearance_marker(frame, s.st, self.core.cfg.params.h_threshold),
                                    cache["path"]])
         for m in out.markers:
             m.header.stamp = stamp
