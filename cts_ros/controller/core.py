@@ -79,7 +79,7 @@ class ControlCore:
         # things worth one log line (level, text), for the node to log off the loop thread
         self.events: collections.deque[tuple[str, str]] = collections.deque(maxlen=100)
         p = cfg.params
-        self.field = DistanceField(robot, [], p.delta, p.beta_gradient, p.collision_margin)
+        self.field = DistanceField.from_params(robot, [], p)
         self.lower, self.upper = robot.lower, robot.upper
         self.max_step = cfg.max_step
         self.status = Status()
@@ -159,8 +159,7 @@ class ControlCore:
                 return
             self.cfg = dataclasses.replace(self.cfg, params=params)
         old, self.worker = self.worker, worker
-        self.field = DistanceField(self.robot, self.field.obstacles, params.delta, params.beta_gradient,
-                                   params.collision_margin)
+        self.field = DistanceField.from_params(self.robot, self.field.obstacles, params)
         threading.Thread(target=old.stop, name="cts-worker-stop", daemon=True).start()  # it may wait a second
         self.events.append(("info", "the CTS parameters of a live change apply from this task"))
 

@@ -91,7 +91,7 @@ def measure_step_cost(cfg: ControllerConfig, robot: Robot, steps: int = 300) -> 
     steps = max(1, int(steps))
     p = cfg.params
     q = _measuring_configuration(robot)
-    field_ = DistanceField(robot, [], p.delta, p.beta_gradient, p.collision_margin)
+    field_ = DistanceField.from_params(robot, [], p)
     obstacles = cfg.initial_obstacles() or []
     if obstacles:
         field_.set_obstacles(copy_obstacles(obstacles))

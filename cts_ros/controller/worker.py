@@ -108,7 +108,7 @@ class Anticipator:
                  current: Callable[[int], bool]) -> None:
         self.robot, self.params = robot, params
         self.tick, self.publish, self.frontier, self.current = tick, publish, frontier, current
-        self.field = DistanceField(robot, [], params.delta, params.beta_gradient, params.collision_margin)
+        self.field = DistanceField.from_params(robot, [], params)
 
     def _result(self, job: Job, t: int, q: np.ndarray, dec: Decision, t0: int, rechecked: bool) -> DecisionResult:
         ch = dec.choice

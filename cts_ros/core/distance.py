@@ -198,6 +198,20 @@ def h_of(d: np.ndarray, delta: float) -> float:
 class DistanceField:
     """Link-obstacle distances of one robot against a set of obstacles."""
 
+    @classmethod
+    def from_params(cls, robot: Robot, obstacles: Iterable[Obstacle], params) -> "DistanceField":
+        """The field with a parameter set's knobs: ``delta`` (eq. 5), ``beta_gradient`` and ``collision_margin``.
+
+        Args:
+            robot: the robot.
+            obstacles: the obstacles (used as given, not copied).
+            params: a CTSParams (or anything with those three attributes).
+
+        Returns:
+            The field.
+        """
+        return cls(robot, obstacles, params.delta, params.beta_gradient, params.collision_margin)
+
     def __init__(self, robot: Robot, obstacles: Iterable[Obstacle] = (), delta: float = 0.5,
                  beta_gradient: str = "full", margin: float = 0.0) -> None:
         if not 0.0 < delta < 1.0:

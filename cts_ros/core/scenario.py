@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from .distance import DistanceField, Obstacle
+from .distance import DistanceField, Obstacle, copy_obstacles
 from .ik import ik
 from .model import Robot, load_robot, share_dir
 from .strategy import CTSParams, Planner
@@ -99,9 +99,7 @@ class Scenario:
             params.method = method
         for k, v in overrides.items():
             setattr(params, k, v)
-        field_ = DistanceField(self.robot, [Obstacle(o.shape, o.position.copy(), o.rotation.copy(), o.radius,
-                                                     o.length, o.size) for o in self.obstacles],
-                               params.delta, params.beta_gradient, params.collision_margin)
+        field_ = DistanceField.from_params(self.robot, copy_obstacles(self.obstacles), params)
         return Planner(self.robot, field_, params, self.trajectory())
 
 

@@ -336,9 +336,9 @@ def idle_pair(request, tmp_path_factory):
     """A controller (one sphere obstacle) and an ideal arm, shared by the bad-input tests of this module."""
     env = node_env(request)
     tmp = tmp_path_factory.mktemp("idle_pair")
-    old = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")}
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    mp = pytest.MonkeyPatch()  # this process's DDS environment, for the module's probe (undone at teardown)
+    mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    mp.setenv("ROS_DOMAIN_ID", env["ROS_DOMAIN_ID"])
     q0 = [0.0, 0.6, 0.0, 1.8, 0.0, 0.3, 0.0]
     params = write_params(tmp / "c.yaml", rate_hz=RATE, max_joint_velocity=MAX_VEL, state_timeout=0.5,
                           max_tracking_error=LOAD_TOLERANT_TRACKING,
@@ -354,11 +354,7 @@ def idle_pair(request, tmp_path_factory):
     probe.close()
     ctl.stop()
     arm.stop()
-    for k, v in old.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    mp.undo()
 
 
 # --- start-up --------------------------------------------------------------------------------------------

@@ -7,7 +7,6 @@ the validator's reason and the old value kept; a read-only parameter is refused 
 """
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -63,9 +62,9 @@ def controller(request, tmp_path_factory):
     """A controller (one sphere obstacle with its pose) and an ideal arm; the probe's parameter client."""
     env = node_env(request)
     tmp = tmp_path_factory.mktemp("live_controller")
-    old = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")}
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    mp = pytest.MonkeyPatch()  # this process's DDS environment, for the module's probe (undone at teardown)
+    mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    mp.setenv("ROS_DOMAIN_ID", env["ROS_DOMAIN_ID"])
     q0 = [0.0, 0.6, 0.0, 1.8, 0.0, 0.3, 0.0]
     # rate_hz as an integer, as a params file may give it: the descriptors keep it working
     params = write_params(tmp / "c.yaml", rate_hz=int(RATE), max_joint_velocity=MAX_VEL, state_timeout=0.5,
@@ -81,11 +80,7 @@ def controller(request, tmp_path_factory):
     probe.close()
     ctl.stop()
     arm.stop()
-    for k, v in old.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    mp.undo()
 
 
 def _fresh(probe: Probe, ctl: Proc, key: str, value: str) -> dict:
@@ -167,9 +162,9 @@ def test_controller_cts_knobs_apply_from_the_next_task(controller):
 def driver(request, tmp_path_factory):
     env = node_env(request)
     tmp = tmp_path_factory.mktemp("live_driver")
-    old = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")}
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    mp = pytest.MonkeyPatch()  # this process's DDS environment, for the module's probe (undone at teardown)
+    mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    mp.setenv("ROS_DOMAIN_ID", env["ROS_DOMAIN_ID"])
     drv = Proc(env, "wam_driver", ["-p", "simulate:=true", "-p", "wake_wait:=0.3", "-p", "sim_activate_delay:=0.3",
                                    "-p", "sim_heartbeat_timeout:=2.0", "-p", "diagnostics_rate:=5"],
                tmp / "driver.log")
@@ -188,11 +183,7 @@ def driver(request, tmp_path_factory):
     yield probe, drv, params, diags, change
     probe.close()
     drv.stop()
-    for k, v in old.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    mp.undo()
 
 
 def _transition(probe, change, tid):
