@@ -89,7 +89,7 @@ def _installed_dirs() -> tuple[Path, Path]:
 
     try:
         return package_dirs()
-    except PackageNotFoundError:
+    except (PackageNotFoundError, OSError):  # OSError: AMENT_PREFIX_PATH is not set (nothing sourced)
         raise SystemExit("cts_demo: package cts_ros is not in the ament index: build it with colcon and "
                          "`. install/setup.bash` first") from None
 
