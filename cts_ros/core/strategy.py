@@ -22,10 +22,7 @@ Documented choices for the paper's ambiguities (numbers refer to cts-paper.md's 
 """
 from __future__ import annotations
 
-import math
 import operator
-from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -33,73 +30,13 @@ from .cts import WeightChoice, choose_w1, self_motion_one_weight, task_and_null,
 from .cts import self_motion as null_space_motion
 from .distance import DistanceField, DistanceState
 from .model import Robot
+from .blend import blend_gain, gamma_off, ramp_out_end
+from .params import METHODS, CTSParams
 from .results import Decision, Motion, Rollout, RunResult, StepOutcome
-from .trajectory import LineTrajectory, error_norms, task_error
+from .run import run
+from .trajectory import LineTrajectory, task_error
 
-METHODS = ("cts", "gradient_projection", "gradient_projection_threshold", "obstacle_priority")
-
-
-@dataclass
-class CTSParams:
-    """The CTS knobs (Section V) and the documented choices for the paper's ambiguities (see the module)."""
-    method: str = "cts"
-    k: float = 0.01
-    h_threshold: float = 0.1
-    delta: float = 0.5
-    beta_gradient: str = "full"
-    lookahead_steps: int = 500  # Delta
-    collision_margin: float = 0.0
-    gradient: str = "analytic"  # or 'fd' (eq. 6)
-    fd_step: float = 1e-6
-    w1_factor: float = 4.0
-    weight_joint: int = 0
-    self_motion_stop: str = "threshold"  # or 'gamma_h'
-    drift_gain: float = 0.0  # closed-loop task correction per step; 0 = the paper's open loop
-    obstacle_gain: float = 0.05  # obstacle_priority only
-    dt: float = 0.002  # seconds per step, for velocity limits
-    velocity_limit_scale: float = 1.0
-    lookahead: str = "paper"  # or 'trajectory' (extension for note 9, see Planner.decide)
-
-    def validate(self, n_joints: int | None = None) -> None:
-        """Check every knob.
-
-        Args:
-            n_joints: the robot's joint count, to check that ``weight_joint`` is a joint; None skips that check.
-
-        Raises:
-            ValueError: a bad value (the message, one line, names the knob).
-        """
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method '{self.method}' (one of {', '.join(METHODS)})")
-        checks = [
-            (self.k > 0, "k must be > 0"),
-            (self.h_threshold > 0, "h_threshold must be > 0"),
-            (0 < self.delta < 1, "delta must be in (0, 1)"),
-            (self.beta_gradient in ("full", "frozen"), "beta_gradient must be 'full' or 'frozen'"),
-            (int(self.lookahead_steps) >= 1, "lookahead_steps must be >= 1"),
-            (self.collision_margin >= 0, "collision_margin must be >= 0"),
-            (self.gradient in ("analytic", "fd"), "gradient must be 'analytic' or 'fd'"),
-            (self.fd_step > 0, "fd_step must be > 0"),
-            (self.w1_factor > 1, "w1_factor must be > 1"),
-            (self.self_motion_stop in ("threshold", "gamma_h"), "self_motion_stop must be 'threshold' or 'gamma_h'"),
-            (0 <= self.drift_gain <= 1, "drift_gain must be in [0, 1]"),
-            (self.obstacle_gain >= 0, "obstacle_gain must be >= 0"),
-            (self.dt > 0, "dt must be > 0"),
-            (self.velocity_limit_scale > 0, "velocity_limit_scale must be > 0"),
-            (self.lookahead in ("paper", "trajectory"), "lookahead must be 'paper' or 'trajectory'"),
-        ]
-        for ok, msg in checks:
-            if not ok:
-                raise ValueError(msg)
-        for name in ("k", "h_threshold", "delta", "collision_margin", "fd_step", "w1_factor", "drift_gain",
-                     "obstacle_gain", "dt"):
-            if not math.isfinite(float(getattr(self, name))):
-                raise ValueError(f"{name} must be finite")
-        w = self.weight_joint
-        if n_joints is not None and (isinstance(w, bool) or not isinstance(w, (int, np.integer))
-                                     or not 0 <= w < n_joints):
-            raise ValueError(f"weight_joint must be an integer in [0, {n_joints - 1}] (the robot has {n_joints} "
-                             f"joints), got {w!r}")
+__all__ = ["METHODS", "CTSParams", "Planner", "RunResult", "run"]
 
 
 class Planner:
@@ -189,7 +126,8 @@ class Planner:
         st.task = (self.traj, t, self.p.drift_gain, xdot, dq_h, z)
         return xdot, dq_h, z
 
-    def motion(self, st: DistanceState, t: int, w1: float | None = None, self_motion: bool = False) -> Motion:
+    def motion(self, st: DistanceState, t: int, w1: float | None = None, self_motion: bool = False,
+               gain: float = 1.0) -> Motion:
         """The step's joint motion: task motion, plus self motion Y(w1) grad H when ``self_motion`` (eq. 12), within the
         velocity and position limits (``limit``).
 
@@ -198,6 +136,7 @@ class Planner:
             t: the step.
             w1: the weight (Algorithm 1); None is plain gradient projection (N2 = I). ``obstacle_priority`` ignores it.
             self_motion: add the self motion.
+            gain: the self-motion term's blend gain (``self_motion_blend: smooth``; 1: the paper's).
 
         Returns:
             The motion, with Gamma_h and Gamma_s of its parts.
@@ -216,6 +155,8 @@ class Planner:
         else:
             w = None if w1 is None else weights_vector(J.shape[1], w1, self.p.weight_joint)
             dq_s = null_space_motion(J, self.p.k, st.grad_h, w)
+        if gain != 1.0:
+            dq_s = dq_s * gain
         dq = dq_h + dq_s
         g = st.grad_hstar
         gh = float(g.dot(dq_h)) if g is not None else 0.0
@@ -288,7 +229,8 @@ class Planner:
             dq = np.clip(q_next, self.lower, self.upper) - q
         return dq, limited
 
-    def step(self, st: DistanceState, t: int, w1: float | None = None) -> StepOutcome:
+    def step(self, st: DistanceState, t: int, w1: float | None = None,
+             span: tuple[int, int | None] | None = None) -> StepOutcome:
         """One step of Algorithm 1 at step t from state ``st``: the one step shared by ``run``, the controller's
         loop and its decision worker, so all of them compute bit-identical trajectories.
 
@@ -297,6 +239,8 @@ class Planner:
             t: the step, 0 .. ``traj.steps`` - 1.
             w1: inside a self-motion period (Algorithm 1 lines 17-20), its weight: the step is task motion plus
                 self motion Y(w1) grad H. None outside a period.
+            span: with w1 and ``self_motion_blend: smooth``, the period's (first step, last step) that sets the
+                blend gain (``blend_gain``; last None while a rollout has not found it). Ignored otherwise.
 
         Returns:
             ``done`` (t is past the task), ``decide`` (cts, line 3: H* < H_th and Gamma_h < 0, a decision by
@@ -306,11 +250,12 @@ class Planner:
 
         Raises:
             numpy.linalg.LinAlgError: J J^T is singular at ``st``.
+            ValueError: ``smooth`` with w1 but without ``span``.
         """
         if t >= self.traj.steps:
             return StepOutcome("done")
         if w1 is not None:
-            mo = self.motion(st, t, w1, self_motion=True)
+            mo = self.motion(st, t, w1, self_motion=True, gain=self.gain(t, span))
             sm, gamma_h = True, mo.gamma_h
         elif self.p.method == "cts":
             gamma_h = self.gamma_h(st, t)
@@ -325,6 +270,50 @@ class Planner:
         q_next = st.q + mo.dq
         hit, _, h_contact = self.field.swept_collision(st.q, q_next, st.hstar)
         return StepOutcome("collision" if hit else "move", q_next, mo, gamma_h, sm, h_contact)
+
+    def gain(self, t: int, span: tuple[int, int | None] | None) -> float:
+        """The self-motion gain at step t of the period ``span`` (1.0 with ``self_motion_blend: none``).
+
+        Args:
+            t: the step.
+            span: the period's (first step, last step or None).
+
+        Returns:
+            The gain (``blend.blend_gain``).
+
+        Raises:
+            ValueError: ``smooth`` without a span: the gain is the period's, never a guess.
+        """
+        if self.p.self_motion_blend == "none" or self.p.method != "cts":
+            return 1.0
+        if span is None:
+            raise ValueError("self_motion_blend 'smooth': a self-motion step needs its period's span")
+        return blend_gain(t, span[0], self.p.blend_window, self.traj.steps, span[1])
+
+    def stop_wanted(self, st: DistanceState, u: int) -> str:
+        """Algorithm 2's end of a self motion at the state of step u (after the rollout's step u - 1).
+
+        Args:
+            st: the state.
+            u: its step.
+
+        Returns:
+            'gamma_h>=0' or 'hstar>=h_th' (``smooth`` widens both by its hysteresis, ``blend``), '' to go on.
+        """
+        if self.p.self_motion_blend == "none":
+            if self.gamma_h(st, u) >= 0:
+                return "gamma_h>=0"
+            if self.p.self_motion_stop == "threshold" and st.hstar >= self.p.h_threshold:
+                return "hstar>=h_th"
+            return ""
+        g = st.grad_hstar
+        gh = self.gamma_h(st, u)
+        if g is None or gamma_off(gh, float(np.linalg.norm(g)), float(np.linalg.norm(self.task_solution(st, u)[1])),
+                                  self.p.blend_gamma_hysteresis):
+            return "gamma_h>=0"
+        if self.p.self_motion_stop == "threshold" and st.hstar >= self.p.h_threshold * (1 + self.p.blend_h_hysteresis):
+            return "hstar>=h_th"
+        return ""
 
     def self_motion_wanted(self, st: DistanceState, gamma_h: float) -> bool:
         """Algorithm 1, line 3 (and the baselines' switches): H* < H_th and Gamma_h < 0 for cts.
@@ -365,12 +354,14 @@ class Planner:
         st = self.evaluate(q) if st is None else st
         limit = self.p.lookahead_steps if max_steps is None else max_steps
         out = Rollout(False, [], [], [], "delta")
+        smooth = self.p.self_motion_blend == "smooth" and self.p.method == "cts"
+        end: int | None = None  # smooth: the period's last step, once a stop condition has held
         u = t
-        while out.tau < limit:
-            if u >= self.traj.steps:
-                out.reason = "end"
+        while out.tau < limit or end is not None:
+            if u >= self.traj.steps or (end is not None and u > end):
+                out.reason = out.reason if end is not None else "end"
                 break
-            step = self.step(st, u, w1)
+            step = self.step(st, u, w1, (t, end))
             if step.kind == "collision":
                 out.collision, out.reason = True, "collision"
                 break
@@ -379,12 +370,14 @@ class Planner:
             out.states.append(st)
             out.motions.append(step.motion)
             u += 1
-            if self.gamma_h(st, u) >= 0:
-                out.reason = "gamma_h>=0"
-                break
-            if self.p.self_motion_stop == "threshold" and st.hstar >= self.p.h_threshold:
-                out.reason = "hstar>=h_th"
-                break
+            if end is not None:  # ramping out: no stop test until the gain is back at 0
+                continue
+            stop = self.stop_wanted(st, u) or ("delta" if out.tau >= limit else "")
+            if stop:
+                out.reason = stop
+                if not smooth:
+                    break
+                end = ramp_out_end(u - 1, t, self.p.blend_window, self.traj.steps)
         return out
 
     # --- Algorithm 1, lines 4-16 -----------------------------------------------------------------------
@@ -433,120 +426,3 @@ class Planner:
         nested.behaviors = (1,)
         res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1], track_error=False)
         return not (res.collision or res.no_solution or res.singular)
-
-
-def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2, 1e-2),
-        progress: Callable[[int], None] | None = None, t0: int = 0,
-        st0: DistanceState | None = None, track_error: bool = True) -> RunResult:
-    """Execute the whole task with Algorithm 1 (cts) or a baseline, from configuration q0, one ``Planner.step`` at a
-    time.
-
-    Every executed step is checked for swept collision by the same conservative-advancement test (the rollouts
-    of CTS already were; baselines are checked here). The run stops at a collision, at "no solution" or at a
-    singular task Jacobian met while computing step t (at the state or in its look-ahead): ``singular`` and
-    ``singular_step = t``, a result like "no solution", not an exception.
-
-    Args:
-        planner: the planner (robot, obstacles, knobs, trajectory).
-        q0: the start configuration.
-        tolerance: (position, orientation) task error bounds for ``success``.
-        progress: called with each step t before it is computed.
-        t0: the first step (a look-ahead run starts mid-task).
-        st0: the state at q0, if the caller has it.
-        track_error: False skips the task-error bookkeeping (the errors are then nan and ``success`` only means
-            completed without collision): for look-ahead runs that only ask whether the task can be finished.
-
-    Returns:
-        The run.
-
-    Raises:
-        ValueError: q0 is outside the joint limits.
-    """
-    p, robot, traj = planner.p, planner.robot, planner.traj
-    N = traj.steps
-    q = np.asarray(q0, dtype=float).copy()
-    if np.any(q < robot.lower - 1e-9) or np.any(q > robot.upper + 1e-9):
-        raise ValueError("start configuration is outside the joint limits")
-    st = planner.evaluate(q) if st0 is None else st0
-    qs, ds, hs, near = [q.copy()], [st.d.copy()], [st.hstar], [st.nearest_link]
-    gh, gs, w1s, w1ps = [], [], [], []
-    pos_err, ori_err = [], []
-    periods: list[dict] = []
-    collision = no_solution = singular = False
-    collision_step = no_solution_step = singular_step = None
-    no_solution_reason = ""
-    contact = math.inf
-    limited = 0
-
-    def record_error(state: DistanceState, t: int) -> None:
-        if not track_error:
-            return
-        actual = state.tip if robot.task == "pose" else robot.task_vector(state.tip)
-        e_p, e_o = error_norms(robot.task, traj.reference(t), actual)
-        pos_err.append(e_p)
-        ori_err.append(e_o)
-
-    record_error(st, t0)
-
-    def commit(state: DistanceState, mo: Motion, w1: float, w1p: float) -> None:
-        nonlocal limited
-        qs.append(state.q.copy())
-        ds.append(state.d.copy())
-        hs.append(state.hstar)
-        near.append(state.nearest_link)
-        gh.append(mo.gamma_h)
-        gs.append(mo.gamma_s)
-        w1s.append(w1)
-        w1ps.append(w1p)
-        limited += int(mo.limited)
-        record_error(state, t0 + len(qs) - 1)
-
-    t = t0
-    while t < N:
-        if progress:
-            progress(t)
-        try:  # everything before the step is committed: a singular J J^T leaves the run as it was at t
-            out = planner.step(st, t)
-            if out.kind == "decide":
-                dec = planner.decide(st.q, t, st)
-                if dec.no_solution:
-                    no_solution, no_solution_step, no_solution_reason = True, t, dec.reason
-                    break
-                ro = dec.rollout
-                for s_next, mo in zip(ro.states, ro.motions):
-                    commit(s_next, mo, dec.choice.w1, dec.choice.w1_prime)
-                periods.append({"start": t, "end": t + ro.tau - 1, "behavior": dec.behavior,
-                                "w1": dec.choice.w1, "w1_prime": dec.choice.w1_prime, "reason": ro.reason})
-                st = ro.states[-1]
-                t += ro.tau
-                continue
-        except np.linalg.LinAlgError:
-            singular, singular_step = True, t
-            break
-        mo = out.motion
-        w1, w1p = math.nan, math.nan
-        if p.method != "cts" and out.self_motion:  # a baseline's switch: its periods are the steps it is on
-            w1 = 1.0 if p.method != "obstacle_priority" else math.nan
-            if periods and periods[-1]["end"] == t - 1:
-                periods[-1]["end"] = t
-            else:
-                periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
-                                "w1": w1, "w1_prime": math.nan})
-        st = planner.evaluate(out.q_next)
-        commit(st, mo, w1, w1p)
-        t += 1
-        if out.kind == "collision":
-            collision, collision_step, contact = True, t - 1, out.contact_hstar
-            break
-    T = len(gh)
-    task_completed = (not collision) and (not no_solution) and (not singular) and t0 + T >= N
-    if track_error:
-        pe, oe = np.array(pos_err), np.array(ori_err)
-        success = task_completed and pe.max() <= tolerance[0] and oe.max() <= tolerance[1]
-    else:
-        pe = oe = np.full(T + 1, np.nan)
-        success = task_completed
-    return RunResult(p.method, N, np.array(qs), np.array(ds), np.array(hs), np.array(gh), np.array(gs),
-                     np.array(w1s), np.array(w1ps), np.array(near), pe, oe, periods, collision, collision_step,
-                     no_solution, no_solution_step, task_completed, limited, success, tolerance, no_solution_reason,
-                     singular, singular_step, contact)
