@@ -142,3 +142,39 @@ def plot_snapshots(path: Path, robot: Robot, q: np.ndarray, obstacles: list[Obst
 def tip_path(robot: Robot, q: np.ndarray) -> np.ndarray:
     """End-effector positions (rows) of the configurations ``q`` (rows)."""
     return np.array([robot.tip_pose(qi).translation for qi in q])
+
+
+def plot_acceleration(path: Path, q: np.ndarray, periods: list[dict], smooth: dict, title: str) -> None:
+    """Peak joint acceleration and jerk per step (max |.| over joints, rad/step², rad/step³; log scale), the self
+    motion shaded, each switch marked (on: green, off: red) and the peak away from the switches as a line.
+
+    Args:
+        path: the PNG.
+        q: (T+1, n) executed configurations.
+        periods: the self-motion periods.
+        smooth: ``smoothness`` of the run (its ``switches`` and ``away_max_acceleration``).
+        title: the plot's title.
+    """
+    v = np.diff(np.asarray(q, dtype=float), axis=0)
+    a = np.abs(np.diff(v, axis=0)).max(axis=1) if len(v) > 1 else np.zeros(0)
+    j = np.abs(np.diff(v, n=2, axis=0)).max(axis=1) if len(v) > 2 else np.zeros(0)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    floor = 1e-12  # log scale: a constant-velocity stretch has zero acceleration
+    ax.plot(np.arange(len(a)), np.maximum(a, floor), lw=1.0, label="acceleration")
+    ax.plot(np.arange(len(j)), np.maximum(j, floor), lw=0.7, alpha=0.6, label="jerk")
+    _shade_self_motion(ax, periods)
+    for s in smooth.get("switches", []):
+        ax.axvline(s["step"], color="tab:green" if s["kind"] == "on" else "tab:red", lw=0.6, alpha=0.7)
+    away = smooth.get("away_max_acceleration") or 0.0
+    if away > 0:
+        ax.axhline(away, color="k", ls=":", lw=1.0, label="peak away from switches")
+    ax.set_yscale("log")
+    if len(a):
+        ax.set_ylim(max(floor, float(a[a > 0].min()) / 2 if (a > 0).any() else floor), float(max(a.max(), 1e-11)) * 2)
+    ax.set_xlabel("step")
+    ax.set_ylabel("max |joint acceleration| per step²")
+    ax.set_title(f"{title}: {len(smooth.get('switches', []))} switches (green on, red off)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

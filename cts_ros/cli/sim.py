@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.scenario import load_scenario, scenario_names
+from ..core.smoothness import SWITCH_WINDOW, smoothness
 from ..core.strategy import METHODS, CTSParams, RunResult, run
 from ..errors import ScenarioError
 from .common import json_safe
@@ -59,7 +60,17 @@ def metrics(scenario_name: str, res: RunResult, params: CTSParams) -> dict:
     s["self_motion"] = [{"start": p["start"], "end": p["end"], "behavior": p["behavior"], "w1": p["w1"],
                          "w1_prime": p["w1_prime"]} for p in s["self_motion"]]
     s["params"] = {f.name: getattr(params, f.name) for f in fields(CTSParams)}
+    s["smoothness"] = run_smoothness(res, params)
     return json_safe(s)
+
+
+def run_smoothness(res: RunResult, params: CTSParams) -> dict:
+    """``smoothness`` of the executed path, with ``window`` (steps counted as at a switch): SWITCH_WINDOW, or with
+    ``self_motion_blend: smooth`` twice ``blend_window`` if larger, so that a whole ramp counts as its switch."""
+    w = SWITCH_WINDOW
+    if params.self_motion_blend == "smooth":
+        w = max(w, 2 * params.blend_window)
+    return {"window": w, **smoothness(res.q, res.self_motion, w)}
 
 
 def write_outputs(out: Path, sc, res: RunResult, m: dict) -> list[Path]:
@@ -69,11 +80,13 @@ def write_outputs(out: Path, sc, res: RunResult, m: dict) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     title = f"{sc.name} — {res.method}"
-    files = [out / "distances.png", out / "indicators.png", out / "joints.png", out / "snapshots.png"]
+    files = [out / "distances.png", out / "indicators.png", out / "joints.png", out / "snapshots.png",
+             out / "acceleration.png"]
     plots.plot_distances(files[0], res.d, sc.params.h_threshold, res.self_motion, title)
     plots.plot_indicators(files[1], res.gamma_h, res.gamma_s, res.self_motion, title)
     plots.plot_joints(files[2], res.q, sc.robot.joint_names, title)
     plots.plot_snapshots(files[3], sc.robot, res.q, sc.obstacles, plots.tip_path(sc.robot, res.q[::10]), title)
+    plots.plot_acceleration(files[4], res.q, res.self_motion, m["smoothness"], title)
     np.savez_compressed(out / "run.npz", q=res.q, d=res.d, hstar=res.hstar, gamma_h=res.gamma_h,
                         gamma_s=res.gamma_s, w1=res.w1)
     return files
@@ -101,6 +114,10 @@ def human_summary(m: dict) -> str:
                                  for p in sm[:4]) + (" ..." if len(sm) > 4 else ""))
     else:
         lines.append("  self motion: none")
+    sm = m.get("smoothness")
+    if sm:
+        lines.append(f"  peak joint acceleration per step²: {sm['max_acceleration']:.3g}, at switches "
+                     f"{sm['switch_max_acceleration']:.3g}, away from them {sm['away_max_acceleration']:.3g}")
     return "\n".join(lines)
 
 

@@ -524,7 +524,9 @@ class ControlCore:
             s.reason = ""
         if self.period is not None and self.t > self.period.end:
             self.period = None
-        out = pl.step(st, self.t, self.period.w1_at(self.t) if self.period is not None else None)
+        per = self.period  # its span sets the blend gain of self_motion_blend: smooth (Planner.step)
+        out = pl.step(st, self.t, per.w1_at(self.t) if per is not None else None,
+                      (per.start, per.end) if per is not None else None)
         if self.phase is Phase.RECHECK and out.kind != "decide":
             # with the new obstacles no self motion is wanted here: the recheck is moot, re-anticipate from here
             self._post()
@@ -540,7 +542,7 @@ class ControlCore:
             self.period = res.period()
             s.self_motion_periods += 1
             s.w1, s.w1_prime, s.behavior = res.w1, res.w1_prime, res.behavior
-            out = pl.step(st, self.t, self.period.w1)  # the same state: its task solution is reused
+            out = pl.step(st, self.t, self.period.w1, (self.period.start, self.period.end))  # the same state
         if out.kind == "done":
             self._trajectory_sent(st.tip)
             return q

@@ -155,7 +155,8 @@ class Anticipator:
             if not self.frontier(gen, job, t):
                 return
             st = pl.evaluate(q)
-            out = pl.step(st, t, period.w1_at(t) if period is not None else None)
+            out = pl.step(st, t, period.w1_at(t) if period is not None else None,
+                          (period.start, period.end) if period is not None else None)
             if out.kind == "decide":
                 # say exactly where we are before a long computation: a loop that needs a decision at an earlier
                 # step (a path we did not predict) must learn it now, not after this rollout

@@ -37,6 +37,7 @@ class CTSParams:
     blend_window: int = 100  # steps of the ramp in and of the ramp out
     blend_h_hysteresis: float = 0.1  # threshold stop: a self motion ends at H* >= H_th (1 + this)
     blend_gamma_hysteresis: float = 0.1  # a self motion ends at Gamma_h >= this |grad H*| |q_dot_h|
+    blend_lead: float = 0.5  # the ramp starts this fraction of the window early (H* predicted at Gamma_h)
 
     def validate(self, n_joints: int | None = None) -> None:
         """Check every knob.
@@ -71,6 +72,8 @@ class CTSParams:
                 raise ValueError(msg)
         check_blend_params(self.self_motion_blend, self.blend_window, self.blend_h_hysteresis,
                            self.blend_gamma_hysteresis)
+        if not (math.isfinite(self.blend_lead) and 0 <= self.blend_lead <= 1):
+            raise ValueError(f"blend_lead must be in [0, 1], got {self.blend_lead!r}")
         for name in ("k", "h_threshold", "delta", "collision_margin", "fd_step", "w1_factor", "drift_gain",
                      "obstacle_gain", "dt"):
             if not math.isfinite(float(getattr(self, name))):

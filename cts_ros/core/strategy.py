@@ -311,7 +311,8 @@ class Planner:
         if g is None or gamma_off(gh, float(np.linalg.norm(g)), float(np.linalg.norm(self.task_solution(st, u)[1])),
                                   self.p.blend_gamma_hysteresis):
             return "gamma_h>=0"
-        if self.p.self_motion_stop == "threshold" and st.hstar >= self.p.h_threshold * (1 + self.p.blend_h_hysteresis):
+        if self.p.self_motion_stop == "threshold" and \
+                self.lead_hstar(st, gh) >= self.p.h_threshold * (1 + self.p.blend_h_hysteresis):
             return "hstar>=h_th"
         return ""
 
@@ -328,18 +329,37 @@ class Planner:
         m = self.p.method
         if m == "gradient_projection":
             return True
-        below = st.hstar < self.p.h_threshold
+        if m in ("gradient_projection_threshold", "obstacle_priority") or self.p.self_motion_blend == "none":
+            below = st.hstar < self.p.h_threshold
+        else:  # smooth: the ramp starts early, when H* predicted blend_lead of a window ahead is below H_th
+            below = self.lead_hstar(st, gamma_h) < self.p.h_threshold
         if m in ("gradient_projection_threshold", "obstacle_priority"):
             return below
         return below and gamma_h < 0
 
+    def lead_hstar(self, st: DistanceState, gamma_h: float) -> float:
+        """smooth: H* predicted ``blend_lead`` (W - 1) steps ahead at the task motion's rate Gamma_h (if it
+        approaches), so that the ramp is under way when the paper's switch would come (0.5: centred on it).
+
+        Args:
+            st: the state.
+            gamma_h: Gamma_h at it.
+
+        Returns:
+            H* + blend_lead (W - 1) min(Gamma_h, 0).
+        """
+        return st.hstar + self.p.blend_lead * (self.p.blend_window - 1) * min(gamma_h, 0.0)
+
     # --- Algorithm 2 -----------------------------------------------------------------------------------
     def rollout(self, q: np.ndarray, t: int, w1: float, st: DistanceState | None = None,
-                max_steps: int | None = None) -> Rollout:
+                max_steps: int | None = None, start: int | None = None) -> Rollout:
         """GenerateSelfMotion (Algorithm 2): roll out q_dot_h + q_dot_s(w1) from step t.
 
         Up to Delta (``lookahead_steps``) steps, each checked for swept collision, until Gamma_h >= 0 (or H* >= H_th
-        with self_motion_stop='threshold') or the task ends.
+        with self_motion_stop='threshold') or the task ends. With ``self_motion_blend: smooth`` the self motion is
+        blended (``blend``): the stop tests are widened by the hysteresis, and once one holds the rollout goes on
+        through the ramp out; its steps t .. t + tau - 1 are the period, whose span (start, t + tau - 1) gives
+        ``step`` the same gains.
 
         Args:
             q: the configuration at step t.
@@ -347,6 +367,8 @@ class Planner:
             w1: the weight.
             st: the state at q, if the caller has it.
             max_steps: the look-ahead in place of Delta.
+            start: smooth: the first step of the period this rollout continues (a recheck of a running period
+                keeps its ramp: then the executed span is (start, t + tau - 1)); None: a new period at t.
 
         Returns:
             collisionFlag, tau and the rolled-out states.
@@ -356,12 +378,13 @@ class Planner:
         out = Rollout(False, [], [], [], "delta")
         smooth = self.p.self_motion_blend == "smooth" and self.p.method == "cts"
         end: int | None = None  # smooth: the period's last step, once a stop condition has held
+        first = t if start is None else start
         u = t
         while out.tau < limit or end is not None:
             if u >= self.traj.steps or (end is not None and u > end):
                 out.reason = out.reason if end is not None else "end"
                 break
-            step = self.step(st, u, w1, (t, end))
+            step = self.step(st, u, w1, (first, end))
             if step.kind == "collision":
                 out.collision, out.reason = True, "collision"
                 break
@@ -377,7 +400,7 @@ class Planner:
                 out.reason = stop
                 if not smooth:
                     break
-                end = ramp_out_end(u - 1, t, self.p.blend_window, self.traj.steps)
+                end = ramp_out_end(u - 1, first, self.p.blend_window, self.traj.steps)
         return out
 
     # --- Algorithm 1, lines 4-16 -----------------------------------------------------------------------
