@@ -26,7 +26,7 @@
     lookahead: trajectory       # or paper (extension for note 9, see Planner.decide)
     w1_factor: 4.0
     self_motion_blend: none     # or smooth: ramp the self motion in and out (issue 12; doc/parameters.md)
-    blend_window: 100           # smooth: steps of each ramp (0.2 s at 500 Hz)
+    blend_window: 400           # smooth: steps of each ramp (0.8 s at 500 Hz)
     blend_h_hysteresis: 0.1     # smooth, threshold stop: off at H* >= H_th (1 + this)
     blend_gamma_hysteresis: 0.1 # smooth: off at Gamma_h >= this |grad H*| |q_dot_h|
     blend_lead: 0.5             # smooth: the ramp starts this fraction of a window early

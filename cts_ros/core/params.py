@@ -34,7 +34,7 @@ class CTSParams:
     lookahead: str = "paper"  # or 'trajectory' (extension for note 9, see Planner.decide)
     # smooth switching (issue 12, cts only; see core/blend.py): 'none' is the paper's abrupt switch
     self_motion_blend: str = "none"  # or 'smooth'
-    blend_window: int = 100  # steps of the ramp in and of the ramp out
+    blend_window: int = 400  # steps of the ramp in and of the ramp out (0.8 s at 500 Hz)
     blend_h_hysteresis: float = 0.1  # threshold stop: a self motion ends at H* >= H_th (1 + this)
     blend_gamma_hysteresis: float = 0.1  # a self motion ends at Gamma_h >= this |grad H*| |q_dot_h|
     blend_lead: float = 0.5  # the ramp starts this fraction of the window early (H* predicted at Gamma_h)
