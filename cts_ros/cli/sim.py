@@ -11,7 +11,10 @@ null on success, else one phrase ('collision at step k', 'no collision-free solu
 ``min_clearance`` is null when no obstacle is seen (then ``nearest_link`` is empty). Indexing:
 ``self_motion`` periods count executed steps 0..T-1 (start/end inclusive), ``nearest_link`` periods count
 configurations 0..T (configuration i is the one after step i-1; 0 is the start), so the last ``nearest_link``
-period can end at T while no ``self_motion`` period ends after T-1.
+period can end at T while no ``self_motion`` period ends after T-1. ``smoothness``: peak joint acceleration and jerk
+per step (``core.smoothness``) over the run, at each switch of self motion and away from them, with the ``window``
+of steps that counts as at a switch (twice ``blend_window`` with ``self_motion_blend: smooth``, so a ramp counts
+as its switch); ``--out`` also plots it (acceleration.png).
 """
 from __future__ import annotations
 

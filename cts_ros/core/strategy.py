@@ -19,6 +19,10 @@ Documented choices for the paper's ambiguities (numbers refer to cts-paper.md's 
 - (7) A self-motion period executes the steps u = t .. t+tau; the loop then continues at t+tau+1, the first step
   after the period, which is evaluated afresh (no step is skipped).
 - "no collision-free solution" is a ``Decision``/``RunResult`` value, never an exception.
+
+Extension ``self_motion_blend: smooth`` (issue 12, ``blend``): a period's self motion ramps in and out and its stop
+has hysteresis; the gain is a function of the period's span, which ``step`` takes, so the rollout is the path.
+The knobs are ``params.CTSParams``; the loop over a whole task is ``run.run`` (both re-exported here).
 """
 from __future__ import annotations
 
