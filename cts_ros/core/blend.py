@@ -9,6 +9,10 @@ in Algorithm 1 (H* < H_th and Gamma_h < 0) but ends only once
   at that cosine, not only just so), or
 - (``self_motion_stop: threshold``) H* >= H_th (1 + ``blend_h_hysteresis``).
 
+and the ramp starts early: the on and off tests of H* use H* predicted ``blend_lead`` (W - 1) steps ahead at the
+task motion's rate Gamma_h when it approaches (``Planner.lead_hstar``; 0.5 centres the ramp on the paper's switch),
+so that the blended self motion is under way when the paper's would start.
+
 Where the blend state lives: in the period. A period's gain is a pure function of its first and last steps, so
 whoever holds a period (``run``'s list, the controller's ``Period``) executes the very motion its rollout
 checked, and a rollout (which starts outside any period, where the gain is 0) needs no state but its start:
