@@ -3,7 +3,7 @@ ramps the self-motion gain, its hysteresis suppresses chatter, and what a rollou
 import numpy as np
 import pytest
 
-from cts_ros.core.blend import blend_gain, ramp_level, ramp_out_end
+from cts_ros.core.blend import blend_gain, gamma_off, ramp_level, ramp_out_end
 from cts_ros.core.scenario import load_scenario
 from cts_ros.core.strategy import CTSParams, run
 
@@ -44,6 +44,12 @@ def test_ramp_levels_rise_and_fall_by_one_and_a_short_period_is_a_triangle():
     assert g[0] == g[-1] == 1 / W and max(g) == 1.0 and np.max(np.abs(np.diff([0, *g, 0]))) <= 1 / W + 1e-15
     assert [ramp_level(u, 990, W, N) for u in range(995, 1000)] == [5, 4, 3, 2, 1]
     assert ramp_out_end(7, 0, 1, N) == 7 and blend_gain(7, 0, 1, N, 7) == 1.0  # W = 1: no ramp
+
+
+def test_the_gamma_h_stop_has_a_band_above_zero():
+    # |grad H*| = 2, |q_dot_h| = 0.5: with c = 0.1 the self motion ends only at Gamma_h >= 0.1, the paper's at 0
+    assert gamma_off(0.0, 2.0, 0.5, 0.0) and not gamma_off(-1e-9, 2.0, 0.5, 0.0)
+    assert not gamma_off(0.05, 2.0, 0.5, 0.1) and gamma_off(0.1, 2.0, 0.5, 0.1)
 
 
 def test_bad_blend_knobs_are_refused():
