@@ -1,0 +1,1 @@
+"""Evaluation against alternatives: the pink baseline, the feasibility oracle (issue 11)."""
