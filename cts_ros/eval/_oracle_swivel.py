@@ -1,0 +1,151 @@
+"""The WAM's self-motion manifold by its swivel angle: for a tip pose and a swivel angle, the configuration.
+
+The WAM is shoulder-elbow-wrist: joints 1-3 meet at the shoulder point s, joints 5-7 at the wrist centre w, which
+the tip pose fixes. With the pose held, the one remaining freedom (redundancy 1) turns the elbow (joint 4's origin
+e) about the line s-w: the swivel angle phi = atan2(r . b2, r . b1), r = e - s, with (b1, b2) an orthonormal pair
+perpendicular to u = (w - s)/|w - s|, b1 the projection of a fixed world direction. ``SwivelIK.solve`` finds
+the configuration with a given pose and swivel by Newton's method on the square 7 x 7 system (6 pose rows, the
+task Jacobian; 1 swivel row, from joint 4's Jacobian), from a nearby configuration: the neighbouring grid sample,
+so successive solves stay on the start's branch of the manifold. Joint limits are not imposed here (a
+configuration beyond them stays a valid sample of the manifold; the oracle marks it unusable).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from ..core.model import Robot
+from ..core.trajectory import task_error
+from ..errors import ScenarioError
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+SHOULDER_JOINT, ELBOW_JOINT, WRIST_JOINT = 1, 4, 6  # pinocchio joint ids (1-based): the points s, e, w
+
+
+def not_applicable(robot: Robot) -> str:
+    """Why the swivel parametrisation does not fit this robot ('' if it does).
+
+    Args:
+        robot: the robot.
+
+    Returns:
+        The reason, or ''.
+    """
+    if robot.task != "pose" or robot.n != 7:
+        return (f"the oracle is for redundancy 1 with a swivel angle: a 7-joint arm with a pose task (the WAM); "
+                f"this is {robot.name} ({robot.n} joints, task '{robot.task}', redundancy {robot.n - robot.m})")
+    if robot.name != "wam7":
+        return f"the oracle's swivel parametrisation is written for the bundled WAM (wam7), not {robot.name}"
+    if robot.model.frames[robot.tip_id].parentJoint != robot.n:
+        return "the oracle needs a tip frame on the last link (the wrist centre is then fixed by the tip pose)"
+    return ""
+
+
+class SwivelIK:
+    """Pose + swivel -> configuration for one scenario's task line.
+
+    Args:
+        robot: the WAM.
+        poses: the tip poses the solves will be asked for (they choose a fixed reference direction for b1 that
+            stays away from the shoulder-wrist line on all of them).
+
+    Raises:
+        ScenarioError: the robot is not one this applies to.
+    """
+
+    def __init__(self, robot: Robot, poses: list[pin.SE3]) -> None:
+        why = not_applicable(robot)
+        if why:
+            raise ScenarioError(why)
+        self.robot = robot
+        model, data = robot.model, robot.data
+        q = pin.neutral(model)
+        pin.framesForwardKinematics(model, data, q)
+        self.shoulder = data.oMi[SHOULDER_JOINT].translation.copy()
+        # the wrist centre in the tip frame: constant, joints 6 and 7 turn about axes through it
+        self.w_in_tip = (data.oMf[robot.tip_id].inverse() * data.oMi[WRIST_JOINT]).translation.copy()
+        axes = [self._axis(p) for p in poses]
+        cands = np.eye(3)
+        worst = [max(abs(float(a @ c)) for a in axes) for c in cands]
+        self.ref = cands[int(np.argmin(worst))]  # the world axis least aligned with u over the task
+
+    def _axis(self, pose: pin.SE3) -> np.ndarray:
+        w = pose.act(self.w_in_tip)
+        u = w - self.shoulder
+        return u / np.linalg.norm(u)
+
+    def frame(self, pose: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
+        """(b1, b2): the swivel's reference pair for this pose.
+
+        Args:
+            pose: the tip pose.
+
+        Returns:
+            Two orthonormal (3,) vectors perpendicular to the shoulder-wrist line.
+        """
+        u = self._axis(pose)
+        b1 = self.ref - (self.ref @ u) * u
+        b1 /= np.linalg.norm(b1)
+        return b1, np.cross(u, b1)
+
+    def swivel(self, q: np.ndarray, pose: pin.SE3) -> float:
+        """The swivel angle of q, in the frame of ``pose`` (the pose q should have).
+
+        Args:
+            q: (n,) configuration.
+            pose: the tip pose.
+
+        Returns:
+            phi (rad), in (-pi, pi].
+        """
+        r = self.robot
+        pin.forwardKinematics(r.model, r.data, q)
+        b1, b2 = self.frame(pose)
+        v = r.data.oMi[ELBOW_JOINT].translation - self.shoulder
+        return float(np.arctan2(v @ b2, v @ b1))
+
+    def solve(self, pose: pin.SE3, phi: float, seed: np.ndarray, iters: int = 30,
+              tol: float = 1e-12) -> np.ndarray | None:
+        """Newton's method for the configuration with tip pose ``pose`` and swivel ``phi``, from ``seed``.
+
+        Args:
+            pose: the tip pose.
+            phi: the swivel angle (rad; any real, compared modulo 2 pi).
+            seed: the configuration to start from (a neighbouring sample).
+            iters: the most Newton steps.
+            tol: converged once the squared pose error plus the squared swivel error is below this.
+
+        Returns:
+            The configuration, or None if Newton did not converge (or left the seed's neighbourhood by more than
+            a radian in a joint, a sign of a jump to another branch).
+        """
+        r = self.robot
+        model, data = r.model, r.data
+        b1, b2 = self.frame(pose)
+        q = np.array(seed, dtype=float)
+        A = np.empty((7, 7))
+        res = np.empty(7)
+        for _ in range(iters):
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacement(model, data, r.tip_id)
+            res[:6] = task_error("pose", pose, data.oMf[r.tip_id])
+            v = data.oMi[ELBOW_JOINT].translation - self.shoulder
+            x, y = float(v @ b1), float(v @ b2)
+            d = phi - np.arctan2(y, x)
+            res[6] = (d + np.pi) % (2 * np.pi) - np.pi
+            if float(res @ res) < tol:
+                return q
+            A[:6] = pin.getFrameJacobian(model, data, r.tip_id, _LWA)
+            Je = pin.getJointJacobian(model, data, ELBOW_JOINT, _LWA)[:3]
+            A[6] = ((x * b2 - y * b1) @ Je) / (x * x + y * y)
+            try:
+                dq = np.linalg.solve(A, res)
+            except np.linalg.LinAlgError:
+                return None
+            step = float(np.abs(dq).max())
+            if step > 0.5:  # damp large steps: stay near the seed's branch
+                dq *= 0.5 / step
+            q = q + dq
+            if np.abs(q - seed).max() > 1.0:
+                return None
+        return None
