@@ -1,6 +1,11 @@
 """cts_sim: run a scenario offline with CTS or a baseline, print a summary, write metrics and plots.
 
     cts_sim SCENARIO [--method cts|gradient_projection|obstacle_priority] [--out DIR] [--json] [--set KEY=VALUE]
+    cts_sim SCENARIO --replay PATH.npy|.npz|.csv [--out DIR] [--json]
+
+``--replay`` judges a given joint path (e.g. the feasibility oracle's, ``cts_ros.eval.oracle``) instead of running a
+method: the same swept collision test at every step, joint position and velocity limits, task error and success
+rule; method "replay" in the output.
 
 Exit codes: 0 the task succeeded, 1 it did not (collision, no solution, singular task Jacobian, task not
 completed or task error above tolerance: ``failure_reason`` says which), 2 bad usage or input.
@@ -117,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a CTS parameter, e.g. --set lookahead=paper --set k=0.02")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--replay", type=Path, metavar="FILE",
+                    help="judge this joint path (.npy, .npz with 'path', or CSV: a row per step, (T+1) x n) by the "
+                         "methods' rules instead of running a method")
     args = ap.parse_args(argv)
     try:
         sc = load_scenario(args.scenario)
@@ -127,8 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         print(f"cts_sim: error: --out {args.out} exists and is not a directory", file=sys.stderr)
         return 2
+    res = None
+    if args.replay is not None:  # judge a given path (the oracle's) instead of running a method
+        from ..eval._oracle_replay import evaluate_path, load_path
+
+        try:
+            res = evaluate_path(sc, load_path(args.replay))
+        except ScenarioError as exc:
+            print(f"cts_sim: error: --replay: {exc}", file=sys.stderr)
+            return 2
     bar = None
-    if not args.no_progress and sc.steps >= 1000:
+    if res is None and not args.no_progress and sc.steps >= 1000:
         from tqdm import tqdm
 
         bar = tqdm(total=sc.steps, desc=f"{sc.name} [{args.method}]", unit="step", file=sys.stderr, leave=False)
@@ -138,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
             bar.n = t
             bar.refresh() if t % 200 == 0 else None
 
-    res = run(planner, sc.q0, sc.tolerance, progress)
+    if res is None:
+        res = run(planner, sc.q0, sc.tolerance, progress)
     if bar is not None:
         bar.close()
     m = metrics(sc.name, res, planner.p)

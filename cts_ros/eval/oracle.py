@@ -291,3 +291,46 @@ def oracle(sc: Scenario, params: OracleParams | None = None) -> OracleResult:
             certain = False
     return OracleResult(feasible, path if feasible else None, reason, certain, swivel if feasible else None, res,
                         s.layers, s.free, repairs, time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cts_ros.eval.oracle SCENARIO [--save FILE] [--bins B] [--stride S] [--json]``: the verdict, and the
+    path for ``cts_sim SCENARIO --replay FILE``. Exit status 0 feasible, 1 infeasible or undecided, 2 bad input."""
+    import argparse
+    import json
+    import sys
+
+    from ..core.scenario import load_scenario
+    from ..errors import ScenarioError
+
+    ap = argparse.ArgumentParser(prog="python -m cts_ros.eval.oracle", description=main.__doc__)
+    ap.add_argument("scenario", help="bundled name or YAML path (a WAM pose task)")
+    ap.add_argument("--save", type=Path, metavar="FILE", help="write the path (.npy or .npz) when feasible")
+    ap.add_argument("--bins", type=int, default=OracleParams.bins)
+    ap.add_argument("--stride", type=int, default=OracleParams.stride)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    if args.save is not None and args.save.suffix not in (".npy", ".npz"):
+        print("oracle: error: --save needs a .npy or .npz file", file=sys.stderr)
+        return 2
+    try:
+        sc = load_scenario(args.scenario)
+        res = oracle(sc, OracleParams(bins=args.bins, stride=args.stride))
+    except (ScenarioError, ValueError) as exc:
+        print(f"oracle: error: {exc}", file=sys.stderr)
+        return 2
+    if args.save is not None and res.feasible:
+        res.save(args.save)
+    out = {"scenario": sc.name, "feasible": res.feasible, "certain": res.certain, "reason": res.reason,
+           "seconds": round(res.seconds, 3), "repairs": res.repairs, "layers": int(len(res.layers)),
+           "bins": args.bins, "free_fraction": float(res.free.mean()) if res.free.size else 0.0,
+           "min_clearance": res.run.min_clearance if res.run is not None else None,
+           "saved": str(args.save) if args.save is not None and res.feasible else None}
+    print(json.dumps(out) if args.json else
+          f"{sc.name}: {'FEASIBLE' if res.feasible else 'not feasible'} — {res.reason} ({res.seconds:.1f} s)"
+          + (f"\n  wrote {args.save}" if out["saved"] else ""))
+    return 0 if res.feasible else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
