@@ -11,11 +11,12 @@ configuration beyond them stays a valid sample of the manifold; the oracle marks
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
 from ..core.model import Robot
-from ..core.trajectory import task_error
 from ..errors import ScenarioError
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -70,9 +71,8 @@ class SwivelIK:
         self.ref = cands[int(np.argmin(worst))]  # the world axis least aligned with u over the task
 
     def _axis(self, pose: pin.SE3) -> np.ndarray:
-        w = pose.act(self.w_in_tip)
-        u = w - self.shoulder
-        return u / np.linalg.norm(u)
+        u = pose.act(self.w_in_tip) - self.shoulder
+        return u / math.sqrt(u @ u)
 
     def frame(self, pose: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
         """(b1, b2): the swivel's reference pair for this pose.
@@ -85,8 +85,10 @@ class SwivelIK:
         """
         u = self._axis(pose)
         b1 = self.ref - (self.ref @ u) * u
-        b1 /= np.linalg.norm(b1)
-        return b1, np.cross(u, b1)
+        b1 /= math.sqrt(b1 @ b1)
+        # u x b1 written out: np.cross costs more than the rest of this function
+        b2 = np.array([u[1] * b1[2] - u[2] * b1[1], u[2] * b1[0] - u[0] * b1[2], u[0] * b1[1] - u[1] * b1[0]])
+        return b1, b2
 
     def swivel(self, q: np.ndarray, pose: pin.SE3) -> float:
         """The swivel angle of q, in the frame of ``pose`` (the pose q should have).
@@ -104,8 +106,8 @@ class SwivelIK:
         v = r.data.oMi[ELBOW_JOINT].translation - self.shoulder
         return float(np.arctan2(v @ b2, v @ b1))
 
-    def solve(self, pose: pin.SE3, phi: float, seed: np.ndarray, iters: int = 30,
-              tol: float = 1e-12) -> np.ndarray | None:
+    def solve(self, pose: pin.SE3, phi: float, seed: np.ndarray, iters: int = 30, tol: float = 1e-12,
+              basis: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
         """Newton's method for the configuration with tip pose ``pose`` and swivel ``phi``, from ``seed``.
 
         Args:
@@ -114,6 +116,7 @@ class SwivelIK:
             seed: the configuration to start from (a neighbouring sample).
             iters: the most Newton steps.
             tol: converged once the squared pose error plus the squared swivel error is below this.
+            basis: ``frame(pose)``, if the caller has it (many solves share a pose).
 
         Returns:
             The configuration, or None if Newton did not converge (or left the seed's neighbourhood by more than
@@ -121,14 +124,17 @@ class SwivelIK:
         """
         r = self.robot
         model, data = r.model, r.data
-        b1, b2 = self.frame(pose)
+        b1, b2 = self.frame(pose) if basis is None else basis
+        p_d, R_d = pose.translation, pose.rotation
         q = np.array(seed, dtype=float)
         A = np.empty((7, 7))
         res = np.empty(7)
         for _ in range(iters):
             pin.computeJointJacobians(model, data, q)
             pin.updateFramePlacement(model, data, r.tip_id)
-            res[:6] = task_error("pose", pose, data.oMf[r.tip_id])
+            tip = data.oMf[r.tip_id]  # the pose error as task_error('pose', ...) has it, without its allocations
+            res[:3] = p_d - tip.translation
+            res[3:6] = pin.log3(R_d @ tip.rotation.T)
             v = data.oMi[ELBOW_JOINT].translation - self.shoulder
             x, y = float(v @ b1), float(v @ b2)
             d = phi - np.arctan2(y, x)

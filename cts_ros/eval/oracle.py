@@ -61,7 +61,9 @@ class OracleResult:
     swivel: np.ndarray | None = None  # (T+1,) the path's swivel angle per step (rad, unwrapped)
     run: RunResult | None = None  # the path judged by evaluate_path
     layers: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # the layers' steps
-    free: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))  # (layers, bins) usable samples
+    # (layers, bins): samples found within the joint limits and clear; False also where not checked (out of the
+    # search's reach, or layers after the one where it stopped)
+    free: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     repairs: int = 0
     seconds: float = 0.0
 
@@ -120,6 +122,8 @@ class _Search:
         self.Q = np.full((L, B, n), np.nan)
         self.free = np.zeros((L, B), dtype=bool)
         self.node_cost = np.zeros((L, B))
+        self.sampled = np.zeros(L, dtype=bool)
+        self.checked = np.zeros((L, B), dtype=bool)
         self.cost = np.full((L, B), np.inf)
         self.parent = np.full((L, B), -1, dtype=int)
         self.blocked: set[tuple[int, int, int]] = set()
@@ -133,41 +137,55 @@ class _Search:
             return -np.inf
         return self.field.hstar(q) - self.margin
 
-    def sample(self) -> None:
+    def sample(self, k: int) -> None:
+        """Layer k's swivel samples (Newton from layer k-1's, or at layer 0 around the circle from q0)."""
+        if self.sampled[k]:
+            return
         B = self.p.bins
-        pose0 = self.traj.reference(0)
-        self.Q[0, 0] = self.sc.q0
-        for order in (range(1, B // 2 + 1), range(B - 1, B // 2, -1)):  # +phi, then -phi, around from q0
-            seed = self.sc.q0
-            for i in order:
-                q = self.ik.solve(pose0, self.phis[i], seed)
-                if q is not None:
-                    self.Q[0, i] = seed = q
-        for k in range(1, len(self.layers)):
-            pose = self.traj.reference(int(self.layers[k]))
+        pose = self.traj.reference(int(self.layers[k]))
+        basis = self.ik.frame(pose)
+        if k == 0:
+            self.Q[0, 0] = self.sc.q0
+            for order in (range(1, B // 2 + 1), range(B - 1, B // 2, -1)):  # +phi, then -phi, around from q0
+                seed = self.sc.q0
+                for i in order:
+                    q = self.ik.solve(pose, self.phis[i], seed, basis=basis)
+                    if q is not None:
+                        self.Q[0, i] = seed = q
+        else:
+            self.sample(k - 1)
             for i in range(B):
                 if np.isfinite(self.Q[k - 1, i, 0]):
-                    q = self.ik.solve(pose, self.phis[i], self.Q[k - 1, i])
+                    q = self.ik.solve(pose, self.phis[i], self.Q[k - 1, i], basis=basis)
                     if q is not None:
                         self.Q[k, i] = q
-        for k in range(len(self.layers)):
-            for i in range(B):
-                c = self._clearance(self.Q[k, i]) if np.isfinite(self.Q[k, i, 0]) else -np.inf
-                self.free[k, i] = c > SWEPT_TOL
-                # prefer samples away from the obstacles: the dense steps between two samples that graze an
-                # obstacle are the ones that fail the swept test
-                soft = self.p.clearance_soft
-                self.node_cost[k, i] = self.p.clearance_weight * max(0.0, 1.0 - c / soft) ** 2 if c > 0 else 0.0
+        self.sampled[k] = True
+
+    def check(self, k: int, bins) -> None:
+        """Mark layer k's samples ``bins`` free or not (once each): only samples the search can reach are checked."""
+        soft = self.p.clearance_soft
+        for i in bins:
+            if self.checked[k, i]:
+                continue
+            c = self._clearance(self.Q[k, i]) if np.isfinite(self.Q[k, i, 0]) else -np.inf
+            self.free[k, i] = c > SWEPT_TOL
+            # prefer samples away from the obstacles: the dense steps between two samples that graze an obstacle
+            # are the ones that fail the swept test
+            self.node_cost[k, i] = self.p.clearance_weight * max(0.0, 1.0 - c / soft) ** 2 if c > 0 else 0.0
+            self.checked[k, i] = True
 
     # --- the dynamic program ------------------------------------------------------------------------
     def propagate(self, k0: int) -> int:
         """Costs and parents of layers k0.. from layer k0-1's; returns the last layer with a reachable sample."""
         for k in range(k0, len(self.layers)):
+            self.sample(k)
             bound = self.p.velocity_slack * (self.layers[k] - self.layers[k - 1]) * self.step_bound
             with np.errstate(invalid="ignore"):
                 D = np.abs(self.Q[k][None, :, :] - self.Q[k - 1][:, None, :]) / bound  # (from, to, joint)
                 ok = np.all(D <= 1.0, axis=2)
-            ok &= np.isfinite(self.cost[k - 1])[:, None] & self.free[k][None, :]
+            ok &= np.isfinite(self.cost[k - 1])[:, None]
+            self.check(k, np.nonzero(ok.any(axis=0))[0].tolist())
+            ok &= self.free[k][None, :]
             for (kb, i, j) in self.blocked:
                 if kb == k - 1:
                     ok[i, j] = False
@@ -190,6 +208,11 @@ class _Search:
         return bins[::-1]
 
     # --- dense segments -----------------------------------------------------------------------------
+    def _turn(self, i: int, j: int) -> float:
+        """The swivel change from bin i to bin j the short way round (bins B/2 and B/2 + 1 are neighbours)."""
+        d = self.phis[j] - self.phis[i]
+        return float((d + np.pi) % (2 * np.pi) - np.pi)
+
     def segment(self, k: int, i: int, j: int) -> np.ndarray | None:
         """Steps layers[k]+1 .. layers[k+1] from sample (k, i) to sample (k+1, j), each checked; None if one fails.
 
@@ -205,7 +228,7 @@ class _Search:
         h = self.field.hstar(q)
         r = self.robot
         for s, t in enumerate(range(a + 1, b + 1)):
-            phi = self.phis[i] + (self.phis[j] - self.phis[i]) * (t - a) / (b - a)
+            phi = self.phis[i] + self._turn(i, j) * (t - a) / (b - a)
             qn = self.Q[k + 1, j] if t == b else self.ik.solve(self.traj.reference(t), phi, q)
             ok = qn is not None and not (np.any(qn < r.lower - POSITION_SLACK) or np.any(qn > r.upper + POSITION_SLACK)
                                          or np.any(np.abs(qn - q) > self.step_bound))
@@ -221,6 +244,8 @@ class _Search:
 
     def search(self) -> tuple[np.ndarray | None, np.ndarray | None, str, bool, int]:
         """(path, swivel per step, reason, certain, repairs)."""
+        self.sample(0)
+        self.check(0, [0])
         if not self.free[0, 0]:
             return None, None, "the start configuration is in collision or outside the joint limits", True, 0
         self.cost[0, 0] = 0.0
@@ -239,7 +264,7 @@ class _Search:
                     break
                 a, b = int(self.layers[k]), int(self.layers[k + 1])
                 i, j = bins[k], bins[k + 1]
-                phis.append(self.phis[i] + (self.phis[j] - self.phis[i]) * np.arange(1, b - a + 1) / (b - a))
+                phis.append(self.phis[i] + self._turn(i, j) * np.arange(1, b - a + 1) / (b - a))
                 parts.append(seg)
             if failed is None:
                 return np.vstack(parts), np.concatenate(phis), f"path found ({repairs} segment repairs)", True, \
@@ -254,6 +279,7 @@ class _Search:
     def _why(self, last: int, repairs: int) -> str:
         k = last + 1
         t = int(self.layers[k])
+        self.check(k, range(self.p.bins))  # the whole layer, for the reason
         blocked = f" ({repairs} segments blocked by the dense step checks)" if repairs else ""
         if not self.free[k].any():
             return (f"infeasible: no collision-free configuration within the joint limits at step {t} on any of the "
@@ -280,7 +306,6 @@ def oracle(sc: Scenario, params: OracleParams | None = None) -> OracleResult:
     t0 = time.perf_counter()
     p = params or OracleParams()
     s = _Search(sc, p)  # raises ScenarioError when not applicable
-    s.sample()
     path, swivel, reason, certain, repairs = s.search()
     res = None
     feasible = path is not None
