@@ -159,6 +159,15 @@ class _Search:
                     q = self.ik.solve(pose, self.phis[i], self.Q[k - 1, i], basis=basis)
                     if q is not None:
                         self.Q[k, i] = q
+            # a bin lost (Newton failed here or before, e.g. near a singularity) is sought again from a solved
+            # neighbour of this layer, both ways round
+            for order in (range(B), range(B - 1, -1, -1)):
+                for i in order:
+                    nb = (i - 1) % B if order.step == 1 else (i + 1) % B
+                    if not np.isfinite(self.Q[k, i, 0]) and np.isfinite(self.Q[k, nb, 0]):
+                        q = self.ik.solve(pose, self.phis[i], self.Q[k, nb], basis=basis)
+                        if q is not None:
+                            self.Q[k, i] = q
         self.sampled[k] = True
 
     def check(self, k: int, bins) -> None:
