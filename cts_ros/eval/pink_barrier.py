@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+import pinocchio as pin
 
 from ..core.results import RunResult
 from ..core.scenario import Scenario
@@ -51,16 +52,17 @@ class PinkParams:
     solver: str = SOLVER
 
 
-def _import_pink():
+def _import_pink(solver: str):
     try:
         import pink  # noqa: F401
         import qpsolvers
         from pink import barriers, limits, tasks
     except ImportError as exc:
-        raise ImportError(f"the pink_barrier baseline needs pin-pink, qpsolvers and {SOLVER} "
+        raise ImportError(f"the pink_barrier baseline needs pin-pink, qpsolvers and {solver} "
                           f"(pip install .[eval], or pip install -r requirements-eval.txt): {exc}") from None
-    if SOLVER not in qpsolvers.available_solvers:
-        raise ImportError(f"the pink_barrier baseline needs the QP solver '{SOLVER}' (pip install {SOLVER})")
+    if solver not in qpsolvers.available_solvers:
+        raise ImportError(f"the pink_barrier baseline needs the QP solver '{solver}' (pip install {solver}; "
+                          f"installed: {', '.join(qpsolvers.available_solvers) or 'none'})")
     return pink, barriers, limits, tasks
 
 
@@ -82,12 +84,12 @@ def run_pink_barrier(sc: Scenario, progress: Callable[[int], None] | None = None
         The run, method "pink_barrier".
 
     Raises:
-        ImportError: pink, qpsolvers or daqp is not installed.
+        ImportError: pink, qpsolvers or the solver (daqp) is not installed.
     """
-    pink, barriers, limits, tasks = _import_pink()
+    p = params or PinkParams()
+    pink, barriers, limits, tasks = _import_pink(p.solver)
     from pink.exceptions import NoSolutionFound
 
-    p = params or PinkParams()
     robot = sc.robot
     planner = sc.planner()  # its limit() and field: the same rules and distances as the other methods
     field_ = planner.field
@@ -101,7 +103,8 @@ def run_pink_barrier(sc: Scenario, progress: Callable[[int], None] | None = None
     # configuration gets its own data for it
     gm = field_.geom_model
     conf = pink.Configuration(model, model.createData(), q, collision_model=gm)
-    frame = tasks.FrameTask(robot.tip_frame, position_cost=p.position_cost, orientation_cost=p.orientation_cost)
+    frame = tasks.FrameTask(robot.tip_frame, position_cost=p.position_cost,
+                            orientation_cost=0.0 if robot.task == "position" else p.orientation_cost)
     posture = tasks.PostureTask(cost=p.posture_cost)
     posture.set_target(q)
     lims = [limits.ConfigurationLimit(model),
@@ -117,7 +120,8 @@ def run_pink_barrier(sc: Scenario, progress: Callable[[int], None] | None = None
         if progress:
             progress(t)
         conf.update(q)
-        frame.set_target(traj.reference(t + 1))
+        frame.set_target(_target(robot.task, traj.reference(t + 1), conf.get_transform_frame_to_world(
+            robot.tip_frame)))
         try:
             v = pink.solve_ik(conf, [frame, posture], dt, solver=p.solver, damping=p.damping, limits=lims,
                               barriers=bars, safety_break=False)
@@ -134,6 +138,18 @@ def run_pink_barrier(sc: Scenario, progress: Callable[[int], None] | None = None
         if hit:
             return rec.result(collision_step=t, contact=h_contact)
     return rec.result()
+
+
+def _target(task: str, ref, tip: pin.SE3) -> pin.SE3:
+    """The frame task's target for a task reference: the pose; a position with the tip's current orientation
+    (not weighted); (x, y, angle) as a rotation about z at the tip's height (planar arms move in z = const)."""
+    if task == "pose":
+        return ref
+    if task == "position":
+        return pin.SE3(tip.rotation, np.asarray(ref, dtype=float))
+    c, s = np.cos(ref[2]), np.sin(ref[2])
+    return pin.SE3(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]),
+                   np.array([ref[0], ref[1], tip.translation[2]]))
 
 
 def _barrier_active(barrier, conf, dt: float, dq: np.ndarray) -> bool:
