@@ -37,6 +37,8 @@ setup(
     description="CTS obstacle-avoiding redundancy resolution and a Barrett WAM CAN driver",
     license="BSD-3-Clause",
     tests_require=["pytest"],
+    # cts_eval's pink_barrier baseline; the same pins as requirements-eval.txt (tools/setup.sh --tests installs it)
+    extras_require={"eval": ["pin-pink==4.4.0", "qpsolvers==4.13.0", "daqp==0.11.0"]},
     # python-can finds backends by this group: can.Bus(interface="sim", ...) is the simulated WAM (cts_ros.wam.bus)
     entry_points={"console_scripts": ENTRY_POINTS, "can.interface": ["sim = cts_ros.wam.bus:SimBus"]},
 )

@@ -4,6 +4,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# setup.sh --tests installed the eval extra (pink): its tests must run, not skip
+export CTS_ROS_REQUIRE_EVAL=1
 # lint first: configured once in ruff.toml
 .venv/bin/ruff check .
 .venv/bin/colcon build --base-paths . --build-base build --install-base install >/dev/null

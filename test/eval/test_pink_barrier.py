@@ -1,11 +1,16 @@
 """The pink_barrier baseline (issue 11): on a case where task motion alone hits the pole, pink's collision barrier
 holds the arm's clearance above its margin; the same QP without the barrier comes closer (and collides)."""
+import os
+
 import numpy as np
 import pytest
 
 from cts_ros.core.scenario import load_scenario
 
-pytest.importorskip("pink", reason="the pink_barrier baseline is an optional extra (pip install .[eval])")
+# tools/test.sh (the README's test command, CI) installs the extra and sets CTS_ROS_REQUIRE_EVAL: there a missing
+# pink is a failure, not a skip
+if not os.environ.get("CTS_ROS_REQUIRE_EVAL"):
+    pytest.importorskip("pink", reason="the pink_barrier baseline is an optional extra (pip install .[eval])")
 
 from cts_ros.eval.pink_barrier import PinkParams, run_pink_barrier  # noqa: E402
 
