@@ -1,13 +1,13 @@
 """``start_task`` from away: the scenario's task, after an approach on a joint path to its start.
 
 A real arm, like the simulated WAM, starts at its home pose, not at the scenario's start. The approach is a
-joint-space path there at ``approach_velocity``, swept-checked whole before it moves and each step again while it
-moves (the obstacles may move meanwhile).
+joint-space path there: a joint move (``moves.JointMove``: each straight leg a time-optimal, jerk-limited ruckig
+profile from rest to rest, its velocity capped at ``approach_velocity``), swept-checked whole before it moves,
+again whenever the obstacles change (braking to rest if the rest would collide), and each step while it moves.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -15,11 +15,12 @@ import numpy as np
 from ..core.distance import DistanceField, Obstacle, copy_obstacles
 from ..core.model import Robot
 from ..core.strategy import CTSParams
+from .moves import MOVE_CLEARANCE, MOVE_FOLLOW, JointMove, MoveLimits
 
-APPROACH_CLEARANCE = 0.01  # m: the approach path keeps at least this H* (the driver tracks it closely)
-# rad: the approach advances only while the measured arm follows within this (a driver that rejects commands, e.g.
-# an arm not yet activated, must not let the command run ahead and then jump); at most max_tracking_error / 2
-APPROACH_FOLLOW = 0.03
+# the approach is a joint move (moves.py): its path keeps MOVE_CLEARANCE, it advances while the arm follows within
+# MOVE_FOLLOW (the names below are the approach's since before the moves)
+APPROACH_CLEARANCE = MOVE_CLEARANCE
+APPROACH_FOLLOW = MOVE_FOLLOW
 APPROACH_VIA_OFFSETS = (0.8, -0.8, 1.2, -1.2, 0.4, -0.4)  # rad on joint 1, tried in this order
 AT_START = 1e-3  # rad: an arm this close to the scenario's start (every joint) runs the scenario's own task
 
@@ -39,30 +40,29 @@ class TaskSpec:
 class Approach:
     """A joint path to ``q_target`` (the scenario's start), then ``then(q)``, the task.
 
-    ``plan`` finds the path and cuts it into straight segments of whole ticks; ``command(t)`` is then the
-    command after approach step t, or None once the arm is at ``q_target`` (exactly).
+    ``plan`` finds the path and makes it a joint move (``move``), whose last command is ``q_target`` exactly.
     """
 
     q_target: np.ndarray
     then: Callable[[np.ndarray], Any]
-    segments: list[tuple[np.ndarray, np.ndarray, int]] = field(default_factory=list)  # (from, to, ticks)
-    segment: int = 0  # the one being executed
+    move: JointMove | None = None
 
     @property
     def steps(self) -> int:
         """Ticks of the whole path."""
-        return sum(n for *_, n in self.segments)
+        return 0 if self.move is None else self.move.total_ticks
 
     def plan(self, robot: Robot, obstacles: Sequence[Obstacle], params: CTSParams, q_from: np.ndarray,
-             step: np.ndarray) -> str | None:
-        """Plan the path from ``q_from``, cut into straight segments of whole ticks.
+             limits: MoveLimits, dt: float) -> str | None:
+        """Plan the path from ``q_from`` and its profiles.
 
         Args:
             robot: the controller's robot.
             obstacles: the current obstacle set (copied).
             params: the knobs (the path keeps collision_margin + APPROACH_CLEARANCE).
             q_from: the current command.
-            step: (n,) the most rad per tick per joint (the fastest joint at it).
+            limits: the move's limits (scaled; the velocity capped at approach_velocity).
+            dt: the control period, s.
 
         Returns:
             None when planned, else why there is no approach.
@@ -74,30 +74,12 @@ class Approach:
         if path is None:
             return ("approach: every joint path tried to the scenario's start (straight, or via the base joint "
                     "turned aside) collides: holding")
-        self.segments = [(a, b, max(1, math.ceil(float(np.max(np.abs(b - a) / step)))))
-                         for a, b in zip(path, path[1:])]
-        self.segment = 0
+        self.move = JointMove("approach", path, limits, dt, then=self.then)
+        try:
+            self.move.plan()
+        except ValueError as exc:
+            return f"approach: {exc}"
         return None
-
-    def command(self, t: int) -> np.ndarray | None:
-        """The command after approach step ``t``.
-
-        Args:
-            t: the approach steps done.
-
-        Returns:
-            The next command, or None: the path is done (the last command was ``q_target`` exactly).
-        """
-        q_from, q_to, n = self.segments[self.segment]
-        done_before = sum(m for *_, m in self.segments[:self.segment])
-        if t - done_before >= n:
-            if self.segment + 1 >= len(self.segments):
-                return None
-            self.segment += 1
-            done_before += n
-            q_from, q_to, n = self.segments[self.segment]
-        i = t - done_before + 1
-        return q_to.copy() if i >= n else q_from + i / n * (q_to - q_from)
 
 
 def approach_path(robot: Robot, obstacles: Sequence[Obstacle], params: CTSParams, q_from: np.ndarray,

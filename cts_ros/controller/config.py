@@ -9,7 +9,7 @@ task_speed = 0.05.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,11 @@ NODE_DEFAULTS: dict[str, Any] = {
     "task_angular_speed": 0.5,  # rad/s about the geodesic axis
     "max_joint_velocity": 1.0,  # rad/s: one number (every joint) or one per joint; the planner uses min(this, URDF)
     "approach_velocity": 0.3,  # rad/s, fastest joint of the start_task approach line (capped by max_joint_velocity)
+    "max_joint_acceleration": 1.0,  # rad/s^2 (one number or one per joint): joint moves and the approach
+    "max_joint_jerk": 5.0,  # rad/s^3 (one number or one per joint)
+    "home_position": None,  # ~/go_home's pose, one value per joint; None: the robot's (HOME_POSITIONS, else zeros)
+    "task_timing": "smooth",  # goal_pose tasks: 'smooth' (ramps, task_ramp_time) or 'paper' (constant xdot)
+    "task_ramp_time": 0.5,  # s: a smooth task reaches its speed from rest (and stops) in this time
     "max_tracking_error": 0.1,  # rad: |q_measured - q_commanded| above this during a task aborts it (fault)
     # m: a step whose swept path comes within collision_margin + this of an obstacle is not sent (hold,
     # no_solution): room for a real arm's tracking overshoot when the command stops at the obstacle; 0: off
@@ -57,6 +62,9 @@ NODE_DEFAULTS: dict[str, Any] = {
     "host_check": True,
 }
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
+# the robots' home poses (the default home_position): the WAM's rest pose, J4 at its 3.1 limit (it rests at 3.13)
+HOME_POSITIONS = {"wam7": [0.0, -2.0, 0.0, 3.1, 0.0, 0.0, 0.0]}
+TASK_TIMINGS = ("paper", "smooth")
 PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
 
 _INF = math.inf
@@ -80,6 +88,16 @@ INFO_NODE: dict[str, tuple] = {
                            True),
     "approach_velocity": ("double", "speed of the fastest joint on the approach to start_task's start, rad/s "
                           "(from the next approach)", (0.0, _INF), False),
+    "max_joint_acceleration": ("any", "joint acceleration limit of joint moves (go_home, joint_goal) and the "
+                               "approach, rad/s^2 (one number or one per joint; from the next move)", None, False),
+    "max_joint_jerk": ("any", "joint jerk limit of joint moves and the approach, rad/s^3 (one number or one per "
+                       "joint; from the next move)", None, False),
+    "home_position": ("any", "~/go_home's joint positions, one per joint within the joint limits; empty: the "
+                      "robot's home (from the next move)", None, False),
+    "task_timing": ("string", "goal_pose tasks: smooth (bounded acceleration, no velocity step at start and end) "
+                    "or paper (constant xdot; start_task's scenario always) (from the next task)", None, False),
+    "task_ramp_time": ("double", "smooth task timing: seconds to reach the task speed from rest and to stop "
+                       "(from the next task)", (0.0, 60.0), False),
     "max_tracking_error": ("double", "a task is aborted when the measured arm is farther than this from the "
                            "command, rad (at once)", (0.0, _INF), False),
     "stop_clearance": ("double", "a step whose swept path comes within collision_margin + this of an obstacle is "
@@ -132,7 +150,8 @@ PARAM_INFO: dict[str, tuple] = {**INFO_NODE, **{k: (*v, False) for k, v in INFO_
 # task or an approach starts
 LIVE_AT_ONCE = ("max_tracking_error", "stop_clearance", "state_timeout", "obstacle_tolerance",
                 "goal_position_tolerance", "goal_orientation_tolerance")
-LIVE_NEXT_TASK = ("task_speed", "task_angular_speed", "approach_velocity", "start_lead_steps", *CTS_KNOBS)
+LIVE_NEXT_TASK = ("task_speed", "task_angular_speed", "approach_velocity", "start_lead_steps", "max_joint_acceleration",
+                  "max_joint_jerk", "home_position", "task_timing", "task_ramp_time", *CTS_KNOBS)
 
 
 def _float(name: str, v: Any, lo: float | None = None, lo_open: bool = True) -> float:
@@ -176,6 +195,21 @@ def _per_joint(name: str, v: Any, n: int) -> np.ndarray:
     if len(v) != n:
         raise ConfigError(f"{name} must be one number or a list of {n} (one per joint; got {len(v)} values)")
     return np.array([_float(f"{name}[{i}]", x, 0.0) for i, x in enumerate(v)])
+
+
+def _home(v: Any, robot: Robot) -> np.ndarray:
+    """home_position: one finite value per joint within the joint limits (None / []: the robot's home)."""
+    if v is None or (isinstance(v, (list, tuple)) and len(v) == 0):
+        v = HOME_POSITIONS.get(robot.name, np.clip(np.zeros(robot.n), robot.lower, robot.upper).tolist())
+    if isinstance(v, (str, bytes, dict)) or not hasattr(v, "__len__") or len(v) != robot.n:
+        raise ConfigError(f"home_position must be a list of {robot.n} numbers, one per joint (got {v!r})")
+    q = np.array([_float(f"home_position[{i}]", x) for i, x in enumerate(v)])
+    out = [f"[{i}] {x:.4g} outside [{lo:.4g}, {hi:.4g}]" for i, (x, lo, hi) in enumerate(zip(q, robot.lower,
+                                                                                            robot.upper))
+           if not lo <= x <= hi]
+    if out:
+        raise ConfigError(f"home_position outside the joint limits: {', '.join(out)}")
+    return q
 
 
 def _str(name: str, v: Any) -> str:
@@ -287,6 +321,11 @@ class ControllerConfig:
     start_lead_steps: int
     params: CTSParams
     host_check: bool = True
+    max_joint_acceleration: np.ndarray = field(default_factory=lambda: np.ones(1))  # (n,) rad/s^2
+    max_joint_jerk: np.ndarray = field(default_factory=lambda: np.full(1, 5.0))  # (n,) rad/s^3
+    home_position: np.ndarray = field(default_factory=lambda: np.zeros(1))  # (n,) rad
+    task_timing: str = "smooth"
+    task_ramp_time: float = 0.5
 
     @property
     def dt(self) -> float:
@@ -377,7 +416,16 @@ class ControllerConfig:
             start_lead_steps=_int_range("start_lead_steps", v["start_lead_steps"], 0, 10**9),
             params=params,
             host_check=_bool("host_check", v["host_check"]),
+            max_joint_acceleration=_per_joint("max_joint_acceleration", v["max_joint_acceleration"], robot.n),
+            max_joint_jerk=_per_joint("max_joint_jerk", v["max_joint_jerk"], robot.n),
+            home_position=_home(v["home_position"], robot),
+            task_timing=_str("task_timing", v["task_timing"]),
+            task_ramp_time=_float("task_ramp_time", v["task_ramp_time"], 0.0, lo_open=False),
         )
+        if cfg.task_timing not in TASK_TIMINGS:
+            raise ConfigError(f"task_timing must be 'paper' or 'smooth' (got '{cfg.task_timing}')")
+        if cfg.task_ramp_time > 60.0:
+            raise ConfigError(f"task_ramp_time must be <= 60 s (got {cfg.task_ramp_time:g})")
         if cfg.decision_worker not in ("process", "thread"):
             raise ConfigError(f"decision_worker must be 'process' or 'thread' (got '{cfg.decision_worker}')")
         if cfg.loop_wake_ahead >= cfg.dt:

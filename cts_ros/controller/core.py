@@ -32,9 +32,11 @@ from ..core.distance import DistanceField
 from ..core.model import Robot
 from ..core.strategy import Planner
 from ..core.trajectory import LineTrajectory, error_norms
-from .approach import APPROACH_FOLLOW, Approach
+from .approach import Approach, TaskSpec
 from .config import ControllerConfig
 from .inputs import task_line, task_point
+from .move_loop import MoveLoop
+from .moves import MoveRequest
 from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
 from .status import MOVING, Mode, Phase, Status
 from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, copy_obstacles, make_worker
@@ -44,7 +46,7 @@ from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, 
 SETTLE_TIMEOUT = 5.0
 
 
-class ControlCore:
+class ControlCore(MoveLoop):
     """Everything the control loop does per tick, independent of ROS.
 
     Inputs arrive from other threads through the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the
@@ -107,7 +109,7 @@ class ControlCore:
         self.mode = Mode.IDLE
         self.phase = Phase.NONE
         self.fault = False
-        self._approach: Approach | None = None  # phase APPROACH: the path being executed
+        self._init_moves()
         self._settle_from = 0  # phase SETTLING: the tick the task's last step was sent
         self._q_now: np.ndarray | None = None  # the measured position this tick
         self._abort_reason = ""  # mode 'fault': why the task was aborted
@@ -119,6 +121,7 @@ class ControlCore:
         self._idle_every = max(1, int(cfg.rate_hz / 10))
         self._dirty = True
         self.status.obstacles = copy_obstacles(self.field.obstacles)
+        self.obstacle_snapshot = (self.version, self.status.obstacles)
         self._start_goal = start_goal
         self.worker: WorkerBase = make_worker(cfg, factory, lambda: self.ticks, sim_time)
         self.worker.start()  # now, not in a tick: spawning a process takes a while
@@ -238,7 +241,7 @@ class ControlCore:
                     f"{self.cfg.max_tracking_error:g} rad)")
         if not self.obstacles_known and self._pending_obstacles is None:
             return "no obstacles message yet (obstacle_shapes have no initial poses)"
-        return None
+        return self._move_running()
 
     # --- one control tick (loop thread) ----------------------------------------------------------------
     def tick(self, now: float, wall: float | None = None) -> np.ndarray | None:
@@ -284,7 +287,7 @@ class ControlCore:
             except Exception as exc:  # noqa: BLE001 - keep the previous set
                 s.rejected_obstacles += 1
                 s.reason = f"obstacles rejected: {type(exc).__name__}: {exc}"
-        if stop:
+        if stop and not self._stop_move():
             self._cancel("stopped")
         if goal is not None:
             try:
@@ -380,6 +383,8 @@ class ControlCore:
         self._dirty = True
         self.status.obstacle_version = self.version
         self.status.obstacles = copy_obstacles(self.field.obstacles)
+        self.obstacle_snapshot = (self.version, self.status.obstacles)  # one assignment: read whole by any thread
+        self._recheck_move()
         if self.mode in MOVING and self._task_running():
             # anticipations made against the old set are void; an active self motion is checked again (an
             # approach checks each of its steps against the current set itself, and has no job)
@@ -403,63 +408,24 @@ class ControlCore:
         elif self.phase is Phase.RECHECK:
             self.phase = Phase.RUNNING
 
-    def _start_approach(self, ap: Approach) -> None:
-        """A joint path q_cmd -> ap.q_target at approach_velocity, swept-checked whole before moving."""
-        self._take_next_params()
-        s = self.status
-        self.worker.cancel()
-        self.traj = self.planner = None
-        self.period = None
-        self.phase, self._approach = Phase.NONE, None
-        # the fastest joint at approach_velocity, none above its own max_joint_velocity
-        step = np.minimum(self.cfg.approach_velocity, self.cfg.max_joint_velocity) / self.cfg.rate_hz
-        why = ap.plan(self.robot, self.field.obstacles, self.cfg.params, self.q_cmd.copy(), step)
-        if why is not None:
-            self._finish(Mode.NO_SOLUTION, why)
-            return
-        self.phase, self._approach = Phase.APPROACH, ap
-        self.t = 0
-        self.mode = Mode.TRACKING
-        s.phase, s.steps, s.step, s.reason, s.goal_reached = "approach", ap.steps, 0, "", False
-        s.position_error = s.orientation_error = math.nan
-        s.traj = None
-
-    def _approach_step(self) -> np.ndarray:
-        q, s = self.q_cmd, self.status
-        q_next = self._approach.command(self.t)
-        if q_next is None:
-            # at the start (q_cmd is q_target exactly): hand over to the scenario's own task, holding this tick
-            then = self._approach.then
-            self.phase, self._approach = Phase.NONE, None
-            self._start_task(then(q))
-            return q
-        if not s.tracking_error <= min(APPROACH_FOLLOW, 0.5 * self.cfg.max_tracking_error):
-            s.reason = (f"approach: waiting for the arm to follow (|q_measured - q_commanded| = "
-                        f"{s.tracking_error:.3g} rad)")
-            return q
-        s.reason = ""
-        # every step again: the obstacles may have moved since the path was checked
-        hit, _, h = self.field.swept_collision(q, q_next)
-        s.hstar = h
-        if hit:
-            self._finish(Mode.NO_SOLUTION, f"approach: the next step would collide (H* = {h:.3g} m): holding")
-            return q
-        self.t += 1
-        s.step = self.t
-        return q_next
-
     def _start_task(self, goal: Any) -> None:
         """A new task: ``goal`` is an Approach, a TaskSpec or an SE3 goal pose (a line from the tip)."""
         if isinstance(goal, Approach):
             self._start_approach(goal)
             return
-        self.phase, self._approach = Phase.NONE, None
+        if isinstance(goal, MoveRequest):
+            self._start_move(goal)
+            return
+        self.phase, self._move = Phase.NONE, None
         self._take_next_params()
         note = self.worker.recover()  # a failure during an earlier task must not fail this one
         if note:
             self.events.append(("warn", note))
         r = self.robot
         self.traj = task_line(r, self.q_cmd, goal, self.cfg)
+        if self.cfg.task_timing == "smooth" and not isinstance(goal, TaskSpec):
+            # a goal_pose: ramps from and to rest (task_ramp_time); a TaskSpec (start_task's scenario): the paper's
+            self.traj = self.traj.smooth(self.cfg.task_ramp_time, self.cfg.dt)
         self.goal, n = self.traj.goal, self.traj.steps
         # its step limits are the per-joint velocity limits (velocity_limited) x dt x velocity_limit_scale (<= 0.999,
         # ControllerConfig), so a planned step never reaches max_step and the safety filter never clips one
@@ -473,14 +439,14 @@ class ControlCore:
         self.phase = Phase.RUNNING if go else Phase.PLANNING
         s = self.status
         s.goals_accepted += 1
-        s.phase = "task"
-        s.steps, s.step, s.reason, s.goal_reached = n, 0, "", False
+        s.phase = s.motion = "task"
+        s.steps, s.step, s.reason, s.goal_reached, s.progress = n, 0, "", False, 0.0
         s.position_error = s.orientation_error = math.nan
         s.traj = self.traj
         self._post()
 
     def _cancel(self, reason: str) -> None:
-        self.phase, self._approach = Phase.NONE, None
+        self.phase, self._move = Phase.NONE, None
         self.worker.cancel()
         self.traj = self.planner = None
         self.period = None
@@ -488,7 +454,7 @@ class ControlCore:
         self.status.reason = reason
 
     def _finish(self, mode: Mode, reason: str) -> None:
-        self.phase, self._approach = Phase.NONE, None
+        self.phase, self._move = Phase.NONE, None
         self.worker.cancel()
         self.period = None
         self.mode = mode
@@ -496,8 +462,8 @@ class ControlCore:
 
     def _step(self) -> np.ndarray:
         """One tick of a running task (approach, task or settle): the next command (q_cmd: hold)."""
-        if self.phase is Phase.APPROACH:
-            return self._approach_step()
+        if self.phase in (Phase.APPROACH, Phase.MOVE):
+            return self._move_step()
         pl, s, q = self.planner, self.status, self.q_cmd
         st = pl.evaluate(q)
         s.st = st
@@ -564,6 +530,7 @@ class ControlCore:
         self.mode = Mode.SELF_MOTION if out.self_motion else Mode.TRACKING
         self.t += 1
         s.step = self.t
+        s.progress = self.t / pl.traj.steps
         if self.t >= pl.traj.steps:
             self._trajectory_sent(self.robot.tip_pose(out.q_next))
         return out.q_next

@@ -29,7 +29,8 @@ class Phase(Enum):
     """Where a task is (internal; ``Status.phase`` is the published part). One field in place of four flags."""
 
     NONE = "none"  # no task: idle, or finished (done, no_solution, fault)
-    APPROACH = "approach"  # the joint path to start_task's start
+    APPROACH = "approach"  # the joint path to start_task's start (a joint move)
+    MOVE = "move"  # a joint move: ~/go_home or ~/joint_goal (moves.JointMove), until the measured arm is there
     PLANNING = "planning"  # a CTS task waits at its start until the worker has planned start_lead_steps ahead
     RUNNING = "running"  # a task's steps are being sent
     RECHECK = "recheck"  # running, its active self motion being rolled out again against new obstacles (held)
@@ -54,7 +55,10 @@ class Status:
     position_error: float = math.nan
     orientation_error: float = math.nan
     goal_reached: bool = False
-    phase: str = ""  # "approach" (joint line to the start_task's start) or "task" while a task runs
+    # "approach" (joint path to the start_task's start), "move" (~/go_home, ~/joint_goal) or "task" while one runs
+    phase: str = ""
+    motion: str = ""  # what runs or ran last: "task", "approach", "go_home" or "joint_goal"
+    progress: float = 0.0  # fraction of the motion's commands sent (a task's steps, a move's ticks), 0..1
     self_motion_periods: int = 0
     decisions: int = 0
     rechecks: int = 0

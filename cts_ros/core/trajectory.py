@@ -8,15 +8,21 @@
   is available.
 - position: only the position line.
 
+Timing: the paper's constant per-step velocity (``scaling`` None), or a time scaling s(t) along the same line
+(``smooth_scaling``: the same cruise speed, reached from rest and brought back to rest with bounded acceleration, so
+a task starts and ends without a velocity step; it takes the ramp time longer).
+
 The step-s reference and its per-step task velocity (world-aligned [v; w], or (dx, dy, dtheta)) are what the
 resolved-rate loop tracks; ``error`` gives the closed-loop correction term (gain 0 = the paper's open loop).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from ruckig import DurationDiscretization, InputParameter, Result, Ruckig, Trajectory
 
 
 @dataclass
@@ -24,18 +30,26 @@ class LineTrajectory:
     """A straight task-space line from ``start`` to ``goal`` in ``steps`` equal steps (the paper's tasks): position
     linear, orientation along the geodesic.
 
+    ``scaling``: s(t) at steps 0..steps (0 to 1, see ``smooth_scaling``) in place of the paper's t / steps.
+
     Raises:
-        ValueError: fewer than 1 step, or an unknown ``angle_path``.
+        ValueError: fewer than 1 step, an unknown ``angle_path``, or a scaling that is not steps + 1 values from 0
+            to 1.
     """
     task: str  # 'pose' | 'position' | 'planar'
     start: pin.SE3 | np.ndarray
     goal: pin.SE3 | np.ndarray
     steps: int
     angle_path: str = "as_given"
+    scaling: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.steps < 1:
             raise ValueError("a trajectory needs at least 1 step")
+        if self.scaling is not None:
+            sc = self.scaling = np.asarray(self.scaling, dtype=float)
+            if sc.shape != (self.steps + 1,) or sc[0] != 0.0 or sc[-1] != 1.0 or np.any(np.diff(sc) < 0):
+                raise ValueError("a scaling is steps + 1 values rising from 0 to 1")
         if self.task == "pose":
             self._p0 = self.start.translation.copy()
             self._dp = self.goal.translation - self._p0
@@ -43,6 +57,7 @@ class LineTrajectory:
             self._axis = pin.log3(self._R0.T @ self.goal.rotation)  # body-frame rotation vector
             self._w = self._R0 @ self._axis / self.steps  # world angular velocity per step
             self._vel = np.concatenate([self._dp / self.steps, self._w])
+            self._full = np.concatenate([self._dp, self._R0 @ self._axis])  # the whole line's [dp; w]
         else:
             x0 = np.asarray(self.start, dtype=float)
             x1 = np.asarray(self.goal, dtype=float).copy()
@@ -52,6 +67,7 @@ class LineTrajectory:
                 raise ValueError("angle_path must be 'as_given' or 'shortest'")
             self._x0, self._dx = x0, x1 - x0
             self._vel = self._dx / self.steps
+            self._full = self._dx
 
     @property
     def length(self) -> float:
@@ -67,7 +83,10 @@ class LineTrajectory:
         Returns:
             An SE3 pose (task 'pose') or a task vector.
         """
-        s = min(max(t, 0), self.steps) / self.steps
+        if self.scaling is None:
+            s = min(max(t, 0), self.steps) / self.steps
+        else:
+            s = float(np.interp(t, np.arange(self.steps + 1), self.scaling))
         if self.task == "pose":
             return pin.SE3(self._R0 @ pin.exp3(s * self._axis), self._p0 + s * self._dp)
         return self._x0 + s * self._dx
@@ -81,9 +100,26 @@ class LineTrajectory:
         Returns:
             (m,) velocity (world [v; w] for 'pose'); zero after the end.
         """
-        if t >= self.steps:
+        if t >= self.steps or t < 0:
             return np.zeros_like(self._vel)
+        if self.scaling is not None:
+            return self._full * (self.scaling[t + 1] - self.scaling[t])
         return self._vel.copy()
+
+    def smooth(self, ramp_time: float, dt: float) -> "LineTrajectory":
+        """The same line with ``smooth_scaling``: this line's speed, reached and left over ``ramp_time``.
+
+        Args:
+            ramp_time: s from rest to the speed (and back); 0: this trajectory (the paper's timing).
+            dt: s per step.
+
+        Returns:
+            The trajectory (``ramp_time`` more steps, about).
+        """
+        if ramp_time <= 0:
+            return self
+        sc = smooth_scaling(self.steps * dt, ramp_time, dt)
+        return LineTrajectory(self.task, self.start, self.goal, len(sc) - 1, self.angle_path, sc)
 
     def positions(self, num: int = 100) -> np.ndarray:
         """Sampled reference positions (for plots and markers).
@@ -98,6 +134,38 @@ class LineTrajectory:
         if self.task == "pose":
             return np.array([self.reference(t).translation for t in ts])
         return np.array([self.reference(t) for t in ts])
+
+
+def smooth_scaling(duration: float, ramp_time: float, dt: float) -> np.ndarray:
+    """A time scaling s(k dt), 0 -> 1 at rest at both ends: at most the speed 1 / duration (a line's paper speed),
+    acceleration at most that / ramp_time (a ruckig profile with no jerk limit: a trapezoid, or a triangle for a
+    line shorter than a ramp), sampled per step and ending on a step at s = 1 exactly.
+
+    Args:
+        duration: the paper's duration of the line, s (its steps x dt).
+        ramp_time: s from rest to the speed.
+        dt: s per step.
+
+    Returns:
+        (steps + 1,) s at each step.
+
+    Raises:
+        ValueError: a non-positive duration, ramp time or step.
+    """
+    if not (duration > 0 and ramp_time > 0 and dt > 0):
+        raise ValueError("smooth_scaling needs duration, ramp_time and dt > 0")
+    v = 1.0 / duration
+    inp = InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [1.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [v / ramp_time], [math.inf]
+    inp.duration_discretization = DurationDiscretization.Discrete
+    traj = Trajectory(1)
+    if Ruckig(1, dt).calculate(inp, traj) not in (Result.Working, Result.Finished):
+        raise ValueError("no time scaling for this line")
+    n = max(1, int(round(traj.duration / dt)))
+    s = np.array([traj.at_time(k * dt)[0][0] for k in range(n + 1)])
+    s[0], s[-1] = 0.0, 1.0
+    return np.maximum.accumulate(np.clip(s, 0.0, 1.0))
 
 
 def task_error(task: str, desired, actual) -> np.ndarray:

@@ -77,11 +77,14 @@ def test_approach_waits_while_the_arm_does_not_follow():
         assert core.status.phase == "approach"
         stuck = sim.q.copy()
         # the driver rejects the commands (e.g. the arm is not active yet): the measured arm stays put
-        for _ in range(200):
+        for _ in range(600):
             sim.now += core.cfg.dt
             core.on_joint_state(stuck, sim.now, sim.now)
             cmd = core.tick(sim.now, sim.now)
-        assert np.max(np.abs(cmd - stuck)) <= 0.03 + 0.3 / 500 + 1e-9  # the command did not run away from the arm
+        # the command did not run away from the arm: mid-leg it holds beyond half max_tracking_error (a driver's
+        # lag at speed is less; holding earlier would put velocity steps into a normal move)
+        assert np.max(np.abs(cmd - stuck)) <= 0.5 * core.cfg.max_tracking_error + 0.3 / 500 + 1e-9
+        assert np.array_equal(core.tick(sim.now + core.cfg.dt, sim.now + core.cfg.dt), cmd)  # holding
         assert "follow" in core.status.reason and core.status.phase == "approach"
         step_before = core.status.step
         sim.q = cmd.copy()  # the arm catches up: the approach goes on
