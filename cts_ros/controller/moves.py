@@ -1,9 +1,9 @@
 """Joint moves (``~/go_home``, ``~/joint_goal``, the approach to a scenario's start): time-optimal, jerk-limited
 joint motions from ``ruckig``, swept-collision-checked before they start and again whenever the obstacles change.
 
-A move is a sequence of straight joint legs, each a rest-to-rest ruckig profile with phase synchronization: every
-joint follows the same normalised profile, so the arm stays on the straight segment between the leg's ends, and
-the swept test of that segment (``DistanceField.swept_collision``, the planner's) covers the whole motion. The
+A move is a sequence of straight joint legs, each a rest-to-rest ruckig profile of the path parameter: every joint
+follows the same normalised profile, so the arm stays on the straight segment between the leg's ends, and the swept
+test of that segment (``DistanceField.swept_collision``, the planner's) covers the whole motion. The
 profile is sampled at the control ticks (its duration a whole number of ticks), so per tick the step, its change
 and the change of that stay within the velocity x dt, acceleration x dt^2 and jerk x dt^3 limits, and the last
 command of a leg is its end exactly.
@@ -22,7 +22,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 from ruckig import (ControlInterface, DurationDiscretization, InputParameter, Result, Ruckig, RuckigError,
-                    Synchronization, Trajectory)
+                    Trajectory)
 
 from ..core.distance import DistanceField
 from ..errors import InputError
@@ -37,7 +37,6 @@ MOVE_TOLERANCE = 0.01
 # the profiles run at this fraction of the limits, so that sampling and rounding never make a step that the safety
 # filter (max_step = max_joint_velocity / rate_hz) would clip; the planners use the same (velocity_limit_scale)
 LIMIT_SCALE = 0.999
-LINE_TOLERANCE = 1e-9  # rad: samples this close to a leg's chord are on it (phase synchronization held)
 
 
 @dataclass
@@ -55,55 +54,64 @@ class MoveLimits:
 
 
 class JointProfile:
-    """A time-optimal, jerk-limited joint motion sampled at the control ticks.
+    """A time-optimal, jerk-limited straight joint motion from ``q0`` to ``q1``, sampled at the control ticks.
 
-    Rest to rest from ``q0`` to ``q1`` (position interface), or, with ``v0``/``a0`` and ``brake``, from a moving
-    state to rest as fast as the limits allow (velocity interface). Phase-synchronised: every joint follows the
-    same normalised profile, so a rest-to-rest leg, and a brake from a state moving along a leg, stay on the line.
+    A ruckig profile of the path parameter s (0 -> 1, q = q0 + s (q1 - q0)), its limits each joint's limits over
+    its share of the motion: the arm stays on the straight segment (the swept test's path), and the joint that
+    needs longest runs at its own limits (what ruckig's phase synchronization gives, here by construction). ``brake``
+    gives the profile that brings the motion from a tick to rest as fast as the limits allow, on the same line.
 
     Args:
         q0: (n,) the start.
-        q1: (n,) the end (ignored when braking).
+        q1: (n,) the end.
         limits: the limits the profile keeps (already scaled).
         dt: the control period, s.
-        v0: (n,) the start velocity (braking).
-        a0: (n,) the start acceleration (braking).
-        brake: to rest from (q0, v0, a0).
 
     Raises:
-        ValueError: ruckig refused the input (a non-finite value, a non-positive limit).
+        ValueError: no profile (a non-finite value, a non-positive limit).
     """
 
-    def __init__(self, q0: np.ndarray, q1: np.ndarray | None, limits: MoveLimits, dt: float,
-                 v0: np.ndarray | None = None, a0: np.ndarray | None = None, brake: bool = False) -> None:
-        n = len(q0)
+    def __init__(self, q0: np.ndarray, q1: np.ndarray, limits: MoveLimits, dt: float,
+                 _from: tuple[float, float, float] | None = None) -> None:
         self.q0 = np.array(q0, dtype=float)
-        self.dt = dt
-        inp = InputParameter(n)
-        inp.current_position = self.q0.tolist()
-        inp.current_velocity = np.zeros(n).tolist() if v0 is None else np.asarray(v0, dtype=float).tolist()
-        inp.current_acceleration = np.zeros(n).tolist() if a0 is None else np.asarray(a0, dtype=float).tolist()
-        if brake:
-            inp.control_interface = ControlInterface.Velocity
-            inp.target_velocity = np.zeros(n).tolist()
-            inp.target_acceleration = np.zeros(n).tolist()
+        self.d = np.asarray(q1, dtype=float) - self.q0
+        self.dt, self.limits = dt, limits
+        moving = np.abs(self.d) > 0
+        self.ticks, self._traj, self._s_end = 0, None, 1.0
+        if not np.all(np.isfinite(self.d)):
+            raise ValueError("no joint profile: a non-finite position")
+        s0, v0, a0 = (0.0, 0.0, 0.0) if _from is None else _from
+        self.start = self.q0.copy() if _from is None else self._at(s0)  # the command before the first tick
+        if not np.any(moving) or (_from is not None and v0 == 0.0 and a0 == 0.0):
+            self._s_end = 1.0 if _from is None else s0
+            self.q1 = np.asarray(q1, dtype=float).copy() if _from is None else self.start.copy()
+            return
+        span = np.abs(self.d[moving])
+        inp = InputParameter(1)
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [s0], [v0], [a0]
+        if _from is None:
+            inp.target_position = [1.0]
         else:
-            inp.target_position = np.asarray(q1, dtype=float).tolist()
-        inp.max_velocity = limits.velocity.tolist()
-        inp.max_acceleration = limits.acceleration.tolist()
-        inp.max_jerk = limits.jerk.tolist()
-        inp.synchronization = Synchronization.Phase
+            inp.control_interface = ControlInterface.Velocity
+            inp.target_velocity, inp.target_acceleration = [0.0], [0.0]
+        inp.max_velocity = [float(np.min(limits.velocity[moving] / span))]
+        inp.max_acceleration = [float(np.min(limits.acceleration[moving] / span))]
+        inp.max_jerk = [float(np.min(limits.jerk[moving] / span))]
         inp.duration_discretization = DurationDiscretization.Discrete  # ends on a tick
-        self._traj = Trajectory(n)
+        traj = Trajectory(1)
         try:
-            res = Ruckig(n, dt).calculate(inp, self._traj)
+            res = Ruckig(1, dt).calculate(inp, traj)
         except RuckigError as exc:
             raise ValueError(f"no joint profile: {str(exc).strip()}") from None
         if res not in (Result.Working, Result.Finished):
             raise ValueError(f"no joint profile (ruckig: {res})")
-        self.ticks = int(round(self._traj.duration / dt))  # ticks until at rest (0: already there)
-        end = self._traj.at_time(self._traj.duration)[0]
-        self.q1 = np.array(end if brake else q1, dtype=float)
+        self._traj = traj
+        self.ticks = int(round(traj.duration / dt))  # ticks until at rest
+        self._s_end = 1.0 if _from is None else float(traj.at_time(traj.duration)[0][0])
+        self.q1 = np.asarray(q1, dtype=float).copy() if _from is None else self._at(self._s_end)
+
+    def _at(self, s: float) -> np.ndarray:
+        return self.q0 + s * self.d
 
     @property
     def duration(self) -> float:
@@ -121,29 +129,25 @@ class JointProfile:
         """
         if k >= self.ticks:
             return self.q1.copy()
-        return np.array(self._traj.at_time(k * self.dt)[0])
+        return self._at(self._traj.at_time(k * self.dt)[0][0])
 
-    def state(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(position, velocity, acceleration) after tick ``k``."""
+    def brake(self, k: int) -> "JointProfile":
+        """The motion from tick ``k`` brought to rest as fast as the limits allow, on the same line.
+
+        Args:
+            k: the tick (its command is the brake's start).
+
+        Returns:
+            The braking profile (its ``q1`` where it comes to rest).
+        """
         if k >= self.ticks:
-            z = np.zeros(len(self.q0))
-            return self.q1.copy(), z, z.copy()
-        p, v, a = self._traj.at_time(k * self.dt)
-        return np.array(p), np.array(v), np.array(a)
+            return JointProfile(self.q0, self.q0 + self.d, self.limits, self.dt, (self._s_end, 0.0, 0.0))
+        s, v, a = (x[0] for x in self._traj.at_time(k * self.dt))
+        return JointProfile(self.q0, self.q0 + self.d, self.limits, self.dt, (s, v, a))
 
     def samples(self) -> np.ndarray:
         """(ticks + 1, n): the start and every command."""
-        return np.array([self.q0] + [self.command(k) for k in range(1, self.ticks + 1)])
-
-    def on_line(self) -> bool:
-        """Every sample lies on the chord q0 -> q1 (phase synchronization held)."""
-        d = self.q1 - self.q0
-        dd = float(d @ d)
-        pts = self.samples()
-        if dd == 0.0:
-            return bool(np.max(np.abs(pts - self.q0)) <= LINE_TOLERANCE)
-        s = np.clip((pts - self.q0) @ d / dd, 0.0, 1.0)
-        return bool(np.max(np.abs(self.q0 + s[:, None] * d - pts)) <= LINE_TOLERANCE)
+        return np.array([self.start] + [self.command(k) for k in range(1, self.ticks + 1)])
 
 
 def path_collision(f: DistanceField, profile_or_points: JointProfile | Sequence[np.ndarray], margin: float
@@ -161,7 +165,7 @@ def path_collision(f: DistanceField, profile_or_points: JointProfile | Sequence[
     """
     if isinstance(profile_or_points, JointProfile):
         p = profile_or_points
-        pts = [p.q0, p.q1] if p.on_line() else list(p.samples())
+        pts = [p.start, p.q1]  # it stays on this line
     else:
         pts = [np.asarray(q, dtype=float) for q in profile_or_points]
     for i, (a, b) in enumerate(zip(pts, pts[1:])):
@@ -294,8 +298,7 @@ class JointMove:
         Returns:
             The braking profile (now the move's).
         """
-        p, v, a = self.profile.state(self.k)
-        b = JointProfile(p, None, self.limits, self.dt, v, a, brake=True)
+        b = self.profile.brake(self.k)
         self.profile, self.k, self.braking = b, 0, why
         self.total_ticks = self.done_ticks + b.ticks
         return b
