@@ -45,6 +45,17 @@
                                 # home pose) first moves there on a swept-collision-checked joint line, its
                                 # fastest joint at this speed (none above its max_joint_velocity, so the driver
                                 # tracks the line itself); diagnostics phase: approach
+    # joint moves (~/go_home, ~/joint_goal) and the approach: a straight joint line, time-optimal within
+    # max_joint_velocity and these (ruckig), swept-collision-checked before it starts and again when the obstacles
+    # change (braking to rest if the rest would collide); see doc/parameters.md
+    max_joint_acceleration: 0.5  # rad/s^2, one number or one per joint (libbarrett's moveTo default)
+    max_joint_jerk: 2.0          # rad/s^3, one number or one per joint
+    home_position: [0.0, -2.0, 0.0, 3.1, 0.0, 0.0, 0.0]   # ~/go_home's target (J4 at its 3.1 limit; the
+                                                          # WAM rests at 3.13), within the joint limits
+    # goal_pose tasks: smooth (from rest to task_speed and back over task_ramp_time: bounded acceleration, no
+    # velocity step at start or end) or paper (the paper's constant per-step xdot). start_task's scenario: paper
+    task_timing: smooth
+    task_ramp_time: 0.5          # s
     # rad: a task (approach included) is aborted, the last command held and `fault` reported when the measured
     # arm is farther than this from the command on any joint (a driver that rejects commands, e.g. the pendant
     # not activated, or lags far behind). It does not resume by itself: once the arm follows again it moves at

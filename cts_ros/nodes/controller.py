@@ -7,7 +7,10 @@ Topics (relative names, so they follow the node's namespace and remappings):
   pub  joint_commands  std_msgs/Float64MultiArray     joint positions in joint_names order, one per control tick
   pub  /diagnostics    diagnostic_msgs/DiagnosticArray  state and key values, at diagnostics_rate_hz (>= 5 Hz)
   pub  ~/markers       visualization_msgs/MarkerArray obstacles, nearest-point segments, the task path
-  srv  ~/stop          std_srvs/Trigger               cancel the task and hold the current pose
+  srv  ~/stop          std_srvs/Trigger               cancel the task and hold the current pose (a joint move brakes)
+  srv  ~/go_home       std_srvs/Trigger               a joint move to home_position (refused with the reason)
+  sub  ~/joint_goal    sensor_msgs/JointState         a joint move to these positions, by joint name (a refusal:
+                                                      diagnostics goal_rejection)
 
 Time: the wall clock on a real arm; with ``use_sim_time`` (a simulated arm publishing ``/clock``) the loop ticks on
 the simulation's clock and every timeout, age and stamp is in simulated time, so a slow host changes how long a
@@ -45,6 +48,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ._cli import help_requested, print_help
 from ._markers import clearance_marker, obstacle_markers, path_marker
+from ._moves import MoveServices
 from ._executor import freeze_startup_objects, own_clock, spin_until_shutdown, unknown_overrides
 from ._params import SaysWhen, describe, refused
 from ._waitset import give_back_to_executor, take_from_executor, take_messages
@@ -74,7 +78,7 @@ def _fmt(x) -> str:
     return str(x)
 
 
-class ControllerNode(SaysWhen, Node):
+class ControllerNode(MoveServices, SaysWhen, Node):
     def __init__(self) -> None:
         super().__init__("controller")
         dyn = ParameterDescriptor(dynamic_typing=True)
@@ -135,6 +139,7 @@ class ControllerNode(SaysWhen, Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, reliable)
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS, reliable)
         self.create_service(Trigger, "~/stop", self._on_stop)
+        self._init_moves(reliable, make_robot)
         self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics)
         if cfg.markers_rate_hz > 0:
             self.create_timer(1.0 / cfg.markers_rate_hz, self._publish_markers)
@@ -408,7 +413,7 @@ class ControllerNode(SaysWhen, Node):
             "state": s.state, "reason": s.reason, "hstar": s.hstar, "gamma_h": s.gamma_h, "gamma_s": s.gamma_s,
             "w1": s.w1, "w1_prime": s.w1_prime, "behavior": s.behavior, "nearest_link": s.nearest_link,
             "phase": s.phase, "task_step": s.step, "task_steps": s.steps,
-            "task_progress": (s.step / s.steps) if s.steps else 0.0,
+            "task_progress": (s.step / s.steps) if s.steps else 0.0, "motion": s.motion, "progress": s.progress,
             "position_error": s.position_error, "orientation_error": s.orientation_error,
             "goal_reached": s.goal_reached, "self_motion_periods": s.self_motion_periods,
             "decisions": s.decisions, "rechecks": s.rechecks,
