@@ -58,7 +58,11 @@ MODULE_KEYS = {
     "pytest": "python3-pytest",
     "hypothesis": "python3-hypothesis",
 }
-NOT_KEYS = {"rclpy_lifecycle"}  # names that have been in package.xml and are no rosdep key
+NOT_KEYS = {"rclpy_lifecycle"}
+# modules that no rosdep key installs, each with why (requirements.txt installs them from PyPI): ruckig's Python
+# module is on PyPI only; rosdistro's `ruckig` (jazzy distribution.yaml, ros-jazzy-ruckig) is the C++ library
+# without its Python bindings, and rosdep's python.yaml has no ruckig rule
+NO_KEY = {"ruckig": "PyPI only (requirements.txt)"}  # names that have been in package.xml and are no rosdep key
 
 # dependency types that put a key on the machine when the code runs (and when the tests run)
 RUN_TYPES = {"depend", "exec_depend"}
@@ -150,7 +154,7 @@ def test_every_import_has_a_key_of_the_right_type(patterns, types):
     missing = {}
     for f in files:
         for mod in third_party_imports(f):
-            if key_for(mod) not in have:
+            if key_for(mod) not in have and mod not in NO_KEY:
                 missing.setdefault(mod, []).append(str(f.relative_to(ROOT)))
     assert not missing, f"imports with no key among {sorted(types)}: {missing}"
 
