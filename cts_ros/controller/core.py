@@ -8,6 +8,10 @@ is rolled out again against the new one (``rechecks``), the arm holding meanwhil
 decides afresh at that step. Decision latency: ticks from the start of a decision's computation to its result
 (``decision_latency_ticks``); ``decision_lead_ticks``: ticks the result was ready before the loop used it.
 
+Joint moves (``~/go_home``, ``~/joint_goal``) and the approach to start_task's start run as ruckig profiles
+(``moves``, ``move_loop.MoveLoop``, a mixin of this class). A goal_pose task runs with ``task_timing`` (smooth by
+default: ramps from and to rest); a TaskSpec (start_task's scenario) with the paper's constant per-step velocity.
+
 The loop integrates the *commanded* position (the usual resolved-rate scheme for position-controlled arms): the
 first command is the measured position, exactly; if it rests up to LIMIT_SLACK past the joint limits (the WAM home
 pose's J4), the following commands bring each such joint in at its velocity limit (max_step per tick, reported)
