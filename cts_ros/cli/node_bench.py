@@ -61,7 +61,8 @@ def controller_params(rate: float, sc, loop_priority: int, decision_worker: str,
         dist = float(np.linalg.norm(sc.goal.translation - sc.robot.tip_pose(sc.q0).translation))
         params.update(knobs, obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip()
                                               for o in sc.obstacles],
-                      task_speed=dist / (sc.steps * sc.params.dt))  # the scenario's duration in seconds
+                      task_speed=dist / (sc.steps * sc.params.dt),  # the scenario's duration in seconds
+                      task_timing="paper")  # and its constant per-step velocity (as cts_sim runs it)
     else:
         params["obstacle_shapes"] = []
     params.update(extra or {})

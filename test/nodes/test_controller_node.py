@@ -517,6 +517,7 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
         max_tracking_error=LOAD_TOLERANT_TRACKING,
         obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
         task_speed=dist * RATE / sc.steps,  # the scenario's step count: one tick per step
+        task_timing="paper",  # the scenario's own timing (goal_pose's default, smooth, ramps: more steps)
         **knobs)
     ctl = start("controller", "--params-file", str(params))
     wait_matched(probe, ctl)  # so that this probe sees the very first command
@@ -606,7 +607,7 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
         tmp / "c.yaml", robot="wam7", rate_hz=RATE, max_joint_velocity=DRIVER_VEL.tolist(), state_timeout=1.0,
         max_tracking_error=LOAD_TOLERANT_TRACKING,
         obstacle_shapes=[yaml.safe_dump(o.shape_dict(), default_flow_style=True).strip() for o in sc.obstacles],
-        task_speed=dist * RATE / sc.steps, **knobs)
+        task_speed=dist * RATE / sc.steps, task_timing="paper", **knobs)
     ctl = start("controller", "--params-file", str(params))
     wait_matched(probe, ctl)
     start("ideal_arm", "-p", "start_scenario:=wam_one_pole")
