@@ -12,6 +12,10 @@ null on success, else one phrase ('collision at step k', 'no collision-free solu
 ``self_motion`` periods count executed steps 0..T-1 (start/end inclusive), ``nearest_link`` periods count
 configurations 0..T (configuration i is the one after step i-1; 0 is the start), so the last ``nearest_link``
 period can end at T while no ``self_motion`` period ends after T-1.
+
+``--set task_timing=smooth`` (and ``task_ramp_time=SECONDS``, default 0.5) runs the task line with a smooth time
+scaling (``LineTrajectory.smooth``: the scenario's speed, reached from rest and brought to rest with bounded
+acceleration; the run takes the ramp time longer); ``paper`` (the default) is the paper's constant per-step xdot.
 """
 from __future__ import annotations
 
@@ -27,6 +31,36 @@ from ..core.scenario import load_scenario, scenario_names
 from ..core.strategy import METHODS, CTSParams, RunResult, run
 from ..errors import ScenarioError
 from .common import json_safe
+
+
+TIMING = {"task_timing": "paper", "task_ramp_time": 0.5}  # the task line's options (not CTS knobs)
+
+
+def split_timing(items: list[str]) -> tuple[list[str], str, float]:
+    """The ``--set`` items of the task timing (``task_timing``, ``task_ramp_time``) apart from the CTS knobs.
+
+    Returns:
+        (the other items, task_timing, task_ramp_time).
+
+    Raises:
+        ScenarioError: a task_timing other than paper or smooth, a ramp time that is not a number >= 0.
+    """
+    rest, timing = [], dict(TIMING)
+    for item in items:
+        key, _, value = item.partition("=")
+        if key in TIMING:
+            timing[key] = value
+        else:
+            rest.append(item)
+    if timing["task_timing"] not in ("paper", "smooth"):
+        raise ScenarioError(f"--set task_timing: '{timing['task_timing']}' is not paper or smooth")
+    try:
+        ramp = float(timing["task_ramp_time"])
+    except ValueError:
+        raise ScenarioError(f"--set task_ramp_time: '{timing['task_ramp_time']}' is not a number") from None
+    if not ramp >= 0 or ramp > 60:
+        raise ScenarioError(f"--set task_ramp_time: must be in [0, 60] s (got {ramp:g})")
+    return rest, timing["task_timing"], ramp
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -120,7 +154,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         sc = load_scenario(args.scenario)
-        planner = sc.planner(args.method, **parse_overrides(args.set))  # Planner validates the overrides
+        items, timing, ramp = split_timing(args.set)
+        planner = sc.planner(args.method, **parse_overrides(items))  # Planner validates the overrides
+        if timing == "smooth":
+            planner.traj = planner.traj.smooth(ramp, planner.p.dt)
     except (ScenarioError, ValueError) as exc:
         print(f"cts_sim: error: {exc}", file=sys.stderr)
         return 2
@@ -142,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     if bar is not None:
         bar.close()
     m = metrics(sc.name, res, planner.p)
+    if timing == "smooth":  # only then: the default output keeps its keys
+        m["task_timing"], m["task_ramp_time"] = timing, ramp
     if args.out:
         try:
             write_outputs(args.out, sc, res, m)

@@ -252,3 +252,23 @@ def test_limits_are_scaled_below_the_safety_filter():
     lim = LIM.scaled(np.full(7, 0.3))
     assert np.allclose(lim.velocity, np.minimum(LIM.velocity, 0.3) * LIMIT_SCALE)
     assert np.allclose(lim.acceleration, LIM.acceleration * LIMIT_SCALE)
+
+
+def test_cts_sim_runs_a_scenario_with_smooth_task_timing(capsys):
+    """cts_sim --set task_timing=smooth: the scenario's line with the ramps (the ramp time longer), still a
+    success; the default output has no timing keys (paper); a bad value is refused (exit 2)."""
+    import json
+
+    from cts_ros.cli.sim import main
+
+    assert main(["planar_point", "--json", "--no-progress", "--set", "task_timing=smooth",
+                 "--set", "task_ramp_time=0.5"]) == 0
+    smooth = json.loads(capsys.readouterr().out)
+    assert main(["planar_point", "--json", "--no-progress"]) == 0
+    paper = json.loads(capsys.readouterr().out)
+    sc = load_scenario("planar_point")
+    assert paper["steps"] == sc.steps and "task_timing" not in paper
+    assert smooth["success"] and smooth["task_timing"] == "smooth"
+    assert abs(smooth["steps"] - (sc.steps + 0.5 / sc.params.dt)) <= 2
+    assert main(["planar_point", "--json", "--set", "task_timing=fast"]) == 2
+    assert "not paper or smooth" in capsys.readouterr().err
