@@ -31,6 +31,7 @@ class MoveLoop:
         self._move_paused = False  # held mid-leg while the arm does not follow; resumes from rest
         self._move_stopping = False  # ~/stop brakes it: idle once at rest
         self._move_end_tick = -1  # the tick its last command was sent (waiting for the measured arm)
+        self._move_sent = -1  # the last tick that sent a command of its profile
 
     def move_limits(self, velocity: float | None = None) -> MoveLimits:
         """The moves' limits now (scaled: no step the safety filter would clip).
@@ -111,6 +112,13 @@ class MoveLoop:
         mv, q, s = self._move, self.q_cmd, self.status
         if mv.finished():
             return self._move_end(mv, q)
+        if 0 < mv.k < mv.profile.ticks and not self._move_paused and self._move_sent != self.ticks - 1:
+            # the loop held meanwhile (stale joint states): the command is at rest, so go on from rest there rather
+            # than at the profile's speed (a brake is simply over)
+            if mv.braking:
+                mv.k = mv.profile.ticks
+                return self._move_end(mv, q)
+            mv.resume(q)
         te = s.tracking_error
         at_rest = mv.k == 0 or mv.k >= mv.profile.ticks
         # the arm must be there before a leg starts (a driver not yet accepting commands), and keep up during it
@@ -137,7 +145,7 @@ class MoveLoop:
         if hit:
             self._finish(Mode.NO_SOLUTION, f"{mv.kind}: the next step would collide (H* = {h:.3g} m): holding")
             return q
-        self.t = mv.done_ticks
+        self.t, self._move_sent = mv.done_ticks, self.ticks
         s.step, s.steps, s.progress = mv.done_ticks, mv.total_ticks, mv.progress
         if mv.finished():
             self._move_end_tick = self.ticks

@@ -272,3 +272,22 @@ def test_cts_sim_runs_a_scenario_with_smooth_task_timing(capsys):
     assert abs(smooth["steps"] - (sc.steps + 0.5 / sc.params.dt)) <= 2
     assert main(["planar_point", "--json", "--set", "task_timing=fast"]) == 2
     assert "not paper or smooth" in capsys.readouterr().err
+
+
+def test_a_move_held_for_stale_states_goes_on_from_rest():
+    """Stale joint states mid-move hold the command (fault); with fresh states again the move goes on from rest on
+    a new profile (no jump to the old profile's speed) and arrives."""
+    sc, core, sim = _move_core()
+    try:
+        target = sc.q0 + np.array([0.8, 0, 0, 0, 0, 0, 0])
+        _moving(core, sim, target, 300)
+        sim.tick(80, fresh=False)  # > state_timeout (0.1 s at 500 Hz)
+        assert core.status.state == "fault"
+        n = len(sim.cmds)
+        sim.run_until(("done", "no_solution", "fault"), 20000)
+        assert (core.mode, core.status.goal_reached) == ("done", True), core.status.reason
+        assert np.array_equal(sim.q, target)
+        _, d2, _ = _diffs(np.array(sim.cmds[n - 2:]))  # from the held command on
+        assert np.all(np.abs(d2) <= core.cfg.max_joint_acceleration * core.cfg.dt ** 2 + 1e-12)
+    finally:
+        core.worker.stop()
