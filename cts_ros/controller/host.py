@@ -122,7 +122,7 @@ def measure_step_cost(cfg: ControllerConfig, robot: Robot, steps: int = 300) -> 
     for t in range(n_ticks):
         t0, c0 = wall(), cpu()
         st = pl.evaluate(q)
-        out = pl.step(st, t, period.w1_at(t))
+        out = pl.step(st, t, period.w1_at(t), (period.start, period.end))  # the span: self_motion_blend smooth needs it
         q_next = q
         if out.kind == "move":
             hit = cfg.stop_clearance > 0 and field_.swept_collision(q, out.q_next, st.hstar, margin=margin)[0]
