@@ -59,10 +59,12 @@ MODULE_KEYS = {
     "hypothesis": "python3-hypothesis",
 }
 NOT_KEYS = {"rclpy_lifecycle"}
-# modules that no rosdep key installs, each with why (requirements.txt installs them from PyPI): ruckig's Python
-# module is on PyPI only; rosdistro's `ruckig` (jazzy distribution.yaml, ros-jazzy-ruckig) is the C++ library
-# without its Python bindings, and rosdep's python.yaml has no ruckig rule
-NO_KEY = {"ruckig": "PyPI only (requirements.txt)"}  # names that have been in package.xml and are no rosdep key
+# imports that no rosdep key on Jazzy installs, each with where it comes from instead
+NO_KEY = {
+    "ruckig": "PyPI only (requirements.txt): rosdep's python.yaml has no rule; ros-jazzy-ruckig has no Python bindings",
+    "pink": "PyPI only, the optional eval extra (requirements-eval.txt, pip install .[eval]): cts_eval's baseline",
+    "qpsolvers": "PyPI only, the optional eval extra (requirements-eval.txt): pink's QP front end",
+}
 
 # dependency types that put a key on the machine when the code runs (and when the tests run)
 RUN_TYPES = {"depend", "exec_depend"}
