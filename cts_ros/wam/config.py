@@ -70,17 +70,27 @@ class DriverConfig:
     lower_group: int = pr.GROUP_LOWER_WAM
     upper_group: int = pr.GROUP_UPPER_WAM
     fix_groups: bool = False                # rewrite GRPB/GRPC/PIDX instead of refusing (§1.4 advice)
-    reply_deadline: float = 0.5             # fraction of the period to wait for position replies
+    # 0: the wait for the position replies comes from the protocol's timing (cts_ros.wam.timing, §9), the same at
+    # every rate; > 0: this fraction of the period instead
+    reply_deadline: float = 0.0
+    reply_margin: float = 250e-6            # s added to the protocol's reply window: the host's receive path
     max_missed_ticks: int = 5
     status_poll_ticks: int = 25             # alternately safety MODE and puck 1 MODE
     reply_timeout: float = 0.05
     retries: int = 3
     wake_spacing: float = 0.010             # §3.2 step 4
     wake_wait: float = 1.0
-    safety_spacing: float = 0.011           # ≥ 10 ms between configuration messages to ID 10
+    # ≥ 10 ms between configuration messages to ID 10 (WIKI-SAFE), twice that: a host thread can run late
+    safety_spacing: float = 0.020
     define_home_if_unzeroed: bool = False   # §3.2 step 8: only with the arm in its home pose
     home: Sequence[float] = tuple(arm.HOME)
     ifault_on_define: int = 5
+    # libbarrett at every connection (§3.2 steps 10-11): IFAULT = 5 (motion while no program ran must not trip a
+    # velocity fault) and VL1/VL2/TL1/TL2 back to their EEPROM values; never with listen_only
+    safety_reset_on_connect: bool = True
+    # libbarrett's calibrated gravity model (gravitycal.conf "mus", 7 x 3 values, kg·m in each DH link frame)
+    # instead of the URDF's inertias; empty: the URDF
+    gravity_mus: Sequence[float] = ()
 
     @property
     def period(self) -> float:
@@ -134,14 +144,20 @@ class DriverConfig:
         for name in ("velocity_fault_factor", "command_timeout", "max_joint_step", "n56", "velocity_filter_omega",
                      "reply_timeout"):
             num(name)
-        num("reply_deadline", hi=1.0)                   # a fraction of the period
+        num("reply_deadline", strict=False, hi=1.0)     # 0: from the protocol; else a fraction of the period
+        num("reply_margin", strict=False, hi=0.1)
         for name in ("wake_spacing", "wake_wait", "safety_spacing"):
             num(name, strict=False)
         num("max_missed_ticks", 1.0, strict=False, integer=True)
         num("retries", 1.0, strict=False, integer=True)
         num("status_poll_ticks", strict=False, integer=True)   # 0: no status reads in the loop
         num("ifault_on_define", strict=False, integer=True)
-        for name in ("gravity_compensation", "listen_only", "fix_groups", "define_home_if_unzeroed"):
+        mus = np.asarray(self.gravity_mus, dtype=float).reshape(-1) if len(self.gravity_mus) else np.zeros(0)
+        if mus.size not in (0, 3 * arm.DOF) or not np.all(np.isfinite(mus)):
+            raise ConfigError(f"gravity_mus must be empty or 21 finite numbers (7 links x 3, gravitycal.conf), got "
+                              f"{mus.size} values")
+        for name in ("gravity_compensation", "listen_only", "fix_groups", "define_home_if_unzeroed",
+                     "safety_reset_on_connect"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         ids = list(self.puck_ids)

@@ -32,8 +32,11 @@ import numpy as np
 from . import arm
 from . import protocol as pr
 from .commands import Commands
+from .diagnostics import DriverDiagnostics
 from .config import DriverConfig, joint_array
+from . import timing
 from .feedback import Feedback
+from .gravity import CalibratedGravity
 from .pid import JointPid
 from .startup import PuckInfo, Startup
 
@@ -67,7 +70,7 @@ class TickResult:
     compute_time: float = 0.0         # CPU time of this tick's own work [s]
 
 
-class WamDriver(Startup, Commands, Feedback):
+class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
     """The driver core over a python-can bus. Thread-safe for set_command/hold against tick.
 
     Args:
@@ -112,6 +115,20 @@ class WamDriver(Startup, Commands, Feedback):
         # §1.5: the CAN ID of each puck's packed position reply -> that puck (the per-frame fast path)
         self._position_ids = {pr.position_reply_id(i): p for i, p in self.pucks.items()
                               if pr.MIN_NODE_ID <= i <= pr.MAX_NODE_ID}
+        self._calgrav = CalibratedGravity(self.cfg.gravity_mus) if len(self.cfg.gravity_mus) else None
+        # the tick's wait for the position replies (set at configure from the protocol's timing, §9)
+        self.reply_deadline_s, self.reply_deadline_note = timing.reply_deadline(self.cfg.period, 3,
+                                                                                self.cfg.reply_margin)
+        self.position_dlc = 3
+        self.poles7: Optional[int] = None
+        self.safety_limits_reset = False
+        self.safety_ifault_sent = False
+        self.resent_torques = 0        # ticks that sent the last torque again (a count more than a tick old)
+        self.extrapolated = 0          # ticks whose torque used a count one tick old, moved on by its rate
+        self.idled_uncontrolled = 0    # pucks found in TORQUE while the driver did not control them: idled
+        self._prev_sample: Optional[float] = None   # the last tick's sample time (a late reply's own)
+        self._late: dict[int, int] = {}          # puck -> the count of its late reply to the last request
+        self._late_window = False                # _on_frame: reading what came before this tick's request
         self._preq_key: Optional[tuple] = None
         self._preq: Optional[pr.Frame] = None
         self._get_requests: dict = {}
@@ -171,6 +188,7 @@ class WamDriver(Startup, Commands, Feedback):
         self._rebase = False
         self.active = False
         self.held = False      # ~/hold latched: commands are refused until release() (or stop/start)
+        self._last_units: Optional[list] = None    # the torque (puck units) last sent by the control law
 
     def start(self, now: Optional[float] = None) -> None:
         """Begin control (lifecycle activate): hold where the arm is; a latched fault is cleared here only.
@@ -262,7 +280,7 @@ class WamDriver(Startup, Commands, Feedback):
         self._t_sample = now
         self._begin(True, live)
         now = self._t_sample
-        self._collect_loop(now + self.cfg.reply_deadline * self.cfg.period)
+        self._collect_loop(now + self.reply_deadline_s)
         r = self._end(now)
         if not timed:
             r.compute_time = math.nan
@@ -285,26 +303,32 @@ class WamDriver(Startup, Commands, Feedback):
             self._cpu += time.thread_time() - c0
 
     def _begin(self, poll: bool, live: bool = False) -> None:
-        if self.fault is not None and poll:
-            # after a fault only the safety module's state is still read, for the diagnostics
-            if self.ticks % max(1, self.cfg.status_poll_ticks) == 0:
-                self._try_send(self._get_request(self.safety.node_id, self.safety.table.number("MODE")))
-            self.ticks += 1
-            return
+        # replies that came after the last tick's deadline, before this request: late (counted; used as of the
+        # request they answer)
+        self._take_late()
         key = (self.p_prop, self.cfg.position_group)
         if key != self._preq_key:
             self._preq, self._preq_key = pr.position_request(*key), key
-        # the request and the occasional status read go out back to back
+        # the request and the occasional status read go out back to back. The requests go on after a fault and
+        # while the driver is configured but not running: they are the safety module's heartbeat (§7.1), and
+        # libbarrett polls positions every cycle from the moment the arm object exists until the program ends
         if live:
             self._t_sample = self.clock()
         if not self._try_send(self._preq):
             return
-        if poll and self.cfg.status_poll_ticks > 0 and self.ticks % self.cfg.status_poll_ticks == 0:
-            k = self.ticks // self.cfg.status_poll_ticks
-            node = self.safety if k % 2 == 0 else self.pucks[1]
-            if not self._try_send(self._get_request(node.node_id, node.table.number("MODE"))):
-                return
+        every = self.cfg.status_poll_ticks
+        if poll and every > 0:
+            if not self._controlling():
+                every = 1        # no torque traffic: read the modes every tick, to see a Shift+Activate at once
+            if self.ticks % every == 0:
+                node = self.safety if (self.ticks // every) % 2 == 0 else self.pucks[1]
+                if not self._try_send(self._get_request(node.node_id, node.table.number("MODE"))):
+                    return
         self.ticks += 1
+
+    def _controlling(self) -> bool:
+        """The loop sends torques: running, not faulted, not listen_only."""
+        return self.running and self.fault is None and not self.cfg.listen_only
 
     def _get_request(self, node_id: int, prop: int) -> pr.Frame:
         """pr.get_request(node_id, prop), built once per (node, property): the loop's status reads."""
@@ -384,8 +408,8 @@ class WamDriver(Startup, Commands, Feedback):
         cfg = self.cfg
         with self.lock:
             if self.fault is not None or not self.running:
-                if self.fault is None:
-                    self._update_measurement(now)
+                self._update_measurement(now)    # measured on (the heartbeat's replies), never published
+                self._idle_if_uncontrolled()
                 return self._result(False, False)
             complete = self._update_measurement(now)
             if self._max_missed >= cfg.max_missed_ticks:
@@ -410,6 +434,18 @@ class WamDriver(Startup, Commands, Feedback):
                     return self._result(False, False)
             if cfg.listen_only:
                 return self._result(complete, False)
+            if self._max_missed >= 2 and self._last_units is not None:
+                # a count more than one tick old: no torque is computed from it; the last one goes out again, as
+                # the pucks would keep applying it while libbarrett waits for a reply (up to max_missed_ticks)
+                self.resent_torques += 1
+                try:
+                    self._send_torques(self._last_units)
+                except Exception as e:  # noqa: BLE001
+                    self._trip(f"CAN send error: {e}")
+                    return self._result(False, False)
+                return self._result(False, True)
+            if self._max_missed == 1:
+                self.extrapolated += 1
             try:
                 units = self._control(now)
             except ValueError as e:
@@ -422,14 +458,6 @@ class WamDriver(Startup, Commands, Feedback):
                 self._trip(f"CAN send error: {e}")
                 return self._result(False, False)
             return self._result(complete, True)
-
-    def _overspeed(self, why: str, now: float) -> None:
-        """listen_only: an over-velocity reading is counted and logged (at most once a second), not a fault."""
-        self.overspeed_warnings += 1
-        self.last_overspeed = why
-        if self._overspeed_logged is None or now - self._overspeed_logged >= 1.0:
-            self._overspeed_logged = now
-            log.warning("listen_only: %s (no fault: the driver sends no torque)", why)
 
     def _control(self, now: float) -> list:
         """The PID's torques for this tick, as puck units; the reference follows the arm while it is idle."""
@@ -448,12 +476,31 @@ class WamDriver(Startup, Commands, Feedback):
             self.pid.hold(self.q)
             log.warning("no joint command for %.2f s: holding the measured position", cfg.command_timeout)
         grav = self._no_gravity
-        if cfg.gravity_compensation and self._pin is not None:
-            grav = self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q).tolist()
-        tau = self.pid.torques(self.q.tolist(), self.target.tolist(), grav, ts)
+        if cfg.gravity_compensation:
+            if self._calgrav is not None:      # libbarrett's calibrated model (gravitycal.conf mus)
+                grav = self._calgrav.torques(self.q.tolist())
+            elif self._pin is not None:
+                grav = self._pin.computeGeneralizedGravity(self.model, self._pdata, self.q).tolist()
+        tau = self.pid.torques(self.q.tolist(), self.target.tolist(), grav, ts, self.pid.ref_dt)
         units = self.tr.joint_torque_to_puck_list(tau)
         self.effort = np.array(self.tr.puck_to_joint_torque_list(units))
+        self._last_units = units
         return units
+
+    def _idle_if_uncontrolled(self) -> None:
+        """Pucks in TORQUE while the driver does not control them (Shift+Activate between configure and activate,
+        or after a fault): the heartbeat keeps the safety module from idling them, so the driver does, as at
+        configure (§3.2 step 6), rather than leave them on a torque nobody computes."""
+        if self.cfg.listen_only or self.puck_mode != pr.MODE_TORQUE or not self.configured:
+            return
+        self.idled_uncontrolled += 1
+        log.warning("pucks in TORQUE mode while the driver does not control them (%s): idled; Shift+Idle and "
+                    "Shift+Activate once the driver is active", "faulted" if self.fault else "not active")
+        try:
+            self._set(self.cfg.position_group, self.pucks[1].table.number("MODE"), pr.MODE_IDLE, group=True)
+        except Exception as e:  # noqa: BLE001
+            log.error("could not idle the WAM: %s", e)
+        self.puck_mode = pr.MODE_IDLE
 
     def _send_torques(self, units) -> None:
         pidx = [p.pidx for p in self.pucks.values()]   # (PIDX can change during configure)
@@ -463,44 +510,3 @@ class WamDriver(Startup, Commands, Feedback):
 
     def _result(self, fresh: bool, sent: bool) -> TickResult:
         return TickResult(fresh and self.fault is None, self.q.copy(), self.v.copy(), self.effort.copy(), sent)
-
-    # ------------------------------------------------------------------ diagnostics
-
-    def diagnostics(self) -> dict:
-        """Plain-data status for /diagnostics: bus, safety module, per puck, cycle time, missed replies.
-
-        Returns:
-            A dict of plain values (``state`` is FAULT, LISTEN_ONLY, RUNNING, CONFIGURED or UNCONFIGURED; ``pucks``
-            one dict per puck).
-        """
-        tt = np.array(self.tick_times[-1000:]) if self.tick_times else np.zeros(1)
-        state = "FAULT" if self.fault else ("LISTEN_ONLY" if self.cfg.listen_only and self.running else
-                                             ("RUNNING" if self.running else
-                                              ("CONFIGURED" if self.configured else "UNCONFIGURED")))
-        return {
-            "state": state,
-            "fault": self.fault or "",
-            "bus": self.bus_state,
-            "safety_mode": pr.SAFETY_MODE_NAMES.get(self.safety_mode, str(self.safety_mode)),
-            "safety_zero": self.safety_zero,
-            "arm_active": bool(self.active),
-            "puck1_mode": self.puck_mode,
-            "watchdog_hold": self.watchdog_tripped,
-            "held": self.held,
-            "commands_ignored_holding": self.ignored_while_held,
-            "overspeed_warnings": self.overspeed_warnings,
-            "last_overspeed": self.last_overspeed,
-            "rejected_commands": self.rejected,
-            "last_rejection": self.last_reject or "",
-            "missed_replies": int(sum(p.missed_total for p in self.pucks.values())),
-            "corrupt_replies": int(sum(p.corrupt for p in self.pucks.values())),
-            "unexpected_frames": self.unexpected,
-            "cycle_time_median_us": float(np.median(tt) * 1e6),
-            "cycle_time_p99_us": float(np.percentile(tt, 99) * 1e6),
-            "ticks": self.ticks,
-            "frames_sent": self.frames_sent,
-            "pucks": [{"id": p.node_id, "vers": p.vers, "role": p.role, "stat": p.stat, "cts": p.cts,
-                       "ipnm": p.ipnm, "mt": p.mt, "pidx": p.pidx, "groups": list(p.groups),
-                       "missed_now": p.missed, "missed_total": p.missed_total, "corrupt": p.corrupt}
-                      for p in self.pucks.values()],
-        }

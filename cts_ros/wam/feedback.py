@@ -6,8 +6,6 @@ replies into ``q`` and ``v`` (libbarrett's first-order low-pass on the finite di
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..errors import ProtocolError
@@ -54,7 +52,15 @@ class Feedback:
             if p.jump_candidate is not None:
                 self._rebase = True          # do not differentiate across the jump
             p.jump_candidate = None
-            self._got[p.node_id] = counts
+            if self._late_window:
+                # after the last deadline, before this request: the answer to the last request, late
+                p.late += 1
+                self._late[p.node_id] = counts
+            elif p.node_id in self._got:
+                p.late += 1                  # two in one window: the first answered the request before, late
+                self._got[p.node_id] = counts
+            else:
+                self._got[p.node_id] = counts
             return
         arb = msg.arbitration_id
         if not 0 <= arb <= pr.MAX_STD_ID:    # pr.parse_id's ProtocolError
@@ -75,38 +81,81 @@ class Feedback:
         else:
             self.unexpected += 1
 
+    def _take_late(self) -> None:
+        """Take what arrived between the last tick's deadline and this tick's request (late replies, status)."""
+        if self._prev_sample is None:
+            return
+        recv = self.bus.recv
+        self._late_window = True
+        try:
+            while True:
+                try:
+                    msg = recv(timeout=0.0)
+                except Exception:  # noqa: BLE001 - collect() reports a failing bus
+                    break
+                if msg is None:
+                    break
+                self._on_frame(msg)
+        finally:
+            self._late_window = False
+
     def _update_measurement(self, now: float, first: bool = False) -> bool:
-        """Fold this tick's replies into q and v; returns True when every puck answered."""
-        got = self._got
+        """Fold this tick's replies into q and v; returns True when every puck answered.
+
+        Velocity is differentiated per puck, over the time between the two requests its counts answer (a late
+        reply counts at its own request's time), then filtered as libbarrett does: a first-order low-pass by
+        backward Euler, v += α·(raw - v) with α = ωT/(1 + ωT) and T the nominal period (LB
+        first_order_filter-inl.h; 0.265 at 500 Hz, ω = 180 rad/s). A puck whose reply is missing keeps its last
+        rate, and its count is moved on by that rate to now: the torque of a tick never uses a count more than one
+        tick old unmoved (the driver's tick sends the last torque again instead, see WamDriver._end).
+        """
+        got, late, prev = self._got, self._late, self._prev_sample
         complete = len(got) == len(self.pucks)
+        rebase = self._rebase or first or self.last_now is None
+        self._rebase = False
         counts, worst = [], 0
         for i, p in self.pucks.items():
-            c = got.get(i)
+            c, t = got.get(i), now
+            if c is None and i in late and prev is not None:
+                c, t = late[i], prev             # the reply to the last request, late: as of that request
             if c is not None:
-                p.counts = c
+                if not rebase and p.counts is not None and p.t_counts is not None and t > p.t_counts:
+                    p.rate = (c - p.counts) / (t - p.t_counts)
+                p.counts, p.t_counts = c, t
+            if i in got:
                 p.missed = 0
             else:
-                p.missed += 1
+                # no reply by the deadline; one that came late since makes the count one tick old, no older
+                p.missed = 1 if i in late and prev is not None else p.missed + 1
                 p.missed_total += 1
                 if p.missed > worst:
                     worst = p.missed
-            counts.append(p.counts)
+            if p.counts is None:
+                counts.append(None)
+            elif p.t_counts is not None and p.t_counts < now and p.missed == 1:
+                counts.append(p.counts + p.rate * (now - p.t_counts))   # one tick old: moved on by its rate
+            else:
+                counts.append(p.counts)
+        late.clear()
         self._max_missed = worst
+        self._prev_sample = now
         if None in counts:
             return False
         q = self.tr.counts_to_joint_list(counts)
-        if first or self.last_now is None:
-            self.v = np.zeros(arm.DOF)
-        elif self._rebase:
-            self._rebase = False
+        if rebase:
+            self.v = np.zeros(arm.DOF) if first or self.last_now is None else self.v
+            if first or self.last_now is None:
+                for p in self.pucks.values():
+                    p.rate = 0.0
         else:
-            dt = now - self.last_now
-            if dt > 0:
-                # first-order low-pass on the finite difference (libbarrett: ω_p = 180 rad/s):
-                # v += alpha·((q - q_prev)/dt - v)
-                alpha = 1.0 - math.exp(-self.cfg.velocity_filter_omega * dt)
-                self.v = np.array([v + alpha * ((qn - qo) / dt - v)
-                                   for qn, qo, v in zip(q, self.q.tolist(), self.v.tolist())])
+            raw = self.tr.counts_to_joint_list([p.rate for p in self.pucks.values()])   # linear: p2jp · rate
+            a = self._alpha()
+            self.v = np.array([v + a * (r - v) for r, v in zip(raw, self.v.tolist())])
         self.q = np.array(q)
         self.last_now = now
         return complete
+
+    def _alpha(self) -> float:
+        """The filter's α = ωT/(1 + ωT) for the nominal period T (libbarrett's backward Euler)."""
+        wt = self.cfg.velocity_filter_omega * self.cfg.period
+        return wt / (1.0 + wt)

@@ -47,6 +47,7 @@ class JointPid:
         self.integral = np.zeros(arm.DOF)
         self.e_prev = np.zeros(arm.DOF)
         self._prev_now: Optional[float] = None
+        self.ref_dt: Optional[float] = None
 
     def time_step(self, now: float) -> float:
         """The step ``Ts`` of the PID at time ``now``, and ``now`` remembered for the next one.
@@ -62,8 +63,13 @@ class JointPid:
         """
         period = self.cfg.period
         ts = period
+        self.ref_dt = period
         if self._prev_now is not None:
-            ts = min(MAX_LATE_PERIODS * period, max(0.5 * period, now - self._prev_now))
+            elapsed = now - self._prev_now
+            ts = min(MAX_LATE_PERIODS * period, max(0.5 * period, elapsed))
+            # the reference's step: the time that really passed (an early tick after a late one moves it less),
+            # so that it never moves faster than velocity_limits
+            self.ref_dt = min(MAX_LATE_PERIODS * period, max(0.0, elapsed))
         self._prev_now = now
         return ts
 
@@ -85,7 +91,8 @@ class JointPid:
         """
         self.ref = q.copy()
 
-    def torques(self, q: Sequence[float], target: Sequence[float], gravity: Sequence[float], ts: float) -> tuple:
+    def torques(self, q: Sequence[float], target: Sequence[float], gravity: Sequence[float], ts: float,
+                ref_dt: Optional[float] = None) -> tuple:
         """One step: move the reference towards ``target``, then PID (§8.5) plus gravity, clamped.
 
         libbarrett's PID: integral += ki·Ts·e(k-1), clamped; u = kp·e + integral + kd·(e - e(k-1))/Ts, clamped to
@@ -96,16 +103,19 @@ class JointPid:
             target: the commanded joint positions [rad], 7 floats.
             gravity: the gravity torque [N·m] to add, 7 floats (zeros without gravity compensation).
             ts: the time step from :meth:`time_step` [s].
+            ref_dt: how far in time the reference moves on [s] (:attr:`ref_dt` after :meth:`time_step`: the elapsed
+                time, bounded to MAX_LATE_PERIODS periods); None: ``ts``.
 
         Returns:
             The 7 joint torques [N·m] (non-finite values pass through; the puck conversion refuses them).
         """
         rows = []
+        dt_ref = ts if ref_dt is None else ref_dt
         for qj, r0, tg, i0, ep, g, (vl, ki, kp, kd, nil, il, ncsl, csl, ntl, tl) in zip(
                 q, self.ref.tolist(), target, self.integral.tolist(), self.e_prev.tolist(), gravity,
                 self._joint_gains):
             # the reference moves to the target no faster than the velocity limits
-            step = vl * ts
+            step = vl * dt_ref
             d = tg - r0
             d = -step if d < -step else d
             r = r0 + (step if d > step else d)

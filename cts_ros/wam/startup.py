@@ -10,6 +10,7 @@ read and write the driver's own state (its bus, clock, pucks and transmission).
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -20,7 +21,11 @@ from ..errors import ConfigureError, ProtocolError
 from . import arm
 from . import protocol as pr
 from .config import joint_array
-from .properties import PuckType, PropertyTable, STAT_READY, STAT_RESET, effective_type, table_for
+from . import timing
+from .properties import (PuckType, PropertyTable, ROLE_OPT_JOINT_ENCODER, STAT_READY, STAT_RESET, effective_type,
+                         table_for)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -42,6 +47,9 @@ class PuckInfo:
     missed_total: int = 0
     corrupt: int = 0
     jump_candidate: Optional[int] = None
+    t_counts: Optional[float] = None   # the sample time (its request's) of ``counts``
+    rate: float = 0.0                  # counts/s: the last finite difference (held while a reply is missing)
+    late: int = 0                      # replies that came after the tick's deadline
 
 
 class Startup:
@@ -120,10 +128,13 @@ class Startup:
         self._check_types(nodes)
         self._read_constants()
         self._check_groups()
-        # 5. safety module state
+        # 5. safety module state; as libbarrett's SafetyModule does whenever it connects, its limits back to the
+        # EEPROM values (§3.2 step 11: a previous program's TL2 is not followed)
         s = self.safety
         self.safety_mode = self._need(s, "MODE")
         self.safety_zero = self._need(s, "ZERO")
+        if cfg.safety_reset_on_connect and not cfg.listen_only:
+            self._reset_safety_limits()
         self.tl2 = self._need(s, "TL2")
         self.vl2 = self._need(s, "VL2")
         # 6. idle the WAM (§3.2 step 6); a listener leaves the arm's state alone
@@ -140,10 +151,45 @@ class Startup:
                 raise ConfigureError("the arm is not zeroed (safety ZERO != 1): put it in the home pose and "
                                      "configure with define_home_if_unzeroed, or zero it with libbarrett")
             self._define_home()
+        if cfg.safety_reset_on_connect and not cfg.listen_only:
+            # libbarrett's LowLevelWam constructor (§3.2 step 10): motion while no program ran must not trip a
+            # velocity fault at the first position reply
+            self._set(s.node_id, s.table.number("IFAULT"), self.cfg.ifault_on_define)
+            self.safety_ifault_sent = True
+            self.sleep(cfg.safety_spacing)
         self._drain()
+        self._set_reply_deadline()
         # one position read so that the first tick has a measured pose
         self.configured = True
         self._initial_read()
+
+    def _reset_safety_limits(self) -> None:
+        """VL1, VL2, TL1, TL2 to their EEPROM values: DEF = property, then LOAD = property (LB resetProperty), at
+        least 10 ms apart (§7.1), each followed by a read of the property (libbarrett's blocking set)."""
+        s = self.safety
+        t = s.table
+        for name in ("VL1", "VL2", "TL1", "TL2"):
+            self._set(s.node_id, t.number("DEF"), t.number(name))
+            self.sleep(self.cfg.safety_spacing)
+            self._set(s.node_id, t.number("LOAD"), t.number(name))
+            self.sleep(self.cfg.safety_spacing)
+            self._need(s, name)
+        self.safety_limits_reset = True
+
+    def _set_reply_deadline(self) -> None:
+        """The tick's wait for the position replies: from the protocol's timing (cts_ros.wam.timing, §9) for the
+        replies' DLC (6 when a puck reports a joint encoder), or ``reply_deadline`` x period when that is set."""
+        cfg = self.cfg
+        dlc = 6 if any(p.role >= 0 and p.role & ROLE_OPT_JOINT_ENCODER for p in self.pucks.values()) else 3
+        self.position_dlc = dlc
+        if cfg.reply_deadline > 0:
+            self.reply_deadline_s = cfg.reply_deadline * cfg.period
+            self.reply_deadline_note = "reply_deadline x period"
+            return
+        self.reply_deadline_s, warn = timing.reply_deadline(cfg.period, dlc, cfg.reply_margin, len(self.pucks))
+        self.reply_deadline_note = warn or "protocol"
+        if warn:
+            log.warning("%s", warn)
 
     def _enumerate(self, nodes: list) -> None:
         """1. STAT, ROLE, VERS of every node, from the table common to all firmware."""
@@ -206,9 +252,15 @@ class Startup:
             p.groups = (self._need(p, "GRPA"), self._need(p, "GRPB"), self._need(p, "GRPC"))
             if p.cts <= 0 or p.ipnm <= 0:
                 raise ConfigureError(f"puck {p.node_id} reports CTS {p.cts} / IPNM {p.ipnm}")
+        # libbarrett's test (LB product_manager.cpp foundWam7Wrist / foundWam7Gimbals): puck 7's POLES, 6 the
+        # wrist (wam7w), 8 the Gimbals handle (wam7g); any other value is no WAM it knows
         poles = self._need(self.pucks[self.cfg.puck_ids[-1]], "POLES")
+        self.poles7 = poles
         if poles == 8:
             raise ConfigureError("puck 7 has 8 poles: a Gimbals handle (wam7g), not the 7-DOF wrist")
+        if poles != 6:
+            raise ConfigureError(f"puck 7 reports POLES = {poles}: not the 7-DOF wrist (6) that libbarrett "
+                                 f"recognises (§1.3)")
 
     def _check_groups(self) -> None:
         cfg = self.cfg

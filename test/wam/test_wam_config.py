@@ -9,9 +9,10 @@ from cts_ros.wam.config import DriverConfig
 
 # scalars that must be finite and > 0 (NaN compares false: a NaN timeout, step or factor would switch the
 # watchdog, the jump check or the over-velocity fault off without a word)
-_POSITIVE = ("command_timeout", "max_joint_step", "velocity_fault_factor", "reply_deadline", "n56",
+_POSITIVE = ("command_timeout", "max_joint_step", "velocity_fault_factor", "n56",
              "velocity_filter_omega", "reply_timeout")
-_NON_NEGATIVE = ("wake_wait", "wake_spacing", "safety_spacing")
+# reply_deadline 0: from the protocol's timing (cts_ros.wam.timing); reply_margin 0: no host allowance
+_NON_NEGATIVE = ("wake_wait", "wake_spacing", "safety_spacing", "reply_deadline", "reply_margin")
 _COUNTS = ("max_missed_ticks", "retries")
 _VECTORS = ("kp", "ki", "kd", "control_signal_limit", "integrator_limit", "torque_limits", "velocity_limits",
             "joint_lower", "joint_upper", "home")

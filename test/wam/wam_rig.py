@@ -58,7 +58,7 @@ class Rig:
     def tick(self):
         d, t = self.drv, self.t
         d.begin_tick(t)
-        d.collect(None)
+        d.collect(t + d.reply_deadline_s)     # the replies take their time on the simulated wire (§9)
         r = d.end_tick(t)
         self.clock.advance(self.cfg.period)
         return r

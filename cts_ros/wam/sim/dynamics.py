@@ -41,6 +41,12 @@ class SimParams:
     # "libbarrett": the monitor table answers; "manual": only STAT and VERS (§3.1 ⚔)
     monitor_answers: str = "libbarrett"
     position_header: int = 0x80          # §4 advice: bit 7 = 1, bit 6 = 0
+    # the wire (§1.1, §9): each frame takes 47 + 8·DLC bits at this rate (nominal, no stuff bits) and the pucks
+    # answer this long after a request (§4: "about 75 µs", OWD); 0: every reply at once (a real bus carries the
+    # frames itself: FakeWam sets it to 0)
+    bit_rate: float = 1_000_000.0
+    turnaround: float = 75e-6
+    wire_backlog: float = 0.002          # s: longer queues on the wire are reset (see SimWam._on_wire)
     short_dlc: int = 4                   # DLC of 16-bit property replies
     # mechanical stops at the §8.2 values, widened to take in q0 (home J4 = 3.13 rests past the 3.1 value)
     stop_margin: float = 0.0

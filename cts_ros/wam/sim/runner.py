@@ -47,6 +47,7 @@ class FakeWam:
         self.clock = clock               # the wall clock that threaded use maps onto simulation time
         self.max_catchup = max_catchup   # wall-clock threaded use: never integrate more than this backlog at once
         self.sim = sim
+        sim.params.bit_rate = 0.0        # the frames go over a real bus, which takes its own time
         if tick_period is not None and not tick_period > 0:
             raise ValueError(f"tick_period must be > 0, got {tick_period}")
         self.tick_period = tick_period

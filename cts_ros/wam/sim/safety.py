@@ -36,6 +36,7 @@ class SafetyModule:
         self._last_position_request: Optional[float] = None
         self._overspeed_since: Optional[float] = None
         self.estop_count = 0
+        self.ignored_faults = 0      # velocity faults that IFAULT made the module skip
 
     # ------------------------------------------------------------------ pendant (the person at the arm)
 
@@ -101,8 +102,10 @@ class SafetyModule:
     def _fault(self, name: str, level: int = PEN_FAULT) -> None:
         """A safety check tripped: FAULT drops the arm to IDLE (pucks MODE 0, §7.4); IFAULT skips N faults."""
         s = self.safety
-        if level == PEN_FAULT and s.props.get("IFAULT", 0) > 0:
+        if level == PEN_FAULT and name == "VELOCITY" and s.props.get("IFAULT", 0) > 0:
+            # IFAULT: the next N velocity faults are ignored (LB SafetyModule::ignoreNextVelocityFault)
             s.props["IFAULT"] -= 1
+            self.ignored_faults += 1
             return
         if s.fields[name] != PEN_FAULT:
             s.fields[name] = level
@@ -132,11 +135,19 @@ class SafetyModule:
                 s.boot_done_at = self.t + self.params.boot_time
                 self._booting = True
             return
-        if name in ("SAVE", "DEF", "ID", "VERS", "ROLE", "PEN"):
+        if name in ("SAVE", "ID", "VERS", "ROLE", "PEN"):
             return
-        if name == "LOAD":
-            sp = s.spec   # DEF+LOAD restores the EEPROM defaults (§3.2 step 11)
-            s.props.update(VL1=sp.vl1, VL2=sp.vl2, TL1=sp.tl1, TL2=sp.tl2)
+        if name in ("DEF", "LOAD"):
+            # LB resetProperty: DEF = the property's number, LOAD = the same: that property back to its EEPROM
+            # value (§2.1, §3.2 step 11); the limits' EEPROM values are the spec's
+            target = s.table.name(int(value))
+            eeprom = {"VL1": s.spec.vl1, "VL2": s.spec.vl2, "TL1": s.spec.tl1, "TL2": s.spec.tl2}
+            if name == "DEF":
+                s.props["DEF"] = int(value)
+            elif target in eeprom:
+                if s.props.get("DEF") != int(value):
+                    self._violate(frame, f"LOAD {target} without DEF = {int(value)} first (§2.1)")
+                s.props[target] = eeprom[target]
             return
         s.props[name] = int(value)
 
@@ -180,13 +191,17 @@ class SafetyModule:
         self._pin.forwardKinematics(self.model, self.data, q_seen)
         oMi = self.data.oMi
         pts = [oMi[j].translation.tolist() for j in self._vel_frames]     # two points: plain floats
+        s = self.safety
         last = self._last_points
         if last is not None:
-            dt = self.t - last[0]
+            # ⚠ assumed: the module compares each reading with the last one it saw, and after a gap longer than its
+            # heartbeat timeout takes the jump as made in one such interval, so motion while no program ran reads
+            # as a burst of speed (LB low_level_wam-inl.h: "Prevent velocity faults on startup due to WAM motion
+            # while no program was running" -- the reason libbarrett sends IFAULT at every connection)
+            dt = min(self.t - last[0], s.spec.heartbeat_timeout)
             if dt > 1e-6:
                 self.cartesian_speed = max(math.dist(p, o) for p, o in zip(pts, last[1])) / dt
         self._last_points = (self.t, pts)
-        s = self.safety
         vl2 = s.props["VL2"] / arm.VL_SCALE
         vl1 = s.props["VL1"] / arm.VL_SCALE
         if s.mode == SAFETY_ESTOP:

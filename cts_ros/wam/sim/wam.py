@@ -149,6 +149,7 @@ class SimWam(ArmDynamics, SafetyModule):
         self._init_safety()
         self.position_requests = 0
         self.torque_frames = 0
+        self._wire_free = self.t      # the simulated wire is busy until then (SimParams.bit_rate)
     # ------------------------------------------------------------------ frames in
 
     def _violate(self, frame: pr.Frame, reason: str) -> None:
@@ -190,6 +191,7 @@ class SimWam(ArmDynamics, SafetyModule):
                 if shape:
                     return []
             cid = pr.parse_id(arb)
+            host_end = self._on_wire(self.t, len(data))
             out: list[tuple[float, pr.Frame]] = []
             targets = self._targets.get(arb)
             if targets is None:
@@ -228,7 +230,31 @@ class SimWam(ArmDynamics, SafetyModule):
                     self._check_velocity()
             finally:
                 self._p_raw = None
-            return self._apply_reply_faults(out)
+            return self._apply_reply_faults(self._schedule(out, host_end))
+
+    def _on_wire(self, t: float, dlc: int) -> float:
+        """A frame of ``dlc`` bytes takes the simulated wire from ``t`` (or once it is free); returns its end."""
+        rate = self.params.bit_rate
+        if not rate:
+            return t
+        begin = t if t > self._wire_free else self._wire_free
+        if begin - t > self.params.wire_backlog:
+            # the simulated clock stands still while a host waits for a reply (start-up's reads): a queue longer
+            # than one cycle's frames is time the host spent waiting, already gone by
+            begin = t
+        self._wire_free = begin + pr.frame_bits(dlc) / rate
+        return self._wire_free
+
+    def _schedule(self, out: list, host_end: float) -> list:
+        """The replies' due times on a 1 Mbit/s bus (§9): the pucks answer ``turnaround`` after the request has
+        been received, then the replies follow one another on the wire, lowest CAN ID first (arbitration)."""
+        if not out or not self.params.bit_rate:
+            return out
+        start = host_end + self.params.turnaround
+        res = []
+        for _, fr in sorted(out, key=lambda x: x[1].arbitration_id):
+            res.append((self._on_wire(max(start, self._wire_free), len(fr.data)), fr))
+        return res
 
     def _rules(self) -> HostFrameRules:
         # the host's torques must stay within the safety module's TL2 (§7.1): above it the arm faults
