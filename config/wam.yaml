@@ -24,6 +24,8 @@
     control_signal_limit: [25.0, 20.0, 15.0, 15.0, 5.0, 5.0, 5.0]
     integrator_limit: [5.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0]
     gravity_compensation: true    # pinocchio RNEA on urdf/wam7.urdf (libbarrett wam7w.conf inertias)
+    gravitycal_file: ""           # or your arm's calibration, libbarrett's gravitycal.conf (bt-wam-gravitycal
+                                  # writes ~/.barrett/calibration_data/wam7w/gravitycal.conf): its mus instead
     robot: wam7
 
     # limits, always enforced on what is sent
@@ -38,10 +40,17 @@
     # arm variant and start-up
     n56: 9.7                      # wrist differential ratio: 9.7 (libbarrett) or 9.48 (older wrists, §8.3)
     max_missed_ticks: 5           # consecutive missing position replies from one puck -> fault
-    reply_deadline: 0.5           # fraction of the period to wait for the position replies
+    reply_deadline: 0.0           # 0: wait for the position replies as long as the protocol's worst case takes
+                                  # (§9: 0.92 ms for 7 replies of DLC 3 at 1 Mbit/s) + reply_margin; > 0: this
+                                  # fraction of the period
+    reply_margin: 0.00025         # s: the host's receive path (SocketCAN, the loop thread's wake-up)
+    safety_reset_on_connect: true # as libbarrett: IFAULT = 5 and VL1/VL2/TL1/TL2 to their EEPROM values (§3.2)
     wake_wait: 1.0                # s after waking the pucks (libbarrett: 1 s)
     reply_timeout: 0.05           # s to wait for one property reply during start-up (3 tries)
     fix_groups: false             # rewrite GRPB/GRPC/PIDX if they differ from the driver's layout (§1.4)
     define_home_if_unzeroed: false  # only with the arm in its home pose: set P = home (§3.2 step 8)
     diagnostics_rate: 2.0         # Hz
+    pose_rate: 50.0               # Hz of ~/pose (geometry_msgs/PoseStamped, the tool pose as wam_node's pose)
+    pose_frame: wam_shoulder      # libbarrett's base (DH frame 0), named in the header
+    tool_frame: wam_tool
     frame_id: ""

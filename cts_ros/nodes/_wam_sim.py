@@ -26,7 +26,6 @@ class SimulatedTime:
         real-time priority: the simulation must not take the CPU from the processes it simulates for."""
         core, clock = self.core, self.sim_clock
         period = core.cfg.period
-        self._crashed, self._was_fault, self._overspeed = False, False, core.overspeed_warnings
         self._lockstep_on = True
         self._clock_msg = msg = Clock()
         n, w0, s0 = 0, time.monotonic(), clock.now()
@@ -36,6 +35,7 @@ class SimulatedTime:
         self._cmd_waiter = own_subscription(self, self.cmd_sub) if lockstep else None
         seen = self.commands_received
         while not self._stop.is_set():
+            self._run_calls()          # activate / deactivate, between two ticks
             now = clock.now()
             self._sim_pendant(now)
             self._tick_body(core, now)
@@ -74,7 +74,7 @@ class SimulatedTime:
             return self.commands_received
         end = time.monotonic() + timeout
         last_say = time.monotonic()
-        while self.commands_received == seen and not self._stop.is_set():
+        while self.commands_received == seen and not self._stop.is_set() and not self._calls:
             if self._wait_command(seen, 0.1):
                 continue
             w = time.monotonic()
@@ -102,7 +102,8 @@ class SimulatedTime:
                 self._take_commands()
         else:
             with self._cmd_cv:
-                self._cmd_cv.wait_for(lambda: self.commands_received > seen or self._stop.is_set(), timeout)
+                self._cmd_cv.wait_for(lambda: self.commands_received > seen or self._stop.is_set() or self._calls,
+                                      timeout)
         return self.commands_received > seen
 
     def _on_sim_silence(self, request, response):

@@ -43,7 +43,7 @@ from typing import Optional
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
@@ -61,9 +61,12 @@ from ..wam import arm
 from ..wam.bus import SIM_INTERFACE, open_bus
 from ..wam.config import GAINS_AND_LIMITS, NODE_PARAM_INFO, DriverConfig, driver_config
 from ..wam.driver import WamDriver
+from ..wam.gravity import read_gravitycal
 from ..wam.simtime import SimClock
 from ._cli import help_requested, print_help
 from ._params import DriverParams, describe
+from ._wam_diag import DriverDiagnosticsMsg
+from ._wam_pose import ToolPose
 from ._wam_sim import SimulatedTime
 
 # node parameter -> default; per-joint lists are the driver's DriverConfig fields of the same name
@@ -101,6 +104,12 @@ DEFAULTS = {
     "n56": _D.n56,
     "max_missed_ticks": _D.max_missed_ticks,
     "reply_deadline": _D.reply_deadline,
+    "reply_margin": _D.reply_margin,
+    "safety_reset_on_connect": _D.safety_reset_on_connect,
+    "gravitycal_file": "",          # libbarrett's gravitycal.conf: its mus instead of the URDF's inertias
+    "pose_rate": 50.0,              # Hz of ~/pose (the tool pose, as wam_node's pose); 0: none
+    "pose_frame": "wam_shoulder",   # libbarrett's base (DH frame 0), as wam_node's pose
+    "tool_frame": "wam_tool",
     "wake_wait": _D.wake_wait,
     "reply_timeout": _D.reply_timeout,
     "fix_groups": _D.fix_groups,
@@ -110,7 +119,7 @@ DEFAULTS = {
 }
 
 
-class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
+class WamDriverNode(SimulatedTime, ToolPose, DriverDiagnosticsMsg, DriverParams, LifecycleNode):
     def __init__(self) -> None:
         super().__init__("wam_driver")
         dyn = ParameterDescriptor(dynamic_typing=True)
@@ -149,6 +158,7 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
             # fault injection into the in-process simulation: simulate mode only (a real arm has no such service)
             self.create_service(SetBool, "~/sim/silence", self._on_sim_silence)
             self.create_service(Trigger, "~/sim/estop", self._on_sim_estop)
+        self._init_pose()
         self.create_timer(1.0 / max(0.1, float(self.get_parameter("diagnostics_rate").value)), self._publish_diag)
         self.names = list(arm.JOINT_NAMES)
 
@@ -169,7 +179,10 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         try:
-            cfg = driver_config({k: self.p(k) for k in DEFAULTS})  # one line naming the parameter; NaN/inf refused
+            values = {k: self.p(k) for k in DEFAULTS}
+            if str(self.p("gravitycal_file")):
+                values["gravity_mus"] = read_gravitycal(str(self.p("gravitycal_file")))
+            cfg = driver_config(values)  # one line naming the parameter; NaN/inf refused
         except (ValueError, TypeError) as e:
             self.get_logger().error(f"bad parameter: {e}")
             return TransitionCallbackReturn.FAILURE
@@ -195,10 +208,17 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
             self._close_bus()
             return TransitionCallbackReturn.FAILURE
         self._configured = {k: self.p(k) for k in GAINS_AND_LIMITS}
+        why = self._setup_pose(model, cfg.rate_hz)
+        if why:
+            self.get_logger().warning(f"~/pose not published: {why}")
         d = self.core.diagnostics()
         self.get_logger().info(
             f"WAM found: pucks VERS {[p['vers'] for p in d['pucks']]}, IPNM {[p['ipnm'] for p in d['pucks']]}, "
-            f"safety {d['safety_mode']}, q = {np.round(self.core.q, 3).tolist()}")
+            f"safety {d['safety_mode']}, q = {np.round(self.core.q, 3).tolist()}, reply deadline "
+            f"{d['reply_deadline_us']:.0f} us ({d['reply_deadline_from']}), gravity {d['gravity_model']}")
+        # the loop runs from here on: its position requests are the safety module's heartbeat (§7.1), as
+        # libbarrett's loop runs from the arm's creation; torques only once active
+        self._start_loop()
         return TransitionCallbackReturn.SUCCESS
 
     def _open_bus(self, model) -> dict:
@@ -254,24 +274,23 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
         if self._pending():
             self.get_logger().warning(f"{', '.join(self._pending())} set since configure: not in use until the "
                                       f"next configure (cleanup, configure)")
-        self.core.start()
         self.fault_stamp = None
-        self._stop.clear()
         self._activate_at = None
+
+        def start() -> None:           # in the loop thread, between two ticks
+            self.core.start()
+            self._crashed, self._was_fault, self._overspeed = False, False, self.core.overspeed_warnings
+        self._in_loop(start)
         if self.sim is not None and self.p("sim_auto_activate"):
-            # the person at the arm presses Shift+Activate this long (simulated) after the loop starts
+            # the person at the arm presses Shift+Activate this long (simulated) after the driver is active
             self._activate_at = self.sim_clock.now() + float(self.p("sim_activate_delay"))
-        target = self._run if self.sim_clock is None else self._run_sim
-        self._loop = threading.Thread(target=target, name="wam_loop", daemon=True)
-        self._loop.start()
         self.get_logger().info(f"control loop at {self.core.cfg.rate_hz:g} Hz"
                                + (" (listen only: no torque is ever sent)" if self.core.cfg.listen_only else "")
                                + (" on simulated time (published on /clock)" if self.sim_clock is not None else ""))
         return super().on_activate(state)
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
-        self._stop_loop()
-        self.core.stop()
+        self._in_loop(self.core.stop)    # torques zeroed, pucks idle; the position requests (heartbeat) go on
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
@@ -287,6 +306,45 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
         self._close_bus()
         return TransitionCallbackReturn.SUCCESS
 
+    def _start_loop(self) -> None:
+        """The loop thread, from configure to cleanup (inactive: positions only, no torque, no joint states)."""
+        self._stop.clear()
+        self._calls: list = []
+        self._crashed, self._was_fault, self._overspeed = False, False, self.core.overspeed_warnings
+        target = self._run if self.sim_clock is None else self._run_sim
+        self._loop = threading.Thread(target=target, name="wam_loop", daemon=True)
+        self._loop.start()
+
+    def _in_loop(self, fn) -> None:
+        """Run ``fn`` in the loop thread between two ticks (the bus and the core are the loop's), and wait."""
+        th = self._loop
+        if th is None or not th.is_alive() or threading.current_thread() is th:
+            fn()
+            return
+        done, err = threading.Event(), []
+
+        def call() -> None:
+            try:
+                fn()
+            except Exception as e:  # noqa: BLE001 - raised again in the caller's thread
+                err.append(e)
+            finally:
+                done.set()
+        with self._cmd_cv:
+            self._calls.append(call)
+            self._cmd_cv.notify_all()          # a lockstep wait looks at the calls too
+        if not done.wait(30.0):
+            raise RuntimeError("the control loop did not take the call within 30 s")
+        if err:
+            raise err[0]
+
+    def _run_calls(self) -> None:
+        if self._calls:
+            with self._cmd_cv:
+                calls, self._calls = self._calls, []
+            for c in calls:
+                c()
+
     def _stop_loop(self) -> None:
         self._stop.set()
         if self._loop is not None:
@@ -301,6 +359,7 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
             res = core.tick(now)   # without now: stamped by the core when the position request goes out
             if res.fresh:
                 self._publish_js(res)
+                self._maybe_publish_pose(res.q)
         except Exception as e:  # noqa: BLE001 - the loop must never die with the pucks on the last torque
             if not rclpy.ok(context=self.context):
                 # Ctrl-C: the context went away under the loop (publishing fails). Not a fault: the loop ends,
@@ -349,9 +408,9 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
                                           f"runs with normal scheduling")
         loop = DeadlineLoop(core.cfg.period, catch_up=1.0)
         n, t_start = 0, time.monotonic()
-        self._crashed, self._was_fault, self._overspeed = False, False, core.overspeed_warnings
         while not self._stop.is_set():
             loop.wait()
+            self._run_calls()
             self._tick_body(core)
             self.overruns = loop.stats.overruns
             n += 1
@@ -410,55 +469,6 @@ class WamDriverNode(SimulatedTime, DriverParams, LifecycleNode):
         if response.success:
             self.get_logger().info(f"~/release: {response.message}")
         return response
-
-    def _publish_diag(self) -> None:
-        self.diag_pub.publish(self.diagnostics_msg())
-
-    def diagnostics_msg(self) -> DiagnosticArray:
-        arr = DiagnosticArray()
-        arr.header.stamp = self._stamp()
-        if self.core is None:
-            arr.status.append(DiagnosticStatus(level=DiagnosticStatus.STALE, name=names.DRIVER_STATUS,
-                                               message="unconfigured", hardware_id="wam"))
-            return arr
-        d = self.core.diagnostics()
-        level = DiagnosticStatus.ERROR if d["state"] == "FAULT" else (
-            DiagnosticStatus.WARN if d["watchdog_hold"] or d["missed_replies"] else DiagnosticStatus.OK)
-
-        def kv(dct):
-            return [KeyValue(key=k, value=str(v)) for k, v in dct.items() if k != "pucks"]
-
-        tt = self.core.tick_times[-500:]
-        cost = float(np.median(tt)) if tt else math.nan
-        extra = {"rate_measured_hz": round(self.rate_measured, 1), "overruns": self.overruns,
-                 "sim_time": self.sim_clock is not None,
-                 "commands_received": self.commands_received, "lockstep_timeouts": self.lockstep_timeouts,
-                 "real_time_factor": round(self.rtf, 3) if self.sim_clock is not None else 1.0,
-                 "sim_time_s": round(self.sim_clock.now(), 4) if self.sim_clock is not None else "",
-                 "tick_cost_median_us": round(cost * 1e6, 1),
-                 "holdable_rate_hz": round(min(1000.0, 0.9 / cost), 0) if cost > 0 else "",
-                 "rate_held": bool(cost <= self.core.cfg.period) if cost > 0 else True,
-                 "joint_states_published": self.js_published, "loop_exceptions": self.loop_exceptions,
-                 "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}",
-                 "gravity_compensation": self.core.cfg.gravity_compensation,
-                 "max_joint_step": self.core.cfg.max_joint_step, "parameters_pending": ", ".join(self._pending())}
-        arr.status.append(DiagnosticStatus(level=level, name=names.DRIVER_STATUS, hardware_id="wam",
-                                           message=d["fault"] or d["state"], values=kv({**d, **extra})))
-        bus_level = DiagnosticStatus.OK if d["bus"] == "ok" else DiagnosticStatus.ERROR
-        arr.status.append(DiagnosticStatus(level=bus_level, name=names.BUS_STATUS, hardware_id="wam",
-                                           message=d["bus"], values=kv({"interface": self.p("can_interface"),
-                                                                        "channel": self.p("can_channel"),
-                                                                        "frames_sent": d["frames_sent"]})))
-        s_level = {"ACTIVE": DiagnosticStatus.OK, "IDLE": DiagnosticStatus.WARN}.get(d["safety_mode"],
-                                                                                       DiagnosticStatus.ERROR)
-        arr.status.append(DiagnosticStatus(level=s_level, name=names.SAFETY_STATUS, hardware_id="wam",
-                                           message=d["safety_mode"], values=kv({"zero": d["safety_zero"],
-                                                                                "arm_active": d["arm_active"]})))
-        for p in d["pucks"]:
-            lv = DiagnosticStatus.OK if p["missed_now"] == 0 else DiagnosticStatus.WARN
-            arr.status.append(DiagnosticStatus(level=lv, name=names.puck_status(p['id']), hardware_id="wam",
-                                               message=f"missed {p['missed_total']}", values=kv(p)))
-        return arr
 
 
 def main(argv: list[str] | None = None) -> int:

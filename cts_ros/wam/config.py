@@ -217,8 +217,18 @@ NODE_PARAM_INFO: dict[str, tuple] = {
     "n56": ("double", "wrist differential ratio: 9.7 (libbarrett) or 9.48 (older wrists)", (0.0, _INF), True),
     "max_missed_ticks": ("integer", "consecutive ticks without a puck's position reply before a fault",
                          (1, 10**6), True),
-    "reply_deadline": ("double", "how long a tick waits for the position replies, fraction of the period",
-                       (0.0, 1.0), True),
+    "reply_deadline": ("double", "0: a tick waits for the position replies as long as the protocol's worst-case "
+                       "bus time (§9) plus reply_margin; > 0: this fraction of the period", (0.0, 1.0), True),
+    "reply_margin": ("double", "added to the protocol's reply window for the host's receive path, s", (0.0, 0.1),
+                     True),
+    "safety_reset_on_connect": ("bool", "as libbarrett at every connection: IFAULT = 5 and VL1/VL2/TL1/TL2 back "
+                                "to their EEPROM values (never with listen_only)", None, True),
+    "gravitycal_file": ("string", "libbarrett's gravitycal.conf: gravity from its calibrated mus instead of the "
+                        "URDF's inertias; empty: the URDF", None, True),
+    "pose_rate": ("double", "rate of ~/pose (the tool pose, as wam_node's pose), Hz; 0: none", (0.0, 1000.0), True),
+    "pose_frame": ("string", "the frame of ~/pose (header.frame_id): wam_shoulder is libbarrett's base", None,
+                   True),
+    "tool_frame": ("string", "the URDF frame whose pose ~/pose gives", None, True),
     "wake_wait": ("double", "wait after waking the pucks, s", (0.0, _INF), True),
     "reply_timeout": ("double", "wait for one property reply during start-up, s", (0.0, _INF), True),
     "fix_groups": ("bool", "rewrite GRPB/GRPC/PIDX to the driver's layout instead of refusing", None, True),
