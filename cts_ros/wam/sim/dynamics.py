@@ -46,7 +46,6 @@ class SimParams:
     # frames itself: FakeWam sets it to 0)
     bit_rate: float = 1_000_000.0
     turnaround: float = 75e-6
-    wire_backlog: float = 0.002          # s: longer queues on the wire are reset (see SimWam._on_wire)
     short_dlc: int = 4                   # DLC of 16-bit property replies
     # mechanical stops at the §8.2 values, widened to take in q0 (home J4 = 3.13 rests past the 3.1 value)
     stop_margin: float = 0.0

@@ -191,7 +191,6 @@ class SimWam(ArmDynamics, SafetyModule):
                 if shape:
                     return []
             cid = pr.parse_id(arb)
-            host_end = self._on_wire(self.t, len(data))
             out: list[tuple[float, pr.Frame]] = []
             targets = self._targets.get(arb)
             if targets is None:
@@ -207,9 +206,13 @@ class SimWam(ArmDynamics, SafetyModule):
             if len(data) in (4, 6):
                 self._targets.clear()      # a set may change a device's groups (GRPA/B/C): look again next time
             if len(frame.data) == 8:
+                self._on_wire(self.t, 8)
                 self._packed_torque(frame, targets)
                 return []
             p_get = len(frame.data) == 1 and self._is_p_get(frame, cid)
+            # a position request starts a cycle: the wire is the host's from then on (the simulated clock stands
+            # still while a host waits for a reply, so what queued before is time already gone by)
+            host_end = self._on_wire(self.t, len(data), fresh=p_get)
             if p_get:
                 self._note_position_request()
                 # every puck's reading at this instant, once for the replies and the safety module's check
@@ -232,16 +235,13 @@ class SimWam(ArmDynamics, SafetyModule):
                 self._p_raw = None
             return self._apply_reply_faults(self._schedule(out, host_end))
 
-    def _on_wire(self, t: float, dlc: int) -> float:
-        """A frame of ``dlc`` bytes takes the simulated wire from ``t`` (or once it is free); returns its end."""
+    def _on_wire(self, t: float, dlc: int, fresh: bool = False) -> float:
+        """A frame of ``dlc`` bytes takes the simulated wire from ``t`` (or once it is free; ``fresh``: from ``t``
+        whatever queued before); returns its end."""
         rate = self.params.bit_rate
         if not rate:
             return t
-        begin = t if t > self._wire_free else self._wire_free
-        if begin - t > self.params.wire_backlog:
-            # the simulated clock stands still while a host waits for a reply (start-up's reads): a queue longer
-            # than one cycle's frames is time the host spent waiting, already gone by
-            begin = t
+        begin = t if fresh or t > self._wire_free else self._wire_free
         self._wire_free = begin + pr.frame_bits(dlc) / rate
         return self._wire_free
 
