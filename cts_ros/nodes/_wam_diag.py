@@ -40,7 +40,8 @@ class DriverDiagnosticsMsg:
                  "tick_cost_median_us": round(cost * 1e6, 1),
                  "holdable_rate_hz": round(min(1000.0, 0.9 / cost), 0) if cost > 0 else "",
                  "rate_held": bool(cost <= self.core.cfg.period) if cost > 0 else True,
-                 "joint_states_published": self.js_published, "poses_published": self.poses_published, "loop_exceptions": self.loop_exceptions,
+                 "joint_states_published": self.js_published,
+                 "poses_published": self.poses_published, "loop_exceptions": self.loop_exceptions,
                  "fault_stamp": "" if self.fault_stamp is None else f"{self.fault_stamp:.6f}",
                  "gravity_compensation": self.core.cfg.gravity_compensation,
                  "max_joint_step": self.core.cfg.max_joint_step, "parameters_pending": ", ".join(self._pending())}

@@ -493,7 +493,6 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
         configure (§3.2 step 6), rather than leave them on a torque nobody computes."""
         if self.cfg.listen_only or self.puck_mode != pr.MODE_TORQUE or not self.configured:
             return
-        self.idled_uncontrolled += 1
         log.warning("pucks in TORQUE mode while the driver does not control them (%s): idled; Shift+Idle and "
                     "Shift+Activate once the driver is active", "faulted" if self.fault else "not active")
         try:
@@ -501,6 +500,7 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
         except Exception as e:  # noqa: BLE001
             log.error("could not idle the WAM: %s", e)
         self.puck_mode = pr.MODE_IDLE
+        self.idled_uncontrolled += 1
 
     def _send_torques(self, units) -> None:
         pidx = [p.pidx for p in self.pucks.values()]   # (PIDX can change during configure)
