@@ -26,6 +26,11 @@ A thin rclpy adapter over :class:`cts_ros.wam.driver.WamDriver`:
   cable, a puck without power), false: they answer again; ``~/sim/estop`` (std_srvs/Trigger): the simulated
   E-stop (pucks unpowered and silent, the safety module in E-STOP). The driver faults on the missing replies as
   it would on a real arm.
+* ``~/pose`` (geometry_msgs/PoseStamped, ``pose_rate`` Hz): the tool pose in libbarrett's base ``wam_shoulder``, as
+  wam_node's ``pose`` topic (:mod:`._wam_pose`).
+* the loop runs from configure to cleanup: its position requests are the safety module's heartbeat, as libbarrett
+  polls them from the arm's creation, so they go on while inactive and after a fault (no torque then; pucks found
+  in TORQUE are idled).
 * deactivate: zero torque, pucks idle. A fault (missing replies, bus error, over-velocity, an exception in the
   loop) is latched until an explicit deactivate/activate. With ``listen_only`` an over-velocity reading (the idled
   arm moved fast by hand) is only a throttled warning, counted in diagnostics (``overspeed_warnings``).
@@ -48,7 +53,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -58,13 +62,14 @@ from .. import names
 from ..errors import ConfigureError
 from ..rt import DeadlineLoop, set_fifo
 from ..wam import arm
-from ..wam.bus import SIM_INTERFACE, open_bus
+from ..wam.bus import SIM_INTERFACE
 from ..wam.config import GAINS_AND_LIMITS, NODE_PARAM_INFO, DriverConfig, driver_config
 from ..wam.driver import WamDriver
 from ..wam.gravity import read_gravitycal
 from ..wam.simtime import SimClock
 from ._cli import help_requested, print_help
 from ._params import DriverParams, describe
+from ._wam_bus import DriverBus
 from ._wam_diag import DriverDiagnosticsMsg
 from ._wam_pose import ToolPose
 from ._wam_sim import SimulatedTime
@@ -119,7 +124,7 @@ DEFAULTS = {
 }
 
 
-class WamDriverNode(SimulatedTime, ToolPose, DriverDiagnosticsMsg, DriverParams, LifecycleNode):
+class WamDriverNode(DriverBus, SimulatedTime, ToolPose, DriverDiagnosticsMsg, DriverParams, LifecycleNode):
     def __init__(self) -> None:
         super().__init__("wam_driver")
         dyn = ParameterDescriptor(dynamic_typing=True)
@@ -220,55 +225,6 @@ class WamDriverNode(SimulatedTime, ToolPose, DriverDiagnosticsMsg, DriverParams,
         # libbarrett's loop runs from the arm's creation; torques only once active
         self._start_loop()
         return TransitionCallbackReturn.SUCCESS
-
-    def _open_bus(self, model) -> dict:
-        """Open the bus; returns the driver core's time keywords (clock, sleep, reply_wall_wait)."""
-        interface, channel = str(self.p("can_interface")), str(self.p("can_channel"))
-        if self.simulated():
-            from ..wam.sim import SafetySpec, SimWam
-
-            # the simulation is the clock: it starts at 0 and moves only with this node (start-up waits, ticks)
-            self.sim_clock = SimClock(real_time=bool(self.p("sim_real_time")))
-            safety = SafetySpec(heartbeat_timeout=float(self.p("sim_heartbeat_timeout")))
-            self.sim = SimWam(model, safety=safety, t0=self.sim_clock.now())
-            self._use_sim_clock()
-            self.bus = open_bus(SIM_INTERFACE, channel, sim=self.sim, clock=self.sim_clock.now)
-            return {"clock": self.sim_clock.now, "sleep": self.sim_clock.sleep}
-        if self.p("sim_time"):
-            # the arm is simulated by fake_wam on this bus, its clock moved on by each of our position requests;
-            # never on a real arm (a real arm's physics run on the wall clock)
-            if interface != "socketcan" or not channel.startswith("vcan"):
-                raise ValueError(f"sim_time: true needs a simulated arm (can_interface: sim, or fake_wam on a vcan "
-                                 f"channel), not {interface}:{channel}")
-            self.sim_clock = clock = SimClock(real_time=bool(self.p("sim_real_time")))
-            self._use_sim_clock()
-
-            def sleep(dt: float) -> None:      # start-up waits: the fake's clock follows the wall clock then
-                time.sleep(dt)
-                clock.sleep(dt)
-            self.bus = open_bus(interface, channel)
-            return {"clock": clock.now, "sleep": sleep, "reply_wall_wait": float(self.p("sim_reply_wall_wait"))}
-        self.bus = open_bus(interface, channel)
-        return {}
-
-    def _use_sim_clock(self) -> None:
-        """This node's own clock is the simulation's: stamps, timers and throttled logs run on it (as they would
-        with use_sim_time, without subscribing to the /clock this node publishes)."""
-        c = self.get_clock()
-        c._set_ros_time_is_active(True)   # rclpy's TimeSource does the same for use_sim_time
-        self._set_time(self.sim_clock.now())
-
-    def _set_time(self, t: float) -> None:
-        self.get_clock().set_ros_time_override(Time(nanoseconds=int(round(t * 1e9))))
-
-    def _close_bus(self) -> None:
-        self.sim = None
-        if self.bus is not None:
-            try:
-                self.bus.shutdown()
-            except Exception:  # noqa: BLE001
-                pass
-            self.bus = None
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         if self._pending():
