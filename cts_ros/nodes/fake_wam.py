@@ -10,9 +10,9 @@ that is late in wall time is still on time in simulated time and a slow host cha
 driver runs with ``sim_time: true`` and publishes that time on /clock).
 
 The pendant: ``--activate-after S`` presses Shift+Activate S seconds after start (negative: never);
-``--activate-when-polled S`` presses it once a host (the driver's control loop) has sent position requests
+``--activate-when-polled S`` presses it once a host (the driver's control loop, once active) has sent torque frames
 without a gap for S seconds (simulated seconds with ``--tick-rate``), as the person at the arm does once the
-driver runs (pressed before that, the safety module's heartbeat check idles the arm again at once); at run time
+driver is active (pressed before that, the driver idles the pucks again: it does not control them yet); at run time
 SIGUSR1 = Shift+Activate, SIGUSR2 = Shift+Idle, or, with ``--stdin``, the lines ``activate``, ``idle``,
 ``estop``, ``reset N``, ``silent N…``, ``corrupt N`` (the next N motor-puck replies corrupted: a position reply
 cut to 2 bytes, a property reply with byte 1 ≠ 0), ``quit``. Fault injection: ``--drop``, ``--delay``,
@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--joint-encoders", action="store_true", help="J1-J4 report 6-byte positions")
     ap.add_argument("--activate-after", type=float, default=-1.0, help="simulated Shift+Activate after S s")
     ap.add_argument("--activate-when-polled", type=float, default=-1.0,
-                    help="simulated Shift+Activate once position requests have kept coming for S s")
+                    help="simulated Shift+Activate once the host's torque frames have kept coming for S s")
     ap.add_argument("--tick-rate", type=float, default=0.0, metavar="HZ",
                     help="simulated time: each position request of the host advances the simulation by 1/HZ s, "
                          "however late it arrives in wall time (the host's loop at HZ, wam_driver sim_time: true); "
@@ -219,7 +219,9 @@ def _pendant(args: argparse.Namespace, sim: wamsim.SimWam, sim_now, stop: thread
             activated = True
             log.info("simulated pendant: Shift+Activate %s", "ok" if sim.activate() else "refused")
         if on_poll:
-            n = sim.position_requests
+            # the driver's loop runs from its configure (position requests: the heartbeat); it controls once it is
+            # active, when the torque frames come: the person at the arm presses Shift+Activate then
+            n = sim.torque_frames
             if n > n_req:
                 n_req, last_poll = n, now
                 polled_since = now if polled_since is None else polled_since
@@ -227,7 +229,7 @@ def _pendant(args: argparse.Namespace, sim: wamsim.SimWam, sim_now, stop: thread
                 polled_since = None  # a gap: the host is not (yet) running its loop
             if polled_since is not None and now - polled_since >= args.activate_when_polled:
                 on_poll = False
-                log.info("simulated pendant: Shift+Activate (position requests for %.1f s) %s",
+                log.info("simulated pendant: Shift+Activate (the host's loop for %.1f s) %s",
                          now - polled_since, "ok" if sim.activate() else "refused")
         if len(sim.violations) > n_viol:
             for v in sim.violations[n_viol:]:
