@@ -31,10 +31,10 @@ import numpy as np
 
 from . import arm
 from . import protocol as pr
-from .commands import Commands
-from .diagnostics import DriverDiagnostics
-from .config import DriverConfig, joint_array
 from . import timing
+from .commands import Commands
+from .config import DriverConfig, joint_array
+from .diagnostics import DriverDiagnostics
 from .feedback import Feedback
 from .gravity import CalibratedGravity
 from .pid import JointPid
@@ -434,9 +434,12 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
                     return self._result(False, False)
             if cfg.listen_only:
                 return self._result(complete, False)
-            if self._max_missed >= 2 and self._last_units is not None:
+            if self._max_missed >= 2:
                 # a count more than one tick old: no torque is computed from it; the last one goes out again, as
-                # the pucks would keep applying it while libbarrett waits for a reply (up to max_missed_ticks)
+                # the pucks would keep applying it while libbarrett waits for a reply (up to max_missed_ticks).
+                # None yet (just activated): nothing is sent, and the pucks keep what they apply
+                if self._last_units is None:
+                    return self._result(False, False)
                 self.resent_torques += 1
                 try:
                     self._send_torques(self._last_units)
