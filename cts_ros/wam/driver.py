@@ -3,8 +3,9 @@
 One :class:`WamDriver` owns a python-can bus. :meth:`WamDriver.configure` finds, wakes and reads the pucks
 (libbarrett's sequence, §3.2 of the WAM CAN fact sheet, barrett-wam-can.md; :mod:`cts_ros.wam.startup`);
 :meth:`WamDriver.tick` runs one control cycle (§9): request positions on group 4, collect the replies by a
-deadline, estimate velocity (:mod:`cts_ros.wam.feedback`), PID + gravity (:mod:`cts_ros.wam.pid`) towards the
-last accepted command (:mod:`cts_ros.wam.commands`), and send the two packed torque frames. A tick
+deadline from the protocol's bus timing (:mod:`cts_ros.wam.timing`), estimate velocity
+(:mod:`cts_ros.wam.feedback`), PID + gravity (:mod:`cts_ros.wam.pid`) towards the last accepted command
+(:mod:`cts_ros.wam.commands`), and send the two packed torque frames. A tick
 can also be split into :meth:`begin_tick` / :meth:`end_tick` so that tests can step the driver and the simulated
 arm in lockstep.
 
