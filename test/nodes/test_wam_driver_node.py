@@ -274,8 +274,9 @@ def test_node_on_the_wall_clock_as_on_a_real_arm():
         "'--boot-time', '0.1'])).start()\n"
         "sys.exit(wam_driver.main(sys.argv))\n")
     args = [sys.executable, "-c", code, "--ros-args", "-p", "can_interface:=virtual", "-p", f"can_channel:={chan}",
-            "-p", "loop_priority:=10", "-p", "wake_wait:=0.3", "-p", "reply_timeout:=0.5",
+            "-p", "loop_priority:=10", "-p", "wake_wait:=0.3", "-p", "reply_timeout:=2.0",
             "-p", "max_missed_ticks:=200"]  # a fake in a Python thread, not pucks: replies come when it gets the GIL
+    # (reply_timeout 2 s, 3 tries: the fake first listens for 1 s for another arm before it answers, longer when busy)
     proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         out = _probe(env, '''
