@@ -34,7 +34,9 @@ class Driver:
         t = time.monotonic()
         while not cond():
             assert time.monotonic() - t < timeout, "timed out"
-            if spin is not None:
+            if hasattr(spin, "spin_once"):
+                spin.spin_once(timeout_sec=0.02)         # an executor
+            elif spin is not None:
                 self.rclpy.spin_once(spin, timeout_sec=0.02)
             else:
                 time.sleep(0.02)
@@ -141,5 +143,69 @@ def test_tool_pose_as_wam_nodes_pose_topic(monkeypatch):
         assert js.name == list(arm.JOINT_NAMES)
     finally:
         if probe is not None:
+            probe.destroy_node()
+        d.close()
+
+
+@pytest.mark.parametrize("fault", ["heartbeat", "torque"])
+def test_safety_idle_mid_run_is_not_a_driver_fault_over_dds(monkeypatch, fault):
+    # the README's promise, through the node: the safety module idles the arm; the driver stays RUNNING, joint states
+    # keep coming over DDS, commands are rejected; Shift+Idle, Shift+Activate: it holds and takes commands again
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    d = Driver(monkeypatch, simulate="true", sim_heartbeat_timeout="0.1")
+    probe = None
+    try:
+        n = d.node
+        assert n.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert n.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        probe = d.rclpy.create_node("idle_probe")
+        from rclpy.executors import SingleThreadedExecutor
+
+        ex = SingleThreadedExecutor()         # the probe and the driver node (its command subscription)
+        ex.add_node(probe)
+        ex.add_node(n)
+        states = []
+        probe.create_subscription(JointState, "joint_states", states.append, 500)
+        pub = probe.create_publisher(Float64MultiArray, "joint_commands", 10)
+        d.wait(lambda: n.core.active and len(states) > 20, spin=ex)
+        sim = n.sim
+        with sim.lock:
+            if fault == "heartbeat":
+                spec = sim.safety.spec
+                timeout, spec.heartbeat_timeout = spec.heartbeat_timeout, 0.0   # the module stops hearing the host
+                sim.advance_to(sim.t + 0.001)
+                spec.heartbeat_timeout = timeout
+            else:
+                sim._fault("TORQUE")                   # the module's torque check tripped (§7.1)
+            assert sim.safety.mode == 1
+        d.wait(lambda: not n.core.active, spin=ex)
+        rejected = n.core.rejected
+        k = len(states)
+        hold = list(np.clip(states[-1].position, arm.JOINT_LOWER, arm.JOINT_UPPER))
+        for _ in range(10):
+            pub.publish(Float64MultiArray(data=hold))
+            ex.spin_once(timeout_sec=0.02)
+        d.wait(lambda: n.core.rejected > rejected and len(states) > k + 100, spin=ex)
+        diag = n.core.diagnostics()
+        assert n.core.fault is None and diag["state"] == "RUNNING" and "Shift+Activate" in diag["last_rejection"]
+        with sim.lock:
+            sim.idle()
+            assert sim.activate()
+        d.wait(lambda: n.core.active, spin=ex)
+        q = np.array(states[-1].position)
+        t_sim = n.sim_clock.now()
+        while n.sim_clock.now() < t_sim + 0.5:                 # half a simulated second of commands
+            pub.publish(Float64MultiArray(data=hold))
+            ex.spin_once(timeout_sec=0.01)
+        assert n.core.fault is None and n.core.active
+        # commands taken again: the arm went from where it was (it sagged while idle) to the commanded pose
+        assert n.core.last_cmd_time is not None and n.core.last_cmd_time > t_sim
+        assert np.max(np.abs(np.array(states[-1].position) - np.array(hold))) < 0.01, (q, hold)
+    finally:
+        if probe is not None:
+            ex.remove_node(n)
             probe.destroy_node()
         d.close()
