@@ -17,6 +17,9 @@ WAM 7-DOF (wrist), facts from ../shared/reference/barrett-wam-can.md §8 and lib
   capsules of the same radius by cts_ros.core.model) estimated from the DH offsets (the 0.045 m elbow offset is
   about the radius of the upper-arm tube) and the arm's outline; they are approximations, kept a little
   generous, and every one is listed in COLLISION below.
+- Visuals (for RViz, the controller's ``robot_description``): each collision segment's capsule, drawn as its
+  cylinder and two end spheres. Only ``<visual>`` lines are added for them: the kinematics and the collision
+  elements are byte for byte what they were, so the models (and every cts_sim result) are unchanged.
 """
 from __future__ import annotations
 
@@ -44,6 +47,7 @@ WAM_UPPER = [2.6, 2.0, 2.8, 3.1, 1.24, 1.6, 3.0]
 WAM_EFFORT = [25, 20, 15, 15, 5, 5, 5]
 WAM_VELOCITY = [2.0] * 7
 WAM_SHOULDER_HEIGHT = 0.346
+WAM_MATERIAL = ("wam_grey", "0.75 0.75 0.78 1")  # the visuals' colour (RViz)
 
 # libbarrett wam7w.conf "dynamics" (Sept 2008): mass [kg], com [m] and inertia [kg m^2] in DH frame i
 WAM_MASS = [10.7677, 3.8749, 1.8023, 2.17266212, 0.35655692, 0.40915886, 0.07548270]
@@ -103,7 +107,8 @@ def origin(T: np.ndarray) -> str:
     return f'<origin xyz="{fmt(T[:3, 3])}" rpy="{fmt(rpy(T[:3, :3]))}"/>'
 
 
-def segment_cylinder(name: str, radius: float, p0, p1) -> str:
+def _segment_frame(p0, p1) -> tuple[np.ndarray, float]:
+    """The pose (4x4) whose z axis runs along the segment p0 -> p1, at its middle, and the segment's length."""
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
     axis = p1 - p0
     length = float(np.linalg.norm(axis))
@@ -116,8 +121,28 @@ def segment_cylinder(name: str, radius: float, p0, p1) -> str:
     T = np.eye(4)
     T[:3, :3] = np.column_stack([x, y, z])
     T[:3, 3] = (p0 + p1) / 2
+    return T, length
+
+
+def segment_cylinder(name: str, radius: float, p0, p1) -> str:
+    T, length = _segment_frame(p0, p1)
     return (f'    <collision name="{name}">{origin(T)}'
             f'<geometry><cylinder radius="{radius}" length="{length:.9g}"/></geometry></collision>\n')
+
+
+def segment_visual(name: str, radius: float, p0, p1, material: tuple[str, str]) -> str:
+    """What RViz shows of a collision segment: the capsule cts_ros.core.model makes of it (URDF has no capsule),
+    as its cylinder and a sphere at each end. Visuals only: the kinematics and collision models ignore them."""
+    T, length = _segment_frame(p0, p1)
+    material = f'<material name="{material[0]}"><color rgba="{material[1]}"/></material>'
+    out = [f'    <visual name="{name}">{origin(T)}'
+           f'<geometry><cylinder radius="{radius}" length="{length:.9g}"/></geometry>{material}</visual>\n']
+    for end, p in (("start", p0), ("end", p1)):
+        Te = np.eye(4)
+        Te[:3, 3] = np.asarray(p, float)
+        out.append(f'    <visual name="{name}_{end}">{origin(Te)}'
+                   f'<geometry><sphere radius="{radius}"/></geometry>{material}</visual>\n')
+    return "".join(out)
 
 
 def inertial(mass: float, T_com: np.ndarray, I) -> str:
@@ -141,6 +166,8 @@ def wam7() -> str:
         out.append(inertial(WAM_MASS[i - 1], T_com, WAM_INERTIA[i - 1]))
         for name, r, p0, p1 in WAM_COLLISION[i]:
             out.append(segment_cylinder(name, r, p0, p1))
+        for name, r, p0, p1 in WAM_COLLISION[i]:
+            out.append(segment_visual(name, r, p0, p1, WAM_MATERIAL))
         out.append('  </link>\n')
         parent = "wam_shoulder" if i == 1 else f"wam_link{i - 1}"
         T_joint = np.eye(4) if i == 1 else fixed[i - 2]
@@ -160,6 +187,7 @@ def wam7() -> str:
 PLANAR_LINK = 2.0
 PLANAR_RADIUS = 0.01
 PLANAR_LIMIT = math.pi * 2  # the paper states no joint limits
+PLANAR_MATERIAL = ("planar_blue", "0.3 0.5 0.8 1")
 
 
 def planar4() -> str:
@@ -171,6 +199,7 @@ def planar4() -> str:
         out.append(f'  <link name="link{i}">\n')
         out.append(inertial(1.0, T_com, (0.01, 0, 0, 0.34, 0, 0.34)))
         out.append(segment_cylinder(f"link{i}", PLANAR_RADIUS, (0, 0, 0), (PLANAR_LINK, 0, 0)))
+        out.append(segment_visual(f"link{i}", PLANAR_RADIUS, (0, 0, 0), (PLANAR_LINK, 0, 0), PLANAR_MATERIAL))
         out.append('  </link>\n')
         parent = "base" if i == 1 else f"link{i - 1}"
         x = 0.0 if i == 1 else PLANAR_LINK

@@ -5,21 +5,33 @@
   <link name="link1">
     <inertial><origin xyz="1 0 0" rpy="0 0 0"/><mass value="1.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.34" iyz="0" izz="0.34"/></inertial>
     <collision name="link1"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry></collision>
+    <visual name="link1"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link1_start"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link1_end"><origin xyz="2 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
   </link>
   <joint name="j1" type="revolute"><parent link="base"/><child link="link1"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318531" upper="6.28318531" effort="100" velocity="10"/></joint>
   <link name="link2">
     <inertial><origin xyz="1 0 0" rpy="0 0 0"/><mass value="1.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.34" iyz="0" izz="0.34"/></inertial>
     <collision name="link2"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry></collision>
+    <visual name="link2"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link2_start"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link2_end"><origin xyz="2 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
   </link>
   <joint name="j2" type="revolute"><parent link="link1"/><child link="link2"/><origin xyz="2 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318531" upper="6.28318531" effort="100" velocity="10"/></joint>
   <link name="link3">
     <inertial><origin xyz="1 0 0" rpy="0 0 0"/><mass value="1.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.34" iyz="0" izz="0.34"/></inertial>
     <collision name="link3"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry></collision>
+    <visual name="link3"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link3_start"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link3_end"><origin xyz="2 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
   </link>
   <joint name="j3" type="revolute"><parent link="link2"/><child link="link3"/><origin xyz="2 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318531" upper="6.28318531" effort="100" velocity="10"/></joint>
   <link name="link4">
     <inertial><origin xyz="1 0 0" rpy="0 0 0"/><mass value="1.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.34" iyz="0" izz="0.34"/></inertial>
     <collision name="link4"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry></collision>
+    <visual name="link4"><origin xyz="1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.01" length="2"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link4_start"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
+    <visual name="link4_end"><origin xyz="2 0 0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry><material name="planar_blue"><color rgba="0.3 0.5 0.8 1"/></material></visual>
   </link>
   <joint name="j4" type="revolute"><parent link="link3"/><child link="link4"/><origin xyz="2 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318531" upper="6.28318531" effort="100" velocity="10"/></joint>
   <link name="ee"/>

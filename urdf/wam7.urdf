@@ -7,38 +7,65 @@
   <link name="wam_link1">
     <inertial><origin xyz="-0.00443 -0.00066 -0.12189" rpy="-1.57079633 0 0"/><mass value="10.7677"/><inertia ixx="0.13488033" ixy="-0.00213041" ixz="-0.00012485" iyy="0.11328369" iyz="0.00068555" izz="0.0904633"/></inertial>
     <collision name="shoulder_column"><origin xyz="0 0 -0.12" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.09" length="0.2"/></geometry></collision>
+    <visual name="shoulder_column"><origin xyz="0 0 -0.12" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.09" length="0.2"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="shoulder_column_start"><origin xyz="0 0 -0.22" rpy="0 0 0"/><geometry><sphere radius="0.09"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="shoulder_column_end"><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.09"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
   </link>
   <joint name="wam_j1" type="revolute"><parent link="wam_shoulder"/><child link="wam_link1"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-2.6" upper="2.6" effort="25" velocity="2.0"/></joint>
   <link name="wam_link2">
     <inertial><origin xyz="-0.00237 -0.01542 0.03106" rpy="1.57079633 0 0"/><mass value="3.8749"/><inertia ixx="0.02140958" ixy="0.00027172" ixz="2.461e-05" iyy="0.01377875" iyz="-0.0018192" izz="0.01558906"/></inertial>
     <collision name="shoulder"><origin xyz="0 0 0" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.08" length="0.08"/></geometry></collision>
+    <visual name="shoulder"><origin xyz="0 0 0" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.08" length="0.08"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="shoulder_start"><origin xyz="0 0 -0.04" rpy="0 0 0"/><geometry><sphere radius="0.08"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="shoulder_end"><origin xyz="0 0 0.04" rpy="0 0 0"/><geometry><sphere radius="0.08"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
   </link>
   <joint name="wam_j2" type="revolute"><parent link="wam_link1"/><child link="wam_link2"/><origin xyz="0 0 0" rpy="-1.57079633 0 0"/><axis xyz="0 0 1"/><limit lower="-2.0" upper="2.0" effort="20" velocity="2.0"/></joint>
   <link name="wam_link3">
     <inertial><origin xyz="0.00674 3e-05 0.34249" rpy="-1.57079633 0 0"/><mass value="1.8023"/><inertia ixx="0.05911077" ixy="-0.00249612" ixz="7.38e-06" iyy="0.0032455" iyz="-1.767e-05" izz="0.05927043"/></inertial>
     <collision name="upper_arm"><origin xyz="0 0 0.325" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.05" length="0.45"/></geometry></collision>
     <collision name="elbow"><origin xyz="0.045 0 0.55" rpy="-1.57079633 -1.57079633 0"/><geometry><cylinder radius="0.05" length="0.1"/></geometry></collision>
+    <visual name="upper_arm"><origin xyz="0 0 0.325" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.05" length="0.45"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="upper_arm_start"><origin xyz="0 0 0.1" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="upper_arm_end"><origin xyz="0 0 0.55" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="elbow"><origin xyz="0.045 0 0.55" rpy="-1.57079633 -1.57079633 0"/><geometry><cylinder radius="0.05" length="0.1"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="elbow_start"><origin xyz="0.045 -0.05 0.55" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="elbow_end"><origin xyz="0.045 0.05 0.55" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
   </link>
   <joint name="wam_j3" type="revolute"><parent link="wam_link2"/><child link="wam_link3"/><origin xyz="0 0 0" rpy="1.57079633 0 0"/><axis xyz="0 0 1"/><limit lower="-2.8" upper="2.8" effort="15" velocity="2.0"/></joint>
   <link name="wam_link4">
     <inertial><origin xyz="-0.03946592 -0.11927695 6.822e-05" rpy="1.57079633 0 0"/><mass value="2.17266212"/><inertia ixx="0.01067491" ixy="4.503e-05" ixz="-0.00135557" iyy="0.01058659" iyz="-0.00011002" izz="0.00282036"/></inertial>
     <collision name="elbow_offset"><origin xyz="-0.0225 -0.025 0" rpy="2.30361143 1.57079633 0"/><geometry><cylinder radius="0.045" length="0.0672681202"/></geometry></collision>
     <collision name="forearm"><origin xyz="-0.045 -0.155 0" rpy="1.57079633 1.57079633 0"/><geometry><cylinder radius="0.04" length="0.21"/></geometry></collision>
+    <visual name="elbow_offset"><origin xyz="-0.0225 -0.025 0" rpy="2.30361143 1.57079633 0"/><geometry><cylinder radius="0.045" length="0.0672681202"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="elbow_offset_start"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="elbow_offset_end"><origin xyz="-0.045 -0.05 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="forearm"><origin xyz="-0.045 -0.155 0" rpy="1.57079633 1.57079633 0"/><geometry><cylinder radius="0.04" length="0.21"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="forearm_start"><origin xyz="-0.045 -0.05 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="forearm_end"><origin xyz="-0.045 -0.26 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
   </link>
   <joint name="wam_j4" type="revolute"><parent link="wam_link3"/><child link="wam_link4"/><origin xyz="0.045 0 0.55" rpy="-1.57079633 0 0"/><axis xyz="0 0 1"/><limit lower="-0.9" upper="3.1" effort="15" velocity="2.0"/></joint>
   <link name="wam_link5">
     <inertial><origin xyz="5.483e-05 0.00148493 0.27113714" rpy="-1.57079633 0 0"/><mass value="0.35655692"/><inertia ixx="0.00037112" ixy="-8e-08" ixz="-3e-08" iyy="0.00019434" iyz="-1.613e-05" izz="0.00038209"/></inertial>
     <collision name="wrist_base"><origin xyz="0 0 0.26" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.045" length="0.08"/></geometry></collision>
+    <visual name="wrist_base"><origin xyz="0 0 0.26" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.045" length="0.08"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="wrist_base_start"><origin xyz="0 0 0.22" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="wrist_base_end"><origin xyz="0 0 0.3" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
   </link>
   <joint name="wam_j5" type="revolute"><parent link="wam_link4"/><child link="wam_link5"/><origin xyz="-0.045 0 0" rpy="1.57079633 0 0"/><axis xyz="0 0 1"/><limit lower="-4.76" upper="1.24" effort="5" velocity="2.0"/></joint>
   <link name="wam_link6">
     <inertial><origin xyz="-5.923e-05 -0.02419052 -0.01686123" rpy="1.57079633 0 0"/><mass value="0.40915886"/><inertia ixx="0.00054889" ixy="1.9e-07" ixz="-1e-07" iyy="0.00023846" iyz="-4.43e-05" izz="0.00045133"/></inertial>
     <collision name="wrist_pitch"><origin xyz="0 0 0" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.045" length="0.06"/></geometry></collision>
+    <visual name="wrist_pitch"><origin xyz="0 0 0" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.045" length="0.06"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="wrist_pitch_start"><origin xyz="0 0 -0.03" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="wrist_pitch_end"><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
   </link>
   <joint name="wam_j6" type="revolute"><parent link="wam_link5"/><child link="wam_link6"/><origin xyz="0 0 0.3" rpy="-1.57079633 0 0"/><axis xyz="0 0 1"/><limit lower="-1.6" upper="1.6" effort="5" velocity="2.0"/></joint>
   <link name="wam_link7">
     <inertial><origin xyz="0.00014836 7.252e-05 0.05754815" rpy="0 0 0"/><mass value="0.0754827"/><inertia ixx="3.911e-05" ixy="1.9e-07" ixz="0.0" iyy="3.877e-05" iyz="0.0" izz="7.614e-05"/></inertial>
     <collision name="tool_plate"><origin xyz="0 0 0.03045" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.04" length="0.0609"/></geometry></collision>
+    <visual name="tool_plate"><origin xyz="0 0 0.03045" rpy="0 0 -1.57079633"/><geometry><cylinder radius="0.04" length="0.0609"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="tool_plate_start"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
+    <visual name="tool_plate_end"><origin xyz="0 0 0.0609" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="wam_grey"><color rgba="0.75 0.75 0.78 1"/></material></visual>
   </link>
   <joint name="wam_j7" type="revolute"><parent link="wam_link6"/><child link="wam_link7"/><origin xyz="0 0 0" rpy="1.57079633 0 0"/><axis xyz="0 0 1"/><limit lower="-3.0" upper="3.0" effort="5" velocity="2.0"/></joint>
   <link name="wam_tool"/>
