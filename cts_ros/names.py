@@ -12,6 +12,12 @@ GOAL_POSE = "goal_pose"
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
 MARKERS = "~/markers"
+# the controller's outputs for other ROS software
+JOINT_TRAJECTORY = "joint_trajectory"  # command_out_type joint_trajectory: remap to a joint_trajectory_controller's
+STATUS = "~/status"  # std_msgs/String, JSON: mode, phase, the goal's lifecycle, every figure
+GOAL_STATUS = "~/goal_status"  # action_msgs/GoalStatusArray: the last goals' lifecycle
+TIP_POSE = "~/tip_pose"  # geometry_msgs/PoseStamped: the measured tip in the base frame
+ROBOT_DESCRIPTION = "robot_description"  # std_msgs/String, transient local: the URDF (as robot_state_publisher)
 
 # diagnostic_msgs/DiagnosticStatus.name of each node's status
 CONTROLLER_STATUS = "cts_ros: controller"

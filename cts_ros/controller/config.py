@@ -44,7 +44,10 @@ NODE_DEFAULTS: dict[str, Any] = {
     "obstacle_tolerance": 1e-4,  # m / rad: smaller pose changes are noise, not a new obstacle set
     "goal_position_tolerance": 0.01,  # m, reported as goal_reached in diagnostics
     "goal_orientation_tolerance": 0.02,  # rad
-    "diagnostics_rate_hz": 10.0,
+    "diagnostics_rate_hz": 1.0,  # /diagnostics: health only (diagnostic_updater's 1 Hz)
+    "status_rate_hz": 10.0,  # ~/status: the machine-readable status (mode, phase, goal, figures)
+    "tip_pose_rate_hz": 50.0,  # ~/tip_pose; 0: off
+    "command_out_type": "float64_multi_array",  # or joint_trajectory (as MoveIt Servo's command_out_type)
     "markers_rate_hz": 5.0,
     "decision_worker": "process",  # 'process' (own GIL) or 'thread' (same process)
     "loop_priority": 50,  # 1..99: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE, else a warning); 0: off
@@ -56,6 +59,7 @@ NODE_DEFAULTS: dict[str, Any] = {
     # time) exceeds half the period; false: skip the check
     "host_check": True,
 }
+COMMAND_OUT_TYPES = ("float64_multi_array", "joint_trajectory")
 CTS_KNOBS = [f.name for f in fields(CTSParams) if f.name not in ("dt",)]
 PARAM_NAMES = list(NODE_DEFAULTS) + CTS_KNOBS
 
@@ -65,8 +69,8 @@ _INF = math.inf
 INFO_NODE: dict[str, tuple] = {
     "robot": ("string", "wam7, planar4, or a URDF path (then tip_frame is required)", None, True),
     "task": ("any", "pose, position or planar; empty: the robot's default", None, True),
-    "base_frame": ("any", "frame of goals and obstacle messages (nothing is transformed); empty: the robot's base",
-                   None, True),
+    "base_frame": ("any", "the frame the controller works in (goals and obstacles in other URDF frames are "
+                   "transformed into it); empty: the robot's base", None, True),
     "tip_frame": ("any", "end-effector frame of the task; empty: the robot's tip", None, True),
     "joint_names": ("any", "joint names matched in joint_states, the order of joint_commands; empty: the URDF's",
                     None, True),
@@ -93,7 +97,12 @@ INFO_NODE: dict[str, tuple] = {
     "goal_position_tolerance": ("double", "goal_reached: the measured tip within this of the goal, m (at once)",
                                 (0.0, _INF), False),
     "goal_orientation_tolerance": ("double", "goal_reached: and within this, rad (at once)", (0.0, _INF), False),
-    "diagnostics_rate_hz": ("double", "rate of /diagnostics, Hz (>= 5)", (5.0, _INF), True),
+    "diagnostics_rate_hz": ("double", "rate of the health status on /diagnostics, Hz", (0.0, _INF), True),
+    "status_rate_hz": ("double", "rate of ~/status (mode, phase, goal, figures), Hz (>= 5)", (5.0, _INF), True),
+    "tip_pose_rate_hz": ("double", "rate of ~/tip_pose (the measured tip in the base frame), Hz; 0: off",
+                         (0.0, _INF), True),
+    "command_out_type": ("string", "float64_multi_array (joint_commands) or joint_trajectory (a one-point "
+                         "trajectory_msgs/JointTrajectory on joint_trajectory)", None, True),
     "markers_rate_hz": ("double", "rate of ~/markers, Hz; 0: off", (0.0, _INF), True),
     "decision_worker": ("string", "Algorithm 2 in a child 'process' or a 'thread' of the node", None, True),
     "loop_priority": ("integer", "SCHED_FIFO priority of the control loop; 0: normal scheduling", (0, 99), True),
@@ -176,6 +185,17 @@ def _per_joint(name: str, v: Any, n: int) -> np.ndarray:
     if len(v) != n:
         raise ConfigError(f"{name} must be one number or a list of {n} (one per joint; got {len(v)} values)")
     return np.array([_float(f"{name}[{i}]", x, 0.0) for i, x in enumerate(v)])
+
+
+def _is_root_frame(robot: Robot, frame: str) -> bool:
+    """A frame of the URDF at the model's origin, fixed to it (the root link, or a frame that coincides with it)."""
+    import pinocchio as pin
+
+    model = robot.model
+    if not model.existFrame(frame):
+        return False
+    f = model.frames[model.getFrameId(frame)]
+    return f.parentJoint == 0 and f.placement.isApprox(pin.SE3.Identity(), 1e-12)
 
 
 def _str(name: str, v: Any) -> str:
@@ -287,6 +307,9 @@ class ControllerConfig:
     start_lead_steps: int
     params: CTSParams
     host_check: bool = True
+    status_rate_hz: float = 10.0
+    tip_pose_rate_hz: float = 50.0
+    command_out_type: str = "float64_multi_array"
 
     @property
     def dt(self) -> float:
@@ -377,6 +400,9 @@ class ControllerConfig:
             start_lead_steps=_int_range("start_lead_steps", v["start_lead_steps"], 0, 10**9),
             params=params,
             host_check=_bool("host_check", v["host_check"]),
+            status_rate_hz=_float("status_rate_hz", v["status_rate_hz"], 0.0),
+            tip_pose_rate_hz=_float("tip_pose_rate_hz", v["tip_pose_rate_hz"], 0.0, lo_open=False),
+            command_out_type=_str("command_out_type", v["command_out_type"]),
         )
         if cfg.decision_worker not in ("process", "thread"):
             raise ConfigError(f"decision_worker must be 'process' or 'thread' (got '{cfg.decision_worker}')")
@@ -385,8 +411,15 @@ class ControllerConfig:
                               f"{cfg.loop_wake_ahead:g})")
         if cfg.switch_interval > 0.1:
             raise ConfigError(f"switch_interval must be <= 0.1 s (got {cfg.switch_interval:g})")
-        if cfg.diagnostics_rate_hz < 5.0:
-            raise ConfigError(f"diagnostics_rate_hz must be >= 5 (got {cfg.diagnostics_rate_hz:g})")
+        if cfg.status_rate_hz < 5.0:
+            raise ConfigError(f"status_rate_hz must be >= 5 (got {cfg.status_rate_hz:g})")
+        if cfg.command_out_type not in COMMAND_OUT_TYPES:
+            raise ConfigError(f"command_out_type must be one of {', '.join(COMMAND_OUT_TYPES)} "
+                              f"(got '{cfg.command_out_type}')")
+        if base != robot.base_frame and not _is_root_frame(robot, base):
+            raise ConfigError(f"base_frame must be the root frame of robot {robot.name}'s URDF ('{robot.base_frame}'"
+                              f", the frame the controller computes in; got '{base}'): give goals and obstacles "
+                              "in any other frame of the URDF instead")
         if cfg.max_tracking_error <= float(np.max(cfg.max_step)):
             raise ConfigError(f"max_tracking_error must be > one step of the fastest joint (max_joint_velocity / "
                               f"rate_hz = {float(np.max(cfg.max_step)):.3g} rad: the measured arm lags the command "

@@ -36,7 +36,7 @@ from .approach import APPROACH_FOLLOW, Approach
 from .config import ControllerConfig
 from .inputs import task_line, task_point
 from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
-from .status import MOVING, Mode, Phase, Status
+from .status import MOVING, GoalState, Mode, Phase, Status
 from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, copy_obstacles, make_worker
 
 # s: after a task's last step the command holds until the measured tip is within the goal tolerance (goal_reached,
@@ -286,6 +286,7 @@ class ControlCore:
                 s.reason = f"obstacles rejected: {type(exc).__name__}: {exc}"
         if stop:
             self._cancel("stopped")
+            s.goals.ended(GoalState.CANCELED, "stopped (~/stop)")
         if goal is not None:
             try:
                 self._start_task(goal)
@@ -293,6 +294,7 @@ class ControlCore:
                 s.rejected_goals += 1
                 s.goal_rejection = f"cannot start the task: {type(exc).__name__}: {exc}"
                 self._cancel("goal rejected")
+                s.goals.ended(GoalState.REJECTED, s.goal_rejection)
         if self.fault:
             s.state, s.reason = Mode.FAULT, f"joint_states older than state_timeout ({self.cfg.state_timeout:g} s)"
             return self.q_cmd  # hold; the task (if any) is paused and resumes when fresh states return
@@ -450,6 +452,7 @@ class ControlCore:
 
     def _start_task(self, goal: Any) -> None:
         """A new task: ``goal`` is an Approach, a TaskSpec or an SE3 goal pose (a line from the tip)."""
+        self.status.goals.started(goal)
         if isinstance(goal, Approach):
             self._start_approach(goal)
             return
@@ -488,6 +491,8 @@ class ControlCore:
         self.status.reason = reason
 
     def _finish(self, mode: Mode, reason: str) -> None:
+        s = self.status
+        s.goals.ended(GoalState.SUCCEEDED if mode == Mode.DONE and s.goal_reached else GoalState.ABORTED, reason)
         self.phase, self._approach = Phase.NONE, None
         self.worker.cancel()
         self.period = None

@@ -1,4 +1,5 @@
-"""Message contents -> arrays, or ``InputError`` with the reason; goal pose -> task and step count."""
+"""Message contents -> arrays, or ``InputError`` with the reason; frames of the robot's URDF -> the base frame;
+goal pose -> task and step count."""
 from __future__ import annotations
 
 import math
@@ -83,22 +84,89 @@ def parse_obstacles(poses: Sequence[tuple[Sequence[float], Sequence[float]]], co
     return pos, rot
 
 
-def parse_goal(frame_id: str, base_frame: str, position: Sequence[float], xyzw: Sequence[float]) -> pin.SE3:
-    """The goal pose in the base frame (tf is not available: no frame is transformed).
+def frame_in_base(robot: Robot, frame: str, base_frame: str, q: np.ndarray | None) -> pin.SE3:
+    """Where a frame of the robot's URDF is in the base frame (pinocchio; tf is not used).
+
+    A frame fixed to the base (``wam_shoulder``, libbarrett's base; the mounting plate ``wam_base``) needs no
+    joint state; a frame that moves with the arm (a link, the tool frame) is placed at ``q``.
 
     Args:
-        frame_id: the goal's header frame.
+        robot: a model of the robot (its ``data`` is used: one per thread).
+        frame: a frame (link or joint) name of the URDF.
+        base_frame: the controller's base frame.
+        q: (n,) the configuration moving frames are placed at (the latest measured joint state), or None.
+
+    Returns:
+        T_base_frame: a pose given in ``frame`` is T_base_frame * pose in the base frame.
+
+    Raises:
+        InputError: the URDF has no such frame, or it moves with the arm and ``q`` is None.
+    """
+    model = robot.model
+    for f in (frame, base_frame):
+        if not f or not model.existFrame(f):
+            raise InputError(f"frame '{f}' is not a frame of robot {robot.name}'s URDF (frames are transformed "
+                             "within the URDF only; there is no tf lookup)")
+    if frame == base_frame:
+        return pin.SE3.Identity()
+    fid, bid = model.getFrameId(frame), model.getFrameId(base_frame)
+    moving = model.frames[fid].parentJoint != 0 or model.frames[bid].parentJoint != 0
+    if moving and q is None:
+        raise InputError(f"frame '{frame}' moves with the arm and no joint state has arrived yet")
+    data = robot.data
+    pin.framesForwardKinematics(model, data, q if moving else pin.neutral(model))
+    return data.oMf[bid].actInv(data.oMf[fid])
+
+
+def frame_moves(robot: Robot, frame: str) -> bool:
+    """Whether a frame of the URDF moves with the arm (False for an unknown one).
+
+    Args:
+        robot: the robot.
+        frame: the frame's name.
+
+    Returns:
+        True if a joint moves it.
+    """
+    model = robot.model
+    return bool(frame) and model.existFrame(frame) and model.frames[model.getFrameId(frame)].parentJoint != 0
+
+
+def poses_to_base(T: pin.SE3, positions: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses given in a frame at T (T_base_frame) in the base frame.
+
+    Args:
+        T: the frame's pose in the base frame.
+        positions: (k, 3).
+        rotations: (k, 3, 3).
+
+    Returns:
+        (positions (k, 3), rotations (k, 3, 3)) in the base frame.
+    """
+    R, p = T.rotation, T.translation
+    return positions @ R.T + p, np.einsum("ij,kjl->kil", R, rotations)
+
+
+def parse_goal(frame_id: str, base_frame: str, position: Sequence[float], xyzw: Sequence[float],
+               robot: Robot | None = None, q: np.ndarray | None = None) -> pin.SE3:
+    """The goal pose in the base frame.
+
+    Args:
+        frame_id: the goal's header frame: the base frame, or (with ``robot``) any frame of the robot's URDF.
         base_frame: the controller's base frame.
         position: (x, y, z).
         xyzw: the orientation as a quaternion.
+        robot: the robot whose URDF frames may be given (its model's ``data`` is used); None: the base frame only.
+        q: (n,) the latest measured joint state, for a frame that moves with the arm (``frame_in_base``).
 
     Returns:
         The goal pose.
 
     Raises:
-        InputError: another frame, a non-finite or absurdly far pose, or a bad quaternion.
+        InputError: an unknown frame (or a moving one before any joint state), a non-finite or absurdly far
+            pose, or a bad quaternion.
     """
-    if frame_id != base_frame:
+    if frame_id != base_frame and robot is None:
         raise InputError(f"goal frame '{frame_id}' is not the base frame '{base_frame}' (frames are not transformed)")
     p = np.asarray(position, dtype=float)
     if not np.all(np.isfinite(p)) or not np.all(np.isfinite(np.asarray(xyzw, dtype=float))):
@@ -109,8 +177,10 @@ def parse_goal(frame_id: str, base_frame: str, position: Sequence[float], xyzw: 
         R = quat_to_matrix(xyzw)
     except ValueError as exc:
         raise InputError(f"goal orientation: {exc}") from None
-    return pin.SE3(R, p)
-
+    goal = pin.SE3(R, p)
+    if frame_id != base_frame:
+        goal = frame_in_base(robot, frame_id, base_frame, q) * goal
+    return goal
 
 
 def task_point(robot: Robot, pose: pin.SE3):

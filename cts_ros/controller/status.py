@@ -1,10 +1,16 @@
 """What the controller publishes about itself: its mode (one str Enum: the published state strings), the
-internal phase of a task, and ``Status``, the figures diagnostics and markers show."""
+internal phase of a task, ``Status``, the figures ``~/status``, diagnostics and markers show, and ``GoalLog``,
+each goal's lifecycle (accepted, executing, succeeded, canceled, aborted, rejected, with the reason)."""
 from __future__ import annotations
 
+import collections
+import dataclasses
 import math
+import threading
+import uuid
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
+from typing import Any
 
 from ..core.distance import DistanceState, Obstacle
 from ..core.trajectory import LineTrajectory
@@ -79,3 +85,137 @@ class Status:
     st: DistanceState | None = None
     traj: LineTrajectory | None = None
     obstacles: list[Obstacle] = field(default_factory=list)
+    goals: "GoalLog" = field(default_factory=lambda: GoalLog())
+
+
+class GoalState(StrEnum):
+    """Where a goal is (``~/status`` ``goal.status``); ``code`` is its action_msgs/GoalStatus value."""
+
+    ACCEPTED = "accepted"  # checked (frame, reach) and handed to the loop, not started yet
+    EXECUTING = "executing"  # its approach, task or settling runs
+    SUCCEEDED = "succeeded"  # done, the measured tip within the goal tolerance
+    CANCELED = "canceled"  # ~/stop, or superseded by a newer goal
+    ABORTED = "aborted"  # ended without reaching the goal: no_solution, fault, or done outside the tolerance
+    REJECTED = "rejected"  # refused (unknown frame, out of reach, not now): never executed
+
+    @property
+    def code(self) -> int:
+        """action_msgs/GoalStatus.status (a rejected goal is STATUS_ABORTED there: that message has no rejected)."""
+        return {"accepted": 1, "executing": 2, "succeeded": 4, "canceled": 5, "aborted": 6, "rejected": 6}[self]
+
+    @property
+    def terminal(self) -> bool:
+        """The goal's last state."""
+        return self not in (GoalState.ACCEPTED, GoalState.EXECUTING)
+
+
+@dataclass
+class GoalRecord:
+    """One goal's lifecycle: its id (16 bytes, a UUID), its stamp (s: the goal message's header stamp, else when it
+    arrived), its source, its state and the reason of the last change."""
+
+    goal_id: bytes
+    stamp: float
+    source: str
+    state: GoalState
+    reason: str = ""
+    ref: Any = None  # the goal object handed to the core (to find the record when its task starts)
+
+    def as_dict(self) -> dict:
+        """JSON-ready: id as 32 hex digits."""
+        return {"id": self.goal_id.hex(), "stamp": self.stamp, "source": self.source, "status": str(self.state),
+                "code": self.state.code, "reason": self.reason}
+
+
+class GoalLog:
+    """The last goals and where each is: written by the goal checker (accepted, rejected) and the loop (started,
+    ended), read by the node's status timers. Thread-safe; ``version`` counts the changes.
+
+    Args:
+        keep: how many goals to keep (the newest).
+    """
+
+    def __init__(self, keep: int = 10) -> None:
+        self._lock = threading.Lock()
+        self._records: collections.deque[GoalRecord] = collections.deque(maxlen=keep)
+        self.version = 0
+
+    def _add(self, rec: GoalRecord) -> GoalRecord:
+        self._records.append(rec)
+        self.version += 1
+        return rec
+
+    def accepted(self, ref: Any, stamp: float, source: str = "goal_pose") -> GoalRecord:
+        """A goal handed to the core (any thread); one still waiting to start is canceled (superseded)."""
+        with self._lock:
+            for r in self._records:
+                if r.state is GoalState.ACCEPTED:
+                    r.state, r.reason, r.ref = GoalState.CANCELED, "superseded by a newer goal", None
+            return self._add(GoalRecord(uuid.uuid4().bytes, stamp, source, GoalState.ACCEPTED, "", ref))
+
+    def rejected(self, stamp: float, reason: str, source: str = "goal_pose") -> GoalRecord:
+        """A goal refused before it reached the core (any thread)."""
+        with self._lock:
+            return self._add(GoalRecord(uuid.uuid4().bytes, stamp, source, GoalState.REJECTED, reason))
+
+    def started(self, ref: Any, stamp: float = math.nan) -> None:
+        """The loop starts a task, an approach or a move for ``ref``: its record executes, any other executing one
+        is canceled (superseded). ``ref`` without a record: the next part of the executing goal (an approach's
+        task) if one executes, else a goal of the node's own (start_task), recorded now."""
+        with self._lock:
+            mine = next((r for r in self._records if r.ref is ref and r.state is GoalState.ACCEPTED), None)
+            running = [r for r in self._records if r.state is GoalState.EXECUTING]
+            if mine is None and running:
+                return  # the same goal goes on
+            for r in running:
+                r.state, r.reason, r.ref = GoalState.CANCELED, "superseded by a newer goal", None
+            if mine is None:
+                mine = self._add(GoalRecord(uuid.uuid4().bytes, stamp, "start_task", GoalState.EXECUTING))
+            mine.state, mine.reason = GoalState.EXECUTING, ""
+            self.version += 1
+
+    def ended(self, state: GoalState, reason: str) -> None:
+        """The executing goal (the loop) ends in ``state``; also ends an accepted one that never started when
+        ``state`` is canceled or rejected (~/stop, or the core could not start it)."""
+        with self._lock:
+            pick = [r for r in self._records if r.state is GoalState.EXECUTING]
+            if state in (GoalState.CANCELED, GoalState.REJECTED):
+                pick += [r for r in self._records if r.state is GoalState.ACCEPTED]
+            for r in pick:
+                r.state, r.reason, r.ref = state, reason, None
+            if pick:
+                self.version += 1
+
+    def snapshot(self) -> tuple[int, list[GoalRecord]]:
+        """(version, copies of the records, oldest first)."""
+        with self._lock:
+            return self.version, [dataclasses.replace(r, ref=None) for r in self._records]
+
+
+SKIP_FIELDS = ("st", "traj", "obstacles", "goals")  # Status fields that are objects, not figures
+
+
+def status_values(s: Status) -> dict[str, Any]:
+    """Every figure of ``s`` (its fields but the objects), JSON-ready: a field added to Status shows here, in
+    ``~/status``, with no other edit. ``state`` (the mode) as its string; a float NaN as None.
+
+    Args:
+        s: the status.
+
+    Returns:
+        name -> value (str, int, float, bool or None).
+    """
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(s):
+        if f.name in SKIP_FIELDS:
+            continue
+        v = getattr(s, f.name)
+        if isinstance(v, Enum):
+            v = v.value
+        elif isinstance(v, float) and not math.isfinite(v):
+            v = None
+        elif not isinstance(v, (str, int, float, bool)) and v is not None:
+            continue  # another object: not a figure
+        out[f.name] = v
+    out["task_progress"] = (s.step / s.steps) if s.steps else 0.0
+    return out

@@ -1,13 +1,26 @@
 """``controller``: CTS at a fixed rate over ROS 2 topics (``ros2 run cts_ros controller``).
 
 Topics (relative names, so they follow the node's namespace and remappings):
-  sub  joint_states    sensor_msgs/JointState         matched by joint name; extra joints ignored
-  sub  obstacles       geometry_msgs/PoseArray        obstacle poses in the base frame, by index of obstacle_shapes
-  sub  goal_pose       geometry_msgs/PoseStamped      starts a straight-line task from the current tip pose
-  pub  joint_commands  std_msgs/Float64MultiArray     joint positions in joint_names order, one per control tick
-  pub  /diagnostics    diagnostic_msgs/DiagnosticArray  state and key values, at diagnostics_rate_hz (>= 5 Hz)
-  pub  ~/markers       visualization_msgs/MarkerArray obstacles, nearest-point segments, the task path
-  srv  ~/stop          std_srvs/Trigger               cancel the task and hold the current pose
+  sub  joint_states      sensor_msgs/JointState         matched by joint name; extra joints ignored
+  sub  obstacles         geometry_msgs/PoseArray        obstacle poses by index of obstacle_shapes, in any URDF frame
+  sub  goal_pose         geometry_msgs/PoseStamped      starts a straight-line task from the current tip pose; any
+                                                        URDF frame
+  pub  joint_commands    std_msgs/Float64MultiArray     command_out_type float64_multi_array (default): joint
+                                                        positions in joint_names order, one per control tick
+  pub  joint_trajectory  trajectory_msgs/JointTrajectory  command_out_type joint_trajectory: the same command as a
+                                                        one-point trajectory (positions, velocities, one period)
+  pub  ~/status          std_msgs/String (JSON)         mode, phase, the goals' lifecycle, every figure
+  pub  ~/goal_status     action_msgs/GoalStatusArray    the last goals' lifecycle (transient local)
+  pub  ~/tip_pose        geometry_msgs/PoseStamped      the measured tip in the base frame, stamped with its state
+  pub  robot_description std_msgs/String                the URDF (transient local, as robot_state_publisher)
+  pub  /diagnostics      diagnostic_msgs/DiagnosticArray  health, at diagnostics_rate_hz (1 Hz)
+  pub  ~/markers         visualization_msgs/MarkerArray obstacles, nearest-point segments, the task path
+  srv  ~/stop            std_srvs/Trigger               cancel the task and hold the current pose
+
+Frames: a goal or an obstacles message may be in any frame of the robot's URDF (pinocchio, no tf): a frame fixed
+to the base (wam_shoulder: libbarrett's base frame, 0.346 m above the mounting plate wam_base) as it is; a frame
+that moves with the arm (a link, the tool frame) where the latest measured joint state puts it when the message
+is checked (obstacles then stay where that put them in the base frame).
 
 Time: the wall clock on a real arm; with ``use_sim_time`` (a simulated arm publishing ``/clock``) the loop ticks on
 the simulation's clock and every timeout, age and stamp is in simulated time, so a slow host changes how long a
@@ -29,7 +42,6 @@ import time
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.parameter import Parameter
@@ -39,12 +51,12 @@ from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ._cli import help_requested, print_help
 from ._markers import clearance_marker, obstacle_markers, path_marker
+from ._outputs import ControllerOutputs
 from ._executor import freeze_startup_objects, own_clock, spin_until_shutdown, unknown_overrides
 from ._params import SaysWhen, describe, refused
 from ._waitset import give_back_to_executor, take_from_executor, take_messages
@@ -52,29 +64,22 @@ from ..controller.approach import scenario_start
 from ..controller.config import (CTS_KNOBS, PARAM_INFO, PARAM_NAMES, ControllerConfig, apply_start_task,
                                  effective_values, live_change)
 from ..controller.core import ControlCore
-from ..controller.status import MOVING, Mode
-from ..controller.inputs import parse_goal, parse_joint_state, parse_obstacles, reachable
+from ..controller.status import MOVING
+from ..controller.inputs import frame_in_base, parse_goal, parse_joint_state, parse_obstacles, poses_to_base, reachable
 from ..errors import ConfigError, InputError
 from ..core import scenario as _scenario  # noqa: F401 - at start-up, not in the first goal check (loop running)
 from ..core.model import load_robot
-from ..names import CONTROLLER_STATUS, DIAGNOSTICS, GOAL_POSE, JOINT_COMMANDS, JOINT_STATES, MARKERS, OBSTACLES
+from ..names import GOAL_POSE, JOINT_STATES, MARKERS, OBSTACLES
 from ..rt import DeadlineLoop, LoopStats, set_fifo, set_fifo_all
 
-LEVELS = {Mode.WAITING_FOR_STATE: DiagnosticStatus.WARN, Mode.IDLE: DiagnosticStatus.OK,
-          Mode.TRACKING: DiagnosticStatus.OK, Mode.SELF_MOTION: DiagnosticStatus.OK, Mode.DONE: DiagnosticStatus.OK,
-          Mode.NO_SOLUTION: DiagnosticStatus.ERROR, Mode.FAULT: DiagnosticStatus.ERROR}
 CATCH_UP = 4  # periods: a tick later than this drops the deadlines it missed (cts_ros.rt's catch-up rule)
 
 
-def _fmt(x) -> str:
-    if isinstance(x, bool):
-        return "true" if x else "false"
-    if isinstance(x, float):
-        return "nan" if math.isnan(x) else f"{x:.6g}"
-    return str(x)
+def _stamp_s(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
 
 
-class ControllerNode(SaysWhen, Node):
+class ControllerNode(SaysWhen, ControllerOutputs, Node):
     def __init__(self) -> None:
         super().__init__("controller")
         dyn = ParameterDescriptor(dynamic_typing=True)
@@ -93,6 +98,8 @@ class ControllerNode(SaysWhen, Node):
         self.robot = robot
         make_robot = lambda: load_robot(cfg.robot, tip_frame=cfg.tip_frame, task=cfg.task)  # noqa: E731
         self.goal_robot = make_robot()  # the goal checker's own model (pinocchio Data is per thread)
+        self.frames_robot = make_robot()  # the executor's (obstacle frames, the tip pose)
+        self._latest_state = None  # (q, header stamp) of the newest valid joint state (the loop writes it)
         # simulated time (use_sim_time: the simulated arm's /clock): the loop ticks on it, every freshness, age
         # and latency is measured in it, and a tick that needs the decision worker waits for it (the simulated
         # clock waits for this loop); the wall clock otherwise
@@ -129,13 +136,9 @@ class ControllerNode(SaysWhen, Node):
         self._states_in_loop = take_from_executor(self, self._state_sub)
         self.create_subscription(PoseArray, OBSTACLES, self._on_obstacles, reliable)
         self.create_subscription(PoseStamped, GOAL_POSE, self._on_goal, reliable)
-        # deep history (2 s at 500 Hz): a reliable reader that falls behind for a moment still sees every command
-        self.cmd_pub = self.create_publisher(Float64MultiArray, JOINT_COMMANDS,
-                                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, reliable)
+        self._setup_outputs()  # the command, status, goal status, health, tip pose, robot_description
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS, reliable)
         self.create_service(Trigger, "~/stop", self._on_stop)
-        self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._publish_diagnostics)
         if cfg.markers_rate_hz > 0:
             self.create_timer(1.0 / cfg.markers_rate_hz, self._publish_markers)
         self._time_cv = threading.Condition()
@@ -239,7 +242,7 @@ class ControllerNode(SaysWhen, Node):
         period = 1.0 / cfg.rate_hz
         at_deadline = cfg.publish_at_deadline
         clock, wall_clock, sim = self._now, self._wall, self.sim_time
-        msg = Float64MultiArray()
+        msg = None  # the outputs keep their own message (command_out_type)
         stats = self.stats
         pending = None  # publish_at_deadline: (command, state age, wall time) computed by the tick before
         wait_until = None
@@ -278,12 +281,12 @@ class ControllerNode(SaysWhen, Node):
                     break
             stats.tick_done(start, clock())
 
-    def _publish_command(self, msg: Float64MultiArray, cmd: np.ndarray, age: float, wall: float) -> bool:
-        """Publish one command; False if the context is shutting down. ``age``: the joint state's age when the
-        command was computed at ``wall`` (the latency reported is from the state's stamp to this publication)."""
-        msg.data = cmd.tolist()
+    def _publish_command(self, msg: None, cmd: np.ndarray, age: float, wall: float) -> bool:
+        """Publish one command (as command_out_type says); False if the context is shutting down. ``age``: the
+        joint state's age when the command was computed at ``wall`` (the latency reported is from the state's
+        stamp to this publication)."""
         try:
-            self.cmd_pub.publish(msg)
+            self._send_command(cmd)
         except Exception:  # noqa: BLE001 - the context is shutting down
             if not rclpy.ok(context=self.context):
                 return False
@@ -325,15 +328,19 @@ class ControllerNode(SaysWhen, Node):
             self.get_logger().warning(f"joint_states ignored: {exc}", throttle_duration_sec=2.0)
             return
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._latest_state = (q, msg.header.stamp)  # frames that move with the arm, the tip pose
         self.core.on_joint_state(q, rx, stamp)
 
     def _on_obstacles(self, msg: PoseArray) -> None:
         try:
-            if msg.header.frame_id not in ("", self.cfg.base_frame):
-                raise InputError(f"frame '{msg.header.frame_id}' is not the base frame '{self.cfg.base_frame}'")
             poses = [((p.position.x, p.position.y, p.position.z),
                       (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)) for p in msg.poses]
             pos, rot = parse_obstacles(poses, len(self.cfg.shapes))
+            frame = msg.header.frame_id
+            if frame not in ("", self.cfg.base_frame):  # another frame of the URDF (no tf)
+                latest = self._latest_state
+                T = frame_in_base(self.frames_robot, frame, self.cfg.base_frame, None if latest is None else latest[0])
+                pos, rot = poses_to_base(T, pos, rot)
         except InputError as exc:
             self.core.status.rejected_obstacles += 1
             self.get_logger().warning(f"obstacles rejected, keeping the previous set: {exc}",
@@ -346,6 +353,7 @@ class ControllerNode(SaysWhen, Node):
             if self._goal_msg is not None:  # superseded before it was checked
                 self.core.status.rejected_goals += 1
                 self.core.status.goal_rejection = "superseded by a newer goal"
+                self.core.status.goals.rejected(self._goal_stamp(self._goal_msg), "superseded by a newer goal")
             self._goal_msg = msg
             self._goal_cv.notify()
 
@@ -363,6 +371,7 @@ class ControllerNode(SaysWhen, Node):
                 except Exception as exc:  # noqa: BLE001 - a goal must never take the node down
                     self.core.status.rejected_goals += 1
                     self.core.status.goal_rejection = f"goal check failed: {exc}"
+                    self.core.status.goals.rejected(self._goal_stamp(msg), self.core.status.goal_rejection)
 
     def _check_goal(self, msg: PoseStamped) -> None:
         s = self.core.status
@@ -371,16 +380,25 @@ class ControllerNode(SaysWhen, Node):
             if why:
                 raise InputError(why)
             p, o = msg.pose.position, msg.pose.orientation
-            goal = parse_goal(msg.header.frame_id, self.cfg.base_frame, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+            latest = self._latest_state
+            goal = parse_goal(msg.header.frame_id, self.cfg.base_frame, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w),
+                              robot=self.goal_robot, q=None if latest is None else latest[0])
             reachable(self.goal_robot, goal, self.core.snapshot_command())
         except InputError as exc:
             s.rejected_goals += 1
             s.goal_rejection = str(exc)
+            s.goals.rejected(self._goal_stamp(msg), str(exc))
             self.get_logger().warning(f"goal rejected: {exc}", throttle_duration_sec=0.5)
             return
         s.goal_rejection = ""
-        self.get_logger().info(f"goal accepted: {np.round(goal.translation, 4).tolist()}")
+        self.get_logger().info(f"goal accepted: {np.round(goal.translation, 4).tolist()} (in {self.cfg.base_frame})")
+        s.goals.accepted(goal, self._goal_stamp(msg))
         self.core.on_goal(goal)
+
+    def _goal_stamp(self, msg: PoseStamped) -> float:
+        """A goal's stamp in the goal lifecycle: its header stamp, else now (the node's clock)."""
+        t = _stamp_s(msg.header.stamp)
+        return t if t > 0 else self.get_clock().now().nanoseconds * 1e-9
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         had_task = self.core.mode in MOVING
@@ -397,45 +415,6 @@ class ControllerNode(SaysWhen, Node):
         while ev:
             level, text = ev.popleft()
             (log.error if level == "error" else log.warning if level == "warn" else log.info)(text)
-
-    def _publish_diagnostics(self) -> None:
-        self._log_events()
-        s = self.core.status
-        te_max, s.tracking_error_max = s.tracking_error_max, 0.0  # the window's largest, then a new window
-        mean, mx, cmax = self.stats.window()
-        lat_mean, lat_max = self.stats.latency_window()
-        kv = {
-            "state": s.state, "reason": s.reason, "hstar": s.hstar, "gamma_h": s.gamma_h, "gamma_s": s.gamma_s,
-            "w1": s.w1, "w1_prime": s.w1_prime, "behavior": s.behavior, "nearest_link": s.nearest_link,
-            "phase": s.phase, "task_step": s.step, "task_steps": s.steps,
-            "task_progress": (s.step / s.steps) if s.steps else 0.0,
-            "position_error": s.position_error, "orientation_error": s.orientation_error,
-            "goal_reached": s.goal_reached, "self_motion_periods": s.self_motion_periods,
-            "decisions": s.decisions, "rechecks": s.rechecks,
-            "decision_latency_ticks": s.decision_latency_ticks,
-            "decision_latency_max_ticks": s.decision_latency_max_ticks,
-            "decision_lead_ticks": s.decision_lead_ticks, "decision_wait_ticks": s.decision_wait_ticks,
-            "start_wait_ticks": s.start_wait_ticks,
-            "loop_period_mean_ms": mean * 1e3, "loop_period_max_ms": mx * 1e3, "loop_compute_max_ms": cmax * 1e3,
-            "overruns": self.stats.overruns, "skipped_ticks": self.stats.skipped, "ticks": self.stats.ticks,
-            "rate_hz": self.cfg.rate_hz,
-            "state_age_ms": s.state_age * 1e3, "tracking_error": s.tracking_error, "tracking_error_max": te_max,
-            "max_tracking_error": self.core.cfg.max_tracking_error, "first_command_clip": s.first_command_clip,
-            "state_to_command_mean_ms": lat_mean * 1e3, "state_to_command_max_ms": lat_max * 1e3,
-            "commands_filtered": s.commands_filtered, "rejected_joint_states": s.rejected_joint_states,
-            "rejected_obstacles": s.rejected_obstacles, "rejected_goals": s.rejected_goals,
-            "goals_accepted": s.goals_accepted,
-            "goal_rejection": s.goal_rejection, "obstacle_version": s.obstacle_version,
-            "method": self.core.cfg.params.method,
-        }
-        st = DiagnosticStatus(level=LEVELS.get(s.state, DiagnosticStatus.WARN), name=CONTROLLER_STATUS,
-                              message=s.state + (f": {s.reason}" if s.reason else ""),
-                              hardware_id=self.robot.name,
-                              values=[KeyValue(key=k, value=_fmt(v)) for k, v in kv.items()])
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.diag_pub.publish(arr)
 
     def _publish_markers(self) -> None:
         """Obstacles, nearest-point segments, the task path. The obstacles' and the path's markers are built

@@ -37,7 +37,10 @@ def test_defaults_are_valid(wam):
     ({"obstacle_shapes": ["{shape: blob}"]}, "obstacle_shapes[0]"),
     ({"obstacle_shapes": ["{shape: sphere, radius: -1}"]}, "obstacle_shapes[0]"),
     ({"obstacle_shapes": ["[unclosed"]}, "obstacle_shapes[0]"),
-    ({"diagnostics_rate_hz": 1.0}, "diagnostics_rate_hz"),
+    ({"status_rate_hz": 1.0}, "status_rate_hz"),
+    ({"diagnostics_rate_hz": 0.0}, "diagnostics_rate_hz"),
+    ({"command_out_type": "joint_state"}, "command_out_type"),
+    ({"base_frame": "wam_shoulder"}, "base_frame"),  # goals and obstacles may be in it; the controller's is the root
     ({"typo_param": 1}, "typo_param"),
     ({"loop_wake_ahead": 0.002}, "loop_wake_ahead"),  # a whole period at 500 Hz
     ({"loop_wake_ahead": -1e-4}, "loop_wake_ahead"),
