@@ -2,7 +2,8 @@
 
 The installed `controller` and `ideal_arm` executables run as separate processes, resolved exactly as
 `ros2 run cts_ros <exe>` resolves them (conftest.resolve_executable); this test process is the third DDS
-participant (a probe node publishing obstacles, goals and garbage, recording commands, states and diagnostics).
+participant (a probe node publishing obstacles, goals and garbage, recording commands, states and the controller's
+machine-readable ``~/status``).
 Every test gets its own ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
 
 CTS_ROS_TEST_INSTALL=/path/to/install runs the tests against another colcon install base (e.g. a scratch
@@ -10,11 +11,12 @@ workspace with work in progress) instead of this repo's install/.
 
 Timeouts are generous for start-up and for Algorithm 2 decisions on a loaded 2-core machine. No test asserts a
 rate or a wall-clock duration (hosts differ 5x in speed): "one command per tick" is checked on counts, the
-controller's own `ticks` counter (its diagnostics) against the commands this probe received; every wait is for
+controller's own `ticks` counter (its status) against the commands this probe received; every wait is for
 an event, polled up to a generous timeout, so a slow host only makes a test slower.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -28,13 +30,14 @@ import pytest
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
+from action_msgs.msg import GoalStatusArray
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as hs
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -115,6 +118,12 @@ class Proc:
         return self.log_path.read_text()
 
 
+def latched_qos() -> QoSProfile:
+    from rclpy.qos import DurabilityPolicy
+
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def write_params(path: Path, **params) -> Path:
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
     return path
@@ -141,7 +150,12 @@ class Probe:
         n = self.node
         self.cmd_sub = n.create_subscription(Float64MultiArray, "joint_commands", self._on_cmd, deep)
         n.create_subscription(JointState, "joint_states", self._on_state, deep)
+        # the controller's status (JSON, typed values); the name diags stays from when it was /diagnostics
+        n.create_subscription(String, "/controller/status", self._on_status, QoSProfile(depth=100))
+        self.health: list[tuple[int, str, dict]] = []  # the controller's /diagnostics: (level, message, values)
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QoSProfile(depth=100))
+        self.goal_status: GoalStatusArray | None = None
+        n.create_subscription(GoalStatusArray, "/controller/goal_status", self._on_goal_status, latched_qos())
         self.markers: MarkerArray | None = None
         n.create_subscription(MarkerArray, "/controller/markers", self._on_markers, rel)
         self.obstacles = n.create_publisher(PoseArray, "obstacles", rel)
@@ -180,13 +194,22 @@ class Probe:
     def _on_markers(self, msg) -> None:
         self.markers = msg
 
+    def _on_status(self, msg) -> None:
+        d = json.loads(msg.data)
+        with self.lock:
+            self.diags.append((time.monotonic(), d["state"] + (f": {d['reason']}" if d["reason"] else ""), d))
+            self.diag_cmds.append(len(self.cmds))
+            self.diag_stamps.append(d["stamp"])
+
     def _on_diag(self, msg) -> None:
         for st in msg.status:
             if st.name == "cts_ros: controller":
                 with self.lock:
-                    self.diags.append((time.monotonic(), st.message, {kv.key: kv.value for kv in st.values}))
-                    self.diag_cmds.append(len(self.cmds))
-                    self.diag_stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                    self.health.append((st.level[0] if isinstance(st.level, bytes) else int(st.level), st.message,
+                                        {kv.key: kv.value for kv in st.values}))
+
+    def _on_goal_status(self, msg) -> None:
+        self.goal_status = msg
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
@@ -462,7 +485,7 @@ def test_arm_not_following_the_commands_aborts_the_task(ros):
         probe.send_goal(tip.translation + np.array([0.0, -0.3, 0.0]), quat_xyzw(tip.rotation))
         d = probe.wait_state(("fault", "done", "no_solution"), TASK_TIMEOUT, ctl)
         assert d["state"] == "fault" and "not following" in d["reason"], d
-        assert int(d["goals_accepted"]) == 1 and d["goal_reached"] == "false"
+        assert int(d["goals_accepted"]) == 1 and d["goal_reached"] is False
         n = len(probe.cmds)
         probe.wait(lambda: len(probe.cmds) > n + 200, 30.0, "held commands", ctl)
         cmds = probe.commands()
@@ -524,7 +547,7 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     probe.wait_state(("idle",), START_TIMEOUT, ctl)
     poses = [(tuple(o.position), quat_xyzw(o.rotation)) for o in sc.obstacles]
     probe.send_obstacles(poses)
-    probe.wait(lambda: probe.diag().get("obstacle_version") == "1", 30.0, "obstacles applied", ctl)
+    probe.wait(lambda: probe.diag().get("obstacle_version") == 1, 30.0, "obstacles applied", ctl)
     deficit0 = probe.settled_tick_deficit()  # ticks - commands received, before the task
     probe.send_goal(sc.goal.translation, quat_xyzw(sc.goal.rotation))
     probe.wait_state(("tracking", "self_motion"), 30.0, ctl)
@@ -563,7 +586,7 @@ def test_wam_scenario_reaches_goal_without_collision(ros, scenario):
     q_last = states[-1][2]
     e_p, e_o = error_norms("pose", sc.goal, robot.tip_pose(q_last))
     assert e_p <= sc.tolerance[0] and e_o <= sc.tolerance[1], (e_p, e_o)
-    assert d["goal_reached"] == "true"
+    assert d["goal_reached"] is True
     # clearance, computed here from every distinct joint state seen (and swept between them)
     field = DistanceField(robot, sc.obstacles)
     qs = np.array([p for _, _, p in states])
@@ -616,7 +639,7 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
                      pole.length, pole.size)
     first, second = ([(tuple(o.position), quat_xyzw(o.rotation))] for o in (pole, moved))
     probe.send_obstacles(first)
-    probe.wait(lambda: probe.diag().get("obstacle_version") == "1", 30.0, "the first obstacle set", ctl)
+    probe.wait(lambda: probe.diag().get("obstacle_version") == 1, 30.0, "the first obstacle set", ctl)
     probe.send_goal(sc.goal.translation, quat_xyzw(sc.goal.rotation))
 
     def fresh_self_motion() -> bool:  # in a self-motion period now (not a stale sample of one that has ended)
@@ -631,7 +654,7 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
     assert int(d["rechecks"]) == 0 and int(d["self_motion_periods"]) >= 1, d
     t_move = time.time()
     probe.send_obstacles(second)
-    probe.wait(lambda: probe.diag().get("obstacle_version") == "2", 30.0, "the moved pole applied", ctl)
+    probe.wait(lambda: probe.diag().get("obstacle_version") == 2, 30.0, "the moved pole applied", ctl)
     d = probe.diag()
     assert d["state"] in ("self_motion", "tracking"), d
     end = time.monotonic() + TASK_TIMEOUT
@@ -645,8 +668,8 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
     seen = [m for i, m in enumerate(seen) if i == 0 or m != seen[i - 1]]
     # the running self motion, decided against the first set, was rolled out again against the moved pole
     assert int(d["rechecks"]) >= 1, (d, seen[-20:])
-    assert d["obstacle_version"] == "2", "a repeat of the same pose made a new obstacle set"
-    assert d["state"] == "done" and d["goal_reached"] == "true", d
+    assert d["obstacle_version"] == 2, "a repeat of the same pose made a new obstacle set"
+    assert d["state"] == "done" and d["goal_reached"] is True, d
     robot = load_robot("wam7")
     with probe.lock:
         states = [(stamp, p) for stamp, (_, n, p) in zip(probe.state_stamps, probe.states) if n == WAM]

@@ -83,8 +83,8 @@ def controller(request, tmp_path_factory):
     mp.undo()
 
 
-def _fresh(probe: Probe, ctl: Proc, key: str, value: str) -> dict:
-    probe.wait(lambda: probe.diag().get(key) == value, 60.0, f"diagnostics {key} = {value}", ctl)
+def _fresh(probe: Probe, ctl: Proc, key: str, value) -> dict:
+    probe.wait(lambda: probe.diag().get(key) == value, 60.0, f"status {key} = {value}", ctl)
     return probe.diag()
 
 
@@ -103,7 +103,7 @@ def test_controller_change_applied_at_once(controller):
     (ok, why), = p.set(max_tracking_error=0.4)
     assert ok and "at once" in why, why
     assert p.get("max_tracking_error") == [0.4]
-    _fresh(probe, ctl, "max_tracking_error", "0.4")
+    _fresh(probe, ctl, "max_tracking_error", 0.4)
     (ok, why), = p.set(stop_clearance=0.01)
     assert ok and "at once" in why, why
     assert p.get("stop_clearance") == [0.01]
@@ -116,7 +116,7 @@ def test_controller_bad_value_refused_with_the_validators_reason(controller):
     (ok, why), = p.set(max_tracking_error=0.001)
     assert not ok and "max_tracking_error must be > one step" in why, why
     assert p.get("max_tracking_error") == before
-    assert probe.wait_fresh_diag()["max_tracking_error"] == f"{before[0]:g}"
+    assert probe.wait_fresh_diag()["max_tracking_error"] == before[0]
     (ok, why), = p.set(stop_clearance=-1.0)  # within no range rclpy knows of: [0, inf)
     assert not ok and "stop_clearance" in why, why
     (ok, why), = p.set(method="magic")
@@ -134,7 +134,7 @@ def test_controller_read_only_refused(controller):
     assert p.get("rate_hz", "robot") == [RATE, "wam7"]
     (ok, why), = p.set(use_sim_time=True)  # ROS's own parameter: the clock is chosen at start-up
     assert not ok and "restart" in why, why
-    assert probe.wait_fresh_diag()["rate_hz"] == f"{RATE:g}"
+    assert probe.wait_fresh_diag()["rate_hz"] == RATE
 
 
 def test_controller_cts_knobs_apply_from_the_next_task(controller):
@@ -153,7 +153,7 @@ def test_controller_cts_knobs_apply_from_the_next_task(controller):
     probe.wait(lambda: int(probe.diag().get("goals_accepted", 0)) > accepted, 60.0, "the goal accepted", ctl)
     d = _fresh(probe, ctl, "method", "gradient_projection")
     d = probe.wait_state(("done",), 120.0, ctl)
-    assert d["goal_reached"] == "true", d
+    assert d["goal_reached"] is True, d
     assert int(d["decisions"]) == 0  # the baseline needs no Algorithm 2 decisions
 
 
