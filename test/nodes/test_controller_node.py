@@ -691,7 +691,7 @@ def test_obstacle_moved_during_self_motion_is_used_and_the_decision_rechecked(ro
     stamps = np.array([stamp for stamp, _ in states])
     checked = 0
     for stamp, v in diags:
-        if v.get("obstacle_version") != "2" or v.get("state") not in ("tracking", "self_motion"):
+        if v.get("obstacle_version") != 2 or v.get("state") not in ("tracking", "self_motion"):
             continue
         i = int(np.argmin(np.abs(stamps - stamp)))
         if abs(stamps[i] - stamp) > 0.005:
