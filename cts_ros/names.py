@@ -18,6 +18,11 @@ STATUS = "~/status"  # std_msgs/String, JSON: mode, phase, the goal's lifecycle,
 GOAL_STATUS = "~/goal_status"  # action_msgs/GoalStatusArray: the last goals' lifecycle
 TIP_POSE = "~/tip_pose"  # geometry_msgs/PoseStamped: the measured tip in the base frame
 ROBOT_DESCRIPTION = "robot_description"  # std_msgs/String, transient local: the URDF (as robot_state_publisher)
+# the same, as other processes see them (the controller node is named "controller")
+CONTROLLER_NODE = "controller"
+CONTROLLER_STATUS_TOPIC = f"/{CONTROLLER_NODE}/status"
+CONTROLLER_GOAL_STATUS_TOPIC = f"/{CONTROLLER_NODE}/goal_status"
+CONTROLLER_TIP_POSE_TOPIC = f"/{CONTROLLER_NODE}/tip_pose"
 
 # diagnostic_msgs/DiagnosticStatus.name of each node's status
 CONTROLLER_STATUS = "cts_ros: controller"

@@ -14,11 +14,11 @@ with the scenario's task (obstacles + goal_pose, back and forth, so the decision
 - tick period p50/p99/max and the p99 period error |period - 1/rate| between consecutive commands, at three
   places: when the controller published them (the DDS source timestamps), when they reached this process (the
   DDS reception timestamps: what a subscribing driver sees; the headline figure) and when this process's Python
-  callback ran (adds this process's own executor delay); plus the loop's own period max from its diagnostics;
+  callback ran (adds this process's own executor delay); plus the loop's own period max from its status;
 - overruns: ticks that started later than one period (the loop's own count), slots skipped by resyncs, and
   commands that reached this process more than 1.5 periods after the previous one;
 - joint_state -> command latency: the state's header stamp to the command built from it being published
-  (the node's own measure, mean and max per diagnostics window);
+  (the node's own measure, mean and max per status window, ``~/status``);
 - Algorithm 2 decision latency in ticks and the ticks the loop held waiting for a decision;
 - the load average before and after (other processes on the machine share the cores).
 Target on a 2-core machine: 500 Hz with zero overruns and p99 period error <= 0.5 ms.
@@ -70,15 +70,14 @@ def controller_params(rate: float, sc, loop_priority: int, decision_worker: str,
 
 class _Probe:
     """node_bench's own node (a third DDS participant): takes the commands' arrival stamps and the controller's
-    diagnostics, publishes the obstacles and the goals; spun in a thread of its own."""
+    status (``~/status``, typed JSON), publishes the obstacles and the goals; spun in a thread of its own."""
 
     def __init__(self, domain: int, sc) -> None:
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, PoseStamped
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
 
         self.sc = sc
         self.ctx = rclpy.Context()
@@ -89,7 +88,7 @@ class _Probe:
         self.lock = threading.Lock()
         node.create_subscription(Float64MultiArray, names.JOINT_COMMANDS, self._on_cmd,
                                  QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
-        node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diag, 100)
+        node.create_subscription(String, names.CONTROLLER_STATUS_TOPIC, self._on_status, 100)
         self._PoseArray, self._PoseStamped = PoseArray, PoseStamped
         self.obs_pub = node.create_publisher(PoseArray, names.OBSTACLES, 10)
         self.goal_pub = node.create_publisher(PoseStamped, names.GOAL_POSE, 10)
@@ -103,14 +102,13 @@ class _Probe:
         with self.lock:  # (callback time, published, received): the DDS stamps are system-clock nanoseconds
             self.arrivals.append((t, info["source_timestamp"], info["received_timestamp"]))
 
-    def _on_diag(self, msg) -> None:
-        for st in msg.status:
-            if st.name == names.CONTROLLER_STATUS:
-                with self.lock:
-                    self.diags.append({kv.key: kv.value for kv in st.values})
+    def _on_status(self, msg) -> None:
+        d = json.loads(msg.data)
+        with self.lock:
+            self.diags.append(d)
 
     def last(self) -> dict:
-        """The controller's latest diagnostics (key values; empty before the first)."""
+        """The controller's latest status (empty before the first)."""
         with self.lock:
             return dict(self.diags[-1]) if self.diags else {}
 

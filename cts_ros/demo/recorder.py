@@ -2,27 +2,29 @@
 as serialized messages on simulated time, and the rosbag2 written from them."""
 from __future__ import annotations
 
+import json
 import shutil
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..cli.common import obstacle_poses
-from ..names import CONTROLLER_STATUS, DIAGNOSTICS, DRIVER_STATUS, JOINT_COMMANDS, JOINT_STATES, OBSTACLES
+from ..names import CONTROLLER_STATUS_TOPIC, DIAGNOSTICS, DRIVER_STATUS, JOINT_COMMANDS, JOINT_STATES, OBSTACLES
 from .processes import CostMeter
 
 # what the demo records (and its rosbag2 holds), with the message types
 TOPICS = {JOINT_STATES: "sensor_msgs/msg/JointState", JOINT_COMMANDS: "std_msgs/msg/Float64MultiArray",
-          DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray", OBSTACLES: "geometry_msgs/msg/PoseArray"}
+          DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray", OBSTACLES: "geometry_msgs/msg/PoseArray",
+          CONTROLLER_STATUS_TOPIC: "std_msgs/msg/String"}
 
 
 @dataclass
 class Recording:
-    """What the demo saw, on simulated time: each topic's messages as (ns, CDR bytes), and the controller's and
-    the driver's diagnostics as (s, key values)."""
+    """What the demo saw, on simulated time: each topic's messages as (ns, CDR bytes), the controller's status
+    (``~/status``, typed values) and the driver's diagnostics (key values, strings) as (s, dict)."""
 
     raw: dict[str, list[tuple[int, bytes]]] = field(default_factory=lambda: {t: [] for t in TOPICS})
-    ctl: list[tuple[float, dict]] = field(default_factory=list)  # (t, controller diagnostics key values)
+    ctl: list[tuple[float, dict]] = field(default_factory=list)  # (t, the controller's ~/status)
     drv: list[tuple[float, dict]] = field(default_factory=list)
 
 
@@ -40,7 +42,7 @@ class DemoNode:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message, serialize_message
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
 
         # the stack runs on the simulation's clock: so does the demo. Its time axis is simulated time, stamped
         # messages placed on it by their header stamps, not by when a (possibly backlogged) queue delivered them;
@@ -50,11 +52,14 @@ class DemoNode:
         self.node = Node("cts_demo")
         self._sim_ns = 0
         self.rec = Recording()
-        self._deser, self._ser, self._Diag = deserialize_message, serialize_message, DiagnosticArray
+        self._deser, self._ser, self._Diag, self._String = (deserialize_message, serialize_message, DiagnosticArray,
+                                                            String)
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         for topic, typ in ((JOINT_STATES, JointState), (JOINT_COMMANDS, Float64MultiArray)):
             self.node.create_subscription(typ, topic, self._recorder(topic), deep, raw=True)
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
+                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        self.node.create_subscription(String, CONTROLLER_STATUS_TOPIC, self._on_status,
                                       QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         self.obs_pub = self.node.create_publisher(PoseArray, OBSTACLES,
                                                   QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -105,10 +110,18 @@ class DemoNode:
         self.rec.raw[DIAGNOSTICS].append((now, bytes(data)))
         t = stamp if stamp > 0 else now * 1e-9
         for st in msg.status:
-            if st.name == CONTROLLER_STATUS:
-                self.rec.ctl.append((t, _kv(st)))
-            elif st.name == DRIVER_STATUS:
+            if st.name == DRIVER_STATUS:
                 self.rec.drv.append((t, {**_kv(st), "message": st.message}))
+
+    def _on_status(self, data: bytes) -> None:
+        """The controller's ~/status (JSON), placed at its own stamp (simulated time)."""
+        d = json.loads(self._deser(data, self._String).data)
+        stamp = d.get("stamp") or 0.0
+        ns = int(round(stamp * 1e9))
+        if ns > self._sim_ns:
+            self._sim_ns = ns
+        self.rec.raw[CONTROLLER_STATUS_TOPIC].append((ns if ns > 0 else self._sim_ns, bytes(data)))
+        self.rec.ctl.append((stamp if stamp > 0 else self.sim_now(), d))
 
 
 def write_bag(rec: Recording, path: Path) -> int:

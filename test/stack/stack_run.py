@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cts_ros.names import CONTROLLER_STATUS, DIAGNOSTICS, DRIVER_STATUS, JOINT_COMMANDS, JOINT_STATES, OBSTACLES
+from cts_ros.names import CONTROLLER_STATUS_TOPIC, DIAGNOSTICS, DRIVER_STATUS, JOINT_COMMANDS, JOINT_STATES, OBSTACLES
 
 
 class DemoOutput:
@@ -51,8 +51,11 @@ class DemoOutput:
 
 
 def read_bag(path: Path) -> dict:
-    """joint_states as (header stamp, names, positions), joint_commands, the controller's and the driver's
-    diagnostics (key/values; the driver's with its level and message), and the count of obstacles messages."""
+    """joint_states as (header stamp, names, positions), joint_commands, the controller's status (its ~/status,
+    typed), the driver's diagnostics (key/values, with its level and message), and the count of obstacles
+    messages."""
+    import json
+
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
@@ -69,11 +72,11 @@ def read_bag(path: Path) -> dict:
             elif conn.topic == DIAGNOSTICS:
                 for st in m.status:
                     kv = {v.key: v.value for v in st.values}
-                    if st.name == CONTROLLER_STATUS:
-                        out["controller"].append(kv)
-                    elif st.name == DRIVER_STATUS:
+                    if st.name == DRIVER_STATUS:
                         level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, "little")
                         out["driver"].append({**kv, "level": level, "message": st.message})
+            elif conn.topic == CONTROLLER_STATUS_TOPIC:
+                out["controller"].append(json.loads(m.data))
             elif conn.topic == OBSTACLES:
                 out["obstacles"] += 1
     return out

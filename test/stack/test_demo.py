@@ -292,7 +292,8 @@ def test_full_stack_task_completes_without_collision(installed, tmp_path, scenar
     states = {d.get("state") for d in bag["controller"] if d.get("phase") == "approach"}
     assert states <= {"tracking", "fault"}, states  # issue-3 state names; approach reported as tracking
     last = bag["controller"][-1]
-    assert last["state"] == "done" and last["goal_reached"] == "true"
+    assert last["state"] == "done" and last["goal_reached"] is True
+    assert last["goal"]["status"] == "succeeded" and last["goal"]["source"] == "start_task", last["goal"]
     assert int(last["self_motion_periods"]) >= 1
     assert int(last["rejected_obstacles"]) > 0  # the malformed messages were refused (and the task still finished)
     # no wall-clock rates here (CI machines differ; cts_demo prints them, node_bench and wam_bench measure them):
