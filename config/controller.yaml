@@ -9,7 +9,8 @@
 /**:
   ros__parameters:
     robot: wam7                 # wam7, planar4, or a URDF path (then tip_frame is required)
-    base_frame: wam_base        # goals (and obstacle poses with a frame_id) must be in this frame: no tf here
+    base_frame: wam_base        # the URDF's root, where the controller computes; goals and obstacles may come in
+                                # any URDF frame (wam_shoulder: libbarrett's base; wam_tool ...), no tf here
     tip_frame: wam_tool
     joint_names: [wam_j1, wam_j2, wam_j3, wam_j4, wam_j5, wam_j6, wam_j7]   # what wam_driver publishes
     rate_hz: 500.0              # control ticks per second = steps per second
@@ -44,7 +45,7 @@
     approach_velocity: 0.3      # rad/s: start_task with the arm away from the scenario's start (e.g. at the WAM
                                 # home pose) first moves there on a swept-collision-checked joint line, its
                                 # fastest joint at this speed (none above its max_joint_velocity, so the driver
-                                # tracks the line itself); diagnostics phase: approach
+                                # tracks the line itself); ~/status phase: approach
     # rad: a task (approach included) is aborted, the last command held and `fault` reported when the measured
     # arm is farther than this from the command on any joint (a driver that rejects commands, e.g. the pendant
     # not activated, or lags far behind). It does not resume by itself: once the arm follows again it moves at
@@ -63,7 +64,11 @@
                                        # command (`done` once it is within, or 5 s after the last command)
     goal_orientation_tolerance: 0.02   # rad
     start_task: ""              # a scenario name or YAML: run its task when the first joint state arrives
-    diagnostics_rate_hz: 10.0   # >= 5
+    status_rate_hz: 10.0        # >= 5: ~/status, the machine-readable status (JSON: mode, phase, goals, figures)
+    diagnostics_rate_hz: 1.0    # /diagnostics: health only
+    tip_pose_rate_hz: 50.0      # ~/tip_pose: the measured tip in base_frame; 0 disables it
+    command_out_type: float64_multi_array   # joint_commands (what wam_driver takes); or joint_trajectory: a
+                                # one-point trajectory_msgs/JointTrajectory on joint_trajectory (as MoveIt Servo)
     markers_rate_hz: 5.0        # 0 disables ~/markers
     decision_worker: process    # Algorithm 2 in a child process (own GIL); or thread (same process)
     loop_priority: 50           # 1..99: SCHED_FIFO for the control loop thread, and loop_priority - 1 for the

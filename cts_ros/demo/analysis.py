@@ -120,7 +120,8 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
     last = rec.ctl[-1][1] if rec.ctl else {}
     res["final_state"] = last.get("state", "?")
     res["final_reason"] = last.get("reason", "")
-    res["goal_reached"] = last.get("goal_reached") == "true"
+    res["goal_reached"] = last.get("goal_reached") is True
+    res["goal_status"] = (last.get("goal") or {}).get("status", "")  # the controller's goal lifecycle: succeeded ...
     res["final_position_error"] = diag_float(last, "position_error")
     res["final_orientation_error"] = diag_float(last, "orientation_error")
     res["self_motion_periods"] = int(diag_float(last, "self_motion_periods", 0))
