@@ -10,7 +10,7 @@ import threading
 import uuid
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
-from typing import Any
+from typing import Any, Callable
 
 from ..core.distance import DistanceState, Obstacle
 from ..core.trajectory import LineTrajectory
@@ -139,6 +139,7 @@ class GoalLog:
         self._lock = threading.Lock()
         self._records: collections.deque[GoalRecord] = collections.deque(maxlen=keep)
         self.version = 0
+        self.clock: Callable[[], float] = lambda: math.nan  # stamps the node's own goals (the node sets it)
 
     def _add(self, rec: GoalRecord) -> GoalRecord:
         self._records.append(rec)
@@ -170,7 +171,8 @@ class GoalLog:
             for r in running:
                 r.state, r.reason, r.ref = GoalState.CANCELED, "superseded by a newer goal", None
             if mine is None:
-                mine = self._add(GoalRecord(uuid.uuid4().bytes, stamp, "start_task", GoalState.EXECUTING))
+                t = stamp if math.isfinite(stamp) else self.clock()
+                mine = self._add(GoalRecord(uuid.uuid4().bytes, t, "start_task", GoalState.EXECUTING))
             mine.state, mine.reason = GoalState.EXECUTING, ""
             self.version += 1
 

@@ -120,6 +120,7 @@ class ControllerOutputs:
         self._goal_version = -1
         self._description_pub = self.create_publisher(String, ROBOT_DESCRIPTION, latched)
         self._description_pub.publish(String(data=urdf_text(cfg.robot)))
+        self.core.status.goals.clock = lambda: self.get_clock().now().nanoseconds * 1e-9  # start_task's goal
         self._health_acc: dict[str, float] = {}
         self._health_counts = (0, 0, 0)  # overruns, skipped, rejected joint states at the last health message
         self.create_timer(1.0 / cfg.status_rate_hz, self._publish_status)
