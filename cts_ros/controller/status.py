@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import math
 import threading
 import uuid
@@ -197,6 +198,11 @@ class GoalLog:
 SKIP_FIELDS = ("st", "traj", "obstacles", "goals")  # Status fields that are objects, not figures
 
 
+@functools.cache
+def _figure_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls) if f.name not in SKIP_FIELDS)
+
+
 def status_values(s: Status) -> dict[str, Any]:
     """Every figure of ``s`` (its fields but the objects), JSON-ready: a field added to Status shows here, in
     ``~/status``, with no other edit. ``state`` (the mode) as its string; a float NaN as None.
@@ -208,16 +214,14 @@ def status_values(s: Status) -> dict[str, Any]:
         name -> value (str, int, float, bool or None).
     """
     out: dict[str, Any] = {}
-    for f in dataclasses.fields(s):
-        if f.name in SKIP_FIELDS:
-            continue
-        v = getattr(s, f.name)
+    for name in _figure_names(type(s)):
+        v = getattr(s, name)
         if isinstance(v, Enum):
             v = v.value
         elif isinstance(v, float) and not math.isfinite(v):
             v = None
         elif not isinstance(v, (str, int, float, bool)) and v is not None:
             continue  # another object: not a figure
-        out[f.name] = v
+        out[name] = v
     out["task_progress"] = (s.step / s.steps) if s.steps else 0.0
     return out
