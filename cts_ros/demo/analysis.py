@@ -1,6 +1,6 @@
 """What the recording shows: the measured clearance, task error and final pose computed from the recorded joint
-states (not the controller's word), the controller's and the driver's figures from their diagnostics, and the
-plots of the run on its simulated-time axis."""
+states (not the controller's word), the controller's figures from its ``~/status`` and the driver's from its
+diagnostics, and the plots of the run on its simulated-time axis."""
 from __future__ import annotations
 
 import math

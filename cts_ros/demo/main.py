@@ -9,13 +9,13 @@ Starts ``controller`` (config/controller.yaml, ``start_task`` = the scenario) an
 prefix + lib/cts_ros/<exe>), with the node list and parameters of ``cts_ros.stack.stack_nodes`` (the same as
 launch/cts_wam.launch.py). Every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the demo's own
 ROS_DOMAIN_ID. The arm starts at the WAM home pose; the controller first approaches the scenario's start
-(diagnostics ``phase: approach``), then runs the task.
+(``~/status`` ``phase: approach``), then runs the task.
 
 The demo node publishes the scenario's ``obstacles``, records ``joint_states``, ``joint_commands``,
-``/diagnostics`` (and a rosbag2 of them, unless --no-record), waits for the controller's ``done`` (or
-``no_solution``, a fault, a child exiting, the timeout), stops every process (SIGINT, then SIGTERM/SIGKILL after
-a grace period), prints a summary and writes PNG plots into DIR. Exit status 0 only if the task succeeded
-without collision.
+``/diagnostics``, the controller's ``~/status`` (and a rosbag2 of them, unless --no-record), waits for the
+controller's ``done`` (or ``no_solution``, a fault, a child exiting, the timeout), stops every process (SIGINT,
+then SIGTERM/SIGKILL after a grace period), prints a summary and writes PNG plots into DIR. Exit status 0 only if
+the task succeeded without collision.
 
 A failure names the part and the reason (``failed part:`` in the summary). A driver fault (e.g. the simulated arm
 silenced through the driver's ``~/sim/silence`` service, or ``fake_wam`` killed) ends the run: the demo keeps

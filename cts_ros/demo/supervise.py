@@ -1,4 +1,4 @@
-"""Watching the running stack: wait for the arm, follow the controller's diagnostics until the task ends or a
+"""Watching the running stack: wait for the arm, follow the controller's ``~/status`` until the task ends or a
 part fails (a child exiting, a driver fault, the arm going inactive, a lasting controller fault, the timeout),
 and say which part failed and why."""
 from __future__ import annotations
