@@ -46,6 +46,8 @@ def pair(request, tmp_path_factory):
     arm = Proc(env, "ideal_arm", ["-p", "initial_positions:=" + str(Q0)], tmp / "arm.log")
     probe.wait(lambda: probe.diag().get("state") == "idle" and len(probe.cmds) > 0, START_TIMEOUT,
                "controller idle with commands", ctl)
+    # the tests read the measured arm here (discovery of the arm's process may lag the controller's on a loaded host)
+    probe.wait(lambda: len(probe.states) > 0, START_TIMEOUT, "joint_states at the probe", ctl)
     # the sphere far from the arm (goals are refused until the obstacles are known)
     probe.send_obstacles([((1.5, 1.5, 0.0), (0.0, 0.0, 0.0, 1.0))])
     probe.wait(lambda: probe.diag().get("obstacle_version") == 1, 30.0, "obstacles applied", ctl)
@@ -99,14 +101,22 @@ def test_tip_pose_is_the_measured_tip_stamped_with_its_state(pair):
     env, probe, ctl, (tips, lock) = pair
     robot = load_robot("wam7")
     probe.wait(lambda: len(tips) >= 5, 30.0, "tip poses", ctl)
-    with lock:
-        tip = tips[-1]
+
+    found: list = []
+
+    def matched() -> bool:
+        """The newest tip pose and the joint state received here that carries its stamp, once there is one."""
+        with lock:
+            tip = tips[-1]
+        t = tip.header.stamp.sec + 1e-9 * tip.header.stamp.nanosec
+        with probe.lock:
+            match = [(n, q) for (_, n, q), s in zip(probe.states, probe.state_stamps) if abs(s - t) < 1e-9]
+        if match:
+            found.append((tip, match[-1]))
+        return bool(match)
+    probe.wait(matched, 30.0, "a tip pose stamped like a joint state received here", ctl)
+    tip, (names, q) = found[-1]
     assert tip.header.frame_id == "wam_base"
-    t = tip.header.stamp.sec + 1e-9 * tip.header.stamp.nanosec
-    with probe.lock:
-        match = [(n, q) for (_, n, q), s in zip(probe.states, probe.state_stamps) if abs(s - t) < 1e-9]
-    assert match, "no joint state carries the tip pose's stamp"
-    names, q = match[-1]
     want = robot.tip_pose(np.array([q[names.index(j)] for j in WAM]))
     p, o = tip.pose.position, tip.pose.orientation
     assert np.allclose([p.x, p.y, p.z], want.translation, atol=1e-9)
