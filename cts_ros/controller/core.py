@@ -286,15 +286,14 @@ class ControlCore:
                 s.reason = f"obstacles rejected: {type(exc).__name__}: {exc}"
         if stop:
             self._cancel("stopped")
-            s.goals.ended(GoalState.CANCELED, "stopped (~/stop)")
         if goal is not None:
             try:
                 self._start_task(goal)
             except Exception as exc:  # noqa: BLE001 - a goal that cannot become a task is rejected, not fatal
                 s.rejected_goals += 1
                 s.goal_rejection = f"cannot start the task: {type(exc).__name__}: {exc}"
-                self._cancel("goal rejected")
                 s.goals.ended(GoalState.REJECTED, s.goal_rejection)
+                self._cancel("goal rejected")
         if self.fault:
             s.state, s.reason = Mode.FAULT, f"joint_states older than state_timeout ({self.cfg.state_timeout:g} s)"
             return self.q_cmd  # hold; the task (if any) is paused and resumes when fresh states return
@@ -483,6 +482,7 @@ class ControlCore:
         self._post()
 
     def _cancel(self, reason: str) -> None:
+        self.status.goals.ended(GoalState.CANCELED, reason)  # the running goal, and one not started yet
         self.phase, self._approach = Phase.NONE, None
         self.worker.cancel()
         self.traj = self.planner = None

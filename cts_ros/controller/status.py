@@ -163,7 +163,8 @@ class GoalLog:
     def started(self, ref: Any, stamp: float = math.nan) -> None:
         """The loop starts a task, an approach or a move for ``ref``: its record executes, any other executing one
         is canceled (superseded). ``ref`` without a record: the next part of the executing goal (an approach's
-        task) if one executes, else a goal of the node's own (start_task), recorded now."""
+        task) if one executes, else recorded now, its source ``ref.kind`` if it has one (a joint move's
+        ``go_home``, ``joint_goal``), else ``start_task`` (the node's own goal)."""
         with self._lock:
             mine = next((r for r in self._records if r.ref is ref and r.state is GoalState.ACCEPTED), None)
             running = [r for r in self._records if r.state is GoalState.EXECUTING]
@@ -173,7 +174,9 @@ class GoalLog:
                 r.state, r.reason, r.ref = GoalState.CANCELED, "superseded by a newer goal", None
             if mine is None:
                 t = stamp if math.isfinite(stamp) else self.clock()
-                mine = self._add(GoalRecord(uuid.uuid4().bytes, t, "start_task", GoalState.EXECUTING))
+                kind = getattr(ref, "kind", None)
+                source = kind if isinstance(kind, str) and kind else "start_task"
+                mine = self._add(GoalRecord(uuid.uuid4().bytes, t, source, GoalState.EXECUTING))
             mine.state, mine.reason = GoalState.EXECUTING, ""
             self.version += 1
 

@@ -98,6 +98,22 @@ def test_goal_log_supersedes_and_continues():
     assert len({r.goal_id for r in recs}) == 3 and all(len(r.goal_id) == 16 for r in recs)
 
 
+def test_goal_log_records_the_loops_own_goals_by_their_kind():
+    """A goal the loop starts without an accepted record is recorded then: a joint move by its kind, the node's
+    own scenario as start_task; ~/stop cancels it."""
+    log = GoalLog()
+    log.clock = lambda: 7.5
+
+    class Move:
+        kind = "go_home"
+    log.started(Move())
+    log.ended(GoalState.CANCELED, "stopped")
+    log.started(object())
+    v, recs = log.snapshot()
+    assert [(r.source, r.state, r.stamp) for r in recs] == [("go_home", GoalState.CANCELED, 7.5),
+                                                            ("start_task", GoalState.EXECUTING, 7.5)]
+
+
 def test_status_values_carry_every_figure_of_status_typed():
     s = Status()
     v = status_values(s)
