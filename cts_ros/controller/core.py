@@ -42,7 +42,7 @@ from .inputs import task_line, task_point
 from .move_loop import MoveLoop
 from .moves import MoveRequest
 from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
-from .status import MOVING, Mode, Phase, Status
+from .status import MOVING, GoalState, Mode, Phase, Status
 from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, copy_obstacles, make_worker
 
 # s: after a task's last step the command holds until the measured tip is within the goal tolerance (goal_reached,
@@ -299,6 +299,7 @@ class ControlCore(MoveLoop):
             except Exception as exc:  # noqa: BLE001 - a goal that cannot become a task is rejected, not fatal
                 s.rejected_goals += 1
                 s.goal_rejection = f"cannot start the task: {type(exc).__name__}: {exc}"
+                s.goals.ended(GoalState.REJECTED, s.goal_rejection)
                 self._cancel("goal rejected")
         if self.fault:
             s.state, s.reason = Mode.FAULT, f"joint_states older than state_timeout ({self.cfg.state_timeout:g} s)"
@@ -414,6 +415,7 @@ class ControlCore(MoveLoop):
 
     def _start_task(self, goal: Any) -> None:
         """A new task: ``goal`` is an Approach, a TaskSpec or an SE3 goal pose (a line from the tip)."""
+        self.status.goals.started(goal)
         if isinstance(goal, Approach):
             self._start_approach(goal)
             return
@@ -450,6 +452,7 @@ class ControlCore(MoveLoop):
         self._post()
 
     def _cancel(self, reason: str) -> None:
+        self.status.goals.ended(GoalState.CANCELED, reason)  # the running goal, and one not started yet
         self.phase, self._move = Phase.NONE, None
         self.worker.cancel()
         self.traj = self.planner = None
@@ -458,6 +461,8 @@ class ControlCore(MoveLoop):
         self.status.reason = reason
 
     def _finish(self, mode: Mode, reason: str) -> None:
+        s = self.status
+        s.goals.ended(GoalState.SUCCEEDED if mode == Mode.DONE and s.goal_reached else GoalState.ABORTED, reason)
         self.phase, self._move = Phase.NONE, None
         self.worker.cancel()
         self.period = None

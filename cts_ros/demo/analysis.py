@@ -1,6 +1,6 @@
 """What the recording shows: the measured clearance, task error and final pose computed from the recorded joint
-states (not the controller's word), the controller's and the driver's figures from their diagnostics, and the
-plots of the run on its simulated-time axis."""
+states (not the controller's word), the controller's figures from its ``~/status`` and the driver's from its
+diagnostics, and the plots of the run on its simulated-time axis."""
 from __future__ import annotations
 
 import math
@@ -120,7 +120,8 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
     last = rec.ctl[-1][1] if rec.ctl else {}
     res["final_state"] = last.get("state", "?")
     res["final_reason"] = last.get("reason", "")
-    res["goal_reached"] = last.get("goal_reached") == "true"
+    res["goal_reached"] = last.get("goal_reached") is True
+    res["goal_status"] = (last.get("goal") or {}).get("status", "")  # the controller's goal lifecycle: succeeded ...
     res["final_position_error"] = diag_float(last, "position_error")
     res["final_orientation_error"] = diag_float(last, "orientation_error")
     res["self_motion_periods"] = int(diag_float(last, "self_motion_periods", 0))

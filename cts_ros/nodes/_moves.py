@@ -45,6 +45,8 @@ class MoveServices:
         s = self.core.status
         s.rejected_goals += 1
         s.goal_rejection = f"{kind}: {why}"
+        # in ~/goal_status and ~/status like a refused goal_pose, stamped with the node's clock
+        s.goals.rejected(self.get_clock().now().nanoseconds * 1e-9, why, source=kind)
         self.get_logger().warning(f"{kind} refused: {why}", throttle_duration_sec=0.5)
         return f"{kind} refused: {why}"
 

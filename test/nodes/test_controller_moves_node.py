@@ -1,5 +1,5 @@
 """Joint moves through real processes over DDS (issue 10, item 2): the controller and an ideal arm; this test's
-probe calls ~/go_home, sends ~/joint_goal and reads the commands and /diagnostics.
+probe calls ~/go_home, sends ~/joint_goal and reads the commands and ~/status.
 
 A move must arrive (the last command is the target exactly, `done` with goal_reached, motion and progress in the
 status), keep every step within max_joint_velocity / rate_hz, and a move whose path would collide with the
@@ -78,7 +78,7 @@ def _arrive(probe: Probe, ctl: Proc, motion: str, target) -> list[dict]:
 
     probe.wait(ended, MOVE_TIMEOUT, f"{motion} to end", ctl)
     d = probe.diag()
-    assert (d["state"], d["goal_reached"], d["progress"]) == ("done", "true", "1"), d
+    assert (d["state"], d["goal_reached"], d["progress"]) == ("done", True, 1.0), d
     assert d["phase"] == "move" and motion in d["reason"]
     probe.wait(lambda: np.array_equal(probe.commands()[-1], np.asarray(target)), 30.0, "the target command", ctl)
     return seen
@@ -106,7 +106,7 @@ def test_a_move_that_would_collide_is_refused_with_the_reason_and_the_arm_holds(
     robot = load_robot("wam7")
     # the sphere moved to where the tip would be at home
     probe.send_obstacles([(robot.tip_pose(np.array(HOME)).translation, (0.0, 0.0, 0.0, 1.0))])
-    probe.wait(lambda: probe.diag().get("obstacle_version") not in (None, "0"), 30.0, "new obstacles", ctl)
+    probe.wait(lambda: probe.diag().get("obstacle_version") not in (None, 0), 30.0, "new obstacles", ctl)
     n = len(probe.cmds)
     res = _go_home(probe, home, ctl)
     assert not res.success and "would come within" in res.message and "go_home refused" in res.message, res.message
