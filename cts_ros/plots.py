@@ -111,9 +111,10 @@ def _draw_obstacle_2d(ax, obs: Obstacle, axes: tuple[int, int]) -> None:
 
 
 def plot_snapshots(path: Path, robot: Robot, q: np.ndarray, obstacles: list[Obstacle], tip_path: np.ndarray,
-                   title: str, count: int = 8) -> None:
+                   title: str, count: int = 8, tracks: np.ndarray | None = None) -> None:
     """Arm snapshots with the end-effector path and the obstacles (Figs. 3, 6, 10).
-    Planar: one x-y view. Spatial: x-y (top), x-z and y-z views."""
+    Planar: one x-y view. Spatial: x-y (top), x-z and y-z views. ``tracks`` (T, k, 3): moving obstacles' centres
+    over time, drawn as grey dotted lines, the obstacles at their last pose."""
     idx = np.linspace(0, len(q) - 1, count).astype(int)
     cmap = plt.get_cmap("viridis")
     views = [(0, 1)] if robot.task == "planar" else [(0, 1), (0, 2), (1, 2)]
@@ -126,7 +127,11 @@ def plot_snapshots(path: Path, robot: Robot, q: np.ndarray, obstacles: list[Obst
             ax.plot(pts[:, a], pts[:, b], "-o", color=cmap(k / max(1, count - 1)), lw=2, ms=3,
                     label=f"step {idx[k]}" if (a, b) == views[0] else None)
         ax.plot(tip_path[:, a], tip_path[:, b], "r--", lw=1, label="end-effector path" if (a, b) == views[0] else None)
-        for obs in obstacles:
+        for k, obs in enumerate(obstacles):
+            if tracks is not None and np.ptp(tracks[:, k], axis=0).max() > 0:
+                ax.plot(tracks[:, k, a], tracks[:, k, b], ":", color="0.4", lw=1.2,
+                        label="obstacle track" if (a, b) == views[0] and k == 0 else None)
+                obs = Obstacle(obs.shape, tracks[-1, k], obs.rotation, obs.radius, obs.length, obs.size)
             _draw_obstacle_2d(ax, obs, (a, b))
         ax.set_xlabel(labels[a])
         ax.set_ylabel(labels[b])

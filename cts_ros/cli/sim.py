@@ -14,7 +14,9 @@ configurations 0..T (configuration i is the one after step i-1; 0 is the start),
 period can end at T while no ``self_motion`` period ends after T-1. ``smoothness``: peak joint acceleration and jerk
 per step (``core.smoothness``) over the run, at each switch of self motion and away from them, with the ``window``
 of steps that counts as at a switch (twice ``blend_window`` with ``self_motion_blend: smooth``, so a ramp counts
-as its switch); ``--out`` also plots it (acceleration.png).
+as its switch); ``--out`` also plots it (acceleration.png). A scenario whose obstacles move (``core.moving``) adds
+``moving_obstacles`` ({prediction, recheck_tolerance, rechecks, redecisions}); its clearances are to the obstacles
+where they are at each step, and snapshots.png draws each moving obstacle's track.
 """
 from __future__ import annotations
 
@@ -88,7 +90,10 @@ def write_outputs(out: Path, sc, res: RunResult, m: dict) -> list[Path]:
     plots.plot_distances(files[0], res.d, sc.params.h_threshold, res.self_motion, title)
     plots.plot_indicators(files[1], res.gamma_h, res.gamma_s, res.self_motion, title)
     plots.plot_joints(files[2], res.q, sc.robot.joint_names, title)
-    plots.plot_snapshots(files[3], sc.robot, res.q, sc.obstacles, plots.tip_path(sc.robot, res.q[::10]), title)
+    world = sc.world(sc.params.dt)
+    tracks = None if world is None else [world.at_step(t) for t in range(0, len(res.q), 10)]
+    plots.plot_snapshots(files[3], sc.robot, res.q, sc.obstacles, plots.tip_path(sc.robot, res.q[::10]), title,
+                         tracks=None if tracks is None else np.array(tracks))
     plots.plot_acceleration(files[4], res.q, res.self_motion, m["smoothness"], title)
     np.savez_compressed(out / "run.npz", q=res.q, d=res.d, hstar=res.hstar, gamma_h=res.gamma_h,
                         gamma_s=res.gamma_s, w1=res.w1)
@@ -158,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             bar.n = t
             bar.refresh() if t % 200 == 0 else None
 
-    res = run(planner, sc.q0, sc.tolerance, progress)
+    res = run(planner, sc.q0, sc.tolerance, progress, world=sc.world(planner.p.dt))
     if bar is not None:
         bar.close()
     m = metrics(sc.name, res, planner.p)

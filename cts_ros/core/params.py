@@ -1,5 +1,6 @@
 """The knobs of the planner (``CTSParams``): Section V's, the documented choices for the paper's ambiguities
-(``strategy``'s module docstring lists them) and the extensions (``lookahead``, ``self_motion_blend``)."""
+(``strategy``'s module docstring lists them) and the extensions (``lookahead``, ``self_motion_blend``, moving
+obstacles and avoidance while holding)."""
 from __future__ import annotations
 
 import math
@@ -9,6 +10,7 @@ import numpy as np
 
 from .blend import check_blend_params
 
+PREDICTIONS = ("none", "constant_velocity")
 METHODS = ("cts", "gradient_projection", "gradient_projection_threshold", "obstacle_priority")
 
 
@@ -38,6 +40,12 @@ class CTSParams:
     blend_h_hysteresis: float = 0.1  # threshold stop: a self motion ends at H* >= H_th (1 + this)
     blend_gamma_hysteresis: float = 0.1  # a self motion ends at Gamma_h >= this |grad H*| |q_dot_h|
     blend_lead: float = 0.5  # the ramp starts this fraction of the window early (H* predicted at Gamma_h)
+    # moving obstacles (issue 12, core/moving.py): what the look-ahead assumes, and when a plan is checked again
+    obstacle_prediction: str = "none"  # rollouts see the obstacles frozen; 'constant_velocity': extrapolated
+    obstacle_recheck_tolerance: float = 0.002  # m: the world this far from a plan's assumption -> check it again
+    # avoidance while holding (issue 12, core/hold.py): a hold task (x_dot = 0) gets out of an obstacle's way
+    hold_avoidance: bool = False
+    hold_return_gain: float = 0.0  # per step: null-space pull back to the hold posture once clear; 0: stay
 
     def validate(self, n_joints: int | None = None) -> None:
         """Check every knob.
@@ -67,6 +75,12 @@ class CTSParams:
             (self.velocity_limit_scale > 0, "velocity_limit_scale must be > 0"),
             (self.lookahead in ("paper", "trajectory"), "lookahead must be 'paper' or 'trajectory'"),
         ]
+        checks += [
+            (self.obstacle_prediction in PREDICTIONS, "obstacle_prediction must be 'none' or 'constant_velocity'"),
+            (self.obstacle_recheck_tolerance > 0, "obstacle_recheck_tolerance must be > 0 (m)"),
+            (isinstance(self.hold_avoidance, (bool, np.bool_)), "hold_avoidance must be true or false"),
+            (0 <= self.hold_return_gain <= 1, "hold_return_gain must be in [0, 1] (per step)"),
+        ]
         for ok, msg in checks:
             if not ok:
                 raise ValueError(msg)
@@ -75,7 +89,7 @@ class CTSParams:
         if not (math.isfinite(self.blend_lead) and 0 <= self.blend_lead <= 1):
             raise ValueError(f"blend_lead must be in [0, 1], got {self.blend_lead!r}")
         for name in ("k", "h_threshold", "delta", "collision_margin", "fd_step", "w1_factor", "drift_gain",
-                     "obstacle_gain", "dt"):
+                     "obstacle_gain", "dt", "obstacle_recheck_tolerance", "hold_return_gain"):
             if not math.isfinite(float(getattr(self, name))):
                 raise ValueError(f"{name} must be finite")
         w = self.weight_joint

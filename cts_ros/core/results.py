@@ -118,6 +118,7 @@ class RunResult:
     singular: bool = False  # the task Jacobian was singular (J J^T not invertible): the run stopped
     singular_step: int | None = None
     contact_hstar: float = math.inf  # H* where the swept check of the colliding step found contact
+    moving: dict | None = None  # moving obstacles (``run``): prediction, recheck tolerance, rechecks, redecisions
 
     @property
     def min_clearance(self) -> float:
@@ -180,4 +181,5 @@ class RunResult:
             "failure_reason": self.failure_reason,
             "self_motion": self.self_motion,
             "nearest_link": periods,
+            **({"moving_obstacles": self.moving} if self.moving is not None else {}),
         }

@@ -3,6 +3,9 @@
 Bundled: config/scenarios/{planar_point,wam_one_pole,wam_two_poles}.yaml (the paper's Section VI set-ups).
 A WAM start configuration is found by IK from ``start.ik_seed`` (the paper gives only the end-effector pose);
 the seed is part of the scenario, so the start is reproducible and documented.
+
+Beyond the paper (issue 12): an obstacle may move (its ``motion``, schema in ``core.moving``), and ``goal: hold``
+makes the task a hold of the start pose for ``steps`` steps (x_dot = 0, ``core.hold``).
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import yaml
 
 from .distance import DistanceField, Obstacle, copy_obstacles
 from .ik import ik
+from .moving import MovingWorld, ObstacleMotion
 from .model import Robot, load_robot, share_dir
 from .strategy import CTSParams, Planner
 from ..errors import ScenarioError
@@ -72,6 +76,20 @@ class Scenario:
     tolerance: tuple[float, float]
     angle_path: str = "as_given"
     description: str = ""
+    motions: list[ObstacleMotion | None] | None = None  # per obstacle (``core.moving``); None: all still
+
+    def world(self, dt: float | None = None) -> MovingWorld | None:
+        """The obstacles over time, if any moves.
+
+        Args:
+            dt: seconds per step (default: the scenario's ``dt``).
+
+        Returns:
+            The world, or None when every obstacle is still.
+        """
+        if not self.motions or all(m is None for m in self.motions):
+            return None
+        return MovingWorld(self.obstacles, self.motions, self.params.dt if dt is None else dt)
 
     def trajectory(self, steps: int | None = None) -> LineTrajectory:
         """The scenario's task line.
@@ -123,12 +141,15 @@ def _pose(d: dict, what: str) -> pin.SE3:
     return pin.SE3(rpy_to_matrix(_rpy(d.get("rpy", [0.0, 0.0, 0.0]), what)), pos)
 
 
-def _obstacle(o, i: int) -> Obstacle:
+def _obstacle(o, i: int) -> tuple[Obstacle, ObstacleMotion | None]:
     if not isinstance(o, dict):
         raise ScenarioError(f"obstacles[{i}] must be a mapping")
+    o = dict(o)
+    motion = o.pop("motion", None)
     if "rpy" in o:
         o = {**o, "rpy": _rpy(o["rpy"], f"obstacles[{i}]")}
-    return Obstacle.from_dict(o)
+    return Obstacle.from_dict(o), (None if motion is None else ObstacleMotion.from_dict(motion,
+                                                                                        f"obstacles[{i}].motion"))
 
 
 def _task_point(robot: Robot, d, what: str):
@@ -192,7 +213,11 @@ def _build(doc: dict, path: Path) -> Scenario:
     obs_doc = doc.get("obstacles") or []
     if not isinstance(obs_doc, list):
         raise ScenarioError(f"{path.name}: obstacles must be a list")
-    obstacles = [_obstacle(o, i) for i, o in enumerate(obs_doc)]
+    try:
+        parsed = [_obstacle(o, i) for i, o in enumerate(obs_doc)]
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path.name}: {exc}") from None
+    obstacles, motions = [o for o, _ in parsed], [m for _, m in parsed]
     start_doc = doc.get("start")
     if start_doc is None:
         raise ScenarioError(f"{path.name}: needs a start")
@@ -225,7 +250,7 @@ def _build(doc: dict, path: Path) -> Scenario:
         if seed.shape != (robot.n,) or not np.all(np.isfinite(seed)):
             raise ScenarioError(f"{path.name}: start.ik_seed must be {robot.n} finite joint values")
         q0 = ik(robot, start, seed)
-    goal = _task_point(robot, doc.get("goal"), "goal")
+    goal = start if doc.get("goal") == "hold" else _task_point(robot, doc.get("goal"), "goal")
     tol = doc.get("tolerance") or {}
     if not isinstance(tol, dict):
         raise ScenarioError(f"{path.name}: tolerance must be a mapping {{position: .., orientation: ..}}, "
@@ -234,4 +259,5 @@ def _build(doc: dict, path: Path) -> Scenario:
     if not all(math.isfinite(t) and t > 0 for t in tolerance):
         raise ScenarioError(f"{path.name}: tolerances must be > 0")
     return Scenario(str(doc.get("name", path.stem)), robot, obstacles, params, q0, start, goal, steps, tolerance,
-                    str(doc.get("angle_path", "as_given")), str(doc.get("description", "")))
+                    str(doc.get("angle_path", "as_given")), str(doc.get("description", "")),
+                    motions if any(m is not None for m in motions) else None)

@@ -22,6 +22,8 @@ Documented choices for the paper's ambiguities (numbers refer to cts-paper.md's 
 
 Extension ``self_motion_blend: smooth`` (issue 12, ``blend``): a period's self motion ramps in and out and its stop
 has hysteresis; the gain is a function of the period's span, which ``step`` takes, so the rollout is the path.
+Extensions for moving obstacles (``moving``: ``obstacle_path``, the obstacles a step sees move) and avoidance
+while holding (``hold``: the rules on a hold task, ``hold_posture``).
 The knobs are ``params.CTSParams``; the loop over a whole task is ``run.run`` (both re-exported here).
 """
 from __future__ import annotations
@@ -35,6 +37,8 @@ from .cts import self_motion as null_space_motion
 from .distance import DistanceField, DistanceState
 from .model import Robot
 from .blend import blend_gain, gamma_off, ramp_out_end
+from .hold import return_motion
+from .moving import ObstaclePath, swept_collision_moving
 from .params import METHODS, CTSParams
 from .results import Decision, Motion, Rollout, RunResult, StepOutcome
 from .run import run
@@ -66,6 +70,15 @@ class Planner:
         self.step_limit = robot.velocity_limit * params.dt * params.velocity_limit_scale
         self.lower, self.upper = robot.lower, robot.upper
         self.behaviors: tuple[int, ...] = (1, 2)
+        # moving obstacles: step u -> the obstacles' positions a step sees (None: the field's, still); a step
+        # then sweeps them from path(u) to path(u + 1) and leaves the field at path(u + 1) (``moving``)
+        self.obstacle_path: ObstaclePath | None = None
+        self.hold_posture: np.ndarray | None = None  # a hold task's posture to return to (``hold``)
+
+    @property
+    def holding(self) -> bool:
+        """The task is a hold (x_dot = 0, ``LineTrajectory.holds``): the rules of ``core.hold`` apply."""
+        return bool(getattr(self.traj, "holds", False))
 
     @property
     def step_limit(self) -> np.ndarray:
@@ -271,9 +284,27 @@ class Planner:
             sm = self.self_motion_wanted(st, 0.0)
             mo = self.motion(st, t, None, self_motion=sm)
             gamma_h = mo.gamma_h
+        if not sm and w1 is None and self.holding and self.p.hold_avoidance:
+            mo = return_motion(self, st, t) or mo
         q_next = st.q + mo.dq
-        hit, _, h_contact = self.field.swept_collision(st.q, q_next, st.hstar)
+        hit, _, h_contact = self.swept(st, q_next, t)
         return StepOutcome("collision" if hit else "move", q_next, mo, gamma_h, sm, h_contact)
+
+    def swept(self, st: DistanceState, q_next: np.ndarray, t: int) -> tuple[bool, float, float]:
+        """The swept test of step t from ``st`` to q_next, against the obstacles still or moving along
+        ``obstacle_path`` (``moving.swept_collision_moving``: the field is left at path(t + 1)).
+
+        Args:
+            st: the state at step t.
+            q_next: the configuration after the step.
+            t: the step.
+
+        Returns:
+            (collision, s, H* at s), as ``DistanceField.swept_collision``.
+        """
+        if self.obstacle_path is None:
+            return self.field.swept_collision(st.q, q_next, st.hstar)
+        return swept_collision_moving(self.field, st.q, q_next, self.obstacle_path(t), self.obstacle_path(t + 1))
 
     def gain(self, t: int, span: tuple[int, int | None] | None) -> float:
         """The self-motion gain at step t of the period ``span`` (1.0 with ``self_motion_blend: none``).
@@ -304,6 +335,10 @@ class Planner:
         Returns:
             'gamma_h>=0' or 'hstar>=h_th' (``smooth`` widens both by its hysteresis, ``blend``), '' to go on.
         """
+        if self.holding:  # x_dot = 0: Gamma_h ~ 0 says nothing, the clearance ends it (``hold``)
+            smooth = self.p.self_motion_blend == "smooth" and self.p.method == "cts"
+            return "hstar>=h_th" if st.hstar >= self.p.h_threshold * (
+                1 + (self.p.blend_h_hysteresis if smooth else 0.0)) else ""
         if self.p.self_motion_blend == "none":
             if self.gamma_h(st, u) >= 0:
                 return "gamma_h>=0"
@@ -331,6 +366,10 @@ class Planner:
             True if self motion is wanted at this state.
         """
         m = self.p.method
+        if self.holding and not (self.p.hold_avoidance and np.isfinite(st.hstar)):
+            return False  # a holding arm moves out of the way only with hold_avoidance (``hold``)
+        if self.holding and m == "cts":
+            return st.hstar < self.p.h_threshold
         if m == "gradient_projection":
             return True
         if m in ("gradient_projection_threshold", "obstacle_priority") or self.p.self_motion_blend == "none":
@@ -451,5 +490,6 @@ class Planner:
     def _tail_clear(self, ro: Rollout, t: int) -> bool:
         nested = Planner(self.robot, self.field, CTSParams(**{**self.p.__dict__, "lookahead": "paper"}), self.traj)
         nested.behaviors = (1,)
+        nested.obstacle_path, nested.hold_posture = self.obstacle_path, self.hold_posture
         res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1], track_error=False)
         return not (res.collision or res.no_solution or res.singular)

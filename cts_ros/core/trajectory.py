@@ -54,6 +54,11 @@ class LineTrajectory:
             self._vel = self._dx / self.steps
 
     @property
+    def holds(self) -> bool:
+        """A hold task: start = goal, the task velocity is zero throughout (``core.hold``)."""
+        return not np.any(self._vel)
+
+    @property
     def length(self) -> float:
         """The path length (m), orientation not counted."""
         return float(np.linalg.norm(self._dp if self.task == "pose" else self._dx[:2 if self.task == "planar" else 3]))
