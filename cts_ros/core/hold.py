@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from .distance import DistanceState
     from .strategy import Planner
 
-RETURN_CLEARANCE = 2.0  # the return starts only at H* >= this x H_th: clear of the band where avoidance starts
+RETURN_CLEARANCE = 1.2  # the return runs only at H* >= this x H_th: a dead band above H_th, no chatter
 
 
 def return_motion(planner: Planner, st: DistanceState, t: int) -> Motion | None:

@@ -60,6 +60,7 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
     if planner.holding and planner.hold_posture is None:
         planner.hold_posture = q.copy()
     tracker = ObstacleTracker()
+    path_before = planner.obstacle_path
     if live:
         planner.obstacle_path = world.at_step  # the true motion, for the steps run takes itself
         tracker.observe((t0 - 1) * p.dt, world.at_step(t0 - 1))
@@ -149,6 +150,7 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
         if out.kind == "collision":
             collision, collision_step, contact = True, t - 1, out.contact_hstar
             break
+    planner.obstacle_path = path_before
     T = len(gh)
     task_completed = (not collision) and (not no_solution) and (not singular) and t0 + T >= N
     if track_error:

@@ -52,11 +52,12 @@ class LineTrajectory:
                 raise ValueError("angle_path must be 'as_given' or 'shortest'")
             self._x0, self._dx = x0, x1 - x0
             self._vel = self._dx / self.steps
+        self._holds = not np.any(self._vel)
 
     @property
     def holds(self) -> bool:
         """A hold task: start = goal, the task velocity is zero throughout (``core.hold``)."""
-        return not np.any(self._vel)
+        return self._holds
 
     @property
     def length(self) -> float:
