@@ -30,6 +30,10 @@
     blend_h_hysteresis: 0.1     # smooth, threshold stop: off at H* >= H_th (1 + this)
     blend_gamma_hysteresis: 0.1 # smooth: off at Gamma_h >= this |grad H*| |q_dot_h|
     blend_lead: 0.5             # smooth: the ramp starts this fraction of a window early
+    obstacle_prediction: none   # or constant_velocity: rollouts extrapolate the obstacles (issue 12)
+    obstacle_recheck_tolerance: 0.002   # m: obstacles this far from a plan's assumption -> the plan is checked again
+    hold_avoidance: false       # true: holding (x_dot = 0), move in the null space out of an obstacle's way
+    hold_return_gain: 0.0       # hold_avoidance: per step, pull back to the hold posture once clear; 0: stay
 
     # obstacles: one YAML mapping per index of the `obstacles` PoseArray; a pose is the shape's centre and
     # frame (cylinder axis = local z). An entry may carry an initial pose (position/rpy or quaternion, or a

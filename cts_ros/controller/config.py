@@ -129,6 +129,13 @@ INFO_CTS: dict[str, tuple] = {
                                (0.0, 1.0)),
     "blend_lead": ("double", "smooth: the ramp starts this fraction of blend_window early (H* predicted)",
                    (0.0, 1.0)),
+    "obstacle_prediction": ("string", "none (look-ahead sees the obstacles frozen) or constant_velocity "
+                            "(extrapolated from their recent poses)", None),
+    "obstacle_recheck_tolerance": ("double", "a plan is checked again once the obstacles are this far from what "
+                                   "it assumed, m", (0.0, _INF)),
+    "hold_avoidance": ("bool", "on a hold (x_dot = 0), move in the null space out of an obstacle's way", None),
+    "hold_return_gain": ("double", "hold_avoidance: null-space pull back to the hold posture per step once "
+                         "clear; 0: stay", (0.0, 1.0)),
     "drift_gain": ("double", "closed-loop correction of the task error per step; 0: the paper's open loop",
                    (0.0, 1.0)),
     "obstacle_gain": ("double", "obstacle_priority only: rate of moving away, m per step", (0.0, _INF)),

@@ -207,7 +207,7 @@ class ObstacleTracker:
             return np.zeros_like(p1)
         return (p1 - p0) / (t1 - t0)
 
-    def path(self, t: int, dt: float, prediction: str) -> tuple[ObstaclePath, np.ndarray]:
+    def path(self, t: int, dt: float, prediction: str) -> tuple["LinearPath", np.ndarray]:
         """What a look-ahead from step t assumes: frozen at the latest poses, or extrapolated.
 
         Args:
@@ -220,7 +220,54 @@ class ObstacleTracker:
         """
         p = self._obs[-1][1].copy()
         v = self.velocity() * dt if prediction == "constant_velocity" else np.zeros_like(p)
-        return (lambda u: p + v * (u - t)), v
+        return LinearPath(p, v, t), v
+
+
+@dataclass
+class LinearPath:
+    """Obstacles at ``positions`` at step ``t``, moving ``velocity`` per step: an ``ObstaclePath`` that pickles (for
+    the controller's decision worker process)."""
+
+    positions: np.ndarray  # (k, 3)
+    velocity: np.ndarray  # (k, 3) per step
+    t: int
+
+    def __call__(self, u: int) -> np.ndarray:
+        return self.positions + self.velocity * (u - self.t)
+
+
+def deviation(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest distance between two sets of obstacle positions (k, 3), m."""
+    d = np.asarray(a, dtype=float) - b
+    return float(np.sqrt((d * d).sum(axis=1)).max()) if len(d) else 0.0
+
+
+def plan_collides(field: DistanceField, q: np.ndarray, rest: list[np.ndarray], u: int, path: ObstaclePath,
+                  frozen: bool) -> bool:
+    """Whether the rest of a plan collides with the obstacles along ``path``: the check of a plan made against
+    obstacles that have since moved (``run``; the controller's recheck of a stream).
+
+    Args:
+        field: the distance field (its obstacles are moved).
+        q: the configuration at step u.
+        rest: the plan's configurations after steps u, u + 1, ...
+        u: the step.
+        path: step -> obstacle positions (the latest poses, frozen or extrapolated).
+        frozen: the path does not move (then each step's test is the static one, at path(u)).
+
+    Returns:
+        True at the first step whose swept test finds contact.
+    """
+    if frozen:
+        field.set_obstacle_poses(path(u))
+    prev = q
+    for j, qn in enumerate(rest):
+        hit = field.swept_collision(prev, qn)[0] if frozen else \
+            swept_collision_moving(field, prev, qn, path(u + j), path(u + j + 1))[0]
+        if hit:
+            return True
+        prev = qn
+    return False
 
 
 def swept_collision_moving(field: DistanceField, q0: np.ndarray, q1: np.ndarray, p0: np.ndarray, p1: np.ndarray,

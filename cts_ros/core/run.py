@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from .distance import DistanceState
-from .moving import MovingWorld, ObstaclePath, ObstacleTracker, swept_collision_moving
+from .moving import MovingWorld, ObstacleTracker, deviation, plan_collides, swept_collision_moving
 from .results import Decision, Motion, Rollout, RunResult
 from .trajectory import error_norms
 
@@ -183,23 +183,6 @@ def _decide_assuming(planner: Planner, st: DistanceState, t: int, world: MovingW
         planner.field.set_obstacle_poses(world.at_step(t))
 
 
-def _plan_collides(planner: Planner, q: np.ndarray, rest: list[np.ndarray], u: int, path: ObstaclePath,
-                   frozen: bool) -> bool:
-    """Whether the rest of a plan (configurations after steps u, u + 1, ...) from q collides with the obstacles
-    along ``path`` (swept, as its rollout was checked)."""
-    field = planner.field
-    if frozen:
-        field.set_obstacle_poses(path(u))
-    prev = q
-    for j, qn in enumerate(rest):
-        hit = field.swept_collision(prev, qn)[0] if frozen else \
-            swept_collision_moving(field, prev, qn, path(u + j), path(u + j + 1))[0]
-        if hit:
-            return True
-        prev = qn
-    return False
-
-
 def _execute(planner: Planner, dec: Decision, st: DistanceState, t: int, world: MovingWorld,
              tracker: ObstacleTracker, commit, counts: dict) -> tuple[int, DistanceState, bool, float]:
     """Execute a decision's rollout from step t against the true (moving) obstacles, checking the plan again once
@@ -218,11 +201,10 @@ def _execute(planner: Planner, dec: Decision, st: DistanceState, t: int, world: 
         truth = world.at_step(u)
         if i > 0:
             tracker.observe(u * p.dt, truth)
-            dev = truth - assumed(u)
-            if float(np.sqrt((dev * dev).sum(axis=1)).max()) > p.obstacle_recheck_tolerance:
+            if deviation(truth, assumed(u)) > p.obstacle_recheck_tolerance:
                 counts["rechecks"] += 1
                 latest, _ = tracker.path(u, p.dt, p.obstacle_prediction)
-                collides = _plan_collides(planner, st.q, ro.q[i:], u, latest, frozen)
+                collides = plan_collides(planner.field, st.q, ro.q[i:], u, latest, frozen)
                 planner.field.set_obstacle_poses(truth)
                 if collides:
                     counts["redecisions"] += 1
