@@ -5,10 +5,13 @@ import textwrap
 import numpy as np
 import pinocchio as pin
 import pytest
+import yaml
 
 from cts_ros.core.distance import DistanceField, Obstacle
-from cts_ros.core.moving import MovingWorld, ObstacleMotion, ObstacleTracker, swept_collision_moving
-from cts_ros.core.scenario import load_scenario
+from cts_ros.core.moving import (MovingWorld, ObstacleMotion, ObstacleTracker, deviation, plan_collides,
+                                 swept_collision_moving)
+from cts_ros.core.scenario import load_scenario, resolve
+from cts_ros.core.strategy import run
 from cts_ros.errors import ScenarioError
 
 POLE = "{shape: cylinder, radius: 0.01, length: 0.7, bottom: [0.35, -0.3, 0.0]"
@@ -112,3 +115,38 @@ def test_the_swept_test_catches_a_pole_crossing_a_still_arm_within_one_step():
     # the same motion away from the arm (along +y, further out) is certified clear
     hit, s, c = swept_collision_moving(field, q, q, p0, p0 + [[0.0, 0.1, 0.0]])
     assert not hit and s == 1.0 and c == pytest.approx(field.hstar(q))
+
+
+def test_a_world_that_never_moves_runs_the_same_path_as_a_still_one(tmp_path):
+    # the moving-world loop (true poses every step, rollouts executed step by step, the recheck test) on an obstacle
+    # whose waypoints never move it: bit for bit the still run
+    doc = yaml.safe_load(resolve("planar_point").read_text())
+    doc["obstacles"][0]["motion"] = {"waypoints": [{"t": 0, "offset": [0, 0, 0]}, {"t": 1, "offset": [0, 0, 0]}]}
+    path = tmp_path / "still_moving.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    moving, still = load_scenario(str(path)), load_scenario("planar_point")
+    a = run(moving.planner(), moving.q0, moving.tolerance, world=moving.world())
+    b = run(still.planner(), still.q0, still.tolerance)
+    assert a.moving == {"prediction": "none", "recheck_tolerance": 0.002, "rechecks": 0, "redecisions": 0}
+    assert b.moving is None and len(b.self_motion) > 10  # premise: many decisions, each executed step by step
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.hstar, b.hstar)
+    assert a.self_motion == b.self_motion and a.success == b.success
+
+
+def test_a_plan_is_found_colliding_once_the_obstacle_moves_into_it():
+    sc = load_scenario("wam_one_pole")
+    field = DistanceField(sc.robot, [Obstacle("cylinder", [0.0, 0.0, 0.0], radius=0.01, length=0.7)])
+    pin.forwardKinematics(sc.robot.model, sc.robot.data, sc.q0)
+    mid = (sc.robot.data.oMi[4].translation + sc.robot.data.oMi[6].translation) / 2
+    plan = [sc.q0.copy() for _ in range(100)]  # an arm that stays for 100 steps
+    start = np.array([[mid[0], mid[1] + 0.1, mid[2]]])  # clear of the still arm (as above)
+    tr = ObstacleTracker()
+    tr.observe(0.0, start - [[0.0, -0.002, 0.0]])
+    tr.observe(0.01, start)  # moving -0.2 m/s along y: through the forearm within 100 steps
+    frozen, _ = tr.path(1, 0.01, "none")
+    predicted, v = tr.path(1, 0.01, "constant_velocity")
+    np.testing.assert_allclose(v, [[0.0, -0.002, 0.0]])
+    assert not plan_collides(field, sc.q0, plan, 1, frozen, frozen=True)
+    assert plan_collides(field, sc.q0, plan, 1, predicted, frozen=False)
+    assert deviation(frozen(60), predicted(60)) == pytest.approx(0.118)
