@@ -91,15 +91,19 @@ class Planner:
         self._inv_step_limit = 1.0 / self._step_limit  # limit() multiplies: kept in step with the bound
 
     # --- one step -------------------------------------------------------------------------------------
-    def evaluate(self, q: np.ndarray) -> DistanceState:
+    def evaluate(self, q: np.ndarray, t: int | None = None) -> DistanceState:
         """The state at q: distances, H, H* and their gradients (by ``params.gradient``), tip and task Jacobian.
 
         Args:
             q: (n,) configuration.
+            t: its step: with an ``obstacle_path``, the obstacles are first put at path(t) (a decision, whose
+                look-ahead moves them, may have left them elsewhere); None: where the field has them.
 
         Returns:
             The state; ``task_solution`` caches the task motion on it.
         """
+        if t is not None and self.obstacle_path is not None:
+            self.field.set_obstacle_poses(self.obstacle_path(t))
         return self.field.evaluate(q, self.p.gradient, self.p.fd_step)
 
     def task_velocity(self, st: DistanceState, t: int) -> np.ndarray:

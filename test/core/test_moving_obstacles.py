@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from cts_ros.core.distance import DistanceField, Obstacle
-from cts_ros.core.moving import (MovingWorld, ObstacleMotion, ObstacleTracker, deviation, plan_collides,
+from cts_ros.core.moving import (LinearPath, MovingWorld, ObstacleMotion, ObstacleTracker, deviation, plan_collides,
                                  swept_collision_moving)
 from cts_ros.core.scenario import load_scenario, resolve
 from cts_ros.core.strategy import run
@@ -150,3 +150,19 @@ def test_a_plan_is_found_colliding_once_the_obstacle_moves_into_it():
     assert not plan_collides(field, sc.q0, plan, 1, frozen, frozen=True)
     assert plan_collides(field, sc.q0, plan, 1, predicted, frozen=False)
     assert deviation(frozen(60), predicted(60)) == pytest.approx(0.118)
+
+
+def test_a_planner_with_an_obstacle_path_evaluates_a_step_with_the_obstacles_of_that_step():
+    sc = load_scenario("wam_one_pole")
+    pl = sc.planner()
+    start = pl.field.obstacles[0].position.copy()
+    pl.obstacle_path = LinearPath(start[None], np.array([[0.0, 0.001, 0.0]]), 0)
+    st = pl.evaluate(sc.q0, 50)  # the look-ahead may have left the field anywhere: t puts the pole at path(50)
+    np.testing.assert_allclose(pl.field.obstacles[0].position, start + [0.0, 0.05, 0.0])
+    ref = DistanceField(sc.robot, [Obstacle("cylinder", start + [0.0, 0.05, 0.0], radius=0.01, length=0.7)],
+                        sc.params.delta).evaluate(sc.q0)
+    assert st.hstar == pytest.approx(ref.hstar)
+    # a step with the path sweeps the pole to the next step's pose and leaves it there
+    out = pl.step(st, 50, w1=1.0, span=(50, None))
+    assert out.kind == "move"
+    np.testing.assert_allclose(pl.field.obstacles[0].position, start + [0.0, 0.051, 0.0])
