@@ -16,6 +16,7 @@ ENTRY_POINTS = [
     "fake_wam = cts_ros.nodes.fake_wam:main",
     "cts_demo = cts_ros.demo.main:main",
     "wam_bench = cts_ros.cli.wam_bench:main",
+    "cts_eval = cts_ros.cli.eval:main",
 ]
 
 setup(

@@ -24,7 +24,7 @@ from ..errors import ScenarioError
 from ..eval import methods as M
 from ..eval.cases import GenConfig, write_yaml
 from ..eval.report import write_report
-from ..eval.runner import DEFAULT_BUDGET, ORACLE, generate, run_all
+from ..eval.runner import BUDGET_FACTOR, ORACLE, generate, run_all
 
 
 def _methods(text: str) -> list[str]:
@@ -52,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sweep-methods", default="cts", help="the methods swept (default cts)")
     ap.add_argument("--steps", type=int, default=GenConfig.steps,
                     help=f"steps per task (default {GenConfig.steps}, the paper's; shorter for quick runs)")
-    ap.add_argument("--budget", type=float, default=DEFAULT_BUDGET,
-                    help=f"compute seconds per case x method before it counts as failed (default {DEFAULT_BUDGET:g})")
+    ap.add_argument("--budget", type=float, default=None,
+                    help="CPU seconds per case x method before the run stops and counts as failed (default "
+                         f"{BUDGET_FACTOR:g} x the task's duration, steps x dt: 60 s for 6000 steps of 2 ms)")
     ap.add_argument("--no-oracle", action="store_true", help="skip the feasibility oracle")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         methods = _methods(args.methods)
         swept = _methods(args.sweep_methods) if args.sweep else []
-        if args.cases < 1 or args.jobs < 1 or args.steps < 1 or not args.budget > 0:
+        if args.cases < 1 or args.jobs < 1 or args.steps < 1 or (args.budget is not None and not args.budget > 0):
             raise ValueError("--cases, --jobs, --steps and --budget must be positive")
         if args.export is not None and args.export < 1:
             raise ValueError("--export needs N >= 1")

@@ -332,7 +332,7 @@ def generate_case(index: int, seed: int = 0, cfg: GenConfig | None = None) -> Ca
         raise ScenarioError(f"case generation supports the wam7 only, not '{cfg.robot}'")
     robot = cached_robot(cfg.robot)
     rng = np.random.default_rng([seed, index])
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     name = case_id(index)
     for attempt in range(1, cfg.max_attempts + 1):
         start = _start_pose(rng, cfg)
@@ -371,9 +371,11 @@ def generate_case(index: int, seed: int = 0, cfg: GenConfig | None = None) -> Ca
             meta = {"trivial": trivial, "n_obstacles": n_obs, "kinds": kinds, "length": float(length),
                     "turn": float(turn), "task_only_collision_step": info["collision_step"],
                     "task_only_min_clearance": info["min_clearance"], "obstacle_distances": dists,
-                    "attempts": attempt, "generation_s": time.perf_counter() - t_start}
+                    "attempts": attempt, "generation_s": time.perf_counter() - t_start,
+                    "generation_cpu_s": time.process_time() - c_start}
             return Case(name, index, seed, doc, meta)
-    raise ScenarioError(f"no valid case {index} of seed {seed} within {cfg.max_attempts} attempts")
+    raise ScenarioError(f"no valid case {index} of seed {seed} within {cfg.max_attempts} attempts (too few steps "
+                        "for the joint velocity limits? the paper's lines need about 500 or more)")
 
 
 def check_case(case: Case, cfg: GenConfig | None = None) -> list[str]:

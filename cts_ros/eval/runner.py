@@ -27,7 +27,9 @@ from .cases import Case, GenConfig, case_id, generate_case
 from .methods import run_method, unavailable
 
 ORACLE = "oracle"
-DEFAULT_BUDGET = 300.0  # s of compute per case x method before the run counts as failed (see doc/eval.md)
+# CPU seconds per case x method before the run counts as failed, as a multiple of the task's own duration
+# (steps x dt: 12 s for the paper's tasks): a method 5x slower than real time cannot run in the controller's loop
+BUDGET_FACTOR = 5.0
 
 
 class BudgetExceeded(Exception):
@@ -115,13 +117,14 @@ def _oracle_record(case: Case, base: dict) -> dict:
             "wall_s": time.perf_counter() - t0}
 
 
-def run_record(case: Case, method: str, budget: float = DEFAULT_BUDGET) -> dict:
+def run_record(case: Case, method: str, budget: float | None = None) -> dict:
     """Run one method (or the oracle) on one case and measure it.
 
     Args:
         case: the case.
         method: a method name (``methods.parse``) or ``ORACLE``.
-        budget: seconds of compute (CPU) after which the run stops and counts as failed ('budget').
+        budget: seconds of compute (CPU) after which the run stops and counts as failed ('budget'); None:
+            ``BUDGET_FACTOR`` times the task's duration.
 
     Returns:
         The record: status ('done', 'unavailable', 'n/a', 'error'), and for a finished run success,
@@ -136,6 +139,8 @@ def run_record(case: Case, method: str, budget: float = DEFAULT_BUDGET) -> dict:
     if why:
         return {**base, "status": "unavailable", "reason": why}
     sc = case.scenario()
+    budget = BUDGET_FACTOR * sc.steps * sc.params.dt if budget is None else float(budget)
+    base["budget_s"] = budget
     stamps: list[tuple[float, int]] = []
     # compute is CPU time of this process (a shared host's other processes do not inflate it); wall time apart
     w0, t0 = time.perf_counter(), time.process_time()
@@ -187,7 +192,7 @@ def _gen_job(args: tuple[int, int, dict]) -> Case:
     return generate_case(index, seed, GenConfig.from_dict(cfg))
 
 
-def _run_job(args: tuple[Case, str, float]) -> dict:
+def _run_job(args: tuple[Case, str, float | None]) -> dict:
     return run_record(*args)
 
 
@@ -261,7 +266,7 @@ def generate(out: Path, n: int, seed: int, cfg: GenConfig, jobs: int, bar: bool 
     return [cases[i] for i in range(n)]
 
 
-def run_all(out: Path, cases: list[Case], methods: list[str], jobs: int, budget: float = DEFAULT_BUDGET,
+def run_all(out: Path, cases: list[Case], methods: list[str], jobs: int, budget: float | None = None,
             bar: bool = True) -> dict[tuple[str, str], dict]:
     """Every case x method: finished ones read back from DIR/records, the rest run (in parallel) and kept.
 

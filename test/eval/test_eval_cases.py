@@ -19,8 +19,9 @@ def cases():
 def test_generation_is_deterministic_for_a_seed(cases):
     again = generate_case(2, 7, CFG)
     assert again.doc == cases[2].doc
-    assert {k: v for k, v in again.meta.items() if k != "generation_s"} == \
-        {k: v for k, v in cases[2].meta.items() if k != "generation_s"}
+    timing = ("generation_s", "generation_cpu_s")
+    assert {k: v for k, v in again.meta.items() if k not in timing} == \
+        {k: v for k, v in cases[2].meta.items() if k not in timing}
     assert generate_case(2, 8, CFG).doc != cases[2].doc  # another seed, another case
     assert cases[1].doc != cases[2].doc
 
