@@ -215,7 +215,7 @@ def markdown(summary: dict, methods: list[str]) -> str:
             lines += [f"| {e[key]:g} | {e['runs']} | {_pct(e['success_rate'])} | {_pct(e['success_non_trivial'])} "
                       f"| {_num(e['switch_max_acceleration_median'], '.3g')} | "
                       f"{_num(e['switch_max_jerk_median'], '.3g')} |" for e in es]
-    cost = s["claims"].get("step_cost_vs_gradient_projection", {})
+    cost = {m: v for m, v in s["claims"].get("step_cost_vs_gradient_projection", {}).items() if v is not None}
     if cost:
         lines += ["", "Compute per step against gradient projection (median of per-case medians): "
                   + ", ".join(f"{m} {_num(v, '.2f')}×" for m, v in cost.items())]
@@ -287,22 +287,25 @@ def plots(out: Path, rs: list[dict], summary: dict, methods: list[str]) -> list[
     for key, bases in summary["sweeps"].items():
         fig, ax = plt.subplots(figsize=(6, 4))
         ax2 = ax.twinx() if key == "w1_factor" else None
-        for base, es in bases.items():
+        xs = []
+        for i, (base, es) in enumerate(bases.items()):
             xs = [e[key] for e in es]
             ax.plot(xs, [np.nan if e["success_rate"] is None else 100 * e["success_rate"] for e in es], "o-",
-                    label=f"{base} success")
+                    color=f"C{2 * i}", label=f"{base} success")
             if ax2 is not None:
                 ax2.plot(xs, [np.nan if e["switch_max_acceleration_median"] is None
                               else e["switch_max_acceleration_median"] for e in es], "s--",
-                         label=f"{base} switch accel.")
+                         color=f"C{2 * i + 1}", label=f"{base} switch accel.")
         ax.set_xscale("log")
+        ax.set_xticks(xs, [f"{v:g}" for v in xs])
+        ax.minorticks_off()
         ax.set_xlabel(key)
         ax.set_ylabel("success (%)")
         ax.set_ylim(0, 100)
-        ax.legend(fontsize=8, loc="lower left")
+        ax.legend(fontsize=8, loc="upper left")
         if ax2 is not None:
             ax2.set_ylabel("median max |accel.| at switches (rad/step²)")
-            ax2.legend(fontsize=8, loc="lower right")
+            ax2.legend(fontsize=8, loc="upper right")
         ax.set_title(f"sweep of {key}")
         fig.tight_layout()
         fig.savefig(out / f"sweep_{key}.png", dpi=110)

@@ -105,7 +105,7 @@ def _oracle_record(case: Case, base: dict) -> dict:
         mod = importlib.import_module("cts_ros.eval.oracle")
     except ImportError as exc:
         return {**base, "status": "unavailable", "reason": f"cts_ros.eval.oracle is missing ({exc})"}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         r = mod.oracle(case.scenario())
     except (NotImplementedError, ValueError, TypeError) as exc:  # not applicable to this robot
@@ -114,7 +114,7 @@ def _oracle_record(case: Case, base: dict) -> dict:
     if "not applicable" in reason.lower():
         return {**base, "status": "n/a", "reason": reason}
     return {**base, "status": "done", "feasible": bool(r.feasible), "reason": reason,
-            "wall_s": time.perf_counter() - t0}
+            "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0}
 
 
 def run_record(case: Case, method: str, budget: float | None = None) -> dict:

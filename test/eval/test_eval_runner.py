@@ -134,3 +134,19 @@ def test_completeness_counts_feasible_cases_and_flags_solved_infeasible_ones():
     assert s["methods"]["cts"]["completeness"] == 0.5
     assert s["methods"]["cts"]["solved_infeasible"] == [cases[2].id]
     assert s["oracle"]["feasible"] == 2 and s["oracle"]["infeasible"] == 1
+
+
+def test_sweep_variants_are_tabled_by_knob_and_kept_out_of_the_per_case_lists():
+    cases = [generate_case(i, 3, replace(GenConfig(), steps=STEPS)) for i in range(2)]
+    names = [M.sweep_name("cts", "k", v) for v in (0.1, 0.001, 0.01)]
+    recs = {}
+    for c in cases:
+        for name, ok in zip(names, (False, True, True)):
+            recs[(c.id, name)] = {"status": "done", "success": ok, "failure_kind": None if ok else "no_solution",
+                                  "min_clearance": 0.01, "step_median_s": 1e-4, "step_p99_s": 2e-4, "cpu_s": 1.0}
+    _, s = summarize(cases, names, recs)
+    entries = s["sweeps"]["k"]["cts"]
+    assert [e["k"] for e in entries] == [0.001, 0.01, 0.1]
+    assert [e["success_rate"] for e in entries] == [1.0, 1.0, 0.0]
+    assert s["claims"]["k_interval_within_5_points_of_best"]["cts"] == [0.001, 0.01]
+    assert s["no_method_solves"] == [] and all("only_it_solves" not in s["methods"][n] for n in names)
