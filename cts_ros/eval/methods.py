@@ -34,6 +34,7 @@ class MethodSpec:
 
 _PAPER = {"lookahead": "paper", "self_motion_stop": "threshold", "drift_gain": 0.0}
 _DRIFT = 0.02  # per step: the task error decays with a 50-step time constant
+REST = "steps"  # lookahead_steps: the case's own step count, i.e. the rest of the task from any step
 
 SPECS: dict[str, MethodSpec] = {s.name: s for s in [
     MethodSpec("cts", "cts", dict(_PAPER), "CTS as the paper prints it (Algorithms 1 and 2)"),
@@ -45,6 +46,10 @@ SPECS: dict[str, MethodSpec] = {s.name: s for s in [
                f"CTS with closed-loop task correction (drift_gain {_DRIFT})"),
     MethodSpec("cts_all", "cts", {"lookahead": "trajectory", "self_motion_stop": "gamma_h", "drift_gain": _DRIFT},
                "CTS with all three extensions"),
+    MethodSpec("cts_rest", "cts", {"lookahead": "trajectory", "self_motion_stop": "gamma_h",
+                                   "lookahead_steps": REST},
+               "CTS looking ahead over the rest of the task (Delta = the task's steps), trajectory and gamma_h "
+               "extensions (doc/results.md's 'Delta = rest of the task')"),
     MethodSpec("gradient_projection", "gradient_projection", dict(_PAPER),
                "gradient projection, self motion always on"),
     MethodSpec("gradient_projection_threshold", "gradient_projection_threshold", dict(_PAPER),
@@ -142,5 +147,6 @@ def run_method(sc: Scenario, name: str, progress: Callable[[int], None] | None =
     if spec.method == PINK:
         mod = importlib.import_module("cts_ros.eval.pink_barrier")
         return mod.run_pink_barrier(sc, progress)
-    planner = sc.planner(spec.method, **spec.overrides)
+    over = {k: (sc.steps if v == REST else v) for k, v in spec.overrides.items()}
+    planner = sc.planner(spec.method, **over)
     return run(planner, sc.q0, sc.tolerance, progress)

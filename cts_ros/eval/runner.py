@@ -217,12 +217,15 @@ def _map(fn, items: list, jobs: int, bar) -> Iterable:
             if bar is not None:
                 bar.update(1)
         return
-    with _pool(min(jobs, len(items))) as ex:
+    ex = _pool(min(jobs, len(items)))
+    try:
         futures = {ex.submit(fn, it): it for it in items}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
             if bar is not None:
                 bar.update(1)
+    finally:  # on Ctrl-C (or a failing worker) drop the queued runs: what finished is kept, a rerun resumes
+        ex.shutdown(wait=True, cancel_futures=True)
 
 
 def check_config(out: Path, seed: int, cfg: GenConfig) -> None:
