@@ -2,18 +2,15 @@
 No success rate is asserted: those are results, not behaviours."""
 import csv
 import json
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from cts_ros.cli import eval as cli
 from cts_ros.eval import methods as M
-from cts_ros.eval.cases import GenConfig, generate_case
 from cts_ros.eval.report import summarize
-from cts_ros.eval.runner import ORACLE, record_path, run_record, step_costs
+from cts_ros.eval.runner import ORACLE, load_case, record_path, run_record, step_costs
 
-CASES, STEPS = 6, 600  # 6 cases of 600 steps: the structure of a 20-case run at a cost CI can carry on 2 cores
+CASES, STEPS = 20, 600  # 20 cases of 600 steps (the paper's lines, 10x faster): about 20 CPU-s, mostly generation
 METHODS = ["cts", "gradient_projection", "pink_barrier"]
 
 
@@ -100,8 +97,12 @@ def test_export_writes_scenarios_cts_sim_reads(tmp_path):
     assert sim.main([str(files[0]), "--method", "gradient_projection", "--json", "--no-progress"]) in (0, 1)
 
 
-def test_the_compute_budget_stops_a_run_as_a_failure():
-    case = generate_case(0, 3, replace(GenConfig(), steps=STEPS))
+def _cases(out, n):
+    return [load_case(p) for p in sorted((out / "cases").glob("*.json"))[:n]]
+
+
+def test_the_compute_budget_stops_a_run_as_a_failure(small_run):
+    case = _cases(small_run, 1)[0]
     rec = run_record(case, "cts", budget=1e-9)
     assert rec["status"] == "done" and rec["success"] is False and rec["failure_kind"] == "budget"
 
@@ -122,8 +123,8 @@ def test_method_names_carry_knob_overrides():
             M.parse(bad)
 
 
-def test_completeness_counts_feasible_cases_and_flags_solved_infeasible_ones():
-    cases = [generate_case(i, 3, replace(GenConfig(), steps=STEPS)) for i in range(3)]
+def test_completeness_counts_feasible_cases_and_flags_solved_infeasible_ones(small_run):
+    cases = _cases(small_run, 3)
     recs = {}
     for c, feasible, ok in zip(cases, (True, True, False), (True, False, True)):
         recs[(c.id, ORACLE)] = {"status": "done", "feasible": feasible, "reason": ""}
@@ -136,8 +137,8 @@ def test_completeness_counts_feasible_cases_and_flags_solved_infeasible_ones():
     assert s["oracle"]["feasible"] == 2 and s["oracle"]["infeasible"] == 1
 
 
-def test_sweep_variants_are_tabled_by_knob_and_kept_out_of_the_per_case_lists():
-    cases = [generate_case(i, 3, replace(GenConfig(), steps=STEPS)) for i in range(2)]
+def test_sweep_variants_are_tabled_by_knob_and_kept_out_of_the_per_case_lists(small_run):
+    cases = _cases(small_run, 2)
     names = [M.sweep_name("cts", "k", v) for v in (0.1, 0.001, 0.01)]
     recs = {}
     for c in cases:
