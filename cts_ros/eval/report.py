@@ -168,6 +168,34 @@ def summarize(cases: list[Case], methods: list[str], records: dict) -> tuple[lis
     return rs, summary
 
 
+def claim_lines(summary: dict) -> list[str]:
+    """One plain sentence per measurable claim: the figures and whether they hold on these cases."""
+    ms = {m: v for m, v in summary["methods"].items() if "@" not in m and v["runs"]}
+    out = []
+    nt = {m: v["success_non_trivial"] for m, v in ms.items() if v["success_non_trivial"] is not None}
+    cts = {m: v for m, v in nt.items() if m.startswith("cts")}
+    alt = {m: v for m, v in nt.items() if not m.startswith("cts")}
+    if cts and alt:
+        bc, ba = max(cts, key=cts.get), max(alt, key=alt.get)
+        verdict = "holds" if cts[bc] > alt[ba] else "does not hold"
+        out.append(f"1. More effective: the best CTS variant ({bc}) succeeds on {_pct(cts[bc])} of the non-trivial "
+                   f"cases, the best alternative ({ba}) on {_pct(alt[ba])}: {verdict} here.")
+    ratio = summary["claims"].get("step_cost_vs_gradient_projection", {}).get("cts")
+    if ratio is not None:
+        out.append(f"2. Cheap: a cts step costs {ratio:.2f}× a gradient projection step (median CPU time per step).")
+    for base, rng in (summary["claims"].get("k_interval_within_5_points_of_best") or {}).items():
+        if rng:
+            out.append(f"3. Insensitive to k ({base}): success within 5 points of its best for k in "
+                       f"[{rng[0]:g}, {rng[1]:g}] of the grid {', '.join(f'{k:g}' for k in SWEEPS['k'])}.")
+    for base, es in (summary["claims"].get("switch_smoothness_vs_w1_factor") or {}).items():
+        acc = [(f, a) for f, a, _ in es if a is not None]
+        if len(acc) >= 2:
+            verdict = "holds" if acc[0][1] < acc[-1][1] else "does not hold"
+            out.append(f"4. w1 near w1' is smoother ({base}): median peak acceleration at the switches "
+                       + ", ".join(f"{a:.3g} at factor {f:g}" for f, a in acc) + f" (rad/step²): {verdict} here.")
+    return out or ["not measured (run the methods and --sweep k / --sweep w1_factor)"]
+
+
 def _pct(v: float | None) -> str:
     return "–" if v is None else f"{100 * v:.1f} %"
 
@@ -215,6 +243,7 @@ def markdown(summary: dict, methods: list[str]) -> str:
             lines += [f"| {e[key]:g} | {e['runs']} | {_pct(e['success_rate'])} | {_pct(e['success_non_trivial'])} "
                       f"| {_num(e['switch_max_acceleration_median'], '.3g')} | "
                       f"{_num(e['switch_max_jerk_median'], '.3g')} |" for e in es]
+    lines += ["", "## The paper's claims on these cases", ""] + claim_lines(s)
     cost = {m: v for m, v in s["claims"].get("step_cost_vs_gradient_projection", {}).items() if v is not None}
     if cost:
         lines += ["", "Compute per step against gradient projection (median of per-case medians): "
