@@ -162,6 +162,8 @@ def summarize(cases: list[Case], methods: list[str], records: dict) -> tuple[lis
                                                if r.get("status") not in ("done", None)}))[:300]},
         "methods": summaries,
         "no_method_solves": [cid for cid, s in solved.items() if not s] if main else [],
+        # any entry is a bug in a method's checks or in the oracle (the paper's completeness claim, read back)
+        "solved_infeasible": sorted({cid for m in methods for cid in summaries[m].get("solved_infeasible", [])}),
         "sweeps": sweeps,
         "claims": claims(summaries, sweeps),
     }
@@ -228,6 +230,8 @@ def markdown(summary: dict, methods: list[str]) -> str:
                      f"{_num(ms['step_p99_us'], '.0f')} | {ms['cpu_s_mean']:.2f} | {fails} |")
     lines += ["", f"Cases no method solves ({len(s['no_method_solves'])}): "
               + (", ".join(s["no_method_solves"][:40]) or "none") + (" …" if len(s["no_method_solves"]) > 40 else "")]
+    lines.append(f"Cases the oracle calls infeasible that a method solves ({len(s['solved_infeasible'])}, must be "
+                 "none): " + (", ".join(s["solved_infeasible"]) or "none"))
     for m in methods:
         ms = s["methods"][m]
         if "only_it_solves" in ms:

@@ -133,7 +133,7 @@ def test_completeness_counts_feasible_cases_and_flags_solved_infeasible_ones(sma
                                "step_median_s": 1e-4, "step_p99_s": 2e-4, "cpu_s": 1.0}
     _, s = summarize(cases, ["cts"], recs)
     assert s["methods"]["cts"]["completeness"] == 0.5
-    assert s["methods"]["cts"]["solved_infeasible"] == [cases[2].id]
+    assert s["methods"]["cts"]["solved_infeasible"] == s["solved_infeasible"] == [cases[2].id]
     assert s["oracle"]["feasible"] == 2 and s["oracle"]["infeasible"] == 1
 
 
