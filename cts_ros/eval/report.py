@@ -77,6 +77,9 @@ def method_summary(rs: list[dict]) -> dict:
                           "median": _q([r.get("min_clearance") for r in done], 50)},
         "step_median_us": _scale(_q([r.get("step_median_s") for r in done], 50), 1e6),
         "step_p99_us": _scale(_q([r.get("step_p99_s") for r in done], 50), 1e6),
+        # the mean holds the decisions' cost that a median step hides (a look-ahead's nested runs)
+        "step_mean_us": _scale(_q([r["cpu_s"] / r["steps"] for r in done if r.get("steps") and r.get("cpu_s")],
+                                  50), 1e6),
         "cpu_s_mean": float(np.mean([r["cpu_s"] for r in done])),
         "cpu_s_total": float(np.sum([r["cpu_s"] for r in done])),
         "switch_max_acceleration_median": _q([r.get("switch_max_acceleration") for r in done if r.get("switches")],
@@ -129,6 +132,10 @@ def claims(summaries: dict, sweeps: dict) -> dict:
     gp = base.get("gradient_projection", {}).get("step_median_us")
     c["step_cost_vs_gradient_projection"] = {
         m: (s["step_median_us"] / gp if gp and s.get("step_median_us") else None)
+        for m, s in base.items() if m.startswith("cts")}
+    gpm = base.get("gradient_projection", {}).get("step_mean_us")
+    c["mean_step_cost_vs_gradient_projection"] = {
+        m: (s["step_mean_us"] / gpm if gpm and s.get("step_mean_us") else None)
         for m, s in base.items() if m.startswith("cts")}
     if "k" in sweeps:
         c["k_interval_within_5_points_of_best"] = {b: _k_range(e) for b, e in sweeps["k"].items()}
@@ -183,8 +190,10 @@ def claim_lines(summary: dict) -> list[str]:
         out.append(f"1. More effective: the best CTS variant ({bc}) succeeds on {_pct(cts[bc])} of the non-trivial "
                    f"cases, the best alternative ({ba}) on {_pct(alt[ba])}: {verdict} here.")
     ratio = summary["claims"].get("step_cost_vs_gradient_projection", {}).get("cts")
+    mean = summary["claims"].get("mean_step_cost_vs_gradient_projection", {}).get("cts")
     if ratio is not None:
-        out.append(f"2. Cheap: a cts step costs {ratio:.2f}× a gradient projection step (median CPU time per step).")
+        out.append(f"2. Cheap: a cts step costs {ratio:.2f}× a gradient projection step (median CPU time per step; "
+                   f"{_num(mean, '.2f')}× on the mean per step, decisions included).")
     for base, rng in (summary["claims"].get("k_interval_within_5_points_of_best") or {}).items():
         if rng:
             out.append(f"3. Insensitive to k ({base}): success within 5 points of its best for k in "
@@ -214,7 +223,7 @@ def markdown(summary: dict, methods: list[str]) -> str:
              f"Oracle: {s['oracle']['feasible']} feasible, {s['oracle']['infeasible']} infeasible "
              f"(status {s['oracle']['status']}{'; ' + s['oracle']['reason'] if s['oracle']['reason'] else ''}).",
              "", "| method | runs | success | trivial | non-trivial | 1 / 2 / 3 obstacles | completeness | "
-             "min clearance p5 / median (m) | step median / p99 (µs) | mean CPU s per case | failures |",
+             "min clearance p5 / median (m) | step median / p99 / mean (µs) | mean CPU s per case | failures |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for m in methods:
         ms = s["methods"][m]
@@ -227,7 +236,8 @@ def markdown(summary: dict, methods: list[str]) -> str:
                      f"{_pct(ms['success_non_trivial'])} | {ob} | {_pct(ms['completeness'])} "
                      f"({ms['feasible_cases']}) | {_num(ms['min_clearance']['p5'], '.4f')} / "
                      f"{_num(ms['min_clearance']['median'], '.4f')} | {_num(ms['step_median_us'], '.0f')} / "
-                     f"{_num(ms['step_p99_us'], '.0f')} | {ms['cpu_s_mean']:.2f} | {fails} |")
+                     f"{_num(ms['step_p99_us'], '.0f')} / {_num(ms['step_mean_us'], '.0f')} | {ms['cpu_s_mean']:.2f} | "
+                     f"{fails} |")
     lines += ["", f"Cases no method solves ({len(s['no_method_solves'])}): "
               + (", ".join(s["no_method_solves"][:40]) or "none") + (" …" if len(s["no_method_solves"]) > 40 else "")]
     lines.append(f"Cases the oracle calls infeasible that a method solves ({len(s['solved_infeasible'])}, must be "
@@ -250,8 +260,10 @@ def markdown(summary: dict, methods: list[str]) -> str:
     lines += ["", "## The paper's claims on these cases", ""] + claim_lines(s)
     cost = {m: v for m, v in s["claims"].get("step_cost_vs_gradient_projection", {}).items() if v is not None}
     if cost:
-        lines += ["", "Compute per step against gradient projection (median of per-case medians): "
-                  + ", ".join(f"{m} {_num(v, '.2f')}×" for m, v in cost.items())]
+        mean = s["claims"].get("mean_step_cost_vs_gradient_projection", {})
+        lines += ["", "Compute per step against gradient projection (median over cases of the median step; of the "
+                  "mean step): " + ", ".join(f"{m} {_num(v, '.2f')}× ({_num(mean.get(m), '.2f')}×)"
+                                           for m, v in cost.items())]
     return "\n".join(lines) + "\n"
 
 
