@@ -134,7 +134,7 @@ class PathRecord:
         return ReplayResult(self.method, N, np.array(self.qs), np.array(self.ds), np.array(self.hs), nan, nan.copy(),
                             nan.copy(), nan.copy(), np.array(self.near), pe, oe, self.periods, collision,
                             collision_step, no_solution, no_solution_step, task_completed, self.limited, success,
-                            tol, no_solution_reason, False, None, contact, limit_violation)
+                            tol, no_solution_reason, False, None, contact, limit_violation=limit_violation)
 
 
 def _limit_violation(sc: Scenario, q_prev: np.ndarray, q: np.ndarray, t: int, bound: np.ndarray) -> str:
