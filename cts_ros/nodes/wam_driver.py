@@ -302,9 +302,15 @@ class WamDriverNode(DriverBus, SimulatedTime, ToolPose, DriverDiagnosticsMsg, Dr
                 c()
 
     def _stop_loop(self) -> None:
+        """Stop the loop thread and wait for its tick to end, so that what the caller sends next (core.stop's zero
+        torques) never lands inside a cycle. A tick on the wall clock takes a period; on simulated time over CAN it
+        may wait up to ``sim_reply_wall_wait`` wall seconds for its replies (an emulated VM), so wait that long."""
         self._stop.set()
         if self._loop is not None:
-            self._loop.join(timeout=2.0)
+            limit = 2.0 + (float(self.p("sim_reply_wall_wait")) if self.p("sim_time") else 0.0)
+            self._loop.join(timeout=limit)
+            if self._loop.is_alive():
+                self.get_logger().error(f"the control loop did not stop within {limit:g} s; stopping anyway")
             self._loop = None
 
     # ------------------------------------------------------------------ loop

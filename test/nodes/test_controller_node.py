@@ -125,6 +125,10 @@ def latched_qos() -> QoSProfile:
 
 
 def write_params(path: Path, **params) -> Path:
+    # host_check off unless a test asks for it: these controllers run on the wall clock beside the test's other
+    # processes, and whether this host holds 500 Hz is a fact about the host, not a behaviour under test (the check
+    # itself is tested in test/controller/test_controller_host.py)
+    params.setdefault("host_check", False)
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
     return path
 

@@ -216,14 +216,17 @@ def assert_cycles_in_order(records: list[CandumpRecord], at_least: int = 50) -> 
     want = [(0x423 + 0x20 * i, 3) for i in range(7)]
     loop = [c for c in control_cycles(records)[:-1] if any(r.id in (0x401, 0x402) for r in c)]
     assert len(loop) >= at_least, len(loop)
-    for c in loop:
+    for i, c in enumerate(loop):
         frames = [(r.id, len(r.data)) for r in c]
+        # what a failure shows: which cycle of how many, and each frame as id/dlc at ms after the request
+        where = f"cycle {i} of {len(loop)}: " + " ".join(
+            f"{r.id:03x}/{len(r.data)}@{(r.timestamp - c[0].timestamp) * 1e3:.2f}" for r in c)
         host = [f for f in frames if f[0] < 0x400 or f[0] in (0x401, 0x402, 0x404)]
         polls = [f for f in host if f not in ((0x404, 1), (0x401, 8), (0x402, 8))]
-        assert host[0] == (0x404, 1) and host[-2:] == [(0x401, 8), (0x402, 8)], frames
-        assert len(host) == 3 + len(polls) and len(polls) <= 1, frames
-        assert all(f in ((0x00A, 1), (0x001, 1)) for f in polls), frames
-        assert [f for f in frames if f[0] & 0x41F == 0x403] == want, frames
-        assert frames.index((0x401, 8)) > frames.index(want[-1]), frames
+        assert host[0] == (0x404, 1) and host[-2:] == [(0x401, 8), (0x402, 8)], where
+        assert len(host) == 3 + len(polls) and len(polls) <= 1, where
+        assert all(f in ((0x00A, 1), (0x001, 1)) for f in polls), where
+        assert [f for f in frames if f[0] & 0x41F == 0x403] == want, where
+        assert frames.index((0x401, 8)) > frames.index(want[-1]), where
     return len(loop)
 
