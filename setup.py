@@ -11,6 +11,7 @@ ENTRY_POINTS = [
     "cts_bench = cts_ros.cli.bench:main",
     "controller = cts_ros.nodes.controller:main",
     "ideal_arm = cts_ros.nodes.ideal_arm:main",
+    "obstacle_player = cts_ros.nodes.obstacle_player:main",
     "node_bench = cts_ros.cli.node_bench:main",
     "wam_driver = cts_ros.nodes.wam_driver:main",
     "fake_wam = cts_ros.nodes.fake_wam:main",

@@ -39,6 +39,7 @@ from ..core.trajectory import LineTrajectory, error_norms
 from .approach import Approach, TaskSpec
 from .config import ControllerConfig
 from .inputs import task_line, task_point
+from .hold_loop import HoldLoop
 from .move_loop import MoveLoop
 from .moves import MoveRequest
 from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
@@ -50,7 +51,7 @@ from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, 
 SETTLE_TIMEOUT = 5.0
 
 
-class ControlCore(MoveLoop):
+class ControlCore(MoveLoop, HoldLoop):
     """Everything the control loop does per tick, independent of ROS.
 
     Inputs arrive from other threads through the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the
@@ -114,6 +115,7 @@ class ControlCore(MoveLoop):
         self.phase = Phase.NONE
         self.fault = False
         self._init_moves()
+        self._init_hold()  # hold_avoidance (hold_loop)
         self._settle_from = 0  # phase SETTLING: the tick the task's last step was sent
         self._q_now: np.ndarray | None = None  # the measured position this tick
         self._abort_reason = ""  # mode 'fault': why the task was aborted
@@ -286,12 +288,14 @@ class ControlCore(MoveLoop):
             s.reason = self._abort_reason if self.mode == Mode.FAULT else ""  # fresh states: a paused task resumes
         self.fault = not fresh
         if obstacles is not None:
+            self.observe_obstacles(now, obstacles[0])
             try:
                 self._apply_obstacles(*obstacles)
             except Exception as exc:  # noqa: BLE001 - keep the previous set
                 s.rejected_obstacles += 1
                 s.reason = f"obstacles rejected: {type(exc).__name__}: {exc}"
         if stop and not self._stop_move():
+            self.hold_stop()  # a hold starts afresh from here
             self._cancel("stopped")
         if goal is not None:
             try:
@@ -307,7 +311,10 @@ class ControlCore(MoveLoop):
         if self.mode in MOVING and s.tracking_error > self.cfg.max_tracking_error:
             self._abort_not_following(s.tracking_error)
         q_next = self.q_cmd
-        if self.mode not in MOVING and (self.ticks % self._idle_every == 0 or self._dirty):
+        hold = not into and self.hold_wanted()
+        if not hold:
+            self.hold_stop()
+        if self.mode not in MOVING and not hold and (self.ticks % self._idle_every == 0 or self._dirty):
             # holding: distances for diagnostics and markers only, at ~10 Hz
             self._dirty = False
             st = self.field.evaluate(self.q_cmd, "none")
@@ -321,12 +328,21 @@ class ControlCore(MoveLoop):
             except Exception as exc:  # noqa: BLE001 - never crash the loop: hold and say why
                 self._finish(Mode.NO_SOLUTION, f"internal error: {type(exc).__name__}: {exc}")
                 q_next = self.q_cmd
+        elif hold:
+            try:
+                q_next = self.hold_step()
+            except Exception as exc:  # noqa: BLE001 - never crash the loop: hold still and say why
+                self.hold_stop()
+                self.mode = Mode.NO_SOLUTION
+                self.status.reason = f"hold: internal error: {type(exc).__name__}: {exc}"
+                self.events.append(("error", self.status.reason))
+                q_next = self.q_cmd
         cmd, modified = safe_command(self.q_cmd, q_next, self.lower, self.upper, self.max_step)
         s.commands_filtered += int(modified and q_next is not self.q_cmd)
         self.q_cmd = cmd
         if into and np.all(cmd >= self.lower) and np.all(cmd <= self.upper):
             self._into_limits = None  # inside: a pending goal or start_task starts from the next tick
-        s.state = self.mode
+        s.state = self._hold_published if hold and self._hold is not None else self.mode
         return cmd
 
     # --- helpers ---------------------------------------------------------------------------------------
@@ -415,6 +431,7 @@ class ControlCore(MoveLoop):
 
     def _start_task(self, goal: Any) -> None:
         """A new task: ``goal`` is an Approach, a TaskSpec or an SE3 goal pose (a line from the tip)."""
+        self.hold_stop()  # a hold (hold_loop) ends when a task or move starts
         self.status.goals.started(goal)
         if isinstance(goal, Approach):
             self._start_approach(goal)

@@ -55,6 +55,8 @@ class LineTrajectory:
             self._dp = self.goal.translation - self._p0
             self._R0 = self.start.rotation.copy()
             self._axis = pin.log3(self._R0.T @ self.goal.rotation)  # body-frame rotation vector
+            if np.linalg.norm(self._axis) < 1e-12:  # R^T R of one rotation is not I to the bit: a hold, exactly
+                self._axis = np.zeros(3)
             self._w = self._R0 @ self._axis / self.steps  # world angular velocity per step
             self._vel = np.concatenate([self._dp / self.steps, self._w])
             self._full = np.concatenate([self._dp, self._R0 @ self._axis])  # the whole line's [dp; w]
