@@ -311,6 +311,12 @@ class ControlCore(MoveLoop, HoldLoop):
         if self.mode in MOVING and s.tracking_error > self.cfg.max_tracking_error:
             self._abort_not_following(s.tracking_error)
         q_next = self.q_cmd
+        nxt = self._next_params
+        if self.mode not in MOVING and not into and nxt is not None and (nxt.hold_avoidance
+                                                                       or self.cfg.params.hold_avoidance):
+            # no task runs, and the hold (hold_loop) is or becomes wanted: the live change applies to it now
+            self.hold_stop()
+            self._take_next_params()
         hold = not into and self.hold_wanted()
         if not hold:
             self.hold_stop()

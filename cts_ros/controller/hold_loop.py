@@ -60,6 +60,8 @@ class Hold:
     waiting_path: LinearPath | None = None
     waiting_tick: int = 0
     no_solution_version: int = -1  # the obstacle set a decision found no solution against (no retry until new)
+    self_motion: bool = False  # the last step was a self-motion step
+    last: DecisionResult | None = None  # the newest decision come (the wall clock goes on with it meanwhile)
 
 
 class HoldLoop:
@@ -162,9 +164,6 @@ class HoldLoop:
                     return q
                 h.period = res.period()
                 h.plan, h.assumed, h.assumed_tick = res.qs, h.waiting_path, h.waiting_tick
-                h.waiting = None
-                if not res.rechecked:
-                    s.self_motion_periods += 1
                 s.w1, s.w1_prime, s.behavior = res.w1, res.w1_prime, res.behavior
                 out = pl.step(st, h.t, h.period.w1, (h.period.start, h.period.end))
         if out.kind == "collision":
@@ -183,6 +182,9 @@ class HoldLoop:
                 return q
         s.gamma_h, s.gamma_s = out.motion.gamma_h, out.motion.gamma_s
         h.t += 1
+        if out.self_motion and not h.self_motion:
+            s.self_motion_periods += 1  # a run of self-motion steps (periods of one step follow each other)
+        h.self_motion = out.self_motion
         if out.self_motion:
             self._hold_state(Mode.SELF_MOTION, "hold: moving out of an obstacle's way in the null space, the tip "
                                                "held (hold_avoidance)")
@@ -220,26 +222,41 @@ class HoldLoop:
         h.waiting, h.waiting_path, h.waiting_tick = (h.task_id, self.version, h.t), path, self.ticks
 
     def _hold_decision(self, h: Hold) -> DecisionResult | None:
-        """The decision for the hold's step (None: asked for, or still computed; the arm holds)."""
+        """The decision for the hold's step (None: asked for, or still computed; the arm holds).
+
+        On simulated time the loop waits for the decision of exactly this state. On the wall clock it never
+        waits once a first decision has come: a hold's self motion under the paper's threshold stop is periods
+        of one step, and one worker round trip per step would leave the arm far slower than the obstacle. So
+        the self motion goes on with the newest decision's behaviour and weight (``Hold.last``; a decision made
+        for an earlier state of this hold is adopted when it arrives) while the decision for the current state
+        is computed; every step is still swept-checked against the latest obstacles (and ``stop_clearance``)."""
         s = self.status
-        if h.waiting is None or h.waiting[2] != h.t:
-            if h.no_solution_version == self.version:
-                return DecisionResult(h.task_id, self.version, h.t, self.q_cmd, 0, math.nan, math.nan, 0,
-                                      "no solution against this obstacle set", 0, self.ticks)
+        if h.no_solution_version == self.version:
+            return DecisionResult(h.task_id, self.version, h.t, self.q_cmd, 0, math.nan, math.nan, 0,
+                                  "no solution against this obstacle set", 0, self.ticks)
+        wall = self.worker_wait <= 0
+        if h.waiting is None or (not wall and h.waiting[2] != h.t):
             self._hold_post(h)
         self._wait_worker(lambda: self.worker.get(*h.waiting) is not None)
         res = self.worker.get(*h.waiting)
-        if res is None:
-            s.decision_wait_ticks += 1
-            self._hold_state(Mode.SELF_MOTION if h.period is not None else h.base_mode,
-                             "hold: waiting for the self-motion decision (Algorithm 2)")
-            return None
-        if np.max(np.abs(res.q - self.q_cmd)) > 1e-7:
-            h.waiting = None
-            return None
-        s.decisions += 1
-        s.rechecks += int(res.rechecked)
-        s.decision_latency_ticks = res.latency_ticks
-        s.decision_latency_max_ticks = max(s.decision_latency_max_ticks, res.latency_ticks)
-        s.decision_lead_ticks = self.ticks - res.ready_tick
-        return res
+        exact = res is not None and h.waiting[2] == h.t and np.max(np.abs(res.q - self.q_cmd)) <= 1e-7
+        if res is not None:
+            s.decisions += 1
+            s.rechecks += int(res.rechecked)
+            s.decision_latency_ticks = res.latency_ticks
+            s.decision_latency_max_ticks = max(s.decision_latency_max_ticks, res.latency_ticks)
+            s.decision_lead_ticks = self.ticks - res.ready_tick
+            h.last, h.waiting = res, None
+            if exact or res.behavior == 0:
+                return res
+            if wall:
+                self._hold_post(h)  # the decision for the state the arm is in now
+        if wall and h.last is not None and h.last.behavior != 0:
+            r = h.last
+            h.waiting_path = None  # a one-step period: nothing to recheck
+            return DecisionResult(h.task_id, self.version, h.t, self.q_cmd.copy(), r.behavior, r.w1, r.w1_prime,
+                                  1, "the newest decision, continued", 0, self.ticks, True)
+        s.decision_wait_ticks += 1
+        self._hold_state(Mode.SELF_MOTION if h.period is not None else h.base_mode,
+                         "hold: waiting for the self-motion decision (Algorithm 2)")
+        return None
