@@ -1,4 +1,5 @@
-"""The nodes of the full stack (controller + wam_driver [+ fake_wam]) and their parameters, as plain data.
+"""The nodes of the full stack (controller + wam_driver [+ fake_wam] [+ obstacle_player, for a scenario whose
+obstacles move]) and their parameters, as plain data.
 
 One pure function, ``stack_nodes``, is the single source for both ``cts_demo`` (which starts the processes
 itself: no ros2 launch here) and ``launch/cts_wam.launch.py`` (launch_ros Node actions for a Jazzy install), so
@@ -103,7 +104,21 @@ def stack_nodes(scenario: str | None, method: str | None = None, bus: str | None
                               {"can_interface": "socketcan", "can_channel": bus, "listen_only": bool(listen_only),
                                "loop_priority": DRIVER_RT_PRIORITY}))
     nodes.append(NodeSpec("controller", "controller", ("config/controller.yaml",), ctl))
+    if scenario is not None and scenario_moves(scenario):
+        # moving obstacles (issue 12): their poses from a process of their own at a tracker's rate, on the
+        # stack's clock, the scenario's time the controller's task time
+        player: dict[str, Any] = {"scenario": str(scenario), "time_origin": "task"}
+        if sim:
+            player["use_sim_time"] = True
+        nodes.append(NodeSpec("obstacle_player", "obstacle_player", (), player))
     return nodes
+
+
+def scenario_moves(scenario: str) -> bool:
+    """Whether any of the scenario's obstacles moves (its ``motion``)."""
+    from .core.scenario import load_scenario
+
+    return load_scenario(scenario).world() is not None
 
 
 def launch_actions(specs: list[NodeSpec], share: Path) -> list:

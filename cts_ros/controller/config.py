@@ -556,9 +556,30 @@ def live_change(values: dict[str, Any], changes: dict[str, Any], robot: Robot) -
     return cfg, "; ".join(parts)
 
 
+# issue 12's options on top of a scenario (like ``method``, what to compare): start_task takes them from its
+# scenario only where its ``cts`` block states them, so e.g. ``cts_demo wam_hold_pole --set
+# controller.hold_avoidance=true`` runs the scenario with the option
+OPTION_KNOBS = ("hold_avoidance", "hold_return_gain", "obstacle_prediction", "obstacle_recheck_tolerance")
+
+
+def _stated_knobs(name_or_path: str) -> set[str]:
+    """The keys a scenario's YAML states in its ``cts`` block."""
+    import yaml
+
+    from ..core.scenario import resolve
+
+    try:
+        doc = yaml.safe_load(resolve(name_or_path).read_text())
+    except (OSError, yaml.YAMLError, ScenarioError):
+        return set()
+    cts = doc.get("cts") if isinstance(doc, dict) else None
+    return set(cts) if isinstance(cts, dict) else set()
+
+
 def apply_start_task(values: dict[str, Any]) -> Any:
     """``start_task``: load its scenario and take from it the robot, the CTS knobs (not the method: the
-    ``method`` parameter picks the baseline to compare, e.g. cts_demo --method) and the obstacles (shapes and
+    ``method`` parameter picks the baseline to compare, e.g. cts_demo --method; nor the OPTION_KNOBS its YAML does
+    not state) and the obstacles (shapes and
     initial poses; ``obstacles`` messages may then move them), so a demo runs the scenario as specified.
     Returns the scenario (None without start_task); ConfigError if it cannot be used."""
     if not values.get("start_task"):
@@ -573,8 +594,9 @@ def apply_start_task(values: dict[str, Any]) -> Any:
     if values.get("robot") not in (None, scenario.robot.name):
         raise ConfigError(f"start_task: scenario robot '{scenario.robot.name}' is not robot '{values.get('robot')}'")
     values["robot"] = scenario.robot.name
+    stated = _stated_knobs(str(values["start_task"]))
     for k, x in scenario.params.__dict__.items():
-        if k not in ("dt", "method") and k in values:
+        if k not in ("dt", "method") and k in values and (k not in OPTION_KNOBS or k in stated):
             values[k] = x
     values["obstacle_shapes"] = [
         {**o.shape_dict(), "position": o.position.tolist(), "quaternion": matrix_to_quat_xyzw(o.rotation)}

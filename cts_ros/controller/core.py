@@ -41,6 +41,7 @@ from .config import ControllerConfig
 from .inputs import task_line, task_point
 from .hold_loop import HoldLoop
 from .move_loop import MoveLoop
+from .obstacle_stream import ObstacleStream
 from .moves import MoveRequest
 from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
 from .status import MOVING, GoalState, Mode, Phase, Status
@@ -51,7 +52,7 @@ from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, 
 SETTLE_TIMEOUT = 5.0
 
 
-class ControlCore(MoveLoop, HoldLoop):
+class ControlCore(MoveLoop, HoldLoop, ObstacleStream):
     """Everything the control loop does per tick, independent of ROS.
 
     Inputs arrive from other threads through the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the
@@ -116,6 +117,7 @@ class ControlCore(MoveLoop, HoldLoop):
         self.fault = False
         self._init_moves()
         self._init_hold()  # hold_avoidance (hold_loop)
+        self._init_stream()  # the obstacle stream's tracker and the plan's assumption (obstacle_stream)
         self._settle_from = 0  # phase SETTLING: the tick the task's last step was sent
         self._q_now: np.ndarray | None = None  # the measured position this tick
         self._abort_reason = ""  # mode 'fault': why the task was aborted
@@ -413,8 +415,13 @@ class ControlCore(MoveLoop, HoldLoop):
         self.obstacle_snapshot = (self.version, self.status.obstacles)  # one assignment: read whole by any thread
         self._recheck_move()
         if self.mode in MOVING and self._task_running():
-            # anticipations made against the old set are void; an active self motion is checked again (an
-            # approach checks each of its steps against the current set itself, and has no job)
+            if not self.plan_void(positions, self.t) and np.allclose(rotations, [o.rotation for o in obs],
+                                                                     rtol=0, atol=self.cfg.obstacle_tolerance):
+                self.status.obstacle_updates_kept += 1  # within obstacle_recheck_tolerance of what the plan assumed
+                return
+            # anticipations made against another obstacle assumption are void; an active self motion is checked
+            # again (an approach checks each of its steps against the current set itself, and has no job)
+            self.plan_version += 1
             recheck = self.period is not None and self.period.start <= self.t <= self.period.end
             self._post(recheck=recheck)
 
@@ -426,9 +433,14 @@ class ControlCore(MoveLoop, HoldLoop):
         """Ask the worker to anticipate from (t, q_cmd); ``recheck``: first roll the active period out again."""
         if self.cfg.params.method != "cts" or not self._task_running():
             return
-        self.worker.post(Job(self.task_id, self.version, copy_obstacles(self.field.obstacles), self.traj,
-                             self.t, self.q_cmd.copy(), self.period if recheck else None, recheck))
-        self._requested = (self.task_id, self.version, self.t) if recheck else None
+        path, v = self.assumed_path(self.t)
+        # a recheck rolls the period out again (not the cheap moving.plan_collides on its remaining plan): the
+        # loop computes each step against the latest obstacles, so what it will execute is not that plan
+        self.worker.post(Job(self.task_id, self.plan_version, copy_obstacles(self.field.obstacles), self.traj,
+                             self.t, self.q_cmd.copy(), self.period if recheck else None, recheck,
+                             path if np.any(v) else None, hold_posture=self.planner.hold_posture))
+        self.plan_assumes(path, self.t)
+        self._requested = (self.task_id, self.plan_version, self.t) if recheck else None
         if recheck:
             self.phase = Phase.RECHECK
             self.period = None  # paused until the recheck returns as a decision at this step
@@ -459,6 +471,8 @@ class ControlCore(MoveLoop, HoldLoop):
         # its step limits are the per-joint velocity limits (velocity_limited) x dt x velocity_limit_scale (<= 0.999,
         # ControllerConfig), so a planned step never reaches max_step and the safety filter never clips one
         self.planner = Planner(r, self.field, self.cfg.params, self.traj)
+        if self.planner.holding:  # a hold task (start_task's goal: hold): its posture to return to (core.hold)
+            self.planner.hold_posture = self.q_cmd.copy()
         self.task_id += 1
         self.t = 0
         self.period = None
@@ -510,11 +524,11 @@ class ControlCore(MoveLoop, HoldLoop):
             # start moving once the worker has planned start_lead_steps ahead (decisions included), so that a
             # decision needed early is ready when its step comes instead of stopping the arm mid-motion
             lead = min(pl.traj.steps, self.cfg.start_lead_steps)
-            mine = (self.task_id, self.version)
+            mine = (self.task_id, self.plan_version)
             self._wait_worker(lambda: self.worker.frontier[:2] == mine and self.worker.frontier[2] >= lead)
             fr = self.worker.frontier
             if fr[:2] != mine or fr[2] < lead:
-                done = max(0, min(fr[2], lead)) if fr[:2] == (self.task_id, self.version) else 0
+                done = max(0, min(fr[2], lead)) if fr[:2] == mine else 0
                 s.reason = f"planning ahead ({done}/{lead} steps)"
                 s.start_wait_ticks += 1
                 return q
@@ -622,7 +636,7 @@ class ControlCore(MoveLoop, HoldLoop):
         """The decision for (t, q_cmd): the anticipated one if ready, else ask for it and hold (on the wall clock
         never block; on simulated time wait for it, see worker_wait)."""
         s, w = self.status, self.worker
-        key = (self.task_id, self.version, self.t)
+        key = (self.task_id, self.plan_version, self.t)
         fr = w.frontier  # read before the result: the worker publishes a result before moving its frontier
         res = w.get(*key)
         if res is None and self.worker_wait > 0:

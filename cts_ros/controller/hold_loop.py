@@ -11,13 +11,14 @@ paper's look-ahead (a hold has no task motion ahead to finish).
 
 Decisions come from the decision worker, one at a time (``Job.once``: a hold is endless, there is nothing to
 anticipate along it), against the obstacles as the ``ObstacleTracker`` has them (frozen, or extrapolated with
-``obstacle_prediction: constant_velocity``). While a decision is computed the arm holds still. A self-motion
-period is checked again, cheaply (``moving.plan_collides`` on its remaining plan), once the obstacles are more
-than ``obstacle_recheck_tolerance`` from what its decision assumed; the arm holds meanwhile, and a plan that now
-collides is decided afresh. No collision-free self motion: the arm holds, the state is ``no_solution`` (the hold
-stays armed: the next obstacle change tries again). The tip is never moved by more than the drift of a null-space
-step, which the drift correction removes; a step that would collide, or come within ``stop_clearance``, is not
-sent.
+``obstacle_prediction: constant_velocity``). On simulated time the loop waits for each; on the wall clock the self
+motion goes on with the newest decision meanwhile (``_hold_decision``). A self-motion period is rolled out again
+once the obstacles are more than ``obstacle_recheck_tolerance`` from what its decision assumed (not the cheap
+``moving.plan_collides`` on its remaining plan: the loop computes each step against the latest obstacles, so what
+it executes is not that plan); a period that now collides is decided afresh. No collision-free self motion: the
+arm holds, the state is ``no_solution`` (the hold stays armed: the next obstacle change tries again). The tip is
+never moved by more than the drift of a null-space step, which the drift correction removes; a step that would
+collide, or come within ``stop_clearance``, is not sent.
 
 Published: state ``self_motion`` while a hold's self motion (or its return) runs, else the mode the hold began in
 (idle / done); ``motion: hold``; the reason says what the hold does.
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.distance import copy_obstacles
-from ..core.moving import LinearPath, ObstacleTracker, deviation
+from ..core.moving import LinearPath, deviation
 from ..core.strategy import Planner
 from ..core.trajectory import LineTrajectory
 from .inputs import task_point
@@ -53,7 +54,6 @@ class Hold:
     base_mode: Mode  # the mode the hold began in (idle, done, no_solution)
     t: int = 0
     period: Period | None = None
-    plan: np.ndarray | None = None  # the period's rollout: configurations after steps period.start, ...
     assumed: LinearPath | None = None  # what the running period's decision assumed of the obstacles
     assumed_tick: int = 0  # the tick ``assumed`` is at its step
     waiting: tuple[int, int, int] | None = None  # the (task, version, step) of the job posted
@@ -66,41 +66,11 @@ class Hold:
 
 class HoldLoop:
     """The hold for ControlCore (which provides cfg, robot, field, status, q_cmd, worker, version, ticks, events,
-    mode, task_id and ``_take_next_params``)."""
+    mode, task_id, ``assumed_path`` / ``latest_positions`` (ObstacleStream) and ``_take_next_params``)."""
 
     def _init_hold(self) -> None:
         self._hold: Hold | None = None
         self._hold_published = Mode.IDLE
-        self.tracker = ObstacleTracker()
-        self._obs_now = 0.0
-
-    def observe_obstacles(self, now: float, positions: np.ndarray) -> None:
-        """Every obstacles message, for the velocity estimate (loop thread, before it is applied).
-
-        Args:
-            now: the loop's clock, s.
-            positions: (k, 3).
-        """
-        try:
-            self.tracker.observe(now, positions)
-        except ValueError:
-            return
-        self._obs_now = now
-
-    def latest_positions(self) -> np.ndarray:
-        """The obstacles' positions the loop knows now (k, 3)."""
-        return np.array([o.position for o in self.field.obstacles], dtype=float).reshape(-1, 3)
-
-    def assumed_path(self, t: int) -> tuple[LinearPath, np.ndarray]:
-        """What a look-ahead from step t assumes: the tracker's path (``obstacle_prediction``), or frozen at the
-        field's obstacles before any report."""
-        p = self.cfg.params
-        if self.tracker._obs:
-            path, v = self.tracker.path(t, p.dt, p.obstacle_prediction)
-            if path.positions.shape == self.latest_positions().shape:
-                return path, v
-        pos = self.latest_positions()
-        return LinearPath(pos, np.zeros_like(pos), t), np.zeros_like(pos)
 
     def hold_wanted(self) -> bool:
         """A hold runs now: hold_avoidance on, obstacles known, no task or move, not aborted (fault)."""
@@ -140,12 +110,12 @@ class HoldLoop:
         s.st, s.hstar = st, st.hstar
         s.nearest_link = st.nearest_link + 1 if math.isfinite(st.hstar) else 0
         if h.period is not None and h.t > h.period.end:
-            h.period = h.plan = h.assumed = None
+            h.period = h.assumed = None
         if h.period is not None and self._hold_moved(h):
-            # the obstacles are off what the period's decision assumed: check its remaining plan against them
-            # (cheap), holding meanwhile; a plan that now collides is decided afresh
+            # the obstacles are off what the period's decision assumed: roll it out again against them (holding
+            # meanwhile on simulated time); if it now collides, it is decided afresh
             self._hold_post(h, recheck=True)
-            h.period = h.plan = h.assumed = None
+            h.period = h.assumed = None
         per = h.period
         out = pl.step(st, h.t, per.w1_at(h.t) if per is not None else None,
                       (per.start, per.end) if per is not None else None)
@@ -163,7 +133,7 @@ class HoldLoop:
                                                        "(Algorithm 1 line 12)")
                     return q
                 h.period = res.period()
-                h.plan, h.assumed, h.assumed_tick = res.qs, h.waiting_path, h.waiting_tick
+                h.assumed, h.assumed_tick = h.waiting_path, h.waiting_tick
                 s.w1, s.w1_prime, s.behavior = res.w1, res.w1_prime, res.behavior
                 out = pl.step(st, h.t, h.period.w1, (h.period.start, h.period.end))
         if out.kind == "collision":
@@ -211,14 +181,9 @@ class HoldLoop:
 
     def _hold_post(self, h: Hold, recheck: bool = False) -> None:
         path, v = self.assumed_path(h.t)
-        rest = None
-        if recheck and h.plan is not None and h.period is not None:
-            rest = h.plan[h.t - h.period.start:]
-            if len(rest) == 0:
-                return
         self.worker.post(Job(h.task_id, self.version, copy_obstacles(self.field.obstacles), h.planner.traj, h.t,
-                             self.q_cmd.copy(), h.period if rest is not None else None, rest is not None,
-                             path if np.any(v) else None, rest, h.planner.p, h.posture, True))
+                             self.q_cmd.copy(), h.period if recheck else None, recheck,
+                             path if np.any(v) else None, h.planner.p, h.posture, True))
         h.waiting, h.waiting_path, h.waiting_tick = (h.task_id, self.version, h.t), path, self.ticks
 
     def _hold_decision(self, h: Hold) -> DecisionResult | None:

@@ -81,6 +81,7 @@ class Status:
     goals_accepted: int = 0  # tasks started
     goal_rejection: str = ""
     obstacle_version: int = 0
+    obstacle_updates_kept: int = 0  # obstacle changes within obstacle_recheck_tolerance of what the plan assumed
     tracking_error: float = math.nan  # max |q_measured - q_commanded|
     tracking_error_max: float = 0.0  # its largest value since the node's last diagnostics message (it resets it)
     # rad the first measured position (the first command) was outside the joint limits by; the following commands

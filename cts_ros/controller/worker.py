@@ -15,7 +15,7 @@ import numpy as np
 from ..core.cts import WeightChoice
 from ..core.distance import DistanceField, Obstacle, copy_obstacles
 from ..core.model import Robot
-from ..core.moving import LinearPath, plan_collides
+from ..core.moving import LinearPath
 from ..core.results import Decision
 from ..core.strategy import CTSParams, Planner
 from ..core.trajectory import LineTrajectory
@@ -64,10 +64,8 @@ class Job:
     period: Period | None = None  # the loop's active period at (t, q)
     recheck: bool = False  # re-verify ``period`` against this (newer) obstacle set first
     # moving obstacles (issue 12): what the look-ahead assumes of them from step t on (None: frozen at
-    # ``obstacles``); ``rest``: with recheck, the period's remaining plan (configurations after steps t, t + 1, ..),
-    # checked cheaply against ``path`` (``moving.plan_collides``) instead of rolled out again
+    # ``obstacles``)
     path: LinearPath | None = None
-    rest: np.ndarray | None = None
     # a hold (``hold_loop``): its own knobs (drift correction, the paper's look-ahead), the posture to return to,
     # and ``once``: decide (or recheck) at t only, no anticipation along the (endless) hold
     params: CTSParams | None = None
@@ -90,7 +88,6 @@ class DecisionResult:
     latency_ticks: int  # control ticks from the start of the computation to its result
     ready_tick: int
     rechecked: bool = False
-    qs: np.ndarray | None = None  # the rollout's configurations after each step (the plan a recheck checks)
 
     def period(self) -> Period:
         """The self-motion period the decision starts: steps t .. t + tau - 1."""
@@ -129,8 +126,7 @@ class Anticipator:
                               ch.w1 if ch else math.nan, ch.w1_prime if ch else math.nan,
                               dec.rollout.tau if dec.rollout else 0,
                               dec.rollout.reason if dec.rollout else "no collision-free self motion",
-                              now - t0, now, rechecked,
-                              np.array(dec.rollout.q) if dec.rollout is not None and dec.rollout.q else None)
+                              now - t0, now, rechecked)
 
     def run(self, job: Job, gen: int) -> None:
         """Anticipate ``job`` until the task ends, a decision finds no solution, or the job is superseded.
@@ -151,30 +147,7 @@ class Anticipator:
         pl = Planner(self.robot, self.field, job.params or self.params, job.traj)
         pl.obstacle_path, pl.hold_posture = job.path, job.hold_posture
         t, q, period = job.t, job.q.copy(), job.period
-        if job.recheck and period is not None and job.rest is not None:
-            # the cheap recheck: the remaining plan against the latest obstacles (frozen, or extrapolated)
-            t0 = self.tick()
-            frozen = job.path is None
-            path = job.path if job.path is not None else LinearPath(np.array([o.position for o in job.obstacles],
-                                                                             dtype=float).reshape(-1, 3),
-                                                                    np.zeros((len(job.obstacles), 3)), t)
-            if plan_collides(self.field, q, list(job.rest), t, path, frozen):
-                dec = pl.decide(q, t, pl.evaluate(q, t))
-                res = self._result(job, t, q, dec, t0, True)
-            else:
-                now = self.tick()
-                res = DecisionResult(job.task_id, job.version, t, q.copy(), period.behavior, period.w1,
-                                     period.w1_prime, len(job.rest), "recheck: clear", now - t0, now, True,
-                                     np.array(job.rest))
-            if not self.publish(gen, res) or job.once or res.behavior == 0:
-                return
-            q, t, period = res.qs[-1].copy(), t + res.tau, None
-        elif job.once:
-            t0 = self.tick()
-            dec = pl.decide(q, t, pl.evaluate(q, t))
-            self.publish(gen, self._result(job, t, q, dec, t0, False))
-            return
-        elif job.recheck and period is not None:
+        if job.recheck and period is not None:
             # the active self motion was verified against an older obstacle set: roll it out again (Algorithm 2
             # with the same w1); if it now collides, decide afresh (behaviour 1, then 2) at this step
             t0 = self.tick()
@@ -185,9 +158,14 @@ class Anticipator:
             else:
                 dec = Decision(period.behavior, WeightChoice(period.w1, period.w1_prime, 0.0, True), ro)
             res = self._result(job, t, q, dec, t0, True)
-            if not self.publish(gen, res) or res.behavior == 0:
+            if not self.publish(gen, res) or res.behavior == 0 or job.once:
                 return
             q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
+        elif job.once:  # a hold's decision: at t only (there is nothing to anticipate along a hold)
+            t0 = self.tick()
+            dec = pl.decide(q, t, pl.evaluate(q, t))
+            self.publish(gen, self._result(job, t, q, dec, t0, False))
+            return
         while t < pl.traj.steps:
             if not self.frontier(gen, job, t):
                 return

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cli.common import diag_float
-from ..names import JOINT_COMMANDS, JOINT_STATES
+from ..names import JOINT_COMMANDS, JOINT_STATES, OBSTACLES
 from .recorder import Recording
 
 PLOT_DT = 0.02  # s, the plots' time grid
@@ -41,6 +41,34 @@ def _series(rec: Recording, names: list[str]):
             tc.append(t * 1e-9)
             qc.append(np.asarray(m.data, dtype=float))
     return (np.array(ts), np.array(qs).reshape(-1, len(names)), np.array(tc), np.array(qc).reshape(-1, len(names)))
+
+
+def _obstacle_track(rec: Recording) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The recorded obstacle poses (a moving scenario's, from obstacle_player): (stamps in s, positions (k, 3))."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.serialization import deserialize_message
+
+    ts, ps = [], []
+    for t, data in rec.raw.get(OBSTACLES, []):
+        m = deserialize_message(data, PoseArray)
+        ts.append(t * 1e-9)
+        ps.append(np.array([[p.position.x, p.position.y, p.position.z] for p in m.poses], dtype=float))
+    return np.array(ts), ps
+
+
+def _clearances(field_, qs: np.ndarray, ts: np.ndarray, track, attr: str = "hstar") -> np.ndarray:
+    """H* (or the per-link distances, ``attr='d'``) of each q at its time: against the newest recorded obstacle
+    poses at or before it (a moving scenario), else the scenario's own."""
+    t_obs, p_obs = track
+    out = []
+    last = -2
+    for q, t in zip(qs, ts):
+        i = int(np.searchsorted(t_obs, t, side="right")) - 1 if len(t_obs) else -1
+        if i != last and i >= 0:
+            field_.set_obstacle_poses(p_obs[i])
+        last = i
+        out.append(field_.hstar(q) if attr == "hstar" else field_.evaluate(q, "none").d)
+    return np.array(out)
 
 
 def _phase_window(ctl: list[tuple[float, dict]]) -> tuple[float, float]:
@@ -98,7 +126,8 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
     if len(ts) == 0:
         return res
     # clearance from what the arm reported, by the demo itself (not the controller's word)
-    h = np.array([field_.hstar(q) for q in qs])
+    track = _obstacle_track(rec)
+    h = _clearances(field_, qs, ts, track)
     res["min_clearance"] = float(np.min(h))
     res["min_clearance_t"] = float(ts[int(np.argmin(h))])
     t_task, t_end = _phase_window(rec.ctl)
@@ -141,11 +170,11 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
     for k in ("rejected_commands", "missed_replies", "overruns"):
         res["driver_" + k] = int(diag_float(dl, k, 0))
     if plots:
-        _plots(out, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end)
+        _plots(out, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end, track)
     return res
 
 
-def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end) -> None:
+def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end, track) -> None:
     from .. import plots
 
     grid = np.arange(0.0, ts[-1], PLOT_DT)
@@ -155,7 +184,7 @@ def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_t
     sm = [{"start": int(p["t_start"] / PLOT_DT), "end": int(p["t_end"] / PLOT_DT), "behavior": p["behavior"]}
           for p in periods]
     title = f"{scenario.name} through the full stack"
-    d = np.array([field_.evaluate(q, "none").d for q in qg])
+    d = _clearances(field_, qg, grid, track, "d")
     plots.plot_distances(out / "distances.png", d, scenario.params.h_threshold, sm, title + ": d_i and H*",
                          x=grid, xlabel="time [s]")
     if rec.ctl:

@@ -61,13 +61,19 @@ class DemoNode:
                                       QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         self.node.create_subscription(String, CONTROLLER_STATUS_TOPIC, self._on_status,
                                       QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
-        self.obs_pub = self.node.create_publisher(PoseArray, OBSTACLES,
-                                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        # the scenario's obstacles, shape centres in the base frame, by index of the controller's obstacle_shapes
-        self.obstacles = PoseArray()
-        self.obstacles.header.frame_id = scenario.robot.base_frame
-        self.obstacles.poses = obstacle_poses(scenario.obstacles)
-        self.node.create_timer(0.5, self.publish_obstacles)
+        # the scenario's obstacles, shape centres in the base frame, by index of the controller's obstacle_shapes;
+        # moving ones come from the stack's obstacle_player (its own process, as a tracker): recorded here
+        self.moving = scenario.world() is not None
+        if self.moving:
+            self.node.create_subscription(PoseArray, OBSTACLES, self._recorder(OBSTACLES),
+                                          QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        else:
+            self.obs_pub = self.node.create_publisher(PoseArray, OBSTACLES,
+                                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self.obstacles = PoseArray()
+            self.obstacles.header.frame_id = scenario.robot.base_frame
+            self.obstacles.poses = obstacle_poses(scenario.obstacles)
+            self.node.create_timer(0.5, self.publish_obstacles)
         self.cost = CostMeter(self)
 
     def now_ns(self) -> int:
@@ -86,8 +92,9 @@ class DemoNode:
 
     def _recorder(self, topic: str):
         buf = self.rec.raw[topic]
-        if topic != JOINT_STATES:   # unstamped (joint_commands): placed at the newest stamp seen
+        if topic not in (JOINT_STATES, OBSTACLES):   # unstamped (joint_commands): placed at the newest stamp seen
             return lambda data: buf.append((self._sim_ns, bytes(data)))
+        clock = topic == JOINT_STATES  # the demo's "now": the arm's stamps
         le, be = struct.Struct("<iI").unpack_from, struct.Struct(">iI").unpack_from
 
         def record(data: bytes) -> None:
@@ -95,7 +102,7 @@ class DemoNode:
             # then sec, nanosec)
             sec, nsec = (le if data[1] & 1 else be)(data, 4)
             ns = sec * 10**9 + nsec
-            if ns > self._sim_ns:
+            if clock and ns > self._sim_ns:
                 self._sim_ns = ns
             buf.append((ns, bytes(data)))
         return record

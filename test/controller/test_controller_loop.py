@@ -170,17 +170,25 @@ def test_obstacle_change_during_self_motion_is_rechecked():
         core.on_goal(TaskSpec(sc.goal, sc.steps, sc.start, sc.angle_path))
         sim.run_until(("self_motion", "done", "no_solution"), 100000)
         assert core.mode == "self_motion"
-        v0 = core.version
+        v0, pv0 = core.version, core.plan_version
+        tol = core.cfg.params.obstacle_recheck_tolerance
         o = core.field.obstacles[0]
-        core.on_obstacles((o.position + [0.0, 0.0, 1e-3]).reshape(1, 3), o.rotation.reshape(1, 3, 3))
+        # a change within obstacle_recheck_tolerance of what the plan assumed: the field has it, the plan stays
+        core.on_obstacles((o.position + [0.0, 0.0, 0.5 * tol]).reshape(1, 3), o.rotation.reshape(1, 3, 3))
         sim.tick()
-        assert core.version == v0 + 1
+        assert core.version == v0 + 1 and core.plan_version == pv0 and core.status.obstacle_updates_kept == 1
+        assert core.status.rechecks == 0 and core.mode == "self_motion"
+        # beyond it: the period is rolled out again against the new set
+        o = core.field.obstacles[0]
+        core.on_obstacles((o.position + [0.0, 0.0, 2 * tol]).reshape(1, 3), o.rotation.reshape(1, 3, 3))
+        sim.tick()
+        assert core.version == v0 + 2 and core.plan_version == pv0 + 1
         for _ in range(100000):
             sim.tick()
             if core.status.rechecks or core.mode in ("done", "no_solution"):
                 break
         assert core.status.rechecks >= 1  # the period was rolled out again against the new set
-        assert core.period is None or core.period.version == core.version
+        assert core.period is None or core.period.version == core.plan_version
         # noise below obstacle_tolerance keeps the set (and the plan)
         v1 = core.version
         o = core.field.obstacles[0]
