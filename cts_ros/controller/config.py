@@ -559,7 +559,7 @@ def live_change(values: dict[str, Any], changes: dict[str, Any], robot: Robot) -
 # issue 12's options on top of a scenario (like ``method``, what to compare): start_task takes them from its
 # scenario only where its ``cts`` block states them, so e.g. ``cts_demo wam_hold_pole --set
 # controller.hold_avoidance=true`` runs the scenario with the option
-OPTION_KNOBS = ("hold_avoidance", "hold_return_gain", "obstacle_prediction", "obstacle_recheck_tolerance")
+OPTION_KNOBS = ("hold_avoidance", "hold_return_gain", "obstacle_prediction", "obstacle_recheck_tolerance", "drift_gain")
 
 
 def _stated_knobs(name_or_path: str) -> set[str]:
