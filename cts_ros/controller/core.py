@@ -118,6 +118,8 @@ class ControlCore(MoveLoop, HoldLoop, ObstacleStream):
         self._init_moves()
         self._init_hold()  # hold_avoidance (hold_loop)
         self._init_stream()  # the obstacle stream's tracker and the plan's assumption (obstacle_stream)
+        self.obstacles_tick = 0  # the tick the current obstacle set arrived
+        self._void_tick: tuple[int, int] | None = None  # (plan_version, tick) of the obstacles that voided the plan
         self._settle_from = 0  # phase SETTLING: the tick the task's last step was sent
         self._q_now: np.ndarray | None = None  # the measured position this tick
         self._abort_reason = ""  # mode 'fault': why the task was aborted
@@ -409,6 +411,7 @@ class ControlCore(MoveLoop, HoldLoop, ObstacleStream):
         self.field.set_obstacle_poses(positions, rotations)
         self.obstacles_known = True
         self.version += 1
+        self.obstacles_tick = self.ticks
         self._dirty = True
         self.status.obstacle_version = self.version
         self.status.obstacles = copy_obstacles(self.field.obstacles)
@@ -422,6 +425,7 @@ class ControlCore(MoveLoop, HoldLoop, ObstacleStream):
             # anticipations made against another obstacle assumption are void; an active self motion is checked
             # again (an approach checks each of its steps against the current set itself, and has no job)
             self.plan_version += 1
+            self._void_tick = (self.plan_version, self.ticks)
             recheck = self.period is not None and self.period.start <= self.t <= self.period.end
             self._post(recheck=recheck)
 
@@ -655,6 +659,9 @@ class ControlCore(MoveLoop, HoldLoop, ObstacleStream):
             s.decision_latency_ticks = res.latency_ticks
             s.decision_latency_max_ticks = max(s.decision_latency_max_ticks, res.latency_ticks)
             s.decision_lead_ticks = self.ticks - res.ready_tick
+            if self._void_tick is not None and self._void_tick[0] == res.version:
+                self.obstacle_to_decision(self.ticks - self._void_tick[1])
+                self._void_tick = None
             self._requested = None
             if self.phase is Phase.RECHECK:
                 self.phase = Phase.RUNNING

@@ -59,6 +59,7 @@ class Hold:
     waiting: tuple[int, int, int] | None = None  # the (task, version, step) of the job posted
     waiting_path: LinearPath | None = None
     waiting_tick: int = 0
+    waiting_obs_tick: int = 0  # the tick the obstacles it was asked against arrived
     no_solution_version: int = -1  # the obstacle set a decision found no solution against (no retry until new)
     self_motion: bool = False  # the last step was a self-motion step
     last: DecisionResult | None = None  # the newest decision come (the wall clock goes on with it meanwhile)
@@ -185,6 +186,7 @@ class HoldLoop:
                              self.q_cmd.copy(), h.period if recheck else None, recheck,
                              path if np.any(v) else None, h.planner.p, h.posture, True))
         h.waiting, h.waiting_path, h.waiting_tick = (h.task_id, self.version, h.t), path, self.ticks
+        h.waiting_obs_tick = self.obstacles_tick
 
     def _hold_decision(self, h: Hold) -> DecisionResult | None:
         """The decision for the hold's step (None: asked for, or still computed; the arm holds).
@@ -211,6 +213,7 @@ class HoldLoop:
             s.decision_latency_ticks = res.latency_ticks
             s.decision_latency_max_ticks = max(s.decision_latency_max_ticks, res.latency_ticks)
             s.decision_lead_ticks = self.ticks - res.ready_tick
+            self.obstacle_to_decision(self.ticks - h.waiting_obs_tick)
             h.last, h.waiting = res, None
             if exact or res.behavior == 0:
                 return res

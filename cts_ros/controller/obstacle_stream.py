@@ -59,6 +59,12 @@ class ObstacleStream:
                 v = est
         return LinearPath(pos, v, t), v
 
+    def obstacle_to_decision(self, ticks: int) -> None:
+        """A decision against new obstacles is used, ``ticks`` after they arrived (``~/status`` figures)."""
+        s = self.status
+        s.obstacle_to_decision_ticks = ticks
+        s.obstacle_to_decision_max_ticks = max(s.obstacle_to_decision_max_ticks, ticks)
+
     def plan_assumes(self, path: LinearPath, t: int) -> None:
         """The plan posted at step t assumes ``path``."""
         self._assumed = (path, t)

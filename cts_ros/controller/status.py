@@ -82,6 +82,10 @@ class Status:
     goal_rejection: str = ""
     obstacle_version: int = 0
     obstacle_updates_kept: int = 0  # obstacle changes within obstacle_recheck_tolerance of what the plan assumed
+    # ticks from the obstacles message that voided the plan (a hold: that the decision was asked against) to the
+    # loop using a decision made against it: last, and largest
+    obstacle_to_decision_ticks: int = -1
+    obstacle_to_decision_max_ticks: int = -1
     tracking_error: float = math.nan  # max |q_measured - q_commanded|
     tracking_error_max: float = 0.0  # its largest value since the node's last diagnostics message (it resets it)
     # rad the first measured position (the first command) was outside the joint limits by; the following commands

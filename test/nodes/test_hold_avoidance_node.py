@@ -125,7 +125,9 @@ def test_holding_arm_gets_out_of_the_poles_way(hold_on):
     sc = out["sc"]
     hmin, e_p, e_o = _clearance_and_tip(out)
     print(f"hold_avoidance on: min clearance {hmin:.4f} m, tip {e_p:.2e} m / {e_o:.2e} rad, "
-          f"{out['diag']['decisions']} decisions")
+          f"{out['diag']['decisions']} decisions, obstacle to decision {out['diag']['obstacle_to_decision_ticks']} "
+          f"ticks (max {out['diag']['obstacle_to_decision_max_ticks']}), decision latency max "
+          f"{out['diag']['decision_latency_max_ticks']} ticks")
     # offline cts_sim: 0.0999 m; here the pole's pose is up to a period old, and the decisions take wall time
     assert hmin > 0.5 * sc.params.h_threshold
     assert e_p <= sc.tolerance[0] and e_o <= sc.tolerance[1]
