@@ -19,7 +19,9 @@ with the scenario's task (obstacles + goal_pose, back and forth, so the decision
   commands that reached this process more than 1.5 periods after the previous one;
 - joint_state -> command latency: the state's header stamp to the command built from it being published
   (the node's own measure, mean and max per status window, ``~/status``);
-- Algorithm 2 decision latency in ticks and the ticks the loop held waiting for a decision;
+- Algorithm 2 decision latency in ticks and the ticks the loop held waiting for a decision; from new obstacle
+  poses to a decision against them (``obstacle_to_decision_max_ticks``: with a scenario whose obstacles move,
+  e.g. wam_one_pole_moving, ``obstacle_player`` runs as a third process and plays them at 30 Hz);
 - the load average before and after (other processes on the machine share the cores).
 Target on a 2-core machine: 500 Hz with zero overruns and p99 period error <= 0.5 ms.
 """
@@ -169,7 +171,8 @@ def _measure(probe: _Probe, procs: list, sc, duration: float, log_dir: Path) -> 
     if last().get("state") != "idle":
         raise RuntimeError(f"controller not idle after 120 s; see {log_dir}")
     targets = [sc.goal, sc.start] if sc else []
-    if sc:
+    moving = sc is not None and sc.world() is not None  # obstacle_player publishes them
+    if sc and not moving:
         probe.send_obstacles()
         time.sleep(0.5)
         probe.send_goal(targets[0])
@@ -182,7 +185,8 @@ def _measure(probe: _Probe, procs: list, sc, duration: float, log_dir: Path) -> 
     while time.monotonic() - t0 < duration:
         time.sleep(0.2)
         if sc:
-            probe.send_obstacles()  # a tracker repeats the same poses: the plan must not be disturbed
+            if not moving:
+                probe.send_obstacles()  # a tracker repeats the same poses: the plan must not be disturbed
             if last().get("state") in ("done", "no_solution"):
                 probe.send_goal(targets[goals % 2])
                 goals += 1
@@ -218,11 +222,19 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
     arm_prio = max(1, loop_priority - ARM_PRIORITY_BELOW) if loop_priority > 0 else 0
     arm_args = ["-p", f"rate_hz:={float(rate)}", "-p", f"priority:={arm_prio}"] + (
         ["-p", f"start_scenario:={scenario}"] if sc else [])
-    logs = [open(log_dir / f"{n}_{int(rate)}.log", "w") for n in ("controller", "ideal_arm")]
+    moving = sc is not None and sc.world() is not None
+    names_ = ("controller", "ideal_arm") + (("obstacle_player",) if moving else ())
+    logs = [open(log_dir / f"{n}_{int(rate)}.log", "w") for n in names_]
     procs = [subprocess.Popen(node_command("controller") + ["--ros-args", "--params-file", str(pfile)],
                               env=env, stdout=logs[0], stderr=subprocess.STDOUT),
              subprocess.Popen(node_command("ideal_arm") + ["--ros-args", *arm_args], env=env,
                               stdout=logs[1], stderr=subprocess.STDOUT)]
+    if moving:
+        # a scenario whose obstacles move: their poses at 30 Hz from a process of their own, the scenario's time
+        # each task's (issue 12), so each goal meets the pole's motion again
+        procs.append(subprocess.Popen(node_command("obstacle_player") + ["--ros-args", "-p",
+                                                                         f"scenario:={scenario}"],
+                                      env=env, stdout=logs[2], stderr=subprocess.STDOUT))
     probe = _Probe(domain, sc)
     if loop_priority > 0:
         _raise_own_priorities(loop_priority)
@@ -277,6 +289,9 @@ def _figures(rate: float, scenario: str | None, decision_worker: str, loop_prior
         "state_to_command_max_ms": float(np.nanmax(lat_max)) if lat_max else math.nan,
         "decision_latency_max_ticks": int(diag_float(lastd, "decision_latency_max_ticks")) if window else -1,
         "decision_wait_ticks": int(diag_float(lastd, "decision_wait_ticks")) if window else -1,
+        "decisions": int(diag_float(lastd, "decisions")) if window else -1,
+        "obstacle_to_decision_max_ticks": int(diag_float(lastd, "obstacle_to_decision_max_ticks", -1))
+        if window else -1,
         "self_motion_periods": int(diag_float(lastd, "self_motion_periods")) if window else -1,
         "final_state": lastd.get("state", "?"),
     }
@@ -356,6 +371,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"decisions              latency max {r['decision_latency_max_ticks']} ticks, loop held "
               f"{r['decision_wait_ticks']} ticks waiting, {r['self_motion_periods']} self-motion periods, "
               f"{r['goals_sent']} goals, final state {r['final_state']}")
+        print(f"obstacle -> decision   max {r['obstacle_to_decision_max_ticks']} ticks over {r['decisions']} "
+              "decisions (from the obstacles that voided the plan to the decision against them)")
     print(f"logs: {log_dir}")
     return 0
 
