@@ -172,8 +172,13 @@ def _measure(probe: _Probe, procs: list, sc, duration: float, log_dir: Path) -> 
         raise RuntimeError(f"controller not idle after 120 s; see {log_dir}")
     targets = [sc.goal, sc.start] if sc else []
     moving = sc is not None and sc.world() is not None  # obstacle_player publishes them
-    if sc and not moving:
-        probe.send_obstacles()
+    if moving:  # the goal waits for the player's first poses (the shapes have none)
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and not diag_float(last(), "obstacle_version", 0) > 0:
+            time.sleep(0.1)
+    if sc:
+        if not moving:
+            probe.send_obstacles()
         time.sleep(0.5)
         probe.send_goal(targets[0])
     time.sleep(1.0)  # let the task start
