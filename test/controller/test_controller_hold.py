@@ -7,6 +7,8 @@ clearance stays near H_th and the tip within the task tolerance; off, the arm st
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -90,3 +92,28 @@ def test_a_goal_during_a_hold_ends_it_and_runs_as_a_task():
     assert Mode.TRACKING in states and core.status.goals_accepted == 1
     # the task (5 cm up) ends well before tick 3000: the hold takes over again from where it left the arm
     assert core.mode == Mode.DONE and core.status.goal_reached and core._hold is not None
+
+
+def test_hold_avoidance_set_live_on_an_idle_arm_arms_the_hold_at_once():
+    sc = load_scenario("wam_hold_pole")
+    core = _core(sc, hold_avoidance=False)
+    q, now = sc.q0.copy(), 100.0
+    try:
+        for _ in range(3):
+            now += sc.params.dt
+            core.on_joint_state(q.copy(), now, now)
+            core.tick(now, now)
+        assert core._hold is None and core.mode == Mode.IDLE
+        core.reconfigure(dataclasses.replace(core.cfg, params=dataclasses.replace(core.cfg.params,
+                                                                                  hold_avoidance=True)))
+        now += sc.params.dt
+        core.on_joint_state(q.copy(), now, now)
+        core.tick(now, now)
+        assert core.cfg.params.hold_avoidance and core._hold is not None and core.status.motion == "hold"
+        core.request_stop()  # ~/stop on a hold: it starts afresh from where the arm is
+        now += sc.params.dt
+        core.on_joint_state(q.copy(), now, now)
+        core.tick(now, now)
+        assert core._hold is not None and core.mode == Mode.IDLE
+    finally:
+        core.stop_workers()
