@@ -39,7 +39,9 @@ from ..core.trajectory import LineTrajectory, error_norms
 from .approach import Approach, TaskSpec
 from .config import ControllerConfig
 from .inputs import task_line, task_point
+from .hold_loop import HoldLoop
 from .move_loop import MoveLoop
+from .obstacle_stream import ObstacleStream
 from .moves import MoveRequest
 from .safety import LIMIT_SLACK, IntoLimits, safe_command, velocity_limited
 from .status import MOVING, GoalState, Mode, Phase, Status
@@ -50,7 +52,7 @@ from .worker import SIM_WORKER_WAIT_S, DecisionResult, Job, Period, WorkerBase, 
 SETTLE_TIMEOUT = 5.0
 
 
-class ControlCore(MoveLoop):
+class ControlCore(MoveLoop, HoldLoop, ObstacleStream):
     """Everything the control loop does per tick, independent of ROS.
 
     Inputs arrive from other threads through the ``on_*`` methods (cheap, under a lock); ``tick`` runs on the
@@ -114,6 +116,10 @@ class ControlCore(MoveLoop):
         self.phase = Phase.NONE
         self.fault = False
         self._init_moves()
+        self._init_hold()  # hold_avoidance (hold_loop)
+        self._init_stream()  # the obstacle stream's tracker and the plan's assumption (obstacle_stream)
+        self.obstacles_tick = 0  # the tick the current obstacle set arrived
+        self._void_tick: tuple[int, int] | None = None  # (plan_version, tick) of the obstacles that voided the plan
         self._settle_from = 0  # phase SETTLING: the tick the task's last step was sent
         self._q_now: np.ndarray | None = None  # the measured position this tick
         self._abort_reason = ""  # mode 'fault': why the task was aborted
@@ -286,12 +292,14 @@ class ControlCore(MoveLoop):
             s.reason = self._abort_reason if self.mode == Mode.FAULT else ""  # fresh states: a paused task resumes
         self.fault = not fresh
         if obstacles is not None:
+            self.observe_obstacles(now, obstacles[0])
             try:
                 self._apply_obstacles(*obstacles)
             except Exception as exc:  # noqa: BLE001 - keep the previous set
                 s.rejected_obstacles += 1
                 s.reason = f"obstacles rejected: {type(exc).__name__}: {exc}"
         if stop and not self._stop_move():
+            self.hold_stop()  # a hold starts afresh from here
             self._cancel("stopped")
         if goal is not None:
             try:
@@ -307,7 +315,16 @@ class ControlCore(MoveLoop):
         if self.mode in MOVING and s.tracking_error > self.cfg.max_tracking_error:
             self._abort_not_following(s.tracking_error)
         q_next = self.q_cmd
-        if self.mode not in MOVING and (self.ticks % self._idle_every == 0 or self._dirty):
+        nxt = self._next_params
+        if self.mode not in MOVING and not into and nxt is not None and (nxt.hold_avoidance
+                                                                       or self.cfg.params.hold_avoidance):
+            # no task runs, and the hold (hold_loop) is or becomes wanted: the live change applies to it now
+            self.hold_stop()
+            self._take_next_params()
+        hold = not into and self.hold_wanted()
+        if not hold:
+            self.hold_stop()
+        if self.mode not in MOVING and not hold and (self.ticks % self._idle_every == 0 or self._dirty):
             # holding: distances for diagnostics and markers only, at ~10 Hz
             self._dirty = False
             st = self.field.evaluate(self.q_cmd, "none")
@@ -321,12 +338,21 @@ class ControlCore(MoveLoop):
             except Exception as exc:  # noqa: BLE001 - never crash the loop: hold and say why
                 self._finish(Mode.NO_SOLUTION, f"internal error: {type(exc).__name__}: {exc}")
                 q_next = self.q_cmd
+        elif hold:
+            try:
+                q_next = self.hold_step()
+            except Exception as exc:  # noqa: BLE001 - never crash the loop: hold still and say why
+                self.hold_stop()
+                self.mode = Mode.NO_SOLUTION
+                self.status.reason = f"hold: internal error: {type(exc).__name__}: {exc}"
+                self.events.append(("error", self.status.reason))
+                q_next = self.q_cmd
         cmd, modified = safe_command(self.q_cmd, q_next, self.lower, self.upper, self.max_step)
         s.commands_filtered += int(modified and q_next is not self.q_cmd)
         self.q_cmd = cmd
         if into and np.all(cmd >= self.lower) and np.all(cmd <= self.upper):
             self._into_limits = None  # inside: a pending goal or start_task starts from the next tick
-        s.state = self.mode
+        s.state = self._hold_published if hold and self._hold is not None else self.mode
         return cmd
 
     # --- helpers ---------------------------------------------------------------------------------------
@@ -385,14 +411,21 @@ class ControlCore(MoveLoop):
         self.field.set_obstacle_poses(positions, rotations)
         self.obstacles_known = True
         self.version += 1
+        self.obstacles_tick = self.ticks
         self._dirty = True
         self.status.obstacle_version = self.version
         self.status.obstacles = copy_obstacles(self.field.obstacles)
         self.obstacle_snapshot = (self.version, self.status.obstacles)  # one assignment: read whole by any thread
         self._recheck_move()
         if self.mode in MOVING and self._task_running():
-            # anticipations made against the old set are void; an active self motion is checked again (an
-            # approach checks each of its steps against the current set itself, and has no job)
+            if not self.plan_void(positions, self.t) and np.allclose(rotations, [o.rotation for o in obs],
+                                                                     rtol=0, atol=self.cfg.obstacle_tolerance):
+                self.status.obstacle_updates_kept += 1  # within obstacle_recheck_tolerance of what the plan assumed
+                return
+            # anticipations made against another obstacle assumption are void; an active self motion is checked
+            # again (an approach checks each of its steps against the current set itself, and has no job)
+            self.plan_version += 1
+            self._void_tick = (self.plan_version, self.ticks)
             recheck = self.period is not None and self.period.start <= self.t <= self.period.end
             self._post(recheck=recheck)
 
@@ -404,9 +437,14 @@ class ControlCore(MoveLoop):
         """Ask the worker to anticipate from (t, q_cmd); ``recheck``: first roll the active period out again."""
         if self.cfg.params.method != "cts" or not self._task_running():
             return
-        self.worker.post(Job(self.task_id, self.version, copy_obstacles(self.field.obstacles), self.traj,
-                             self.t, self.q_cmd.copy(), self.period if recheck else None, recheck))
-        self._requested = (self.task_id, self.version, self.t) if recheck else None
+        path, v = self.assumed_path(self.t)
+        # a recheck rolls the period out again (not the cheap moving.plan_collides on its remaining plan): the
+        # loop computes each step against the latest obstacles, so what it will execute is not that plan
+        self.worker.post(Job(self.task_id, self.plan_version, copy_obstacles(self.field.obstacles), self.traj,
+                             self.t, self.q_cmd.copy(), self.period if recheck else None, recheck,
+                             path if np.any(v) else None, hold_posture=self.planner.hold_posture))
+        self.plan_assumes(path, self.t)
+        self._requested = (self.task_id, self.plan_version, self.t) if recheck else None
         if recheck:
             self.phase = Phase.RECHECK
             self.period = None  # paused until the recheck returns as a decision at this step
@@ -415,6 +453,7 @@ class ControlCore(MoveLoop):
 
     def _start_task(self, goal: Any) -> None:
         """A new task: ``goal`` is an Approach, a TaskSpec or an SE3 goal pose (a line from the tip)."""
+        self.hold_stop()  # a hold (hold_loop) ends when a task or move starts
         self.status.goals.started(goal)
         if isinstance(goal, Approach):
             self._start_approach(goal)
@@ -436,6 +475,8 @@ class ControlCore(MoveLoop):
         # its step limits are the per-joint velocity limits (velocity_limited) x dt x velocity_limit_scale (<= 0.999,
         # ControllerConfig), so a planned step never reaches max_step and the safety filter never clips one
         self.planner = Planner(r, self.field, self.cfg.params, self.traj)
+        if self.planner.holding:  # a hold task (start_task's goal: hold): its posture to return to (core.hold)
+            self.planner.hold_posture = self.q_cmd.copy()
         self.task_id += 1
         self.t = 0
         self.period = None
@@ -487,11 +528,11 @@ class ControlCore(MoveLoop):
             # start moving once the worker has planned start_lead_steps ahead (decisions included), so that a
             # decision needed early is ready when its step comes instead of stopping the arm mid-motion
             lead = min(pl.traj.steps, self.cfg.start_lead_steps)
-            mine = (self.task_id, self.version)
+            mine = (self.task_id, self.plan_version)
             self._wait_worker(lambda: self.worker.frontier[:2] == mine and self.worker.frontier[2] >= lead)
             fr = self.worker.frontier
             if fr[:2] != mine or fr[2] < lead:
-                done = max(0, min(fr[2], lead)) if fr[:2] == (self.task_id, self.version) else 0
+                done = max(0, min(fr[2], lead)) if fr[:2] == mine else 0
                 s.reason = f"planning ahead ({done}/{lead} steps)"
                 s.start_wait_ticks += 1
                 return q
@@ -599,7 +640,7 @@ class ControlCore(MoveLoop):
         """The decision for (t, q_cmd): the anticipated one if ready, else ask for it and hold (on the wall clock
         never block; on simulated time wait for it, see worker_wait)."""
         s, w = self.status, self.worker
-        key = (self.task_id, self.version, self.t)
+        key = (self.task_id, self.plan_version, self.t)
         fr = w.frontier  # read before the result: the worker publishes a result before moving its frontier
         res = w.get(*key)
         if res is None and self.worker_wait > 0:
@@ -618,6 +659,9 @@ class ControlCore(MoveLoop):
             s.decision_latency_ticks = res.latency_ticks
             s.decision_latency_max_ticks = max(s.decision_latency_max_ticks, res.latency_ticks)
             s.decision_lead_ticks = self.ticks - res.ready_tick
+            if self._void_tick is not None and self._void_tick[0] == res.version:
+                self.obstacle_to_decision(self.ticks - self._void_tick[1])
+                self._void_tick = None
             self._requested = None
             if self.phase is Phase.RECHECK:
                 self.phase = Phase.RUNNING

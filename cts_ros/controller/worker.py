@@ -15,6 +15,7 @@ import numpy as np
 from ..core.cts import WeightChoice
 from ..core.distance import DistanceField, Obstacle, copy_obstacles
 from ..core.model import Robot
+from ..core.moving import LinearPath
 from ..core.results import Decision
 from ..core.strategy import CTSParams, Planner
 from ..core.trajectory import LineTrajectory
@@ -62,6 +63,14 @@ class Job:
     q: np.ndarray
     period: Period | None = None  # the loop's active period at (t, q)
     recheck: bool = False  # re-verify ``period`` against this (newer) obstacle set first
+    # moving obstacles (issue 12): what the look-ahead assumes of them from step t on (None: frozen at
+    # ``obstacles``)
+    path: LinearPath | None = None
+    # a hold (``hold_loop``): its own knobs (drift correction, the paper's look-ahead), the posture to return to,
+    # and ``once``: decide (or recheck) at t only, no anticipation along the (endless) hold
+    params: CTSParams | None = None
+    hold_posture: np.ndarray | None = None
+    once: bool = False
 
 
 @dataclass
@@ -135,26 +144,32 @@ class Anticipator:
 
     def _run(self, job: Job, gen: int) -> None:
         self.field.set_obstacles(copy_obstacles(job.obstacles))
-        pl = Planner(self.robot, self.field, self.params, job.traj)
+        pl = Planner(self.robot, self.field, job.params or self.params, job.traj)
+        pl.obstacle_path, pl.hold_posture = job.path, job.hold_posture
         t, q, period = job.t, job.q.copy(), job.period
         if job.recheck and period is not None:
             # the active self motion was verified against an older obstacle set: roll it out again (Algorithm 2
             # with the same w1); if it now collides, decide afresh (behaviour 1, then 2) at this step
             t0 = self.tick()
-            st = pl.evaluate(q)
+            st = pl.evaluate(q, t)
             ro = pl.rollout(q, t, period.w1, st)
             if ro.collision:
                 dec = pl.decide(q, t, st)
             else:
                 dec = Decision(period.behavior, WeightChoice(period.w1, period.w1_prime, 0.0, True), ro)
             res = self._result(job, t, q, dec, t0, True)
-            if not self.publish(gen, res) or res.behavior == 0:
+            if not self.publish(gen, res) or res.behavior == 0 or job.once:
                 return
             q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
+        elif job.once:  # a hold's decision: at t only (there is nothing to anticipate along a hold)
+            t0 = self.tick()
+            dec = pl.decide(q, t, pl.evaluate(q, t))
+            self.publish(gen, self._result(job, t, q, dec, t0, False))
+            return
         while t < pl.traj.steps:
             if not self.frontier(gen, job, t):
                 return
-            st = pl.evaluate(q)
+            st = pl.evaluate(q, t)
             out = pl.step(st, t, period.w1_at(t) if period is not None else None,
                           (period.start, period.end) if period is not None else None)
             if out.kind == "decide":
