@@ -256,11 +256,16 @@ class WamDriverNode(DriverBus, SimulatedTime, ToolPose, DriverDiagnosticsMsg, Dr
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        self.release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def release(self) -> None:
+        """The end of the node's use of the arm: the loop stopped (its tick ended), torques zeroed and the pucks
+        idled, the bus closed. Lifecycle shutdown, main()'s exit and an in-process owner (tests) all end this way."""
         self._stop_loop()
         if self.core is not None:
             self.core.stop()
         self._close_bus()
-        return TransitionCallbackReturn.SUCCESS
 
     def _start_loop(self) -> None:
         """The loop thread, from configure to cleanup (inactive: positions only, no torque, no joint states)."""
@@ -458,10 +463,7 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         try:
-            node._stop_loop()
-            if node.core is not None:
-                node.core.stop()
-            node._close_bus()
+            node.release()
         finally:
             node.destroy_node()
             rclpy.try_shutdown()

@@ -44,10 +44,7 @@ class Driver:
     def close(self):
         n = self.node
         try:
-            n._stop_loop()
-            if n.core is not None:
-                n.core.stop()
-            n._close_bus()
+            n.release()
             n.destroy_node()
         finally:
             self.rclpy.try_shutdown()
