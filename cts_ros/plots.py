@@ -21,8 +21,11 @@ def _shade_self_motion(ax, periods: list[dict], x_scale: float = 1.0) -> None:
 
 
 def plot_distances(path: Path, d: np.ndarray, h_th: float, periods: list[dict], title: str,
-                   x: np.ndarray | None = None, xlabel: str = "step") -> None:
-    """d_i(t) per link with H_th (the paper's Figs. 4 and 9); shaded: self motion (green (1), orange (2))."""
+                   x: np.ndarray | None = None, xlabel: str = "step",
+                   obstacle_travel: np.ndarray | None = None) -> None:
+    """d_i(t) per link with H_th (the paper's Figs. 4 and 9); shaded: self motion (green (1), orange (2)).
+    ``obstacle_travel`` (T, k): moving obstacles' distance from their first pose, on a second axis (grey dotted),
+    so that a clearance against a moving obstacle shows when and how far it moved."""
     x = np.arange(len(d)) if x is None else x
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for i in range(d.shape[1]):
@@ -38,6 +41,15 @@ def plot_distances(path: Path, d: np.ndarray, h_th: float, periods: list[dict], 
     ax.set_ylabel("distance to obstacles")
     ax.set_title(title)
     ax.legend(ncol=4, fontsize=8)
+    if obstacle_travel is not None:
+        travel = np.asarray(obstacle_travel, dtype=float).reshape(len(x), -1)
+        ax2 = ax.twinx()
+        for k in range(travel.shape[1]):
+            if np.ptp(travel[:, k]) > 0:
+                ax2.plot(x, travel[:, k], ":", color="0.4", lw=1.2, label=f"obstacle {k + 1} travel")
+        ax2.set_ylabel("obstacle travel from its first pose [m]", color="0.4")
+        ax2.set_ylim(bottom=0.0)
+        ax2.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -89,32 +101,33 @@ def _chain_points(robot: Robot, q: np.ndarray) -> np.ndarray:
     return np.vstack([base, np.array(pts)])
 
 
-def _draw_obstacle_2d(ax, obs: Obstacle, axes: tuple[int, int]) -> None:
+def _draw_obstacle_2d(ax, obs: Obstacle, axes: tuple[int, int], alpha_scale: float = 1.0) -> None:
     a, b = axes
     p = obs.position
     if obs.shape == "point":
-        ax.plot(p[a], p[b], "kx", ms=9, mew=2)
+        ax.plot(p[a], p[b], "kx", ms=9, mew=2, alpha=alpha_scale)
     elif obs.shape == "sphere":
-        ax.add_patch(plt.Circle((p[a], p[b]), obs.radius, color="k", alpha=0.4))
+        ax.add_patch(plt.Circle((p[a], p[b]), obs.radius, color="k", alpha=0.4 * alpha_scale))
     elif obs.shape == "cylinder":
         axis = obs.rotation[:, 2] * obs.length / 2
         e0, e1 = p - axis, p + axis
         if abs(e1[a] - e0[a]) + abs(e1[b] - e0[b]) < 1e-9:
-            ax.add_patch(plt.Circle((p[a], p[b]), obs.radius, color="k", alpha=0.6))
+            ax.add_patch(plt.Circle((p[a], p[b]), obs.radius, color="k", alpha=0.6 * alpha_scale))
         else:
-            ax.plot([e0[a], e1[a]], [e0[b], e1[b]], "k-", lw=max(2.0, obs.radius * 400), alpha=0.6)
+            ax.plot([e0[a], e1[a]], [e0[b], e1[b]], "k-", lw=max(2.0, obs.radius * 400), alpha=0.6 * alpha_scale)
     else:
         half = np.array(obs.size) / 2
         corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
         c = corners @ obs.rotation.T + p
-        ax.fill(c[[0, 2, 6, 4], a], c[[0, 2, 6, 4], b], color="k", alpha=0.3)
+        ax.fill(c[[0, 2, 6, 4], a], c[[0, 2, 6, 4], b], color="k", alpha=0.3 * alpha_scale)
 
 
 def plot_snapshots(path: Path, robot: Robot, q: np.ndarray, obstacles: list[Obstacle], tip_path: np.ndarray,
                    title: str, count: int = 8, tracks: np.ndarray | None = None) -> None:
     """Arm snapshots with the end-effector path and the obstacles (Figs. 3, 6, 10).
     Planar: one x-y view. Spatial: x-y (top), x-z and y-z views. ``tracks`` (T, k, 3): moving obstacles' centres
-    over time, drawn as grey dotted lines, the obstacles at their last pose."""
+    over the same span as ``q``, drawn as grey dotted lines with a dot where each was at each arm snapshot (the
+    snapshot's colour); the obstacles drawn at their first pose (faint) and at their last."""
     idx = np.linspace(0, len(q) - 1, count).astype(int)
     cmap = plt.get_cmap("viridis")
     views = [(0, 1)] if robot.task == "planar" else [(0, 1), (0, 2), (1, 2)]
@@ -129,8 +142,16 @@ def plot_snapshots(path: Path, robot: Robot, q: np.ndarray, obstacles: list[Obst
         ax.plot(tip_path[:, a], tip_path[:, b], "r--", lw=1, label="end-effector path" if (a, b) == views[0] else None)
         for k, obs in enumerate(obstacles):
             if tracks is not None and np.ptp(tracks[:, k], axis=0).max() > 0:
+                first = (a, b) == views[0] and k == 0
                 ax.plot(tracks[:, k, a], tracks[:, k, b], ":", color="0.4", lw=1.2,
-                        label="obstacle track" if (a, b) == views[0] and k == 0 else None)
+                        label="obstacle track" if first else None)
+                # the obstacle where it was at each snapshot (tracks spans q: the same fraction of the way)
+                ti = np.round(idx * (len(tracks) - 1) / max(1, len(q) - 1)).astype(int)
+                ax.scatter(tracks[ti, k, a], tracks[ti, k, b], c=[cmap(i / max(1, count - 1)) for i in range(count)],
+                           s=18, edgecolors="k", linewidths=0.5, zorder=3,
+                           label="obstacle at each snapshot" if first else None)
+                _draw_obstacle_2d(ax, Obstacle(obs.shape, tracks[0, k], obs.rotation, obs.radius, obs.length,
+                                               obs.size), (a, b), alpha_scale=0.35)
                 obs = Obstacle(obs.shape, tracks[-1, k], obs.rotation, obs.radius, obs.length, obs.size)
             _draw_obstacle_2d(ax, obs, (a, b))
         ax.set_xlabel(labels[a])

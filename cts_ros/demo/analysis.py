@@ -44,7 +44,8 @@ def _series(rec: Recording, names: list[str]):
 
 
 def _obstacle_track(rec: Recording) -> tuple[np.ndarray, list[np.ndarray]]:
-    """The recorded obstacle poses (a moving scenario's, from obstacle_player): (stamps in s, positions (k, 3))."""
+    """The recorded obstacle poses (the demo's own for a still scenario, obstacle_player's for a moving one):
+    (stamps in s, ascending; positions (k, 3) each). Sorted by stamp: messages can arrive out of order."""
     from geometry_msgs.msg import PoseArray
     from rclpy.serialization import deserialize_message
 
@@ -53,22 +54,86 @@ def _obstacle_track(rec: Recording) -> tuple[np.ndarray, list[np.ndarray]]:
         m = deserialize_message(data, PoseArray)
         ts.append(t * 1e-9)
         ps.append(np.array([[p.position.x, p.position.y, p.position.z] for p in m.poses], dtype=float))
-    return np.array(ts), ps
+    order = np.argsort(np.array(ts), kind="stable")
+    return np.array(ts)[order], [ps[i] for i in order]
 
 
-def _clearances(field_, qs: np.ndarray, ts: np.ndarray, track, attr: str = "hstar") -> np.ndarray:
-    """H* (or the per-link distances, ``attr='d'``) of each q at its time: against the newest recorded obstacle
-    poses at or before it (a moving scenario), else the scenario's own."""
+def _poses_at(track, times: np.ndarray, initial: np.ndarray) -> np.ndarray:
+    """(len(times), k, 3): the obstacles' centres at each time, the newest recorded poses at or before it (what
+    the controller had then), ``initial`` (the scenario's) before the first. A message with another count of
+    poses than the scenario has obstacles (refused by the controller too) is skipped."""
     t_obs, p_obs = track
+    ok = [i for i, p in enumerate(p_obs) if p.shape == initial.shape]
+    t_ok = t_obs[ok] if len(ok) else np.zeros(0)
+    out = np.empty((len(times), *initial.shape))
+    for n, t in enumerate(times):
+        i = int(np.searchsorted(t_ok, t, side="right")) - 1 if len(t_ok) else -1
+        out[n] = p_obs[ok[i]] if i >= 0 else initial
+    return out
+
+
+def _clearances(field_, qs: np.ndarray, ts: np.ndarray, poses: np.ndarray, attr: str = "hstar") -> np.ndarray:
+    """H* (or the per-link distances, ``attr='d'``) of each q against the obstacles at its time (``poses``, from
+    ``_poses_at``). The field is moved only where the poses change (a still scenario: never)."""
     out = []
-    last = -2
-    for q, t in zip(qs, ts):
-        i = int(np.searchsorted(t_obs, t, side="right")) - 1 if len(t_obs) else -1
-        if i != last and i >= 0:
-            field_.set_obstacle_poses(p_obs[i])
-        last = i
+    last = None
+    for q, p in zip(qs, poses):
+        if last is None or not np.array_equal(p, last):
+            field_.set_obstacle_poses(p)
+            last = p
         out.append(field_.hstar(q) if attr == "hstar" else field_.evaluate(q, "none").d)
     return np.array(out)
+
+
+def track_summary(track, initial: np.ndarray) -> dict | None:
+    """What the recording says about moving obstacles, for summary.json: None if no recorded pose differs from
+    the scenario's (a still scenario). Else the messages, the first and last stamps and poses, and each
+    obstacle's largest displacement from its first recorded pose (m)."""
+    t_obs, p_obs = track
+    ok = [i for i, p in enumerate(p_obs) if p.shape == initial.shape]
+    if not ok:
+        return None
+    P = np.array([p_obs[i] for i in ok])
+    if not np.any(np.abs(P - initial[None]) > 0.0):
+        return None
+    disp = np.linalg.norm(P - P[0][None], axis=2).max(axis=0)
+    return {"messages": len(ok), "t_first": float(t_obs[ok[0]]), "t_last": float(t_obs[ok[-1]]),
+            "first": P[0].tolist(), "last": P[-1].tolist(), "max_displacement": disp.tolist()}
+
+
+def command_smoothness(tc: np.ndarray, qc: np.ndarray, periods: list[dict], t_task: float, t_end: float,
+                       ctl_times: np.ndarray, blend_window: int = 0) -> dict:
+    """``core.smoothness`` of the commanded joint path of the task phase (one joint_commands message per control
+    tick: per step, as cts_sim's), with the self-motion periods placed on it.
+
+    The periods come from ``~/status`` (about 10 Hz), so a switch is known only to within one status interval:
+    a period is taken to start half an interval before its first sample and to end half one after its last, and
+    the window that counts as at a switch is widened by two intervals (in ticks) on top of cts_sim's (SWITCH_WINDOW,
+    or twice ``blend_window`` with ``self_motion_blend: smooth``, ``blend_window`` > 0).
+
+    Returns:
+        ``{"source", "window", "steps", **smoothness(...)}``; {} without a task phase or with fewer than 4
+        commands in it.
+    """
+    from ..core.smoothness import SWITCH_WINDOW, smoothness
+
+    if not math.isfinite(t_task) or len(tc) == 0:
+        return {}
+    end = t_end if math.isfinite(t_end) else tc[-1]
+    sel = np.flatnonzero((tc >= t_task) & (tc <= end))
+    if len(sel) < 4:
+        return {}
+    tt, q = tc[sel], qc[sel]
+    dt_status = float(np.median(np.diff(ctl_times))) if len(ctl_times) > 2 else 0.1
+    dt_cmd = float(np.median(np.diff(tt))) if len(tt) > 2 and np.median(np.diff(tt)) > 0 else 0.002
+    widen = int(math.ceil(dt_status / dt_cmd))
+    steps = [{"start": int(np.searchsorted(tt, p["t_start"] - dt_status / 2)),
+              "end": int(np.searchsorted(tt, p["t_end"] + dt_status / 2)) - 1, "behavior": p["behavior"]}
+             for p in periods if p["t_end"] >= t_task and p["t_start"] <= end]
+    steps = [p for p in steps if p["end"] >= p["start"]]
+    window = max(SWITCH_WINDOW, 2 * blend_window) + 2 * widen
+    return {"source": "joint_commands, task phase", "window": window, "steps": len(q),
+            **smoothness(q, steps, window)}
 
 
 def _phase_window(ctl: list[tuple[float, dict]]) -> tuple[float, float]:
@@ -114,8 +179,9 @@ def _task_error(robot, scenario, q: np.ndarray) -> tuple[float, float]:
     return ep, eo
 
 
-def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
-    """The run's figures (the keys of summary.json); with ``plots``, its PNG plots into ``out``."""
+def analyse(rec: Recording, scenario, out: Path, plots: bool = True, blend_window: int = 0) -> dict:
+    """The run's figures (the keys of summary.json); with ``plots``, its PNG plots into ``out``. ``blend_window``:
+    the controller's with ``self_motion_blend: smooth``, 0 with ``none`` (the smoothness's switch window)."""
     from ..core.distance import DistanceField
 
     robot = scenario.robot
@@ -127,7 +193,11 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
         return res
     # clearance from what the arm reported, by the demo itself (not the controller's word)
     track = _obstacle_track(rec)
-    h = _clearances(field_, qs, ts, track)
+    initial = np.array([o.position for o in scenario.obstacles], dtype=float).reshape(-1, 3)
+    h = _clearances(field_, qs, ts, _poses_at(track, ts, initial))
+    moved = track_summary(track, initial)
+    if moved is not None:
+        res["obstacle_track"] = moved
     res["min_clearance"] = float(np.min(h))
     res["min_clearance_t"] = float(ts[int(np.argmin(h))])
     t_task, t_end = _phase_window(rec.ctl)
@@ -156,6 +226,9 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
     res["self_motion_periods"] = int(diag_float(last, "self_motion_periods", 0))
     periods = _self_motion_periods(rec.ctl)
     res["periods"] = [(round(p["t_start"], 2), round(p["t_end"], 2), p["behavior"]) for p in periods]
+    sm = command_smoothness(tc, qc, periods, t_task, t_end, np.array([t for t, _ in rec.ctl]), blend_window)
+    if sm:
+        res["smoothness"] = sm
     ctl_vals = [d for _, d in rec.ctl if d.get("state") in ("tracking", "self_motion")]
     res["loop_period_mean_ms"] = float(np.nanmean([diag_float(d, "loop_period_mean_ms") for d in ctl_vals])) \
         if ctl_vals else math.nan
@@ -170,11 +243,13 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True) -> dict:
     for k in ("rejected_commands", "missed_replies", "overruns"):
         res["driver_" + k] = int(diag_float(dl, k, 0))
     if plots:
-        _plots(out, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end, track)
+        _plots(out, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end, track, initial,
+               moved is not None)
     return res
 
 
-def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end, track) -> None:
+def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end, track, initial,
+           obstacles_move: bool) -> None:
     from .. import plots
 
     grid = np.arange(0.0, ts[-1], PLOT_DT)
@@ -184,9 +259,13 @@ def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_t
     sm = [{"start": int(p["t_start"] / PLOT_DT), "end": int(p["t_end"] / PLOT_DT), "behavior": p["behavior"]}
           for p in periods]
     title = f"{scenario.name} through the full stack"
-    d = _clearances(field_, qg, grid, track, "d")
-    plots.plot_distances(out / "distances.png", d, scenario.params.h_threshold, sm, title + ": d_i and H*",
-                         x=grid, xlabel="time [s]")
+    pg = _poses_at(track, grid, initial)
+    d = _clearances(field_, qg, grid, pg, "d")
+    # a moving scenario: the clearance is against the pole where it was at each time; its travel on a second axis
+    travel = np.linalg.norm(pg - pg[0][None], axis=2) if obstacles_move else None
+    against = " (against the recorded obstacle poses)" if obstacles_move else ""
+    plots.plot_distances(out / "distances.png", d, scenario.params.h_threshold, sm, title + ": d_i and H*" + against,
+                         x=grid, xlabel="time [s]", obstacle_travel=travel)
     if rec.ctl:
         tt = np.array([t for t, _ in rec.ctl])
         # hold each diagnostics value until the next (10 Hz) onto the plot grid
@@ -202,7 +281,11 @@ def _plots(out: Path, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_t
     plots.plot_joints(out / "joints.png", qg, list(robot.joint_names), title + ": joints (approach, then task)",
                       q_cmd=qc if len(qc) else None, x=grid, x_cmd=tc if len(tc) else None, xlabel="time [s]")
     sel = (grid >= t_task) & (grid <= t_end) if math.isfinite(t_task) else np.ones(len(grid), bool)
-    qt = qg[sel] if sel.sum() >= 2 else qg
+    if sel.sum() < 2:
+        sel = np.ones(len(grid), bool)
+    qt = qg[sel]
+    # a moving scenario: the obstacles' recorded path over the same window, each arm snapshot's pole pose marked
     plots.plot_snapshots(out / "snapshots.png", robot, qt, scenario.obstacles, plots.tip_path(robot, qt),
-                         title + ": task phase (measured)")
+                         title + (": task phase (measured)" if math.isfinite(t_task) else ": measured"),
+                         tracks=pg[sel] if obstacles_move else None)
 

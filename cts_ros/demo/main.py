@@ -173,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         ex.shutdown(timeout_sec=1.0)
         demo.node.destroy_node()
         rclpy.try_shutdown()
-    res = analyse(demo.rec, scenario, out, plots=not args.no_plots)
+    res = analyse(demo.rec, scenario, out, plots=not args.no_plots, blend_window=_blend_window(specs, share))
     res.update(demo.cost.figures())
     success, why = _verdict(res, outcome, scenario.params.collision_margin)
     if not args.no_record:
@@ -226,6 +226,37 @@ def _stop_children(children: list[Child]) -> None:
         how = c.stop()
         if rc_before is None:
             print(f"  stopped {c.name} ({how}, exit {c.p.returncode})", flush=True)
+
+
+def _blend_window(specs: list[NodeSpec], share: Path) -> int:
+    """The controller's ``blend_window`` if it runs ``self_motion_blend: smooth``, else 0: its parameters file, then
+    the stack's and --set's overrides, then what ``start_task``'s scenario states (the controller's own order)."""
+    import yaml
+
+    from ..controller.config import apply_start_task
+
+    ctl = next((s for s in specs if s.name == "controller"), None)
+    if ctl is None:
+        return 0
+    values: dict = {}
+    for f in ctl.params_paths(share):
+        try:
+            doc = yaml.safe_load(f.read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            continue
+        for key in ("/**", "controller"):
+            values.update((doc.get(key) or {}).get("ros__parameters") or {})
+    values.update(ctl.parameters)
+    try:
+        apply_start_task(values)
+    except ValueError:  # the controller refuses it, with its reason; the run has failed already
+        pass
+    if values.get("self_motion_blend") != "smooth":
+        return 0
+    try:
+        return int(values.get("blend_window", 0))
+    except (TypeError, ValueError):
+        return 0
 
 
 def _verdict(res: dict, outcome: Outcome, collision_margin: float) -> tuple[bool, str]:
