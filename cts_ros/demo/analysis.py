@@ -101,39 +101,63 @@ def track_summary(track, initial: np.ndarray) -> dict | None:
             "first": P[0].tolist(), "last": P[-1].tolist(), "max_displacement": disp.tolist()}
 
 
-def command_smoothness(tc: np.ndarray, qc: np.ndarray, periods: list[dict], t_task: float, t_end: float,
-                       ctl_times: np.ndarray, blend_window: int = 0) -> dict:
-    """``core.smoothness`` of the commanded joint path of the task phase (one joint_commands message per control
-    tick: per step, as cts_sim's), with the self-motion periods placed on it.
+def _task_path(t: np.ndarray, q: np.ndarray, periods: list[dict], t_task: float, t_end: float,
+               ctl_times: np.ndarray) -> tuple[np.ndarray, list[dict], int] | None:
+    """The samples of a recorded joint path in the task phase, the self-motion periods as sample indices on it and
+    the status interval in samples; None without a task phase or with fewer than 4 samples in it.
 
-    The periods come from ``~/status`` (about 10 Hz), so a switch is known only to within one status interval:
-    a period is taken to start half an interval before its first sample and to end half one after its last, and
-    the window that counts as at a switch is widened by two intervals (in ticks) on top of cts_sim's (SWITCH_WINDOW,
-    or twice ``blend_window`` with ``self_motion_blend: smooth``, ``blend_window`` > 0).
-
-    Returns:
-        ``{"source", "window", "steps", **smoothness(...)}``; {} without a task phase or with fewer than 4
-        commands in it.
-    """
-    from ..core.smoothness import SWITCH_WINDOW, smoothness
-
-    if not math.isfinite(t_task) or len(tc) == 0:
-        return {}
-    end = t_end if math.isfinite(t_end) else tc[-1]
-    sel = np.flatnonzero((tc >= t_task) & (tc <= end))
+    The periods come from ``~/status`` (about 10 Hz), so a switch is known only to within one status interval: a
+    period is taken to start half an interval before its first sample and to end half one after its last."""
+    if not math.isfinite(t_task) or len(t) == 0:
+        return None
+    end = t_end if math.isfinite(t_end) else t[-1]
+    sel = np.flatnonzero((t >= t_task) & (t <= end))
     if len(sel) < 4:
-        return {}
-    tt, q = tc[sel], qc[sel]
+        return None
+    tt = t[sel]
     dt_status = float(np.median(np.diff(ctl_times))) if len(ctl_times) > 2 else 0.1
-    dt_cmd = float(np.median(np.diff(tt))) if len(tt) > 2 and np.median(np.diff(tt)) > 0 else 0.002
-    widen = int(math.ceil(dt_status / dt_cmd))
+    dt_sample = float(np.median(np.diff(tt)))
+    per_status = int(math.ceil(dt_status / dt_sample)) if dt_sample > 0 else 50
     steps = [{"start": int(np.searchsorted(tt, p["t_start"] - dt_status / 2)),
               "end": int(np.searchsorted(tt, p["t_end"] + dt_status / 2)) - 1, "behavior": p["behavior"]}
              for p in periods if p["t_end"] >= t_task and p["t_start"] <= end]
-    steps = [p for p in steps if p["end"] >= p["start"]]
-    window = max(SWITCH_WINDOW, 2 * blend_window) + 2 * widen
-    return {"source": "joint_commands, task phase", "window": window, "steps": len(q),
-            **smoothness(q, steps, window)}
+    return q[sel], [p for p in steps if p["end"] >= p["start"]], per_status
+
+
+def moving_span(t: np.ndarray, q: np.ndarray, t_task: float, t_end: float) -> tuple[float, float]:
+    """(first, last) time of the task phase's commands between which the commanded path moves: the commands that
+    hold the start before the first step (planning) and the goal after the last (settling) left out, so that, as in
+    cts_sim, the path's start from rest and its stop are not samples of its smoothness. (nan, nan) if it never
+    moves."""
+    if not math.isfinite(t_task) or len(t) == 0:
+        return math.nan, math.nan
+    end = t_end if math.isfinite(t_end) else t[-1]
+    sel = np.flatnonzero((t >= t_task) & (t <= end))
+    if len(sel) < 2:
+        return math.nan, math.nan
+    moves = np.flatnonzero(np.any(np.diff(q[sel], axis=0) != 0.0, axis=1))
+    if not len(moves):
+        return math.nan, math.nan
+    return float(t[sel[moves[0]]]), float(t[sel[moves[-1] + 1]])
+
+
+def path_smoothness(path: tuple[np.ndarray, list[dict], int] | None, blend_window: int = 0,
+                    source: str = "joint_commands") -> dict:
+    """``core.smoothness`` of a recorded joint path over the task phase (``_task_path``), per sample: the commands,
+    one per control tick (per step, as cts_sim's). The window that counts as at a switch is cts_sim's
+    (SWITCH_WINDOW, or twice ``blend_window`` with ``self_motion_blend: smooth``, ``blend_window`` > 0) widened by
+    two status intervals, the uncertainty of where a switch is.
+
+    Returns:
+        ``{"source", "window", "steps", **smoothness(...)}``; {} without a path.
+    """
+    from ..core.smoothness import SWITCH_WINDOW, smoothness
+
+    if path is None:
+        return {}
+    q, steps, per_status = path
+    window = max(SWITCH_WINDOW, 2 * blend_window) + 2 * per_status
+    return {"source": f"{source}, task steps", "window": window, "steps": len(q), **smoothness(q, steps, window)}
 
 
 def _phase_window(ctl: list[tuple[float, dict]]) -> tuple[float, float]:
@@ -226,9 +250,14 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True, blend_windo
     res["self_motion_periods"] = int(diag_float(last, "self_motion_periods", 0))
     periods = _self_motion_periods(rec.ctl)
     res["periods"] = [(round(p["t_start"], 2), round(p["t_end"], 2), p["behavior"]) for p in periods]
-    sm = command_smoothness(tc, qc, periods, t_task, t_end, np.array([t for t, _ in rec.ctl]), blend_window)
+    ctl_t = np.array([t for t, _ in rec.ctl])
+    t0, t1 = moving_span(tc, qc, t_task, t_end)
+    cmd_path = _task_path(tc, qc, periods, t0, t1, ctl_t)
+    sm = path_smoothness(cmd_path, blend_window)
     if sm:
         res["smoothness"] = sm
+    # not of the measured joint states: they are encoder counts (one count ~3e-5..1e-4 rad on the WAM), and a
+    # second difference per tick is then the quantization's, 1e-4 and more, not the motion's
     ctl_vals = [d for _, d in rec.ctl if d.get("state") in ("tracking", "self_motion")]
     res["loop_period_mean_ms"] = float(np.nanmean([diag_float(d, "loop_period_mean_ms") for d in ctl_vals])) \
         if ctl_vals else math.nan
@@ -245,6 +274,11 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True, blend_windo
     if plots:
         _plots(out, robot, scenario, field_, ts, qs, tc, qc, rec, periods, t_task, t_end, track, initial,
                moved is not None)
+        if sm:
+            from .. import plots as plots_
+
+            plots_.plot_acceleration(out / "acceleration.png", cmd_path[0], cmd_path[1], sm,
+                                     f"{scenario.name} through the full stack (commanded, task phase)")
     return res
 
 

@@ -131,6 +131,37 @@ class DemoNode:
         self.rec.ctl.append((stamp if stamp > 0 else self.sim_now(), d))
 
 
+def read_bag(path: Path) -> Recording:
+    """A Recording from a rosbag2 that ``write_bag`` wrote: each topic's messages as they were kept, the
+    controller's status and the driver's diagnostics read again from them, so that a run can be analysed again
+    (``analysis.analyse``) without running it again."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+    from rosbags.rosbag2 import Reader
+    from std_msgs.msg import String
+
+    rec = Recording()
+    with Reader(path) as r:
+        for conn, t, data in r.messages():
+            if conn.topic not in rec.raw:
+                continue
+            data = bytes(data)
+            rec.raw[conn.topic].append((int(t), data))
+            if conn.topic == CONTROLLER_STATUS_TOPIC:
+                d = json.loads(deserialize_message(data, String).data)
+                rec.ctl.append((d.get("stamp") or t * 1e-9, d))
+            elif conn.topic == DIAGNOSTICS:
+                msg = deserialize_message(data, DiagnosticArray)
+                stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                for st in msg.status:
+                    if st.name == DRIVER_STATUS:
+                        rec.drv.append((stamp if stamp > 0 else t * 1e-9, {**_kv(st), "message": st.message}))
+    # the bag orders by time; the recording kept arrival order, which analysis sorts where it matters
+    rec.ctl.sort(key=lambda x: x[0])
+    rec.drv.sort(key=lambda x: x[0])
+    return rec
+
+
 def write_bag(rec: Recording, path: Path) -> int:
     """rosbag2 (sqlite3, Jazzy types) of what was seen on the topics; replayable with `ros2 bag play`."""
     from rosbags.rosbag2 import Writer

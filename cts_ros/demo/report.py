@@ -36,6 +36,19 @@ def print_summary(res: dict, success: bool, why: str, out: Path, part: str = "")
       f"{fmt_value(res.get('max_orientation_error', math.nan), ' rad')} (measured tip, task phase)")
     per = ", ".join(f"{a:.1f}-{b:.1f} s (behaviour {c})" for a, b, c in res.get("periods", []))
     p(f"self-motion periods:  {res.get('self_motion_periods', 0)}" + (f": {per}" if per else ""))
+    sm = res.get("smoothness") or {}
+    if sm:
+        p(f"command smoothness:   peak joint acceleration {fmt_value(sm.get('max_acceleration', math.nan))}, "
+          f"at switches {fmt_value(sm.get('switch_max_acceleration', math.nan))}, away "
+          f"{fmt_value(sm.get('away_max_acceleration', math.nan))} rad/step²; jerk "
+          f"{fmt_value(sm.get('max_jerk', math.nan))}, at switches {fmt_value(sm.get('switch_max_jerk', math.nan))} "
+          f"rad/step³ ({len(sm.get('switches', []))} switches, window {sm.get('window')} steps)")
+    tr = res.get("obstacle_track")
+    if tr:
+        moved = ", ".join(f"{x:.3g}" for x in tr.get("max_displacement", []))
+        p(f"moving obstacles:     {tr.get('messages')} poses recorded, "
+          f"{fmt_value(tr.get('t_first', math.nan), ' s')}-{fmt_value(tr.get('t_last', math.nan), ' s')}, "
+          f"moved {moved} m (clearance against them)")
     p(f"phases:               approach until {fmt_value(res.get('task_start_s', math.nan), ' s')}, task until "
       f"{fmt_value(res.get('task_end_s', math.nan), ' s')}")
     p(f"control loop:         period mean {fmt_value(res.get('loop_period_mean_ms', math.nan), ' ms')}, max "

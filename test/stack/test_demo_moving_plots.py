@@ -190,3 +190,17 @@ def test_the_summary_has_the_commanded_paths_smoothness_at_its_switch(moving, tm
     # status's resolution
     wide = analysis.analyse(rec, sc, tmp_path, plots=False, blend_window=400)["smoothness"]
     assert wide["window"] == sm["window"] + 800 - 20
+
+
+def test_the_smoothness_leaves_out_the_holds_at_the_start_and_the_goal():
+    # planning holds the start, then the steps (a velocity step from rest: the paper's constant task velocity),
+    # then settling holds the goal: only the steps count, as in cts_sim, whose path starts at its first step
+    t = np.arange(20) * 0.002
+    q = np.zeros((20, 2))
+    q[5:15, 0] = np.arange(1, 11) * 1e-3
+    q[15:, 0] = q[14, 0]
+    t0, t1 = analysis.moving_span(t, q, 0.0, math.inf)
+    assert (t0, t1) == (t[4], t[14])
+    sm = analysis.path_smoothness(analysis._task_path(t, q, [], t0, t1, np.arange(0.0, 1.0, 0.1)))
+    assert sm["steps"] == 11 and sm["max_acceleration"] < 1e-15  # constant velocity in between
+    assert all(math.isnan(x) for x in analysis.moving_span(t, np.zeros((20, 2)), 0.0, math.inf))  # never moves
