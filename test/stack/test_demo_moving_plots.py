@@ -204,3 +204,18 @@ def test_the_smoothness_leaves_out_the_holds_at_the_start_and_the_goal():
     sm = analysis.path_smoothness(analysis._task_path(t, q, [], t0, t1, np.arange(0.0, 1.0, 0.1)))
     assert sm["steps"] == 11 and sm["max_acceleration"] < 1e-15  # constant velocity in between
     assert all(math.isnan(x) for x in analysis.moving_span(t, np.zeros((20, 2)), 0.0, math.inf))  # never moves
+
+
+def test_a_run_read_back_from_its_bag_analyses_the_same(moving, tmp_path):
+    from cts_ros.demo.recorder import read_bag, write_bag
+
+    sc, at = moving
+    rec = _recording(sc, 3.0, at, switch_at=2.0)
+    assert write_bag(rec, tmp_path / "bag") > 0
+    back = read_bag(tmp_path / "bag")
+    assert [d for _, d in back.ctl] == [d for _, d in rec.ctl]
+    live = analysis.analyse(rec, sc, tmp_path, plots=False)
+    again = analysis.analyse(back, sc, tmp_path, plots=False)
+    # nan (no driver diagnostics here) is not equal to itself: compare as summary.json has them
+    assert json.dumps(again, default=str) == json.dumps(live, default=str)
+    assert again["obstacle_track"]["messages"] == len(rec.raw[OBSTACLES]) and again["smoothness"]["switches"]
