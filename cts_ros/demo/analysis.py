@@ -101,50 +101,52 @@ def track_summary(track, initial: np.ndarray) -> dict | None:
             "first": P[0].tolist(), "last": P[-1].tolist(), "max_displacement": disp.tolist()}
 
 
-def _task_path(t: np.ndarray, q: np.ndarray, periods: list[dict], t_task: float, t_end: float,
+def task_steps(tc: np.ndarray, qc: np.ndarray, ctl: list[tuple[float, dict]], t_end: float) -> slice | None:
+    """The joint_commands (indices) of the task's steps: from where the task started to the last command that
+    moves before ``t_end`` (its end in ``~/status``), the commands holding the start before the first step and the
+    goal after the last left out, so that, as in cts_sim's path, the start from rest and the stop are not samples
+    of the path's smoothness. None without a task or a moving command in it.
+
+    ``~/status`` comes at about 10 Hz and shows a task first some steps in (its ``task_step``): the task started
+    ``task_step`` ticks before that sample, or later if the loop waited (decision waits), never earlier."""
+    first = next(((t, d) for t, d in ctl if d.get("phase") == "task"), None)
+    if first is None or len(tc) < 3:
+        return None
+    tick = float(np.median(np.diff(tc))) or 0.002
+    start = first[0] - int(diag_float(first[1], "task_step", 0)) * tick
+    end = t_end if math.isfinite(t_end) else tc[-1]
+    idx = np.flatnonzero((tc >= start - 0.5 * tick) & (tc <= end + 0.5 * tick))
+    if len(idx) < 2:
+        return None
+    moves = np.flatnonzero(np.any(np.diff(qc[idx], axis=0) != 0.0, axis=1))
+    if not len(moves):
+        return None
+    return slice(int(idx[moves[0]]), int(idx[moves[-1] + 1]) + 1)
+
+
+def _task_path(tc: np.ndarray, qc: np.ndarray, span: slice | None, periods: list[dict],
                ctl_times: np.ndarray) -> tuple[np.ndarray, list[dict], int] | None:
-    """The samples of a recorded joint path in the task phase, the self-motion periods as sample indices on it and
-    the status interval in samples; None without a task phase or with fewer than 4 samples in it.
+    """The commands ``span`` (``task_steps``), the self-motion periods as indices on them, and the status interval
+    in ticks; None without a span or with fewer than 4 commands in it.
 
     The periods come from ``~/status`` (about 10 Hz), so a switch is known only to within one status interval: a
     period is taken to start half an interval before its first sample and to end half one after its last."""
-    if not math.isfinite(t_task) or len(t) == 0:
+    if span is None or span.stop - span.start < 4:
         return None
-    end = t_end if math.isfinite(t_end) else t[-1]
-    sel = np.flatnonzero((t >= t_task) & (t <= end))
-    if len(sel) < 4:
-        return None
-    tt = t[sel]
+    tt = tc[span]
     dt_status = float(np.median(np.diff(ctl_times))) if len(ctl_times) > 2 else 0.1
-    dt_sample = float(np.median(np.diff(tt)))
-    per_status = int(math.ceil(dt_status / dt_sample)) if dt_sample > 0 else 50
+    tick = float(np.median(np.diff(tt)))
+    per_status = int(math.ceil(dt_status / tick)) if tick > 0 else 50
     steps = [{"start": int(np.searchsorted(tt, p["t_start"] - dt_status / 2)),
               "end": int(np.searchsorted(tt, p["t_end"] + dt_status / 2)) - 1, "behavior": p["behavior"]}
-             for p in periods if p["t_end"] >= t_task and p["t_start"] <= end]
-    return q[sel], [p for p in steps if p["end"] >= p["start"]], per_status
-
-
-def moving_span(t: np.ndarray, q: np.ndarray, t_task: float, t_end: float) -> tuple[float, float]:
-    """(first, last) time of the task phase's commands between which the commanded path moves: the commands that
-    hold the start before the first step (planning) and the goal after the last (settling) left out, so that, as in
-    cts_sim, the path's start from rest and its stop are not samples of its smoothness. (nan, nan) if it never
-    moves."""
-    if not math.isfinite(t_task) or len(t) == 0:
-        return math.nan, math.nan
-    end = t_end if math.isfinite(t_end) else t[-1]
-    sel = np.flatnonzero((t >= t_task) & (t <= end))
-    if len(sel) < 2:
-        return math.nan, math.nan
-    moves = np.flatnonzero(np.any(np.diff(q[sel], axis=0) != 0.0, axis=1))
-    if not len(moves):
-        return math.nan, math.nan
-    return float(t[sel[moves[0]]]), float(t[sel[moves[-1] + 1]])
+             for p in periods if p["t_end"] >= tt[0] - dt_status and p["t_start"] <= tt[-1] + dt_status]
+    return qc[span], [p for p in steps if p["end"] >= p["start"]], per_status
 
 
 def path_smoothness(path: tuple[np.ndarray, list[dict], int] | None, blend_window: int = 0,
                     source: str = "joint_commands") -> dict:
-    """``core.smoothness`` of a recorded joint path over the task phase (``_task_path``), per sample: the commands,
-    one per control tick (per step, as cts_sim's). The window that counts as at a switch is cts_sim's
+    """``core.smoothness`` of the task's commanded steps (``_task_path``), one command per control tick: per step,
+    as cts_sim's. The window that counts as at a switch is cts_sim's
     (SWITCH_WINDOW, or twice ``blend_window`` with ``self_motion_blend: smooth``, ``blend_window`` > 0) widened by
     two status intervals, the uncertainty of where a switch is.
 
@@ -251,8 +253,7 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True, blend_windo
     periods = _self_motion_periods(rec.ctl)
     res["periods"] = [(round(p["t_start"], 2), round(p["t_end"], 2), p["behavior"]) for p in periods]
     ctl_t = np.array([t for t, _ in rec.ctl])
-    t0, t1 = moving_span(tc, qc, t_task, t_end)
-    cmd_path = _task_path(tc, qc, periods, t0, t1, ctl_t)
+    cmd_path = _task_path(tc, qc, task_steps(tc, qc, rec.ctl, t_end), periods, ctl_t)
     sm = path_smoothness(cmd_path, blend_window)
     if sm:
         res["smoothness"] = sm

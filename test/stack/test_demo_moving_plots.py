@@ -192,18 +192,23 @@ def test_the_summary_has_the_commanded_paths_smoothness_at_its_switch(moving, tm
     assert wide["window"] == sm["window"] + 800 - 20
 
 
-def test_the_smoothness_leaves_out_the_holds_at_the_start_and_the_goal():
-    # planning holds the start, then the steps (a velocity step from rest: the paper's constant task velocity),
-    # then settling holds the goal: only the steps count, as in cts_sim, whose path starts at its first step
-    t = np.arange(20) * 0.002
-    q = np.zeros((20, 2))
-    q[5:15, 0] = np.arange(1, 11) * 1e-3
-    q[15:, 0] = q[14, 0]
-    t0, t1 = analysis.moving_span(t, q, 0.0, math.inf)
-    assert (t0, t1) == (t[4], t[14])
-    sm = analysis.path_smoothness(analysis._task_path(t, q, [], t0, t1, np.arange(0.0, 1.0, 0.1)))
+def test_the_smoothness_counts_the_task_steps_only():
+    # the approach comes to rest at the start, planning holds it, the steps (a velocity step from rest: the
+    # paper's constant task velocity), then settling holds the goal: only the steps count, as in cts_sim, whose
+    # path starts at its first step. ~/status first shows the task at 0.03 s, 3 steps in
+    tick = 0.002
+    t = np.arange(30) * tick
+    q = np.zeros((30, 2))
+    q[:6, 1] = np.linspace(-1e-3, 0.0, 6)  # the approach's end
+    q[10:20, 0] = np.arange(1, 11) * 1e-3  # steps 1..10 from 9 * tick
+    q[20:, 0] = q[19, 0]
+    ctl = [(0.0, {"phase": "approach"}), (0.026, {"phase": "task", "task_step": 4}), (0.05, {"state": "done"})]
+    span = analysis.task_steps(t, q, ctl, 0.05)
+    assert (span.start, span.stop) == (9, 20)  # the start pose once, then the 10 steps
+    sm = analysis.path_smoothness(analysis._task_path(t, q, span, [], np.array([0.0, 0.026, 0.05])))
     assert sm["steps"] == 11 and sm["max_acceleration"] < 1e-15  # constant velocity in between
-    assert all(math.isnan(x) for x in analysis.moving_span(t, np.zeros((20, 2)), 0.0, math.inf))  # never moves
+    assert analysis.task_steps(t, np.zeros((30, 2)), ctl, 0.05) is None  # never moves
+    assert analysis.task_steps(t, q, ctl[:1], 0.05) is None  # no task
 
 
 def test_a_run_read_back_from_its_bag_analyses_the_same(moving, tmp_path):
