@@ -279,7 +279,7 @@ def analyse(rec: Recording, scenario, out: Path, plots: bool = True, blend_windo
             from .. import plots as plots_
 
             plots_.plot_acceleration(out / "acceleration.png", cmd_path[0], cmd_path[1], sm,
-                                     f"{scenario.name} through the full stack (commanded, task phase)")
+                                     f"{scenario.name}, full stack, commanded")
     return res
 
 
