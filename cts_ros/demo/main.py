@@ -21,9 +21,11 @@ A failure names the part and the reason (``failed part:`` in the summary). A dri
 silenced through the driver's ``~/sim/silence`` service, or ``fake_wam`` killed) ends the run: the demo keeps
 listening for FAULT_WATCH_S and reports whether any joint state stamped after the fault still arrived.
 ``--set NODE.NAME=VALUE`` overrides one parameter of one node (``fake_wam``: its option ``--name``), e.g.
-``--set controller.k=0.03``. The stack runs on simulated time (the simulation is the clock, every node on its
-/clock, in lockstep): a slow host needs no other rate, it only takes longer; the summary gives the real-time factor
-and the CPU each process spent per simulated second. A changed rate must be set on both nodes.
+``--set controller.drift_gain=0.1``. The controller takes the CTS knobs (k, self_motion_blend, ...) from the
+scenario of its ``start_task``, over its parameters: the demo warns about a --set that is lost so; state such a knob
+in a scenario YAML's ``cts`` block instead. The stack runs on simulated time (the simulation is the clock, every
+node on its /clock, in lockstep): a slow host needs no other rate, it only takes longer; the summary gives the
+real-time factor and the CPU each process spent per simulated second. A changed rate must be set on both nodes.
 """
 from __future__ import annotations
 
@@ -73,7 +75,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                          "or very slow machine, where a busy real-time process starves the others")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="NODE.NAME=VALUE",
                     help="override one parameter of one node (controller, wam_driver; fake_wam: its option "
-                         "--name), VALUE in YAML; repeatable (e.g. controller.k=0.03)")
+                         "--name), VALUE in YAML; repeatable (e.g. controller.drift_gain=0.1)")
     ap.add_argument("--no-plots", action="store_true")
     return ap.parse_args(argv)
 
@@ -138,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
         if not (lib / s.executable).is_file():
             print(f"cts_demo: {lib / s.executable} not found (rebuild with colcon)", file=sys.stderr)
             return 2
+    ctl_before, ctl_after = _controller_values(specs, share)
+    for warning in overridden_sets(args.sets, ctl_before, ctl_after):
+        print(f"cts_demo: warning: {warning}", file=sys.stderr, flush=True)
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -173,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
         ex.shutdown(timeout_sec=1.0)
         demo.node.destroy_node()
         rclpy.try_shutdown()
-    res = analyse(demo.rec, scenario, out, plots=not args.no_plots, blend_window=_blend_window(specs, share))
+    res = analyse(demo.rec, scenario, out, plots=not args.no_plots, blend_window=_blend_window(ctl_after))
     res.update(demo.cost.figures())
     success, why = _verdict(res, outcome, scenario.params.collision_margin)
     if not args.no_record:
@@ -228,16 +233,16 @@ def _stop_children(children: list[Child]) -> None:
             print(f"  stopped {c.name} ({how}, exit {c.p.returncode})", flush=True)
 
 
-def _blend_window(specs: list[NodeSpec], share: Path) -> int:
-    """The controller's ``blend_window`` if it runs ``self_motion_blend: smooth``, else 0: its parameters file, then
-    the stack's and --set's overrides, then what ``start_task``'s scenario states (the controller's own order)."""
+def _controller_values(specs: list[NodeSpec], share: Path) -> tuple[dict, dict]:
+    """The controller's parameters as it will take them: (its parameters file, then the stack's and --set's
+    overrides; the same after what ``start_task``'s scenario states, the controller's own order)."""
     import yaml
 
     from ..controller.config import apply_start_task
 
     ctl = next((s for s in specs if s.name == "controller"), None)
     if ctl is None:
-        return 0
+        return {}, {}
     values: dict = {}
     for f in ctl.params_paths(share):
         try:
@@ -247,10 +252,30 @@ def _blend_window(specs: list[NodeSpec], share: Path) -> int:
         for key in ("/**", "controller"):
             values.update((doc.get(key) or {}).get("ros__parameters") or {})
     values.update(ctl.parameters)
+    after = dict(values)
     try:
-        apply_start_task(values)
-    except ValueError:  # the controller refuses it, with its reason; the run has failed already
+        apply_start_task(after)
+    except ValueError:  # the controller refuses it, with its reason; the run fails there
         pass
+    return values, after
+
+
+def overridden_sets(sets: list[str], before: dict, after: dict) -> list[str]:
+    """The ``--set controller.NAME=VALUE`` that start_task's scenario replaces (its CTS knobs win over the
+    parameters, but for a few options): each as a sentence for the user."""
+    out = []
+    for item in sets:
+        key, _, _ = item.partition("=")
+        node, _, name = key.strip().partition(".")
+        if node == "controller" and name in before and after.get(name) != before[name]:
+            out.append(f"--set {item}: the controller takes {name} from start_task's scenario "
+                       f"({after.get(name)!r}), not from --set; state it in a scenario YAML's cts block instead")
+    return out
+
+
+def _blend_window(values: dict) -> int:
+    """The controller's ``blend_window`` if it runs ``self_motion_blend: smooth``, else 0 (of its parameters as it
+    takes them, ``_controller_values``)."""
     if values.get("self_motion_blend") != "smooth":
         return 0
     try:

@@ -62,3 +62,18 @@ def test_summary_json_is_strict_json(tmp_path):
                     "failed_part": "controller", "min_clearance": None, "periods": [[1.0, 2.0, 1]],
                     "cpu_per_sim_second": {"controller": None}}
     assert fmt_value(math.inf, " m") == "n/a" and fmt_value(0.0123456, " m") == "0.01235 m" and fmt_value(3) == "3"
+
+
+def test_a_set_that_start_task_replaces_is_named_and_smooth_switching_is_read_as_the_controller_takes_it():
+    from pathlib import Path
+
+    from cts_ros.demo.main import _blend_window, _controller_values, overridden_sets
+
+    share = Path(__file__).resolve().parents[2]  # the source tree has the share directory's config/
+    sets = ["controller.self_motion_blend=smooth", "controller.hold_avoidance=true", "wam_driver.rate_hz=500"]
+    before, after = _controller_values(apply_sets(stack_nodes("wam_one_pole", None, None, sim=True), sets), share)
+    # the scenario's CTS knobs win over the parameters (not its options, e.g. hold_avoidance): a --set of one is lost
+    warnings = overridden_sets(sets, before, after)
+    assert len(warnings) == 1 and warnings[0].startswith("--set controller.self_motion_blend=smooth:"), warnings
+    assert after["hold_avoidance"] is True and _blend_window(after) == 0
+    assert _blend_window({"self_motion_blend": "smooth", "blend_window": 400}) == 400
