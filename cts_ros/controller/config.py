@@ -558,8 +558,10 @@ def live_change(values: dict[str, Any], changes: dict[str, Any], robot: Robot) -
 
 # issue 12's options on top of a scenario (like ``method``, what to compare): start_task takes them from its
 # scenario only where its ``cts`` block states them, so e.g. ``cts_demo wam_hold_pole --set
-# controller.hold_avoidance=true`` runs the scenario with the option
-OPTION_KNOBS = ("hold_avoidance", "hold_return_gain", "obstacle_prediction", "obstacle_recheck_tolerance", "drift_gain")
+# controller.hold_avoidance=true`` runs the scenario with the option; likewise smooth switching, as cts_sim --set
+# self_motion_blend=smooth does offline
+OPTION_KNOBS = ("hold_avoidance", "hold_return_gain", "obstacle_prediction", "obstacle_recheck_tolerance", "drift_gain",
+                "self_motion_blend", "blend_window", "blend_h_hysteresis", "blend_gamma_hysteresis", "blend_lead")
 
 
 def _stated_knobs(name_or_path: str) -> set[str]:

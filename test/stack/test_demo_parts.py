@@ -70,10 +70,13 @@ def test_a_set_that_start_task_replaces_is_named_and_smooth_switching_is_read_as
     from cts_ros.demo.main import _blend_window, _controller_values, overridden_sets
 
     share = Path(__file__).resolve().parents[2]  # the source tree has the share directory's config/
-    sets = ["controller.self_motion_blend=smooth", "controller.hold_avoidance=true", "wam_driver.rate_hz=500"]
+    sets = ["controller.self_motion_blend=smooth", "controller.k=0.03", "controller.hold_avoidance=true",
+            "wam_driver.rate_hz=500"]
     before, after = _controller_values(apply_sets(stack_nodes("wam_one_pole", None, None, sim=True), sets), share)
-    # the scenario's CTS knobs win over the parameters (not its options, e.g. hold_avoidance): a --set of one is lost
+    # the scenario's CTS knobs win over the parameters (not its options, e.g. hold_avoidance and smooth switching):
+    # a --set of one is lost, and named
     warnings = overridden_sets(sets, before, after)
-    assert len(warnings) == 1 and warnings[0].startswith("--set controller.self_motion_blend=smooth:"), warnings
-    assert after["hold_avoidance"] is True and _blend_window(after) == 0
+    assert len(warnings) == 1 and warnings[0].startswith("--set controller.k=0.03:"), warnings
+    assert after["hold_avoidance"] is True and after["self_motion_blend"] == "smooth"
+    assert _blend_window(after) == after["blend_window"] > 0
     assert _blend_window({"self_motion_blend": "smooth", "blend_window": 400}) == 400

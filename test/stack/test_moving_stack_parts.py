@@ -24,3 +24,11 @@ def test_start_task_keeps_an_option_its_scenario_does_not_state():
     apply_start_task(values)
     assert values["hold_avoidance"] is True and values["obstacle_prediction"] == "constant_velocity"
     assert values["drift_gain"] == 0.1 and values["k"] == 0.01  # stated, or not an option: the scenario's
+
+
+def test_start_task_keeps_a_smooth_switching_set_its_scenario_does_not_state():
+    # wam_one_pole does not state self_motion_blend: cts_demo wam_one_pole --set
+    # controller.self_motion_blend=smooth must run it smooth, as cts_sim --set self_motion_blend=smooth does
+    values = {"start_task": "wam_one_pole", "robot": None, "self_motion_blend": "smooth", "blend_window": 300}
+    apply_start_task(values)
+    assert values["self_motion_blend"] == "smooth" and values["blend_window"] == 300
