@@ -94,6 +94,156 @@ class DecisionResult:
         return Period(self.behavior, self.w1, self.w1_prime, self.t, self.t + self.tau - 1, self.version)
 
 
+class Superseded(Exception):
+    """A decision abandoned part-way (``Planner.interrupt``): a newer job, a cancel or a stop arrived."""
+
+
+INTERRUPT_EVERY = 16  # rollout steps between checks for a newer job (a check may be a system call)
+
+
+def interrupt_check(wanted: Callable[[], bool]) -> Callable[[], None]:
+    """A ``Planner.interrupt`` that raises Superseded once ``wanted()`` is false, asked every INTERRUPT_EVERY
+    calls.
+
+    Args:
+        wanted: whether the computation is still wanted.
+
+    Returns:
+        The hook.
+    """
+    count = [0]
+
+    def check() -> None:
+        count[0] += 1
+        if count[0] >= INTERRUPT_EVERY:
+            count[0] = 0
+            if not wanted():
+                raise Superseded()
+    return check
+
+
+class BehaviourHelper:
+    """Behaviour (2) of each decision rolled out in a process of its own (``worker_main --behaviour-helper``)
+    while behaviour (1) runs in the caller's (``decision_parallel``): a decision that needs (2) then takes the
+    longer of the two, not their sum. The helper runs ``Planner.behaviour`` on its own model of the same robot, from
+    the same state, so its outcome is bit-identical to the one the caller would compute; the caller combines them
+    by Algorithm 1's own rule (``Planner.decide`` with ``outcome``). When (1) is accepted the helper's work is
+    abandoned (it checks for a newer message every INTERRUPT_EVERY steps). If the helper fails, the caller
+    computes (2) itself.
+
+    Args:
+        robot_args: (robot, tip_frame, task) for ``load_robot``.
+        vmax: the per-joint velocity limits (``velocity_limited``).
+        nice: the helper's nice value.
+    """
+
+    def __init__(self, robot_args: tuple, vmax: np.ndarray, nice: int = 0) -> None:
+        import socket
+        import subprocess
+        import sys
+        from multiprocessing.connection import Connection
+
+        mine, child = socket.socketpair()
+        env = dict(os.environ)
+        pkg_parent = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [pkg_parent, env.get("PYTHONPATH", "")]))
+        self._proc = subprocess.Popen([sys.executable, "-m", "cts_ros.controller.worker_main", "--behaviour-helper",
+                                       str(child.fileno())], pass_fds=(child.fileno(),), env=env,
+                                      stdin=subprocess.DEVNULL)
+        child.close()
+        self._conn = Connection(mine.detach())
+        self._conn.send(("init", robot_args, np.asarray(vmax, dtype=float), nice))
+        self._req = 0
+        self.failed: str | None = None
+        self.asked = self.used = 0  # requests sent, and outcomes a decision needed
+
+    def close(self) -> None:
+        """Stop the helper process."""
+        try:
+            self._conn.send(("stop",))
+        except (OSError, ValueError):
+            pass
+        try:
+            self._proc.wait(timeout=2.0)
+        except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired
+            self._proc.kill()
+
+    def decide(self, pl: Planner, job: Job, q: np.ndarray, t: int, st) -> Decision:
+        """``pl.decide(q, t, st)`` with behaviour (2) rolled out in the helper meanwhile.
+
+        Args:
+            pl: the caller's planner (its interrupt is honoured while waiting for the helper).
+            job: the job (the obstacles and trajectory the helper's planner needs).
+            q: the configuration at step t.
+            t: the step.
+            st: the state at (t, q).
+
+        Returns:
+            The decision, identical to ``pl.decide``'s (a behaviour (2) rollout from the helper carries its
+            configurations, not its states).
+        """
+        if self.failed is not None or 2 not in pl.behaviors:
+            return pl.decide(q, t, st)
+        self._req += 1
+        req = self._req
+        try:
+            self._conn.send(("b2", req, job.obstacles, job.traj, pl.p, pl.obstacle_path, pl.hold_posture,
+                             np.asarray(q, dtype=float), t))
+            self.asked += 1
+        except (OSError, ValueError) as exc:
+            self.failed = f"{type(exc).__name__}: {exc}"
+            return pl.decide(q, t, st)
+        answered = [False]
+
+        def outcome(behavior: int):
+            if behavior == 1:
+                return pl.behaviour(q, t, st, 1)
+            self.used += 1
+            got = self._wait(req, pl.interrupt)
+            answered[0] = True
+            if got is None:  # the helper failed: compute (2) here (field and robot are this process's own)
+                return pl.behaviour(q, t, pl.evaluate(q, t), 2)
+            return got
+
+        try:
+            return pl.decide(q, t, st, outcome)
+        finally:
+            if not answered[0]:  # (1) was accepted, or the decision abandoned: the helper's work is not wanted
+                try:
+                    self._conn.send(("cancel", req))
+                except (OSError, ValueError) as exc:
+                    self.failed = f"{type(exc).__name__}: {exc}"
+
+    def _wait(self, req: int, interrupt: Callable[[], None] | None):
+        from ..core.results import Rollout
+
+        while True:
+            try:
+                while not self._conn.poll(0.0005):
+                    if interrupt is not None:
+                        interrupt()  # may raise Superseded: the decision is abandoned (and the helper cancelled)
+                    if self._proc.poll() is not None:
+                        raise EOFError(f"helper exited ({self._proc.returncode})")
+                kind, r, payload = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                self.failed = f"{type(exc).__name__}: {exc}"
+                return None
+            if r != req:
+                continue  # an abandoned request's late answer
+            if kind == "error":
+                self.failed = payload
+                return None
+            choice, qs, reason, collided, clear = payload
+            ro = None if qs is None else Rollout(collided, list(qs), [], [], reason)
+            return choice, ro, collided, clear
+
+
+def helper_outcome(pl: Planner, q: np.ndarray, t: int) -> tuple:
+    """The helper's side (``worker_main``): behaviour (2) at (t, q), as ``BehaviourHelper._wait`` reads it."""
+    choice, ro, collided, clear = pl.behaviour(q, t, pl.evaluate(q, t), 2)
+    return choice, None if ro is None else np.array(ro.q), None if ro is None else ro.reason, collided, clear
+
+
 class Anticipator:
     """Algorithm 1 run ahead of the control loop along the known trajectory, with its own robot model.
 
@@ -114,10 +264,16 @@ class Anticipator:
 
     def __init__(self, robot: Robot, params: CTSParams, tick: Callable[[], int],
                  publish: Callable[[int, DecisionResult], bool], frontier: Callable[..., bool],
-                 current: Callable[[int], bool]) -> None:
+                 current: Callable[[int], bool], helper: BehaviourHelper | None = None) -> None:
         self.robot, self.params = robot, params
         self.tick, self.publish, self.frontier, self.current = tick, publish, frontier, current
         self.field = DistanceField.from_params(robot, [], params)
+        self.helper = helper  # behaviour (2) in parallel (``decision_parallel``), or None: in turn
+
+    def _decide(self, pl: Planner, job: Job, q: np.ndarray, t: int, st) -> Decision:
+        if self.helper is not None:
+            return self.helper.decide(pl, job, q, t, st)
+        return pl.decide(q, t, st)
 
     def _result(self, job: Job, t: int, q: np.ndarray, dec: Decision, t0: int, rechecked: bool) -> DecisionResult:
         ch = dec.choice
@@ -137,6 +293,8 @@ class Anticipator:
         """
         try:
             self._run(job, gen)
+        except Superseded:
+            pass  # a newer job (or a cancel) arrived during a decision: its result would have been dropped
         finally:
             # however it ended: nothing more will come for this job, so a loop that arrives at a step needing a
             # decision the anticipation did not predict asks for exactly that step instead of waiting
@@ -146,6 +304,9 @@ class Anticipator:
         self.field.set_obstacles(copy_obstacles(job.obstacles))
         pl = Planner(self.robot, self.field, job.params or self.params, job.traj)
         pl.obstacle_path, pl.hold_posture = job.path, job.hold_posture
+        pl.light_far = True  # the anticipation uses the steps' configurations and outcomes only (``advance``)
+        # a decision of a superseded job is abandoned, not finished and dropped: the newer job starts sooner
+        pl.interrupt = interrupt_check(lambda: self.current(gen))
         t, q, period = job.t, job.q.copy(), job.period
         if job.recheck and period is not None:
             # the active self motion was verified against an older obstacle set: roll it out again (Algorithm 2
@@ -154,7 +315,7 @@ class Anticipator:
             st = pl.evaluate(q, t)
             ro = pl.rollout(q, t, period.w1, st)
             if ro.collision:
-                dec = pl.decide(q, t, st)
+                dec = self._decide(pl, job, q, t, st)
             else:
                 dec = Decision(period.behavior, WeightChoice(period.w1, period.w1_prime, 0.0, True), ro)
             res = self._result(job, t, q, dec, t0, True)
@@ -163,13 +324,15 @@ class Anticipator:
             q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
         elif job.once:  # a hold's decision: at t only (there is nothing to anticipate along a hold)
             t0 = self.tick()
-            dec = pl.decide(q, t, pl.evaluate(q, t))
+            dec = self._decide(pl, job, q, t, pl.evaluate(q, t))
             self.publish(gen, self._result(job, t, q, dec, t0, False))
             return
+        st = None  # the state at (t, q), carried from the step before (light far from obstacles: ``advance``)
         while t < pl.traj.steps:
             if not self.frontier(gen, job, t):
                 return
-            st = pl.evaluate(q, t)
+            if st is None:
+                st = pl.evaluate(q, t)
             out = pl.step(st, t, period.w1_at(t) if period is not None else None,
                           (period.start, period.end) if period is not None else None)
             if out.kind == "decide":
@@ -178,12 +341,13 @@ class Anticipator:
                 if not self.frontier(gen, job, t, True):
                     return
                 t0 = self.tick()
-                dec = pl.decide(q, t, st)
+                dec = self._decide(pl, job, q, t, st)
                 res = self._result(job, t, q, dec, t0, False)
                 if not self.publish(gen, res) or res.behavior == 0:
                     return
                 # the loop will execute the rollout's steps exactly: continue after the period
                 q, t, period = dec.rollout.q[-1].copy(), t + res.tau, None
+                st = None
                 continue
             if out.kind != "move":
                 return
@@ -191,6 +355,8 @@ class Anticipator:
             t += 1
             if period is not None and t > period.end:
                 period = None
+            # a step of a period needs the full state (its self motion); a task-motion step may go light
+            st = pl.advance(st, q, t) if period is None else pl.evaluate(q, t)
 
 
 class WorkerBase:
@@ -343,12 +509,14 @@ class ProcessDecisionWorker(WorkerBase):
     finishes and its result is dropped."""
 
     def __init__(self, robot_args: tuple, params: CTSParams, vmax: np.ndarray, rate_hz: float,
-                 tick: Callable[[], int], nice: int = WORKER_NICE, cpus: Sequence[int] = ()) -> None:
+                 tick: Callable[[], int], nice: int = WORKER_NICE, cpus: Sequence[int] = (),
+                 parallel: bool = False) -> None:
         """``robot_args``: (robot, tip_frame, task) for ``load_robot``; ``vmax``: the per-joint velocity limits
         (``velocity_limited``); ``nice``: the child's nice value; ``cpus``: the CPUs it may run on (any if
-        empty)."""
+        empty); ``parallel``: behaviour (2) of each decision in a helper process of the child's
+        (``BehaviourHelper``; the same decisions, sooner when (2) is needed, a second core's work)."""
         super().__init__()
-        self._init = ("init", robot_args, params, rate_hz, nice, np.asarray(vmax, dtype=float))
+        self._init = ("init", robot_args, params, rate_hz, nice, np.asarray(vmax, dtype=float), bool(parallel))
         self._cpus = list(cpus)
         self._tick = tick
         self._proc: Any = None
@@ -496,6 +664,26 @@ class ProcessDecisionWorker(WorkerBase):
                 self._fail(gen, payload)
 
 
+PARALLEL_ENV = "CTS_DECISION_PARALLEL"
+
+
+def decision_parallel(cfg: ControllerConfig) -> bool:
+    """Whether the decision worker process rolls behaviour (2) out in parallel (``BehaviourHelper``): the
+    configuration's ``decision_parallel`` if it has one, else the environment variable CTS_DECISION_PARALLEL
+    (1/true/yes); off by default (a second process busy with work that is dropped whenever (1) is accepted).
+
+    Args:
+        cfg: the configuration.
+
+    Returns:
+        True to roll the behaviours out in parallel.
+    """
+    value = getattr(cfg, "decision_parallel", None)
+    if value is None:
+        value = os.environ.get(PARALLEL_ENV, "").strip().lower() in ("1", "true", "yes")
+    return bool(value)
+
+
 def make_worker(cfg: ControllerConfig, robot_factory: Callable[[], Robot], tick: Callable[[], int],
                 sim_time: bool) -> WorkerBase:
     """The configured decision worker (``decision_worker``), not yet started.
@@ -513,5 +701,5 @@ def make_worker(cfg: ControllerConfig, robot_factory: Callable[[], Robot], tick:
         # without a real-time loop (or simulated time), the child yields the CPU to the loop and DDS
         nice = 0 if cfg.loop_priority > 0 or sim_time else WORKER_NICE
         return ProcessDecisionWorker((cfg.robot, cfg.tip_frame, cfg.task), cfg.params, cfg.max_joint_velocity.copy(),
-                                     cfg.rate_hz, tick, nice, cfg.worker_cpus)
+                                     cfg.rate_hz, tick, nice, cfg.worker_cpus, decision_parallel(cfg))
     return DecisionWorker(robot_factory, cfg.params, tick)

@@ -34,6 +34,8 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 _NEAREST1, _NEAREST2 = coal.DistanceResult.getNearestPoint1, coal.DistanceResult.getNearestPoint2
 
+_NO_POINTS = np.zeros((0, 3))  # a light state's nearest points (it has none); never written
+
 try:  # np.einsum without its Python dispatch layer (same C routine, same bits)
     from numpy._core._multiarray_umath import c_einsum as _einsum
 except ImportError:
@@ -146,6 +148,9 @@ class DistanceState:
     p_link: np.ndarray  # (n_links, 3) nearest point on each link
     p_obs: np.ndarray  # (n_links, 3) nearest point on the obstacle for that link
     task: tuple | None = None  # the planner's cached task solution at this state (see Planner.task_solution)
+    # a light state (``DistanceField.light_state``): kinematics only, no distances; ``hstar`` is then a certified
+    # lower bound on H* (not H* itself), d is +inf and there are no gradients
+    light: bool = False
 
 
 def copy_obstacles(obstacles: Iterable[Obstacle]) -> list[Obstacle]:
@@ -294,6 +299,45 @@ class DistanceField:
             self.geom_model.geometryObjects[self.n_robot_geoms + k].placement = obs.placement
 
     # --- evaluation -----------------------------------------------------------------------------------
+    def light_state(self, q: np.ndarray, hstar_bound: float) -> DistanceState:
+        """The kinematics of ``evaluate`` at q (the same calls, so J and the tip are bit-identical to its) without
+        any distance: for a step that a caller has certified to be at least ``hstar_bound`` from every obstacle
+        (``Planner.advance``), where a task-motion step needs only J and the tip.
+
+        Args:
+            q: (n,) configuration.
+            hstar_bound: a lower bound on H*(q), kept as the state's ``hstar``.
+
+        Returns:
+            A state with ``light`` set: d all +inf, nearest link -1, no gradients.
+        """
+        r = self.robot
+        q = np.asarray(q, dtype=float)
+        model, data, tip_id = r.model, r.data, r.tip_id
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, tip_id)
+        J = pin.getFrameJacobian(model, data, tip_id, _LWA)
+        if r.task != "pose":
+            J = J[:3] if r.task == "position" else J[[0, 1, 5]]
+        n = self.n_links
+        return DistanceState(q, np.full(n, np.inf), float(hstar_bound), -1, np.inf, None, None, J,
+                             data.oMf[tip_id].copy(), _NO_POINTS, _NO_POINTS, light=True)
+
+    def evaluated_hstar(self, q: np.ndarray) -> float:
+        """H* at q exactly as ``evaluate`` computes it (the same kinematics and distance calls, the same minimum):
+        the value a full state at q would have.
+
+        Args:
+            q: (n,) configuration.
+
+        Returns:
+            H*; +inf without obstacles.
+        """
+        if not self.obstacles:
+            return np.inf
+        d, _ = self._distances(np.asarray(q, dtype=float), with_jacobians=True)
+        return float(d[d.argmin()])
+
     def _distances(self, q: np.ndarray, with_jacobians: bool):
         r = self.robot
         model, data = r.model, r.data

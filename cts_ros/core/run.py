@@ -102,9 +102,12 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
         record_error(state, t0 + len(qs) - 1)
 
     t = t0
+    interrupt = planner.interrupt
     while t < N:
         if progress:
             progress(t)
+        if interrupt is not None:
+            interrupt()
         try:  # everything before the step is committed: a singular J J^T leaves the run as it was at t
             if live:
                 tracker.observe(t * p.dt, world.at_step(t))
@@ -144,7 +147,7 @@ def run(planner: Planner, q0: np.ndarray, tolerance: tuple[float, float] = (1e-2
             else:
                 periods.append({"start": t, "end": t, "behavior": 1 if mo.gamma_s >= 0 else 2,
                                 "w1": w1, "w1_prime": math.nan})
-        st = planner.evaluate(out.q_next)
+        st = planner.advance(st, out.q_next)  # evaluate(q_next) unless the planner allows light states
         commit(st, mo, w1, w1p)
         t += 1
         if out.kind == "collision":

@@ -29,6 +29,7 @@ The knobs are ``params.CTSParams``; the loop over a whole task is ``run.run`` (b
 from __future__ import annotations
 
 import operator
+from typing import Callable
 
 import numpy as np
 
@@ -44,7 +45,15 @@ from .results import Decision, Motion, Rollout, RunResult, StepOutcome
 from .run import run
 from .trajectory import LineTrajectory, task_error
 
-__all__ = ["METHODS", "CTSParams", "Planner", "RunResult", "run"]
+__all__ = ["METHODS", "CTSParams", "Outcome", "Planner", "RunResult", "run"]
+
+# one behaviour's part of a decision (``Planner.behaviour``): (choice, rollout or None, collided, clear)
+Outcome = tuple[WeightChoice, Rollout | None, bool, bool]
+
+# A light state's bound on H* is a full state's H* less this (m, or the robot's length unit) less the reach of the
+# joint motion since: it covers the distance routine's own tolerance (GJK, ~1e-6) in the two values compared, so
+# that the bound holds for the H* a full evaluation would compute, not only for the exact one.
+LIGHT_SLACK = 1e-4
 
 
 class Planner:
@@ -74,6 +83,13 @@ class Planner:
         # then sweeps them from path(u) to path(u + 1) and leaves the field at path(u + 1) (``moving``)
         self.obstacle_path: ObstaclePath | None = None
         self.hold_posture: np.ndarray | None = None  # a hold task's posture to return to (``hold``)
+        # ``advance`` may return light states (kinematics only) for task-motion steps certified clear of H_th: set
+        # by callers that use only the configurations and outcomes of the steps, never their distances or
+        # indicators (the trajectory look-ahead's nested run, the decision worker's anticipation)
+        self.light_far = False
+        # called before every step of a rollout and of the trajectory look-ahead's nested run: a caller's way to
+        # abandon a decision no longer wanted (the decision worker's, when a newer job arrives) by raising
+        self.interrupt: Callable[[], None] | None = None
 
     @property
     def holding(self) -> bool:
@@ -105,6 +121,39 @@ class Planner:
         if t is not None and self.obstacle_path is not None:
             self.field.set_obstacle_poses(self.obstacle_path(t))
         return self.field.evaluate(q, self.p.gradient, self.p.fd_step)
+
+    def light_ok(self) -> bool:
+        """Whether ``advance`` may give light states: ``light_far`` set, and rules under which a step from a state
+        with H* >= H_th is task motion whatever its distances (cts, switching 'none', no hold, obstacles still)."""
+        p = self.p
+        return (self.light_far and p.method == "cts" and p.self_motion_blend == "none" and not self.holding
+                and self.obstacle_path is None)
+
+    def advance(self, st: DistanceState, q_next: np.ndarray, t: int | None = None) -> DistanceState:
+        """The state at q_next after a step from ``st``: ``evaluate(q_next)``, or, with ``light_ok``, a light state
+        (``DistanceField.light_state``) when H* at q_next is certified >= H_th without computing it.
+
+        The certificate is the swept test's own bound: no arm point moves more than sum_j reach_j |dq_j| on a
+        joint segment, so H*(q_next) >= H*(st) - LIGHT_SLACK - reach . |q_next - st.q| (a light ``st`` carries
+        that bound as its H*). A step from a state with H* >= H_th needs no decision (Algorithm 1, line 3) and is
+        task motion only; its swept test is certified from the bound too (``swept``). So the configurations,
+        decisions and collision verdicts of the steps are exactly those of full states; only their recorded
+        distances and indicators are missing (d +inf, Gamma_h 0).
+
+        Args:
+            st: the state the step started from.
+            q_next: the configuration after it.
+            t: its step, for ``evaluate`` (obstacles along an ``obstacle_path``, where no state is light).
+
+        Returns:
+            The state at q_next (light or full).
+        """
+        if self.light_ok():
+            bound = st.hstar if st.light else st.hstar - LIGHT_SLACK
+            bound -= float(self.robot.reach.dot(np.abs(q_next - st.q)))
+            if bound >= self.p.h_threshold:
+                return self.field.light_state(q_next, bound)
+        return self.evaluate(q_next, t)
 
     def task_velocity(self, st: DistanceState, t: int) -> np.ndarray:
         """x_dot at step t: the trajectory's velocity, plus ``drift_gain`` times the task error (0: the paper's open
@@ -306,6 +355,12 @@ class Planner:
         Returns:
             (collision, s, H* at s), as ``DistanceField.swept_collision``.
         """
+        if st.light:  # H* >= st.hstar (a bound, ``advance``): certified in one step, or H* computed as a full state's
+            # the full test's first answer with any H* >= the bound: clear of the margin (by more than its 1e-6
+            # contact tolerance) and the whole segment within the clearance
+            if st.hstar - self.field.margin > max(float(self.robot.reach.dot(np.abs(q_next - st.q))), 1e-6):
+                return False, 1.0, st.hstar
+            return self.field.swept_collision(st.q, q_next, self.field.evaluated_hstar(st.q))
         if self.obstacle_path is None:
             return self.field.swept_collision(st.q, q_next, st.hstar)
         return swept_collision_moving(self.field, st.q, q_next, self.obstacle_path(t), self.obstacle_path(t + 1))
@@ -427,7 +482,10 @@ class Planner:
         end: int | None = None  # smooth: the period's last step, once a stop condition has held
         first = t if start is None else start
         u = t
+        interrupt = self.interrupt
         while out.tau < limit or end is not None:
+            if interrupt is not None:
+                interrupt()
             if u >= self.traj.steps or (end is not None and u > end):
                 out.reason = out.reason if end is not None else "end"
                 break
@@ -451,7 +509,30 @@ class Planner:
         return out
 
     # --- Algorithm 1, lines 4-16 -----------------------------------------------------------------------
-    def decide(self, q: np.ndarray, t: int, st: DistanceState | None = None) -> Decision:
+    def behaviour(self, q: np.ndarray, t: int, st: DistanceState, behavior: int) -> Outcome:
+        """One behaviour of Algorithm 1 at step t: its weight choice, its rollout and, with
+        ``lookahead='trajectory'``, whether the greedy strategy finishes the task from the rollout's end.
+
+        Args:
+            q: the configuration at step t.
+            t: the step.
+            st: the state at q.
+            behavior: 1 (sign +1) or 2 (sign -1).
+
+        Returns:
+            (choice, rollout or None when no weight fits, collided, clear): ``clear`` is the trajectory
+            look-ahead's verdict (True with the paper's look-ahead; False when there is no collision-free rollout).
+        """
+        choice = self.weight_choice(st, t, +1 if behavior == 1 else -1)
+        if not choice.ok:  # no positive weight gives the requested sign: not a collision
+            return choice, None, False, False
+        ro = self.rollout(q, t, choice.w1, st)
+        if ro.collision:
+            return choice, ro, True, False
+        return choice, ro, False, self.p.lookahead != "trajectory" or self._tail_clear(ro, t)
+
+    def decide(self, q: np.ndarray, t: int, st: DistanceState | None = None,
+               outcome: Callable[[int], Outcome] | None = None) -> Decision:
         """Algorithm 1, lines 4-16: behaviour (1), and behaviour (2) if (1)'s rollout collides.
 
         Extension ``lookahead='trajectory'`` (note 9: a rollout can pass and still lead into a dead end): a
@@ -463,6 +544,9 @@ class Planner:
             q: the configuration at step t.
             t: the step.
             st: the state at q, if the caller has it.
+            outcome: ``outcome(behavior)`` in place of ``behaviour(q, t, st, behavior)``, asked only for the
+                behaviours the rule needs, in order (the decision worker's parallel behaviour (2), computed
+                elsewhere while (1) runs here).
 
         Returns:
             The decision; behaviour 0 (``no_solution``) if neither behaviour gives a collision-free rollout.
@@ -470,18 +554,14 @@ class Planner:
         st = self.evaluate(q) if st is None else st
         dec = Decision(0, None, None)
         fallback: Decision | None = None
-        for behavior, sign in ((1, +1), (2, -1)):
+        for behavior in (1, 2):
             if behavior not in self.behaviors:
                 continue
-            choice = self.weight_choice(st, t, sign)
-            if not choice.ok:  # no positive weight gives the requested sign: not a collision
-                dec.tried.append((behavior, choice, False))
+            choice, ro, collided, clear = (outcome or (lambda b: self.behaviour(q, t, st, b)))(behavior)
+            dec.tried.append((behavior, choice, collided))
+            if ro is None or collided:
                 continue
-            ro = self.rollout(q, t, choice.w1, st)
-            dec.tried.append((behavior, choice, ro.collision))
-            if ro.collision:
-                continue
-            if self.p.lookahead == "trajectory" and not self._tail_clear(ro, t):
+            if not clear:
                 fallback = fallback or Decision(behavior, choice, ro, list(dec.tried))
                 continue
             dec.behavior, dec.choice, dec.rollout = behavior, choice, ro
@@ -495,5 +575,7 @@ class Planner:
         nested = Planner(self.robot, self.field, CTSParams(**{**self.p.__dict__, "lookahead": "paper"}), self.traj)
         nested.behaviors = (1,)
         nested.obstacle_path, nested.hold_posture = self.obstacle_path, self.hold_posture
+        nested.light_far = True  # only whether the task finishes is used: task-motion steps far away go light
+        nested.interrupt = self.interrupt
         res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1], track_error=False)
         return not (res.collision or res.no_solution or res.singular)
