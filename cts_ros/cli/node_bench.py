@@ -208,7 +208,8 @@ def _measure(probe: _Probe, procs: list, sc, duration: float, log_dir: Path) -> 
 
 
 def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority: int, domain: int,
-               log_dir: Path, decision_worker: str = "process", extra: dict | None = None) -> dict:
+               log_dir: Path, decision_worker: str = "process", extra: dict | None = None,
+               decision_parallel: bool = False) -> dict:
     """Start the controller and ideal_arm at ``rate``, measure for ``duration`` s, stop them: the figures.
 
     Raises:
@@ -220,8 +221,11 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
+    if decision_parallel:  # the controller's decision worker rolls behaviour (2) out in a helper process
+        env["CTS_DECISION_PARALLEL"] = "1"
     sc = load_scenario(scenario) if scenario else None
-    params = controller_params(rate, sc, loop_priority, decision_worker, extra)
+    # ~/status at 50 Hz (unless -p says otherwise): the per-decision latencies are read from its samples
+    params = controller_params(rate, sc, loop_priority, decision_worker, {"status_rate_hz": 50.0, **(extra or {})})
     pfile = log_dir / f"controller_{int(rate)}.yaml"
     pfile.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
     arm_prio = max(1, loop_priority - ARM_PRIORITY_BELOW) if loop_priority > 0 else 0
@@ -258,7 +262,9 @@ def bench_rate(rate: float, duration: float, scenario: str | None, loop_priority
             f.close()
     arr = run["arr"]
     np.save(log_dir / f"commands_{int(rate)}.npy", arr)  # (callback monotonic s, published ns, received ns)
-    return _figures(rate, scenario, decision_worker, loop_priority, extra, sc, run)
+    res = _figures(rate, scenario, decision_worker, loop_priority, extra, sc, run)
+    res["decision_parallel"] = bool(decision_parallel)
+    return res
 
 
 def _figures(rate: float, scenario: str | None, decision_worker: str, loop_priority: int, extra: dict | None, sc,
@@ -299,7 +305,34 @@ def _figures(rate: float, scenario: str | None, decision_worker: str, loop_prior
         if window else -1,
         "self_motion_periods": int(diag_float(lastd, "self_motion_periods")) if window else -1,
         "final_state": lastd.get("state", "?"),
+        **decision_stats(window, rate),
     }
+
+
+def decision_stats(window: list[dict], rate: float) -> dict:
+    """Per-decision latencies (ms: p50, p99, max and the count) from the ``~/status`` samples of the window: a
+    sample whose ``decisions`` count rose carries the latest decision's ``decision_latency_ticks`` and, if it was
+    against obstacles that voided the plan, ``obstacle_to_decision_ticks`` (a new value). Sampled at
+    status_rate_hz: decisions closer together than a status period are seen as one (the max stays exact in
+    ``*_max_ticks``)."""
+    comp, o2d = [], []
+    prev_n, prev_o = 0.0, -1.0
+    for d in window:
+        n, o = diag_float(d, "decisions", 0), diag_float(d, "obstacle_to_decision_ticks", -1)
+        if n > prev_n:
+            lat = diag_float(d, "decision_latency_ticks", -1)
+            if lat >= 0:
+                comp.append(lat)
+            if o >= 0 and o != prev_o:
+                o2d.append(o)
+        prev_n, prev_o = n, o
+    out = {}
+    for key, ticks in (("decision_latency", comp), ("obstacle_to_decision", o2d)):
+        ms = np.array(ticks, dtype=float) * 1e3 / rate
+        out[f"{key}_samples"] = int(len(ms))
+        for name, q in (("p50", 50), ("p99", 99), ("max", 100)):
+            out[f"{key}_{name}_ms"] = float(np.percentile(ms, q)) if len(ms) else math.nan
+    return out
 
 
 def period_stats(t: np.ndarray, period: float, prefix: str) -> dict:
@@ -330,6 +363,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-task", action="store_true", help="measure the controller holding, with no task")
     ap.add_argument("--loop-priority", type=int, default=50, help="controller loop_priority (0: no SCHED_FIFO)")
     ap.add_argument("--decision-worker", choices=("process", "thread"), default="process")
+    ap.add_argument("--decision-parallel", action="store_true",
+                    help="behaviour (2) of each decision in a helper process (CTS_DECISION_PARALLEL=1)")
     ap.add_argument("-p", "--param", action="append", default=[], metavar="NAME:=VALUE",
                     help="a further controller parameter (VALUE in YAML), e.g. -p publish_at_deadline:=false")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -351,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             results.append(bench_rate(rate, args.duration, None if args.no_task else args.scenario,
                                       args.loop_priority, (domain + i) % 100 + 1, log_dir,
-                                      args.decision_worker, extra))
+                                      args.decision_worker, extra, args.decision_parallel))
         except RuntimeError as exc:
             print(f"node_bench: {rate:g} Hz: {exc}", file=sys.stderr)
             return 1
@@ -378,6 +413,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['goals_sent']} goals, final state {r['final_state']}")
         print(f"obstacle -> decision   max {r['obstacle_to_decision_max_ticks']} ticks over {r['decisions']} "
               "decisions (from the obstacles that voided the plan to the decision against them)")
+        print(f"per decision (sampled) computation p50 {r['decision_latency_p50_ms']:.0f}  p99 "
+              f"{r['decision_latency_p99_ms']:.0f}  max {r['decision_latency_max_ms']:.0f} ms "
+              f"({r['decision_latency_samples']}); obstacle -> decision p50 {r['obstacle_to_decision_p50_ms']:.0f}  "
+              f"p99 {r['obstacle_to_decision_p99_ms']:.0f}  max {r['obstacle_to_decision_max_ms']:.0f} ms "
+              f"({r['obstacle_to_decision_samples']})")
     print(f"logs: {log_dir}")
     return 0
 

@@ -182,8 +182,8 @@ class BehaviourHelper:
             The decision, identical to ``pl.decide``'s (a behaviour (2) rollout from the helper carries its
             configurations, not its states).
         """
-        if self.failed is not None or 2 not in pl.behaviors:
-            return pl.decide(q, t, st)
+        if self.failed is not None or 2 not in pl.behaviors or pl.memo_accepts(q, t):
+            return pl.decide(q, t, st)  # (behaviour (1) known to be accepted: no (2) needed)
         self._req += 1
         req = self._req
         try:

@@ -90,6 +90,14 @@ class Planner:
         # called before every step of a rollout and of the trajectory look-ahead's nested run: a caller's way to
         # abandon a decision no longer wanted (the decision worker's, when a newer job arrives) by raising
         self.interrupt: Callable[[], None] | None = None
+        # behaviour (1)'s outcomes at (t, q) that the trajectory look-ahead's nested runs have computed already
+        # (``_tail_clear``): the executed path after a decision is that nested run's path, so the next decision's
+        # behaviour (1) is one of them; valid for one world (``_memo_key``), dropped when it changes
+        self._memo: dict[tuple[int, bytes], Outcome] = {}
+        self._memo_world: tuple | None = None
+        self._record: list | None = None  # a nested run's planner: its decisions' behaviour (1), in order
+        self.memoize = True  # False: every behaviour (1) computed afresh (the same outcomes, for comparison)
+        self.memo_hits = 0
 
     @property
     def holding(self) -> bool:
@@ -523,13 +531,42 @@ class Planner:
             (choice, rollout or None when no weight fits, collided, clear): ``clear`` is the trajectory
             look-ahead's verdict (True with the paper's look-ahead; False when there is no collision-free rollout).
         """
+        if behavior == 1 and self._memo:
+            hit = self._memo.get((t, np.asarray(q, dtype=float).tobytes()))
+            if hit is not None and self._memo_world == self._world():
+                self.memo_hits += 1
+                return hit
         choice = self.weight_choice(st, t, +1 if behavior == 1 else -1)
         if not choice.ok:  # no positive weight gives the requested sign: not a collision
-            return choice, None, False, False
-        ro = self.rollout(q, t, choice.w1, st)
-        if ro.collision:
-            return choice, ro, True, False
-        return choice, ro, False, self.p.lookahead != "trajectory" or self._tail_clear(ro, t)
+            out: Outcome = (choice, None, False, False)
+        else:
+            ro = self.rollout(q, t, choice.w1, st)
+            if ro.collision:
+                out = (choice, ro, True, False)
+            else:
+                out = (choice, ro, False, self.p.lookahead != "trajectory" or self._tail_clear(ro, t))
+        if self._record is not None:
+            self._record.append((t, np.asarray(q, dtype=float).tobytes(), out))
+        return out
+
+    def _world(self) -> tuple:
+        """What a memoized outcome depends on besides (t, q): obstacles, knobs, task, step limits."""
+        return (tuple(o.position.tobytes() + o.rotation.tobytes() for o in self.field.obstacles),
+                tuple(sorted(self.p.__dict__.items())), id(self.traj), self.step_limit.tobytes())
+
+    def memo_accepts(self, q: np.ndarray, t: int) -> bool:
+        """Whether behaviour (1) at (t, q) is known to be accepted (memoized, collision-free and clear): ``decide``
+        then needs no behaviour (2).
+
+        Args:
+            q: the configuration at step t.
+            t: the step.
+
+        Returns:
+            True if so.
+        """
+        hit = self._memo.get((t, np.asarray(q, dtype=float).tobytes())) if self._memo else None
+        return hit is not None and hit[1] is not None and not hit[2] and hit[3] and self._memo_world == self._world()
 
     def decide(self, q: np.ndarray, t: int, st: DistanceState | None = None,
                outcome: Callable[[int], Outcome] | None = None) -> Decision:
@@ -577,5 +614,21 @@ class Planner:
         nested.obstacle_path, nested.hold_posture = self.obstacle_path, self.hold_posture
         nested.light_far = True  # only whether the task finishes is used: task-motion steps far away go light
         nested.interrupt = self.interrupt
+        # memoize its decisions' behaviour (1) when they are the ones this planner would compute (same obstacles,
+        # standing still, same step limits; a hold has no trajectory look-ahead)
+        memo = self.memoize and self.obstacle_path is None and not self.holding and \
+            np.array_equal(nested.step_limit, self.step_limit)
+        nested._record = [] if memo else None
         res = run(nested, ro.q[-1], t0=t + ro.tau, st0=ro.states[-1], track_error=False)
-        return not (res.collision or res.no_solution or res.singular)
+        clear = not (res.collision or res.no_solution or res.singular)
+        if nested._record:
+            world = self._world()
+            if world != self._memo_world:
+                self._memo, self._memo_world = {}, world
+            else:  # a decision is never asked again for an earlier step of the same world
+                self._memo = {k: v for k, v in self._memo.items() if k[0] >= t}
+            for u, qb, (choice, ro_u, collided, _) in nested._record:
+                # a nested decision's rollout that is collision-free was followed by the rest of this run: its
+                # trajectory look-ahead verdict is this run's
+                self._memo[(u, qb)] = (choice, ro_u, collided, clear if ro_u is not None and not collided else False)
+        return clear

@@ -111,3 +111,21 @@ def test_interrupt_abandons_a_decision():
         pl.decide(q, t)
     pl.interrupt = None
     assert pl.decide(q, t).behavior in (1, 2)  # and without it, the decision is made
+
+
+@pytest.mark.parametrize("name", ["wam_two_poles_swivel", "wam_one_pole_moving"])
+def test_memoized_behaviour_1_gives_the_same_run(name):
+    """Behaviour (1) taken from the trajectory look-ahead's nested runs: the same run as computing it afresh (and
+    it is taken at least once on the static scenario; the moving one changes the world at every decision)."""
+    sc = load_scenario(name)
+    out = []
+    for memo in (False, True):
+        pl = sc.planner("cts")
+        pl.memoize = memo
+        res = run(pl, sc.q0, sc.tolerance, world=sc.world(pl.p.dt))
+        out.append((res, pl.memo_hits))
+    (a, _), (b, hits) = out
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.gamma_h, b.gamma_h) and np.array_equal(a.w1, b.w1, equal_nan=True)
+    assert a.self_motion == b.self_motion and a.success == b.success
+    if sc.world() is None:
+        assert hits >= 1
