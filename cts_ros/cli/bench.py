@@ -1,6 +1,7 @@
 """cts_bench: time the CTS control step, gradient projection, and rollout throughput on wam7 with two poles.
 
     cts_bench [--json] [--samples N]
+    cts_bench --decisions [SCENARIO ...] [--repeats N] [--no-parallel]
 
 A CTS control step = one kinematics/distance/gradient pass (DistanceField.evaluate) + task motion + the choice
 of w1 for behaviour (1) + self motion + indicators + limits; a GP step = the same pass + task motion + plain
@@ -83,13 +84,118 @@ def bench(samples: int = 3000) -> dict:
     return out
 
 
+def _decision_states(sc) -> list:
+    """The top-level decisions of a cts run of ``sc`` (each self-motion period starts with one): (t, q, the
+    obstacles' positions then) each, in order (a moving world's look-ahead sees them frozen, the default)."""
+    pl = sc.planner("cts")
+    world = sc.world(pl.p.dt)
+    res = run(pl, sc.q0, sc.tolerance, world=world)
+    pos = np.array([o.position for o in sc.obstacles]).reshape(-1, 3)
+    return [(p["start"], res.q[p["start"]].copy(), world.at_step(p["start"]) if world is not None else pos)
+            for p in res.self_motion]
+
+
+def bench_decisions(names: list[str], repeats: int = 1, parallel: bool = True) -> dict:
+    """Algorithm 1's decisions of each scenario's cts run, replayed in order on one planner per variant, timed:
+    ``before`` (every nested step a full state, nothing memoized: the computation before issue 12's levers),
+    ``after`` (light states, memoized behaviour (1)), and ``after_parallel`` (the same with behaviour (2) in a
+    BehaviourHelper process; wall time, its CPU is the helper's too). Variants alternate per repeat, so the machine's
+    load affects them alike; every variant's decisions are checked equal to ``before``'s."""
+    from ..controller.worker import BehaviourHelper, Job
+    from ..core.distance import DistanceField
+    from ..core.strategy import Planner
+
+    wall, cpu = time.perf_counter, time.process_time
+    out: dict = {}
+    helper = BehaviourHelper(("wam7", None, None), load_scenario("wam_one_pole").robot.velocity_limit) \
+        if parallel else None
+    try:
+        for name in names:
+            sc = load_scenario(name)
+            states = _decision_states(sc)
+            variants = ["before", "after"] + (["after_parallel"] if helper is not None else [])
+            times = {v: {"wall_ms": [], "cpu_ms": []} for v in variants}
+            ref = None
+            for _ in range(repeats):
+                for v in variants:
+                    pl = Planner(sc.robot, DistanceField.from_params(sc.robot, sc.obstacles, sc.params), sc.params,
+                                 sc.trajectory())
+                    pl.light_tail = pl.memoize = v != "before"
+                    got = []
+                    for t, q, pos in states:
+                        pl.field.set_obstacle_poses(pos)
+                        st = pl.evaluate(q, t)
+                        w0, c0 = wall(), cpu()
+                        if v == "after_parallel":
+                            job = Job(0, 0, pl.field.obstacles, pl.traj, t, q)
+                            dec = helper.decide(pl, job, q, t, st)
+                        else:
+                            dec = pl.decide(q, t, st)
+                        times[v]["wall_ms"].append((wall() - w0) * 1e3)
+                        times[v]["cpu_ms"].append((cpu() - c0) * 1e3)
+                        ro = dec.rollout
+                        got.append((t, dec.behavior, dec.choice.w1 if dec.choice else None,
+                                    ro.tau if ro else 0, ro.reason if ro else "", ro.q[-1].tobytes() if ro else b""))
+                    if ref is None:
+                        ref = got
+                    elif got != ref:
+                        raise RuntimeError(f"{name}: variant {v} decided differently from 'before'")
+            out[name] = {"decisions": len(states), **{v: {k: _ms(a) for k, a in d.items()} for v, d in times.items()}}
+    finally:
+        if helper is not None:
+            helper.close()
+    out["load_average"] = list(os.getloadavg())
+    return out
+
+
+def _ms(a: list[float]) -> dict:
+    x = np.array(a)
+    return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(x.max()),
+            "total": float(x.sum())}
+
+
+def bench_steps(samples: int = 400) -> dict:
+    """Per rollout step on wam_one_pole (in this process, interleaved): a full step (``evaluate`` + ``step`` with
+    self motion), a task-motion step from a full state, and one from a light state (``light_state``)."""
+    sc = load_scenario("wam_one_pole")
+    pl = sc.planner("cts")
+    ref = run(sc.planner("gradient_projection"), sc.q0, sc.tolerance)
+    qs = ref.q[np.linspace(0, len(ref.q) - 1, samples).astype(int)]
+    wall = time.perf_counter
+    res: dict[str, list[float]] = {"self_motion_step_us": [], "task_step_us": [], "light_task_step_us": []}
+    for i, q in enumerate(qs):
+        t0 = wall()
+        pl.step(pl.evaluate(q), i, 1.0, (i, None))
+        t1 = wall()
+        pl.step(pl.evaluate(q), i)
+        t2 = wall()
+        st = pl.field.light_state(q, 1.0)
+        pl.step(st, i)
+        t3 = wall()
+        res["self_motion_step_us"].append((t1 - t0) * 1e6)
+        res["task_step_us"].append((t2 - t1) * 1e6)
+        res["light_task_step_us"].append((t3 - t2) * 1e6)
+    return {k: float(np.median(v)) for k, v in res.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     """``cts_bench`` (``--node``: node_bench): exit status."""
     ap = argparse.ArgumentParser(prog="cts_bench", description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--node", action="store_true", help="benchmark the controller node instead (node_bench)")
+    ap.add_argument("--decisions", nargs="*", metavar="SCENARIO",
+                    help="time Algorithm 1's decisions of these scenarios' cts runs (default: the WAM ones) before and "
+                         "after issue 12's levers, and the rollout step kinds (JSON)")
+    ap.add_argument("--repeats", type=int, default=1, help="with --decisions: rounds of the variants")
+    ap.add_argument("--no-parallel", action="store_true", help="with --decisions: no behaviour helper process")
     args, rest = ap.parse_known_args(argv)
+    if args.decisions is not None:
+        names = args.decisions or ["wam_one_pole", "wam_one_pole_swivel", "wam_two_poles", "wam_two_poles_swivel",
+                                   "wam_one_pole_moving"]
+        print(json.dumps({"steps_us_median": bench_steps(), **bench_decisions(names, args.repeats,
+                                                                              not args.no_parallel)}, indent=1))
+        return 0
     if args.node:
         from . import node_bench
 

@@ -384,16 +384,53 @@ class DistanceField:
         Returns:
             The state (grad_h and grad_hstar None with gradient 'none').
         """
-        r = self.robot
         q = np.asarray(q, dtype=float)
-        n = self.n_links
         if not self.obstacles:
+            r, n = self.robot, self.n_links
             J = r.task_jacobian(q)
             tip = r.data.oMf[r.tip_id].copy()
             z = np.zeros(r.n)
             return DistanceState(q, np.full(n, np.inf), np.inf, -1, np.inf, z, z.copy(), J, tip,
                                  np.zeros((n, 3)), np.zeros((n, 3)))
         d, best = self._distances(q, with_jacobians=True)
+        return self._evaluate_from(q, d, best, gradient, fd_step)
+
+    def evaluate_unless_clear(self, q: np.ndarray, h_threshold: float, slack: float, gradient: str = "analytic",
+                              fd_step: float = 1e-6) -> DistanceState:
+        """``evaluate(q)``, except that once the distances show H* - slack >= h_threshold the rest (nearest points,
+        gradients) is skipped: a light state whose H* is that bound (``light_state``; its d is the distances).
+
+        Args:
+            q: (n,) configuration.
+            h_threshold: H_th.
+            slack: subtracted from the computed H* for the bound (``strategy.LIGHT_SLACK``).
+            gradient: as ``evaluate``.
+            fd_step: as ``evaluate``.
+
+        Returns:
+            A light state, or the full state exactly as ``evaluate`` gives it.
+        """
+        q = np.asarray(q, dtype=float)
+        if not self.obstacles:
+            return self.evaluate(q, gradient, fd_step)
+        d, best = self._distances(q, with_jacobians=True)
+        hstar = float(d[d.argmin()])
+        if hstar - slack < h_threshold:
+            return self._evaluate_from(q, d, best, gradient, fd_step)
+        r = self.robot
+        model, data, tip_id = r.model, r.data, r.tip_id
+        pin.updateFramePlacement(model, data, tip_id)
+        J = pin.getFrameJacobian(model, data, tip_id, _LWA)
+        if r.task != "pose":
+            J = J[:3] if r.task == "position" else J[[0, 1, 5]]
+        return DistanceState(q, d, hstar - slack, -1, np.inf, None, None, J, data.oMf[tip_id].copy(), _NO_POINTS,
+                             _NO_POINTS, light=True)
+
+    def _evaluate_from(self, q: np.ndarray, d: np.ndarray, best: list[int], gradient: str,
+                       fd_step: float) -> DistanceState:
+        """``evaluate`` after its ``_distances`` (the kinematics in ``robot.data`` are q's)."""
+        r = self.robot
+        n = self.n_links
         model, data, tip_id = r.model, r.data, r.tip_id
         pin.updateFramePlacement(model, data, tip_id)
         J = pin.getFrameJacobian(model, data, tip_id, _LWA)

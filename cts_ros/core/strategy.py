@@ -87,6 +87,7 @@ class Planner:
         # by callers that use only the configurations and outcomes of the steps, never their distances or
         # indicators (the trajectory look-ahead's nested run, the decision worker's anticipation)
         self.light_far = False
+        self.light_tail = True  # the trajectory look-ahead's nested runs set light_far (False: for comparison)
         # called before every step of a rollout and of the trajectory look-ahead's nested run: a caller's way to
         # abandon a decision no longer wanted (the decision worker's, when a newer job arrives) by raising
         self.interrupt: Callable[[], None] | None = None
@@ -143,7 +144,9 @@ class Planner:
 
         The certificate is the swept test's own bound: no arm point moves more than sum_j reach_j |dq_j| on a
         joint segment, so H*(q_next) >= H*(st) - LIGHT_SLACK - reach . |q_next - st.q| (a light ``st`` carries
-        that bound as its H*). A step from a state with H* >= H_th needs no decision (Algorithm 1, line 3) and is
+        that bound as its H*). Without the certificate the distances are computed, and the state is light all the
+        same if they show H* - LIGHT_SLACK >= H_th (``evaluate_unless_clear``: no nearest points, no gradients).
+        A step from a state with H* >= H_th needs no decision (Algorithm 1, line 3) and is
         task motion only; its swept test is certified from the bound too (``swept``). So the configurations,
         decisions and collision verdicts of the steps are exactly those of full states; only their recorded
         distances and indicators are missing (d +inf, Gamma_h 0).
@@ -161,6 +164,10 @@ class Planner:
             bound -= float(self.robot.reach.dot(np.abs(q_next - st.q)))
             if bound >= self.p.h_threshold:
                 return self.field.light_state(q_next, bound)
+            # not certified: the distances decide (the gradients only below H_th + LIGHT_SLACK, where a step may
+            # need a decision)
+            return self.field.evaluate_unless_clear(q_next, self.p.h_threshold, LIGHT_SLACK, self.p.gradient,
+                                                    self.p.fd_step)
         return self.evaluate(q_next, t)
 
     def task_velocity(self, st: DistanceState, t: int) -> np.ndarray:
@@ -612,7 +619,7 @@ class Planner:
         nested = Planner(self.robot, self.field, CTSParams(**{**self.p.__dict__, "lookahead": "paper"}), self.traj)
         nested.behaviors = (1,)
         nested.obstacle_path, nested.hold_posture = self.obstacle_path, self.hold_posture
-        nested.light_far = True  # only whether the task finishes is used: task-motion steps far away go light
+        nested.light_far = self.light_tail  # only whether the task finishes is used: far steps may go light
         nested.interrupt = self.interrupt
         # memoize its decisions' behaviour (1) when they are the ones this planner would compute (same obstacles,
         # standing still, same step limits; a hold has no trajectory look-ahead)
