@@ -187,10 +187,12 @@ class BehaviourHelper:
         self._req += 1
         req = self._req
         try:
+            while self._conn.poll():  # late answers of abandoned requests: read now, so that none accumulates
+                self._conn.recv()
             self._conn.send(("b2", req, job.obstacles, job.traj, pl.p, pl.obstacle_path, pl.hold_posture,
                              np.asarray(q, dtype=float), t))
             self.asked += 1
-        except (OSError, ValueError) as exc:
+        except (EOFError, OSError, ValueError) as exc:
             self.failed = f"{type(exc).__name__}: {exc}"
             return pl.decide(q, t, st)
         answered = [False]
