@@ -91,6 +91,7 @@
                                 # one-point trajectory_msgs/JointTrajectory on joint_trajectory (as MoveIt Servo)
     markers_rate_hz: 5.0        # 0 disables ~/markers
     decision_worker: process    # Algorithm 2 in a child process (own GIL); or thread (same process)
+    decision_parallel: false    # process worker: behaviour (2) rolled out in a helper process beside (1)
     loop_priority: 50           # 1..99: SCHED_FIFO for the control loop thread, and loop_priority - 1 for the
                                 # node's other threads (any of them may hold the Python GIL the loop needs next);
                                 # needs CAP_SYS_NICE (else a warning and normal scheduling); 0: normal scheduling

@@ -55,6 +55,7 @@ NODE_DEFAULTS: dict[str, Any] = {
     "command_out_type": "float64_multi_array",  # or joint_trajectory (as MoveIt Servo's command_out_type)
     "markers_rate_hz": 5.0,
     "decision_worker": "process",  # 'process' (own GIL) or 'thread' (same process)
+    "decision_parallel": False,  # the process worker rolls behaviour (2) out in a helper process beside (1)
     "loop_priority": 50,  # 1..99: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE, else a warning); 0: off
     "publish_at_deadline": True,  # a tick publishes at its deadline the command computed in the tick before
     "loop_wake_ahead": 2e-4,  # s: the loop wakes this early and waits out the rest of the period on the clock
@@ -123,6 +124,8 @@ INFO_NODE: dict[str, tuple] = {
                          "trajectory_msgs/JointTrajectory on joint_trajectory)", None, True),
     "markers_rate_hz": ("double", "rate of ~/markers, Hz; 0: off", (0.0, _INF), True),
     "decision_worker": ("string", "Algorithm 2 in a child 'process' or a 'thread' of the node", None, True),
+    "decision_parallel": ("bool", "the process worker rolls behaviour (2) out in a helper process while it rolls "
+                          "(1) out (same decisions; a second process busy)", None, True),
     "loop_priority": ("integer", "SCHED_FIFO priority of the control loop; 0: normal scheduling", (0, 99), True),
     "publish_at_deadline": ("bool", "publish at each deadline the command the tick before computed", None, True),
     "loop_wake_ahead": ("double", "the loop wakes this much before a deadline and waits out the rest, s",
@@ -356,6 +359,7 @@ class ControllerConfig:
     start_lead_steps: int
     params: CTSParams
     host_check: bool = True
+    decision_parallel: bool = False
     max_joint_acceleration: np.ndarray = field(default_factory=lambda: np.ones(1))  # (n,) rad/s^2
     max_joint_jerk: np.ndarray = field(default_factory=lambda: np.full(1, 5.0))  # (n,) rad/s^3
     home_position: np.ndarray = field(default_factory=lambda: np.zeros(1))  # (n,) rad
@@ -451,6 +455,7 @@ class ControllerConfig:
             switch_interval=_float("switch_interval", v["switch_interval"], 0.0),
             worker_cpus=_cpus("worker_cpus", v["worker_cpus"]),
             decision_worker=_str("decision_worker", v["decision_worker"]),
+            decision_parallel=_bool("decision_parallel", v["decision_parallel"]),
             start_lead_steps=_int_range("start_lead_steps", v["start_lead_steps"], 0, 10**9),
             params=params,
             host_check=_bool("host_check", v["host_check"]),

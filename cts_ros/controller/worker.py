@@ -671,8 +671,8 @@ PARALLEL_ENV = "CTS_DECISION_PARALLEL"
 
 def decision_parallel(cfg: ControllerConfig) -> bool:
     """Whether the decision worker process rolls behaviour (2) out in parallel (``BehaviourHelper``): the
-    configuration's ``decision_parallel`` if it has one, else the environment variable CTS_DECISION_PARALLEL
-    (1/true/yes); off by default (a second process busy with work that is dropped whenever (1) is accepted).
+    parameter ``decision_parallel``, or the environment variable CTS_DECISION_PARALLEL (1/true/yes); off by default
+    (a second process busy with work that is dropped whenever (1) is accepted).
 
     Args:
         cfg: the configuration.
@@ -680,10 +680,8 @@ def decision_parallel(cfg: ControllerConfig) -> bool:
     Returns:
         True to roll the behaviours out in parallel.
     """
-    value = getattr(cfg, "decision_parallel", None)
-    if value is None:
-        value = os.environ.get(PARALLEL_ENV, "").strip().lower() in ("1", "true", "yes")
-    return bool(value)
+    return bool(getattr(cfg, "decision_parallel", False)) or \
+        os.environ.get(PARALLEL_ENV, "").strip().lower() in ("1", "true", "yes")
 
 
 def make_worker(cfg: ControllerConfig, robot_factory: Callable[[], Robot], tick: Callable[[], int],

@@ -46,6 +46,7 @@ def test_defaults_are_valid(wam):
     ({"loop_wake_ahead": -1e-4}, "loop_wake_ahead"),
     ({"switch_interval": 0.0}, "switch_interval"),
     ({"publish_at_deadline": "yes"}, "publish_at_deadline"),
+    ({"decision_parallel": "yes"}, "decision_parallel"),
     ({"worker_cpus": [-1]}, "worker_cpus"),
     ({"worker_cpus": "0"}, "worker_cpus"),
     ({"weight_joint": -1}, "weight_joint"),  # a joint index: 0 <= weight_joint < n
@@ -61,6 +62,14 @@ def test_bad_parameter_gives_one_line_reason(wam, values, word):
         ControllerConfig.from_params(values, wam)
     msg = str(exc.value)
     assert word in msg and "\n" not in msg
+
+
+def test_decision_parallel_is_a_parameter_and_off_by_default(wam, monkeypatch):
+    from cts_ros.controller.worker import PARALLEL_ENV, decision_parallel
+
+    monkeypatch.delenv(PARALLEL_ENV, raising=False)
+    assert decision_parallel(ControllerConfig.from_params({}, wam)[0]) is False
+    assert decision_parallel(ControllerConfig.from_params({"decision_parallel": True}, wam)[0]) is True
 
 
 def test_max_joint_velocity_per_joint_or_one_for_all(wam):
