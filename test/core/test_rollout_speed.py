@@ -125,7 +125,8 @@ def test_memoized_behaviour_1_gives_the_same_run(name):
         res = run(pl, sc.q0, sc.tolerance, world=sc.world(pl.p.dt))
         out.append((res, pl.memo_hits))
     (a, _), (b, hits) = out
-    assert np.array_equal(a.q, b.q) and np.array_equal(a.gamma_h, b.gamma_h) and np.array_equal(a.w1, b.w1, equal_nan=True)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.gamma_h, b.gamma_h)
+    assert np.array_equal(a.w1, b.w1, equal_nan=True)
     assert a.self_motion == b.self_motion and a.success == b.success
     if sc.world() is None:
         assert hits >= 1
