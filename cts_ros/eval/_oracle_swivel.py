@@ -155,3 +155,127 @@ class SwivelIK:
             if np.abs(q - seed).max() > 1.0:
                 return None
         return None
+
+
+class SelfMotionCurves:
+    """The self-motion curves of the WAM's task poses, traced in joint space (not by the swivel angle).
+
+    The set of configurations with a given tip pose is, for redundancy 1, a union of closed curves in joint
+    space. Near the wrist singularity (joint 6 near 0) the swivel angle is a poor parameter of them: joints 5 and
+    7 turn by up to pi while the swivel changes by a fraction of a degree, so a swivel grid misses the
+    configurations there and its Newton solves jump between the wrist's two branches. ``trace`` instead walks a
+    curve by its own tangent (the Jacobian's null space) in steps of at most ``spacing`` in every joint, so
+    neighbouring samples are always close in joint space, whatever the swivel does.
+
+    Args:
+        robot: the WAM.
+
+    Raises:
+        ScenarioError: the robot is not one this applies to.
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        why = not_applicable(robot)
+        if why:
+            raise ScenarioError(why)
+        self.robot = robot
+        self._e = np.empty(6)
+
+    def _error_jacobian(self, pose: pin.SE3, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pose error (as SwivelIK.solve has it) and the tip's 6 x n Jacobian at q."""
+        r = self.robot
+        model, data = r.model, r.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, r.tip_id)
+        tip = data.oMf[r.tip_id]
+        e = self._e
+        e[:3] = pose.translation - tip.translation
+        e[3:] = pin.log3(pose.rotation @ tip.rotation.T)
+        return e, pin.getFrameJacobian(model, data, r.tip_id, _LWA)
+
+    def project(self, pose: pin.SE3, q: np.ndarray, target: np.ndarray | None = None, iters: int = 20,
+                tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """A configuration with tip pose ``pose`` near q: minimum-norm Gauss-Newton steps from q.
+
+        Args:
+            pose: the tip pose.
+            q: the start (near the curve).
+            target: if given, the first step also moves along the curve towards it (its null-space part), so
+                the result is near the point of the curve closest to ``target``.
+            iters: the most steps.
+            tol: converged once the squared pose error is below this.
+
+        Returns:
+            (configuration, the tip Jacobian there), or (None, None) if it did not converge or moved a joint
+            by more than a radian (another branch).
+        """
+        q0 = np.asarray(q, dtype=float)
+        q = q0.copy()
+        for it in range(iters):
+            e, J = self._error_jacobian(pose, q)
+            if float(e @ e) < tol:
+                return q, J
+            try:
+                y = np.linalg.solve(J @ J.T, e)
+                dq = J.T @ y
+                if target is not None and it == 0:
+                    d = target - q
+                    dq += d - J.T @ np.linalg.solve(J @ J.T, J @ d)
+            except np.linalg.LinAlgError:
+                return None, None
+            step = float(np.abs(dq).max())
+            if step > 0.5:
+                dq *= 0.5 / step
+            q += dq
+            if np.abs(q - q0).max() > 1.0:
+                return None, None
+        return None, None
+
+    def trace(self, pose: pin.SE3, q_start: np.ndarray, spacing: float, max_samples: int = 4000,
+              ) -> tuple[list[np.ndarray], bool]:
+        """Samples of the curve through q_start (which has the pose), both ways from it, at most ``spacing``
+        apart in every joint, until the curve closes or leaves the joint limits (the first sample beyond them
+        is kept, so the caller sees where the arc ends).
+
+        Args:
+            pose: the tip pose.
+            q_start: a configuration with that pose.
+            spacing: the largest joint change between neighbouring samples (rad).
+            max_samples: a bound on the samples of one trace.
+
+        Returns:
+            (samples, q_start first; stalled: the walk stopped at a point it could not pass, a singular point
+            of the curve, rather than at a limit or the closure).
+        """
+        r = self.robot
+        lo, hi = r.lower, r.upper
+        out = [np.array(q_start, dtype=float)]
+        _, J = self._error_jacobian(pose, out[0])
+        n0 = np.linalg.svd(J)[2][-1]
+        stalled = False
+        closed = False
+        for sgn in (1.0, -1.0):
+            if closed:
+                break
+            q, n_prev, step, count = out[0], sgn * n0, spacing, 0
+            while len(out) < max_samples:
+                n = n_prev if count == 0 else np.linalg.svd(J)[2][-1]
+                if n @ n_prev < 0:
+                    n = -n
+                qn, Jn = self.project(pose, q + step * n / np.abs(n).max())
+                if qn is None or np.abs(qn - q).max() > 1.5 * spacing:
+                    step *= 0.5
+                    if step < spacing / 64:
+                        stalled = True
+                        break
+                    continue
+                out.append(qn)
+                q, J, n_prev, count = qn, Jn, n, count + 1
+                step = min(2.0 * step, spacing)
+                if np.any(q < lo) or np.any(q > hi):
+                    break
+                if count > 2 and np.abs(q - out[0]).max() < 0.75 * spacing:
+                    closed = True
+                    break
+            _, J = self._error_jacobian(pose, out[0])
+        return out, stalled

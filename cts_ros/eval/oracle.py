@@ -33,7 +33,7 @@ import numpy as np
 from ..core.results import RunResult
 from ..core.scenario import Scenario
 from ._oracle_replay import POSITION_SLACK, evaluate_path, scenario_field, step_limit
-from ._oracle_swivel import SwivelIK, not_applicable
+from ._oracle_swivel import SelfMotionCurves, SwivelIK, not_applicable
 
 SWEPT_TOL = 1e-6  # the swept test's contact tolerance: a sample at H* <= margin + this is in contact
 
@@ -42,9 +42,10 @@ SWEPT_TOL = 1e-6  # the swept test's contact tolerance: a sample at H* <= margin
 class OracleParams:
     """The oracle's resolution and budgets."""
 
-    bins: int = 180  # swivel samples per full turn (2 degrees)
+    spacing: float = 0.04  # rad: the most any joint changes between neighbouring samples of a self-motion curve
     stride: int = 50  # steps between layers
-    velocity_slack: float = 0.9  # fraction of the velocity limit a layer-to-layer move may use
+    velocity_slack: float = 0.95  # fraction of the velocity limit a layer-to-layer move may use
+    max_samples: int = 4000  # per layer: a bound on the tracing
     max_repairs: int = 200  # dense segments that may fail (and be blocked) before the search gives up
     clearance_soft: float = 0.05  # m: samples nearer than this above the margin cost extra (prefer clear paths)
     clearance_weight: float = 1.0  # that cost at contact, per layer (a layer's motion costs up to n)
@@ -61,8 +62,8 @@ class OracleResult:
     swivel: np.ndarray | None = None  # (T+1,) the path's swivel angle per step (rad, unwrapped)
     run: RunResult | None = None  # the path judged by evaluate_path
     layers: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # the layers' steps
-    # (layers, bins): samples found within the joint limits and clear; False also where not checked (out of the
-    # search's reach, or layers after the one where it stopped)
+    # (layers, most samples of a layer): samples found within the joint limits and clear; False also where not
+    # checked (out of the search's reach, or layers after the one where it stopped) and past a layer's samples
     free: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     repairs: int = 0
     seconds: float = 0.0
@@ -101,7 +102,7 @@ def oracle_applicable(sc: Scenario) -> str:
 
 
 class _Search:
-    """One scenario's grid, dynamic program and dense segments."""
+    """One scenario's layers of self-motion samples, dynamic program and dense segments."""
 
     def __init__(self, sc: Scenario, p: OracleParams) -> None:
         self.sc, self.p = sc, p
@@ -109,27 +110,24 @@ class _Search:
         self.traj = sc.trajectory()
         N = self.traj.steps
         self.layers = np.unique(np.r_[np.arange(0, N, max(1, p.stride)), N])
-        self.ik = SwivelIK(self.robot, [self.traj.reference(int(t)) for t in self.layers])
+        self.curves = SelfMotionCurves(self.robot)  # raises ScenarioError when not applicable
         self.field = scenario_field(sc)
         self.step_bound = step_limit(sc)
         self.margin = sc.params.collision_margin
-        B = p.bins
-        self.delta = 2 * np.pi / B
-        self.offsets = np.where(np.arange(B) <= B // 2, np.arange(B), np.arange(B) - B)  # signed bin offsets
-        self.phi0 = self.ik.swivel(sc.q0, self.traj.reference(0))
-        self.phis = self.phi0 + self.offsets * self.delta
-        L, n = len(self.layers), self.robot.n
-        self.Q = np.full((L, B, n), np.nan)
-        self.free = np.zeros((L, B), dtype=bool)
-        self.node_cost = np.zeros((L, B))
+        L = len(self.layers)
+        n = self.robot.n
+        self.Q: list[np.ndarray] = [np.zeros((0, n))] * L  # per layer: (samples, n)
+        self.free: list[np.ndarray] = [np.zeros(0, dtype=bool)] * L
+        self.checked: list[np.ndarray] = [np.zeros(0, dtype=bool)] * L
+        self.node_cost: list[np.ndarray] = [np.zeros(0)] * L
+        self.cost: list[np.ndarray] = [np.zeros(0)] * L
+        self.parent: list[np.ndarray] = [np.zeros(0, dtype=int)] * L
         self.sampled = np.zeros(L, dtype=bool)
-        self.checked = np.zeros((L, B), dtype=bool)
-        self.cost = np.full((L, B), np.inf)
-        self.parent = np.full((L, B), -1, dtype=int)
+        self.stalls: list[int] = []  # steps at which a curve's trace stopped at a point it could not pass
         self.blocked: set[tuple[int, int, int]] = set()
         self.dense: dict[tuple[int, int, int], np.ndarray | None] = {}
 
-    # --- the grid -----------------------------------------------------------------------------------
+    # --- the samples ----------------------------------------------------------------------------------
     def _clearance(self, q: np.ndarray) -> float:
         """H* - margin at q, or -inf outside the joint limits."""
         r = self.robot
@@ -138,107 +136,116 @@ class _Search:
         return self.field.hstar(q) - self.margin
 
     def sample(self, k: int) -> None:
-        """Layer k's swivel samples (Newton from layer k-1's, or at layer 0 around the circle from q0)."""
+        """Layer k's samples: the self-motion curves of its pose through the reachable samples of layer k-1
+        (layer 0: the curve through q0, q0 its sample 0), each traced once."""
         if self.sampled[k]:
             return
-        B = self.p.bins
         pose = self.traj.reference(int(self.layers[k]))
-        basis = self.ik.frame(pose)
+        h = self.p.spacing
         if k == 0:
-            self.Q[0, 0] = self.sc.q0
-            for order in (range(1, B // 2 + 1), range(B - 1, B // 2, -1)):  # +phi, then -phi, around from q0
-                seed = self.sc.q0
-                for i in order:
-                    q = self.ik.solve(pose, self.phis[i], seed, basis=basis)
-                    if q is not None:
-                        self.Q[0, i] = seed = q
+            seeds = [self.sc.q0]
         else:
-            self.sample(k - 1)
-            for i in range(B):
-                if np.isfinite(self.Q[k - 1, i, 0]):
-                    q = self.ik.solve(pose, self.phis[i], self.Q[k - 1, i], basis=basis)
-                    if q is not None:
-                        self.Q[k, i] = q
-            # a bin lost (Newton failed here or before, e.g. near a singularity) is sought again from a solved
-            # neighbour of this layer, both ways round
-            for order in (range(B), range(B - 1, -1, -1)):
-                for i in order:
-                    nb = (i - 1) % B if order.step == 1 else (i + 1) % B
-                    if not np.isfinite(self.Q[k, i, 0]) and np.isfinite(self.Q[k, nb, 0]):
-                        q = self.ik.solve(pose, self.phis[i], self.Q[k, nb], basis=basis)
-                        if q is not None:
-                            self.Q[k, i] = q
+            reach = np.nonzero(np.isfinite(self.cost[k - 1]))[0]
+            seeds = list(self.Q[k - 1][reach[np.argsort(self.cost[k - 1][reach])]])
+        nodes = np.zeros((0, self.robot.n))
+        cover = 0.5 * self.p.stride * float(self.step_bound.min())  # a seed this near a sample is on its curve
+        for seed in seeds:
+            if len(nodes) and np.abs(nodes - seed).max(axis=1).min() <= cover:
+                continue
+            q = seed if k == 0 else self.curves.project(pose, seed)[0]
+            if q is None or (len(nodes) and np.abs(nodes - q).max(axis=1).min() <= h):
+                continue
+            arc, stalled = self.curves.trace(pose, q, h, self.p.max_samples)
+            if stalled:
+                self.stalls.append(int(self.layers[k]))
+            nodes = np.vstack([nodes, np.array(arc)])
+            if len(nodes) >= self.p.max_samples:
+                break
+        m = len(nodes)
+        self.Q[k] = nodes
+        self.free[k] = np.zeros(m, dtype=bool)
+        self.checked[k] = np.zeros(m, dtype=bool)
+        self.node_cost[k] = np.zeros(m)
+        self.cost[k] = np.full(m, np.inf)
+        self.parent[k] = np.full(m, -1, dtype=int)
         self.sampled[k] = True
 
-    def check(self, k: int, bins) -> None:
-        """Mark layer k's samples ``bins`` free or not (once each): only samples the search can reach are checked."""
+    def check(self, k: int, idx) -> None:
+        """Mark layer k's samples ``idx`` free or not (once each): only samples the search can reach are checked."""
         soft = self.p.clearance_soft
-        for i in bins:
-            if self.checked[k, i]:
+        for i in idx:
+            if self.checked[k][i]:
                 continue
-            c = self._clearance(self.Q[k, i]) if np.isfinite(self.Q[k, i, 0]) else -np.inf
-            self.free[k, i] = c > SWEPT_TOL
+            c = self._clearance(self.Q[k][i])
+            self.free[k][i] = c > SWEPT_TOL
             # prefer samples away from the obstacles: the dense steps between two samples that graze an obstacle
             # are the ones that fail the swept test
-            self.node_cost[k, i] = self.p.clearance_weight * max(0.0, 1.0 - c / soft) ** 2 if c > 0 else 0.0
-            self.checked[k, i] = True
+            self.node_cost[k][i] = self.p.clearance_weight * max(0.0, 1.0 - c / soft) ** 2 if c > 0 else 0.0
+            self.checked[k][i] = True
 
     # --- the dynamic program ------------------------------------------------------------------------
     def propagate(self, k0: int) -> int:
         """Costs and parents of layers k0.. from layer k0-1's; returns the last layer with a reachable sample."""
         for k in range(k0, len(self.layers)):
             self.sample(k)
-            bound = self.p.velocity_slack * (self.layers[k] - self.layers[k - 1]) * self.step_bound
-            with np.errstate(invalid="ignore"):
-                D = np.abs(self.Q[k][None, :, :] - self.Q[k - 1][:, None, :]) / bound  # (from, to, joint)
+            m = len(self.Q[k])
+            self.cost[k] = np.full(m, np.inf)
+            self.parent[k] = np.full(m, -1, dtype=int)
+            src = np.nonzero(np.isfinite(self.cost[k - 1]))[0]
+            if m and len(src):
+                bound = self.p.velocity_slack * (self.layers[k] - self.layers[k - 1]) * self.step_bound
+                D = np.abs(self.Q[k][None, :, :] - self.Q[k - 1][src][:, None, :]) / bound  # (from, to, joint)
                 ok = np.all(D <= 1.0, axis=2)
-            ok &= np.isfinite(self.cost[k - 1])[:, None]
-            self.check(k, np.nonzero(ok.any(axis=0))[0].tolist())
-            ok &= self.free[k][None, :]
-            for (kb, i, j) in self.blocked:
-                if kb == k - 1:
-                    ok[i, j] = False
-            edge = np.where(ok, (D ** 2).sum(axis=2), 0.0) + self.node_cost[k][None, :]
-            tot = np.where(ok, self.cost[k - 1][:, None] + edge, np.inf)
-            self.parent[k] = np.argmin(tot, axis=0)
-            self.cost[k] = tot[self.parent[k], np.arange(self.p.bins)]
+                self.check(k, np.nonzero(ok.any(axis=0))[0].tolist())
+                ok &= self.free[k][None, :]
+                for (kb, i, j) in self.blocked:
+                    if kb == k - 1:
+                        r = np.searchsorted(src, i)
+                        if r < len(src) and src[r] == i:
+                            ok[r, j] = False
+                edge = np.where(ok, (D ** 2).sum(axis=2), 0.0) + self.node_cost[k][None, :]
+                tot = np.where(ok, self.cost[k - 1][src][:, None] + edge, np.inf)
+                best = np.argmin(tot, axis=0)
+                self.parent[k] = src[best]
+                self.cost[k] = tot[best, np.arange(m)]
             if not np.isfinite(self.cost[k]).any():
-                self.cost[k + 1:] = np.inf
+                for j in range(k + 1, len(self.layers)):
+                    self.cost[j] = np.full(len(self.Q[j]), np.inf)
                 return k - 1
         return len(self.layers) - 1
 
     def backtrack(self) -> list[int]:
         L = len(self.layers)
         j = int(np.argmin(self.cost[L - 1]))
-        bins = [j]
+        idx = [j]
         for k in range(L - 1, 0, -1):
-            j = int(self.parent[k, j])
-            bins.append(j)
-        return bins[::-1]
+            j = int(self.parent[k][j])
+            idx.append(j)
+        return idx[::-1]
 
     # --- dense segments -----------------------------------------------------------------------------
-    def _turn(self, i: int, j: int) -> float:
-        """The swivel change from bin i to bin j the short way round (bins B/2 and B/2 + 1 are neighbours)."""
-        d = self.phis[j] - self.phis[i]
-        return float((d + np.pi) % (2 * np.pi) - np.pi)
-
     def segment(self, k: int, i: int, j: int) -> np.ndarray | None:
         """Steps layers[k]+1 .. layers[k+1] from sample (k, i) to sample (k+1, j), each checked; None if one fails.
 
-        The segment starts at the sample and ends exactly on the next one (its last step goes to that sample,
-        checked like the others: a jump to another branch fails the velocity test), so segments join into a path.
+        Each step is the configuration with that step's reference pose nearest the straight joint-space line
+        between the two samples (Gauss-Newton from the step before); the last step goes to the next sample
+        itself, checked like the others, so segments join into a path.
         """
         key = (k, i, j)
         if key in self.dense:
             return self.dense[key]
         a, b = int(self.layers[k]), int(self.layers[k + 1])
         out = np.empty((b - a, self.robot.n))
-        q = self.Q[k, i]
+        qa, qb = self.Q[k][i], self.Q[k + 1][j]
+        inc = (qb - qa) / (b - a)
+        q = qa
         h = self.field.hstar(q)
         r = self.robot
         for s, t in enumerate(range(a + 1, b + 1)):
-            phi = self.phis[i] + self._turn(i, j) * (t - a) / (b - a)
-            qn = self.Q[k + 1, j] if t == b else self.ik.solve(self.traj.reference(t), phi, q)
+            if t == b:
+                qn = qb
+            else:
+                qn = self.curves.project(self.traj.reference(t), q + inc, target=qa + inc * (t - a))[0]
             ok = qn is not None and not (np.any(qn < r.lower - POSITION_SLACK) or np.any(qn > r.upper + POSITION_SLACK)
                                          or np.any(np.abs(qn - q) > self.step_bound))
             if ok:
@@ -251,50 +258,57 @@ class _Search:
         self.dense[key] = out
         return out
 
-    def search(self) -> tuple[np.ndarray | None, np.ndarray | None, str, bool, int]:
-        """(path, swivel per step, reason, certain, repairs)."""
+    def search(self) -> tuple[np.ndarray | None, str, bool, int]:
+        """(path, reason, certain, repairs)."""
         self.sample(0)
         self.check(0, [0])
-        if not self.free[0, 0]:
-            return None, None, "the start configuration is in collision or outside the joint limits", True, 0
-        self.cost[0, 0] = 0.0
+        if not self.free[0][0]:
+            return None, "the start configuration is in collision or outside the joint limits", True, 0
+        self.cost[0][0] = 0.0
         last = self.propagate(1)
         repairs = 0
         while True:
             if last < len(self.layers) - 1:
-                return None, None, self._why(last, repairs), True, repairs
-            bins = self.backtrack()
-            parts, phis = [self.sc.q0[None, :]], [np.array([self.phi0])]
+                return None, self._why(last, repairs), not self.stalls, repairs
+            idx = self.backtrack()
+            parts = [self.sc.q0[None, :]]
             failed = None
             for k in range(len(self.layers) - 1):
-                seg = self.segment(k, bins[k], bins[k + 1])
+                seg = self.segment(k, idx[k], idx[k + 1])
                 if seg is None:
                     failed = k
                     break
-                a, b = int(self.layers[k]), int(self.layers[k + 1])
-                i, j = bins[k], bins[k + 1]
-                phis.append(self.phis[i] + self._turn(i, j) * np.arange(1, b - a + 1) / (b - a))
                 parts.append(seg)
             if failed is None:
-                return np.vstack(parts), np.concatenate(phis), f"path found ({repairs} segment repairs)", True, \
-                    repairs
+                return np.vstack(parts), f"path found ({repairs} segment repairs)", True, repairs
             if repairs >= self.p.max_repairs:
-                return None, None, (f"undecided: {repairs} dense segments failed the step checks (raise "
-                                    f"max_repairs or refine the grid)"), False, repairs
+                return None, (f"undecided: {repairs} dense segments failed the step checks (raise "
+                              f"max_repairs or refine the grid)"), False, repairs
             repairs += 1
-            self.blocked.add((failed, bins[failed], bins[failed + 1]))
+            self.blocked.add((failed, idx[failed], idx[failed + 1]))
             last = self.propagate(failed + 1)
 
     def _why(self, last: int, repairs: int) -> str:
         k = last + 1
         t = int(self.layers[k])
-        self.check(k, range(self.p.bins))  # the whole layer, for the reason
+        m = len(self.Q[k])
+        self.check(k, range(m))  # the whole layer, for the reason
         blocked = f" ({repairs} segments blocked by the dense step checks)" if repairs else ""
+        stalls = (f"; undecided: the trace of a self-motion curve stopped at a singular point at step "
+                  f"{self.stalls[0]}" if self.stalls else "")
         if not self.free[k].any():
             return (f"infeasible: no collision-free configuration within the joint limits at step {t} on any of the "
-                    f"{self.p.bins} swivel samples{blocked}")
-        return (f"infeasible: no swivel path within the velocity limits reaches step {t} from the start "
-                f"({int(self.free[k].sum())} of {self.p.bins} samples there are free){blocked}")
+                    f"{m} samples of the self-motion curves there{blocked}{stalls}")
+        return (f"infeasible: no path within the velocity limits reaches step {t} from the start "
+                f"({int(self.free[k].sum())} of {m} samples there are free){blocked}{stalls}")
+
+    def padded_free(self) -> np.ndarray:
+        """(layers, most samples in a layer) free flags, False past a layer's own samples."""
+        m = max((len(f) for f in self.free), default=0)
+        out = np.zeros((len(self.layers), m), dtype=bool)
+        for k, f in enumerate(self.free):
+            out[k, :len(f)] = f
+        return out
 
 
 def oracle(sc: Scenario, params: OracleParams | None = None) -> OracleResult:
@@ -315,21 +329,24 @@ def oracle(sc: Scenario, params: OracleParams | None = None) -> OracleResult:
     t0 = time.perf_counter()
     p = params or OracleParams()
     s = _Search(sc, p)  # raises ScenarioError when not applicable
-    path, swivel, reason, certain, repairs = s.search()
-    res = None
+    path, reason, certain, repairs = s.search()
+    res = swivel = None
     feasible = path is not None
     if feasible:
         res = evaluate_path(sc, path, "oracle", s.field)
         if not res.success:  # the dense checks should have caught it: a disagreement is a bug, say so
             feasible, reason = False, f"the path failed the final check: {res.failure_reason}"
             certain = False
-    return OracleResult(feasible, path if feasible else None, reason, certain, swivel if feasible else None, res,
-                        s.layers, s.free, repairs, time.perf_counter() - t0)
+        else:
+            ik = SwivelIK(sc.robot, [s.traj.reference(int(t)) for t in s.layers])
+            swivel = np.unwrap([ik.swivel(q, s.traj.reference(t)) for t, q in enumerate(path)])
+    return OracleResult(feasible, path if feasible else None, reason, certain, swivel, res,
+                        s.layers, s.padded_free(), repairs, time.perf_counter() - t0)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cts_ros.eval.oracle SCENARIO [--save FILE] [--bins B] [--stride S] [--json]``: the verdict, and the
-    path for ``cts_sim SCENARIO --replay FILE``. Exit status 0 feasible, 1 infeasible or undecided, 2 bad input."""
+    """``python -m cts_ros.eval.oracle SCENARIO [--save FILE] [--spacing H] [--stride S] [--json]``: the verdict, and
+    the path for ``cts_sim SCENARIO --replay FILE``. Exit status 0 feasible, 1 infeasible or undecided, 2 bad input."""
     import argparse
     import json
     import sys
@@ -340,7 +357,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cts_ros.eval.oracle", description=main.__doc__)
     ap.add_argument("scenario", help="bundled name or YAML path (a WAM pose task)")
     ap.add_argument("--save", type=Path, metavar="FILE", help="write the path (.npy or .npz) when feasible")
-    ap.add_argument("--bins", type=int, default=OracleParams.bins)
+    ap.add_argument("--spacing", type=float, default=OracleParams.spacing,
+                    help="rad between neighbouring samples of a self-motion curve")
     ap.add_argument("--stride", type=int, default=OracleParams.stride)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
@@ -349,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         sc = load_scenario(args.scenario)
-        res = oracle(sc, OracleParams(bins=args.bins, stride=args.stride))
+        res = oracle(sc, OracleParams(spacing=args.spacing, stride=args.stride))
     except (ScenarioError, ValueError) as exc:
         print(f"oracle: error: {exc}", file=sys.stderr)
         return 2
@@ -357,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
         res.save(args.save)
     out = {"scenario": sc.name, "feasible": res.feasible, "certain": res.certain, "reason": res.reason,
            "seconds": round(res.seconds, 3), "repairs": res.repairs, "layers": int(len(res.layers)),
-           "bins": args.bins, "free_fraction": float(res.free.mean()) if res.free.size else 0.0,
+           "spacing": args.spacing, "free_fraction": float(res.free.mean()) if res.free.size else 0.0,
            "min_clearance": res.run.min_clearance if res.run is not None else None,
            "saved": str(args.save) if args.save is not None and res.feasible else None}
     print(json.dumps(out) if args.json else
