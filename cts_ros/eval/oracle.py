@@ -123,7 +123,9 @@ class _Search:
         self.cost: list[np.ndarray] = [np.zeros(0)] * L
         self.parent: list[np.ndarray] = [np.zeros(0, dtype=int)] * L
         self.sampled = np.zeros(L, dtype=bool)
-        self.stalls: list[int] = []  # steps at which a curve's trace stopped at a point it could not pass
+        # where the sampling may have missed part of a curve (a trace stopped at a point it could not pass, or a
+        # layer hit max_samples): an infeasible verdict is then undecided
+        self.gaps: list[str] = []
         self.blocked: set[tuple[int, int, int]] = set()
         self.dense: dict[tuple[int, int, int], np.ndarray | None] = {}
 
@@ -157,9 +159,10 @@ class _Search:
                 continue
             arc, stalled = self.curves.trace(pose, q, h, self.p.max_samples)
             if stalled:
-                self.stalls.append(int(self.layers[k]))
+                self.gaps.append(f"a self-motion curve's trace stopped at a singular point at step {self.layers[k]}")
             nodes = np.vstack([nodes, np.array(arc)])
             if len(nodes) >= self.p.max_samples:
+                self.gaps.append(f"step {self.layers[k]} has more than max_samples = {self.p.max_samples} samples")
                 break
         m = len(nodes)
         self.Q[k] = nodes
@@ -269,7 +272,10 @@ class _Search:
         repairs = 0
         while True:
             if last < len(self.layers) - 1:
-                return None, self._why(last, repairs), not self.stalls, repairs
+                why = self._why(last, repairs)
+                if self.gaps:  # the sampling may have missed the way: not a verdict
+                    return None, f"undecided: {why}, but {self.gaps[0]}", False, repairs
+                return None, f"infeasible: {why}", True, repairs
             idx = self.backtrack()
             parts = [self.sc.q0[None, :]]
             failed = None
@@ -294,13 +300,11 @@ class _Search:
         m = len(self.Q[k])
         self.check(k, range(m))  # the whole layer, for the reason
         blocked = f" ({repairs} segments blocked by the dense step checks)" if repairs else ""
-        stalls = (f"; undecided: the trace of a self-motion curve stopped at a singular point at step "
-                  f"{self.stalls[0]}" if self.stalls else "")
         if not self.free[k].any():
-            return (f"infeasible: no collision-free configuration within the joint limits at step {t} on any of the "
-                    f"{m} samples of the self-motion curves there{blocked}{stalls}")
-        return (f"infeasible: no path within the velocity limits reaches step {t} from the start "
-                f"({int(self.free[k].sum())} of {m} samples there are free){blocked}{stalls}")
+            return (f"no collision-free configuration within the joint limits at step {t} on any of the {m} samples "
+                    f"of its self-motion curves{blocked}")
+        return (f"no path within the velocity limits reaches step {t} from the start ({int(self.free[k].sum())} of "
+                f"{m} samples there are free){blocked}")
 
     def padded_free(self) -> np.ndarray:
         """(layers, most samples in a layer) free flags, False past a layer's own samples."""

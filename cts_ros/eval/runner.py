@@ -113,7 +113,8 @@ def _oracle_record(case: Case, base: dict) -> dict:
     reason = str(getattr(r, "reason", ""))
     if "not applicable" in reason.lower():
         return {**base, "status": "n/a", "reason": reason}
-    return {**base, "status": "done", "feasible": bool(r.feasible), "reason": reason,
+    return {**base, "status": "done", "feasible": bool(r.feasible),
+            "certain": bool(getattr(r, "certain", True)), "reason": reason,
             "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0}
 
 

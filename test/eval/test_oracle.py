@@ -120,3 +120,18 @@ def test_replay_rejects_a_path_of_the_wrong_shape(tmp_path):
     np.save(tmp_path / "bad.npy", np.zeros((10, 4)))
     r = cts_sim("wam_one_pole", "--replay", str(tmp_path / "bad.npy"))
     assert r.returncode == 2 and "(T+1, 7)" in r.stderr
+
+
+def test_a_case_whose_path_crosses_the_wrist_singularity_is_feasible():
+    # seed 0, case 28: CTS, gradient projection with a threshold and pink solve it, with joint 6 passing through 0.
+    # The former 2-degree swivel grid called it infeasible: at the wrist singularity joints 5 and 7 turn by up to
+    # pi within a degree of swivel, and its per-bin Newton solves jumped to the wrist's other branch (beyond joint
+    # 7's limits). Traced in joint space, the self-motion curves keep the branch.
+    from cts_ros.eval.cases import generate_case
+
+    sc = generate_case(28, 0).scenario()
+    res = oracle(sc)
+    assert res.feasible and res.certain, res.reason
+    assert res.path.shape == (sc.steps + 1, 7) and np.array_equal(res.path[0], sc.q0)
+    again = evaluate_path(sc, res.path)
+    assert again.success and again.min_clearance > sc.params.collision_margin
