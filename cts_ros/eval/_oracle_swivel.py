@@ -8,6 +8,9 @@ the configuration with a given pose and swivel by Newton's method on the square 
 task Jacobian; 1 swivel row, from joint 4's Jacobian), from a nearby configuration: the neighbouring grid sample,
 so successive solves stay on the start's branch of the manifold. Joint limits are not imposed here (a
 configuration beyond them stays a valid sample of the manifold; the oracle marks it unusable).
+
+The oracle samples the manifold with ``SelfMotionCurves`` instead (traced in joint space, see there) and uses the
+swivel angle only to report its path's: near the wrist singularity a swivel grid is too coarse in joints 5 and 7.
 """
 from __future__ import annotations
 

@@ -1,31 +1,36 @@
 """A feasibility oracle for redundancy 1 (the WAM, pose task): does a collision-free path that does the task exist?
 
-The self-motion manifold of each step's tip pose is one-dimensional: the elbow's swivel about the shoulder-wrist
-line (``_oracle_swivel``). The oracle
+The configurations with a given tip pose form closed curves in joint space (the self-motion manifold, one
+dimension). The oracle
 
-1. samples the task at layers every ``stride`` steps (and at the last step), and each layer's manifold on a grid of
-   ``bins`` swivel angles spaced 2 pi / bins, starting at the start configuration's swivel: at layer 0 by Newton
-   continuation from q0 around the circle in both directions, at each later layer by Newton from the same bin of
-   the layer before (a short solve: the pose moves a few millimetres), so every sample stays on q0's branch;
+1. samples the task at layers every ``stride`` steps (and at the last step), and each layer's curves by tracing
+   them in joint space (``_oracle_swivel.SelfMotionCurves``: steps along the Jacobian's null space, each corrected
+   back onto the pose, at most ``spacing`` apart in every joint), both ways until a curve closes or leaves the
+   joint limits. Layer 0's curve is the one through q0 (q0 its sample 0); each later layer's are the curves
+   through the reachable samples of the layer before (projected onto the new pose), each traced once. The swivel
+   angle is not the parameter: near the wrist singularity (joint 6 through 0) joints 5 and 7 turn by up to pi
+   within a degree of swivel, and a swivel grid there loses the start's wrist branch;
 2. marks the samples within the joint limits and clear of every obstacle (H* above the collision margin);
-3. searches layers x bins by dynamic programming for a path from q0 whose every joint moves at most
-   ``velocity_slack`` x its velocity limit over each layer's steps (the slack leaves room for the dense path's
-   non-uniform speed), least total squared normalised joint motion first;
-4. makes the path dense: at every step between two layers, the configuration with that step's reference pose and
-   the swivel interpolated linearly, by Newton from the step before; each step is checked for the joint and
-   velocity limits and swept collision (the methods' conservative-advancement test). A segment that fails is
-   blocked and the search repeated (at most ``max_repairs`` times);
+3. searches layers x samples by dynamic programming for a path from q0 whose every joint moves at most
+   ``velocity_slack`` x its velocity limit over each layer's steps, least total squared normalised joint motion
+   first;
+4. makes the path dense: at every step between two layers, the configuration with that step's reference pose
+   nearest the straight joint-space line between the two samples (Gauss-Newton from the step before); each step
+   is checked for the joint and velocity limits and swept collision (the methods' conservative-advancement test).
+   A segment that fails is blocked and the search repeated (at most ``max_repairs`` times);
 5. judges the whole dense path with ``evaluate_path`` (the same code as ``cts_sim --replay``): swept test at every
    step, limits, task error within the scenario's tolerance.
 
-``feasible`` means a path passed step 5. ``feasible`` False with ``certain`` True means no path on the grid: at
-this resolution (bins, stride), no collision-free task-satisfying motion from q0 within the velocity limits exists.
-``certain`` False means the search ran out of repairs (undecided). See doc/eval-oracle.md.
+A search that finds no path is repeated at a finer resolution (``confirm``: half the spacing and stride, the
+whole velocity limit), which gives the verdict. ``feasible`` means a path passed step 5. ``feasible`` False with
+``certain`` True means no path at that resolution: no sampled motion from q0 stays on the task, clear of the
+obstacles and within the limits. ``certain`` False means undecided: repairs exhausted, a trace stopped at a
+singular point or hit ``max_samples``, or (a bug) the dense path failed step 5. See doc/eval-oracle.md.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +54,12 @@ class OracleParams:
     max_repairs: int = 200  # dense segments that may fail (and be blocked) before the search gives up
     clearance_soft: float = 0.05  # m: samples nearer than this above the margin cost extra (prefer clear paths)
     clearance_weight: float = 1.0  # that cost at contact, per layer (a layer's motion costs up to n)
+    # a verdict other than feasible is searched for again at a finer resolution, which gives the verdict: half the
+    # spacing, half the stride, the whole velocity limit between layers (the dense checks judge the steps)
+    confirm: bool = True
+    fine_spacing: float = 0.02
+    fine_stride: int = 25
+    fine_slack: float = 1.0
 
 
 @dataclass
@@ -58,7 +69,7 @@ class OracleResult:
     feasible: bool
     path: np.ndarray | None  # (T+1, n) joints, every step, when feasible
     reason: str
-    certain: bool = True  # False: undecided (repairs exhausted)
+    certain: bool = True  # False: undecided (see the module docstring)
     swivel: np.ndarray | None = None  # (T+1,) the path's swivel angle per step (rad, unwrapped)
     run: RunResult | None = None  # the path judged by evaluate_path
     layers: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # the layers' steps
@@ -332,20 +343,32 @@ def oracle(sc: Scenario, params: OracleParams | None = None) -> OracleResult:
     """
     t0 = time.perf_counter()
     p = params or OracleParams()
-    s = _Search(sc, p)  # raises ScenarioError when not applicable
+    s, path, reason, certain, repairs, res = _attempt(sc, p)  # raises ScenarioError when not applicable
+    if path is None and p.confirm:
+        fine = replace(p, spacing=p.fine_spacing, stride=p.fine_stride, velocity_slack=p.fine_slack, confirm=False)
+        s2, path, reason2, certain, repairs2, res = _attempt(sc, fine)
+        what = f"at spacing {fine.spacing:g} rad, stride {fine.stride}, slack {fine.velocity_slack:g}"
+        reason = f"{reason2} ({what}; at spacing {p.spacing:g} rad, stride {p.stride}: {reason})"
+        s, repairs = s2, repairs + repairs2
+    swivel = None
+    if path is not None:
+        ik = SwivelIK(sc.robot, [s.traj.reference(int(t)) for t in s.layers])
+        swivel = np.unwrap([ik.swivel(q, s.traj.reference(t)) for t, q in enumerate(path)])
+    return OracleResult(path is not None, path, reason, certain, swivel, res, s.layers, s.padded_free(), repairs,
+                        time.perf_counter() - t0)
+
+
+def _attempt(sc: Scenario, p: OracleParams) -> tuple[_Search, np.ndarray | None, str, bool, int, RunResult | None]:
+    """One search at p's resolution and the final check of its path: (search, path or None, reason, certain,
+    repairs, the path's run)."""
+    s = _Search(sc, p)
     path, reason, certain, repairs = s.search()
-    res = swivel = None
-    feasible = path is not None
-    if feasible:
+    res = None
+    if path is not None:
         res = evaluate_path(sc, path, "oracle", s.field)
         if not res.success:  # the dense checks should have caught it: a disagreement is a bug, say so
-            feasible, reason = False, f"the path failed the final check: {res.failure_reason}"
-            certain = False
-        else:
-            ik = SwivelIK(sc.robot, [s.traj.reference(int(t)) for t in s.layers])
-            swivel = np.unwrap([ik.swivel(q, s.traj.reference(t)) for t, q in enumerate(path)])
-    return OracleResult(feasible, path if feasible else None, reason, certain, swivel, res,
-                        s.layers, s.padded_free(), repairs, time.perf_counter() - t0)
+            path, reason, certain = None, f"undecided: the path failed the final check: {res.failure_reason}", False
+    return s, path, reason, certain, repairs, res
 
 
 def main(argv: list[str] | None = None) -> int:
