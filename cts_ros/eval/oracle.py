@@ -312,8 +312,8 @@ class _Search:
         self.check(k, range(m))  # the whole layer, for the reason
         blocked = f" ({repairs} segments blocked by the dense step checks)" if repairs else ""
         if not self.free[k].any():
-            return (f"no collision-free configuration within the joint limits at step {t} on any of the {m} samples "
-                    f"of its self-motion curves{blocked}")
+            return (f"no collision-free configuration within the joint limits at step {t} on the self-motion "
+                    f"curves the search reaches there ({m} samples){blocked}")
         return (f"no path within the velocity limits reaches step {t} from the start ({int(self.free[k].sum())} of "
                 f"{m} samples there are free){blocked}")
 
