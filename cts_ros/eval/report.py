@@ -26,8 +26,14 @@ COLUMNS = ["case", "method", "status", "trivial", "n_obstacles", "kinds", "lengt
 
 
 def _feasible(records: dict, cid: str) -> bool | None:
+    """The oracle's verdict: True (a path), False (none at its resolution), None (not run, or undecided: a
+    search that was not certain of its 'no path')."""
     r = records.get((cid, ORACLE))
-    return bool(r["feasible"]) if r and r.get("status") == "done" else None
+    if not r or r.get("status") != "done":
+        return None
+    if r["feasible"]:
+        return True
+    return False if r.get("certain", True) else None
 
 
 def rows(cases: list[Case], methods: list[str], records: dict) -> list[dict]:
@@ -164,7 +170,9 @@ def summarize(cases: list[Case], methods: list[str], records: dict) -> tuple[lis
         "non_trivial": sum(not c.trivial for c in cases),
         "by_obstacles": {str(k): sum(c.meta["n_obstacles"] == k for c in cases) for k in (1, 2, 3)},
         "oracle": {"status": dict(Counter(r.get("status") for r in oracle)), "feasible": len(feasible),
-                   "infeasible": sum(1 for r in oracle if r.get("status") == "done" and not r["feasible"]),
+                   "infeasible": sum(1 for c in cases if _feasible(records, c.id) is False),
+                   "undecided": sum(1 for r in oracle if r.get("status") == "done" and not r["feasible"]
+                                    and not r.get("certain", True)),
                    "reason": "; ".join(sorted({r.get("reason", "") for r in oracle
                                                if r.get("status") not in ("done", None)}))[:300]},
         "methods": summaries,
@@ -220,7 +228,8 @@ def markdown(summary: dict, methods: list[str]) -> str:
     s = summary
     lines = [f"# cts_eval results: {s['cases']} cases ({s['trivial']} trivial, {s['non_trivial']} non-trivial; "
              f"1/2/3 obstacles: {s['by_obstacles']['1']}/{s['by_obstacles']['2']}/{s['by_obstacles']['3']})", "",
-             f"Oracle: {s['oracle']['feasible']} feasible, {s['oracle']['infeasible']} infeasible "
+             f"Oracle: {s['oracle']['feasible']} feasible, {s['oracle']['infeasible']} infeasible, "
+             f"{s['oracle'].get('undecided', 0)} undecided "
              f"(status {s['oracle']['status']}{'; ' + s['oracle']['reason'] if s['oracle']['reason'] else ''}).",
              "", "| method | runs | success | trivial | non-trivial | 1 / 2 / 3 obstacles | completeness | "
              "min clearance p5 / median (m) | step median / p99 / mean (µs) | mean CPU s per case | failures |",

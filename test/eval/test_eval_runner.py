@@ -135,6 +135,10 @@ def test_completeness_counts_feasible_cases_and_flags_solved_infeasible_ones(sma
     assert s["methods"]["cts"]["completeness"] == 0.5
     assert s["methods"]["cts"]["solved_infeasible"] == s["solved_infeasible"] == [cases[2].id]
     assert s["oracle"]["feasible"] == 2 and s["oracle"]["infeasible"] == 1
+    # an undecided 'no path' (the search not certain of it) is no verdict: not infeasible, and not flagged
+    recs[(cases[2].id, ORACLE)]["certain"] = False
+    _, s = summarize(cases, ["cts"], recs)
+    assert s["oracle"]["infeasible"] == 0 and s["oracle"]["undecided"] == 1 and s["solved_infeasible"] == []
 
 
 def test_sweep_variants_are_tabled_by_knob_and_kept_out_of_the_per_case_lists(small_run):
