@@ -67,12 +67,12 @@ class SimBus(can.BusABC):
         """
         if self._is_shutdown:
             raise can.CanOperationError("the simulated bus is shut down")
-        queue, order, to_message = self._due, self._order, pr.to_message   # seven replies a tick
-        for due, frame in self.sim.handle(pr.from_message(msg), self.clock(), is_extended=msg.is_extended_id,
-                                          is_remote=msg.is_remote_frame):
-            reply = to_message(frame)
-            reply.timestamp = due
-            _heappush(queue, (due, next(order), reply))
+        replies = self.sim.handle(pr.from_message(msg), self.clock(), is_extended=msg.is_extended_id,
+                                  is_remote=msg.is_remote_frame)
+        if replies:
+            queue, order, to_message = self._due, self._order, pr.to_message   # seven replies a tick
+            for due, frame in replies:
+                _heappush(queue, (due, next(order), to_message(frame, due)))
 
     def deliver(self, msg: can.Message) -> None:
         """Fault injection: a frame the host receives now as if it came off the bus (e.g. an error frame).

@@ -168,7 +168,7 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
     def _send(self, frame: pr.Frame) -> None:
         """Send one frame."""
         try:
-            self.bus.send(pr.to_message(frame), timeout=0.01)
+            self.bus.send(pr.to_message(frame), 0.01)     # timeout, positional: any python-can bus takes it so
         except _can_errors() as e:
             self.bus_state = f"send error: {e}"
             raise
@@ -372,7 +372,7 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
                 if remaining < 0.0:
                     remaining = 0.0
             try:
-                msg = recv(timeout=remaining)
+                msg = recv(remaining)     # the timeout
             except Exception as e:  # noqa: BLE001 - python-can's CanError family, OSError
                 self.bus_state = f"receive error: {e}"
                 if self.running:

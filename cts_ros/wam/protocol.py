@@ -9,6 +9,7 @@ valid host frame looks like beyond decoding is :mod:`cts_ros.wam.validation`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import index as _index
 from typing import NamedTuple, Optional, Sequence
 
 from ..errors import ProtocolError
@@ -275,10 +276,10 @@ def encode_22bit(counts: int, header: int = 0x80) -> bytes:
     Raises:
         ValueError: ``header`` uses bits below 6.
     """
-    if header & 0x3F:
+    if header & 0x3F or not 0 <= header <= 0xFF:
         raise ValueError("header may only use bits 7-6")
-    raw = counts & 0x3FFFFF
-    return bytes([header | (raw >> 16), (raw >> 8) & 0xFF, raw & 0xFF])
+    # header in byte 0's top bits, the 22-bit field below: three bytes big-endian (seven replies a tick)
+    return _index(header << 16 | counts & 0x3FFFFF).to_bytes(3, "big")
 
 
 def decode_22bit(b: bytes) -> int:
@@ -305,10 +306,9 @@ def encode_position(counts: int, secondary: Optional[int] = None, header: int = 
     Returns:
         The payload.
     """
-    out = encode_22bit(counts, header)
-    if secondary is not None:
-        out += encode_22bit(secondary, header)
-    return out
+    if secondary is None:
+        return encode_22bit(counts, header)
+    return encode_22bit(counts, header) + encode_22bit(secondary, header)
 
 
 def decode_position(data: bytes) -> tuple[int, Optional[int]]:
@@ -464,14 +464,22 @@ def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Seque
 _Message = None   # can.Message, imported on first use: the codec itself does not need python-can
 
 
-def to_message(frame: Frame):
-    """Returns ``frame`` as a ``can.Message`` (standard ID, data frame)."""
+def to_message(frame: Frame, timestamp: float = 0.0):
+    """Returns ``frame`` as a ``can.Message`` (standard ID, data frame).
+
+    Args:
+        frame: the frame.
+        timestamp: the message's ``timestamp``.
+    """
     global _Message
     if _Message is None:
         import can
 
         _Message = can.Message
-    return _Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
+    data = bytearray(frame.data)
+    # python-can 4's positional order (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
+    # channel, dlc, data): half the cost of the keyword call, ten frames a tick; a bytearray is taken as it is
+    return _Message(timestamp, frame.arbitration_id, False, False, False, None, len(data), data)
 
 
 def from_message(msg) -> Frame:

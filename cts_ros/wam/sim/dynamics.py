@@ -19,7 +19,8 @@ from .. import arm
 from ..properties import STAT_READY
 from ..protocol import MODE_TORQUE
 
-_add_reduce = np.add.reduce     # ndarray.sum's own kernel (same pairwise sum), called directly in _step
+_array = np.array
+_JOINTS = range(arm.DOF)
 
 if TYPE_CHECKING:
     from .devices import SimPuck
@@ -113,17 +114,49 @@ class ArmDynamics:
         """
         with self.lock:
             dt = self.params.sim_dt
-            inputs = None
-            while self.t + dt <= t + 1e-12:
-                # the pucks' state changes only when a frame arrives (never inside this loop) or a timer fires
-                if inputs is None:
-                    inputs = self._motor_inputs()
-                self._step(dt, inputs)
-                self.t += dt
-                if self._timers():
-                    inputs = None
+            if self.t + dt <= t + 1e-12:
+                self._integrate(t, dt)
             if t > self.t:   # keep the clock exact; the remainder is integrated on the next call
                 self._timers(t)
+
+    def _integrate(self, t: float, dt: float) -> None:
+        """advance_to's steps: :meth:`_step` for every ``dt`` up to ``t``, the timers after each, with the state
+        kept as Python floats from one step to the next (nothing else touches it meanwhile: the lock is held)."""
+        aba, model, data, tanh, isfinite = self._aba, self.model, self.data, math.tanh, math.isfinite
+        inv_eps, visc, coul = self._inv_eps, self._visc_l, self._coul_l
+        up, lo, gt, lt = self._upper_l, self._lower_l, operator.gt, operator.lt
+        v, q = self.v, self.q
+        vl, ql = v.tolist(), q.tolist()
+        inputs = None
+        while self.t + dt <= t + 1e-12:
+            # the pucks' state changes only when a frame arrives (never inside this loop) or a timer fires
+            if inputs is None:
+                inputs = self._motor_inputs()
+                tau_m, brake, tau_ml = inputs
+                self.applied_joint_torque = tau_m
+            # one _step, written out: the same operations in the same order
+            tau = [tm - c * x - k * tanh(x * inv_eps) for tm, c, k, x in zip(tau_ml, visc, coul, vl)]
+            if brake is not None:
+                tau = [tj - b for tj, b in zip(tau, (brake @ v).tolist())]
+            if any(map(gt, ql, up)) or any(map(lt, ql, lo)):    # (the arm at rest lies on J2's stop)
+                k, d = self._stop_k_l, self._stop_d_l
+                for j in _JOINTS:
+                    qj = ql[j]
+                    if qj > up[j]:
+                        vj = vl[j]
+                        tau[j] -= k[j] * (qj - up[j]) + d[j] * (0.0 if vj < 0.0 else vj)     # max(vj, 0.0)
+                    elif qj < lo[j]:
+                        vj = vl[j]
+                        tau[j] -= k[j] * (qj - lo[j]) + d[j] * (0.0 if vj > 0.0 else vj)     # min(vj, 0.0)
+            a = aba(model, data, q, v, _array(tau)).tolist()
+            vl = [x + dt * y for x, y in zip(vl, a)]
+            ql = [x + dt * y for x, y in zip(ql, vl)]
+            self.v, self.q = v, q = _array(vl), _array(ql)
+            if not isfinite(sum(vl) + sum(ql)):
+                raise FloatingPointError("the simulated arm diverged: reduce sim_dt")
+            self.t += dt
+            if self._timers():
+                inputs = None
 
     def skip_to(self, t: float) -> None:
         """Jump the clock to t without integrating (the arm freezes): used when a slow host falls behind.
@@ -138,10 +171,14 @@ class ArmDynamics:
                 self._last_points = None
 
     def _cts(self) -> np.ndarray:
-        key = tuple([p.props["CTS"] for p in self.pucks.values()])
+        key = self._cts_list()
         if key != self._cts_key:         # CTS is an EEPROM constant: built once (again only if a set changed it)
             self._cts_key, self._cts_arr = key, np.array(key, dtype=float)
         return self._cts_arr
+
+    def _cts_list(self) -> list:
+        """The 7 pucks' CTS as they are now (ints), read fresh: a host's set may change one."""
+        return [p.props["CTS"] for p in self._puck_list]
 
     def motor_torque(self) -> np.ndarray:
         """Returns the motor torques the pucks apply now [N·m]: the packed command in TORQUE mode, clamped to MT."""
@@ -157,17 +194,20 @@ class ArmDynamics:
         torque as a list) as the pucks are now: a puck in TORQUE mode applies its packed command clamped to MT; in
         IDLE/E-stop its motor windings brake resistively (§5 "Idle behaviour")."""
         tm = [0.0] * arm.DOF
-        braking = [0.0] * arm.DOF
-        for i, p in enumerate(self.pucks.values()):
+        braking = None
+        for i, p in enumerate(self._puck_list):
             props = p.props
             if p.powered and p.stat == STAT_READY and props["MODE"] == MODE_TORQUE:
                 mt = abs(props["MT"])
-                tm[i] = max(-mt, min(mt, p.torque_cmd)) / props["IPNM"]
+                c = p.torque_cmd
+                tm[i] = (-mt if c < -mt else mt if c > mt else c) / props["IPNM"]   # max(-mt, min(mt, c))
             else:
+                if braking is None:
+                    braking = [0.0] * arm.DOF
                 braking[i] = 1.0
         tau = self._j2mpT @ np.array(tm)
         brake = None
-        if any(braking):
+        if braking is not None:
             brake = self._j2mpT @ ((self._brake_m * np.array(braking))[:, None] * self.j2mp)
         return tau, brake, tau.tolist()     # the list: _step's float arithmetic, once for all substeps
 
@@ -175,7 +215,8 @@ class ArmDynamics:
         tau_m, brake, tau_ml = self._motor_inputs() if inputs is None else inputs
         self.applied_joint_torque = tau_m
         v, q = self.v, self.q
-        # the 7-element friction and stop terms in Python floats (cheaper than a dozen numpy calls); ABA in C++
+        # the 7-element friction, stop and Euler terms in Python floats (cheaper than a dozen numpy calls; a float64
+        # add or multiply rounds the same in either); ABA in C++
         vl, ql = v.tolist(), q.tolist()
         inv_eps, tanh = self._inv_eps, math.tanh
         tau = [t - c * x - k * tanh(x * inv_eps) for t, c, k, x in zip(tau_ml, self._visc_l, self._coul_l, vl)]
@@ -190,20 +231,22 @@ class ArmDynamics:
                     tau[j] -= k[j] * (qj - up[j]) + d[j] * max(vj, 0.0)
                 elif qj < lo[j]:
                     tau[j] -= k[j] * (qj - lo[j]) + d[j] * min(vj, 0.0)
-        a = self._aba(self.model, self.data, q, v, np.array(tau))
-        v = v + dt * a               # semi-implicit Euler: velocity first, then position with the new velocity
-        q = q + dt * v
-        self.v, self.q = v, q
-        # NaN or inf anywhere (inf - inf is NaN); np.add.reduce is ndarray.sum without its Python wrapper
-        if not math.isfinite(float(_add_reduce(v)) + float(_add_reduce(q))):
+        a = self._aba(self.model, self.data, q, v, _array(tau)).tolist()
+        # semi-implicit Euler: velocity first, then position with the new velocity (v + dt·a, q + dt·v elementwise)
+        vl = [x + dt * y for x, y in zip(vl, a)]
+        ql = [x + dt * y for x, y in zip(ql, vl)]
+        self.v, self.q = _array(vl), _array(ql)
+        # NaN or inf anywhere (inf - inf is NaN)
+        if not math.isfinite(sum(vl) + sum(ql)):
             raise FloatingPointError("the simulated arm diverged: reduce sim_dt")
 
     # ------------------------------------------------------------------ the encoders
 
     def _all_raw_counts(self) -> list[int]:
         """Each puck's motor encoder count now, before its offset: round(motor angle · CTS / 2π)."""
-        motor = self.j2mp @ self.q
-        return np.rint(motor * self._cts() / arm.TWO_PI).astype(int).tolist()
+        # per element in Python floats: the same product and quotient, and round() rounds half to even as np.rint
+        two_pi = arm.TWO_PI
+        return [round(m * c / two_pi) for m, c in zip((self.j2mp @ self.q).tolist(), self._cts_list())]
 
     def _raw_counts(self, p: SimPuck) -> int:
         raw = self._p_raw if self._p_raw is not None else self._all_raw_counts()

@@ -186,8 +186,9 @@ class SafetyModule:
         if not self._vel_frames:
             return
         # what the module overhears: counts, turned back into joint angles
-        raw = np.array(self._p_raw if self._p_raw is not None else self._all_raw_counts(), dtype=float)
-        q_seen = self._m2jp @ (arm.TWO_PI * raw / self._cts())
+        raw = self._p_raw if self._p_raw is not None else self._all_raw_counts()
+        two_pi = arm.TWO_PI    # 2π · counts / CTS per element in Python floats: the same products and quotients
+        q_seen = self._m2jp @ np.array([two_pi * r / c for r, c in zip(raw, self._cts_list())])
         self._pin.forwardKinematics(self.model, self.data, q_seen)
         oMi = self.data.oMi
         pts = [oMi[j].translation.tolist() for j in self._vel_frames]     # two points: plain floats

@@ -103,6 +103,14 @@ class Violation:
         return f"t={self.t:.4f} {self.frame.arbitration_id:03X}#{self.frame.data.hex().upper()}: {self.reason}"
 
 
+_UNSEEN = object()     # a get whose verdict is not kept yet
+_position_reply_frame = pr.position_reply
+
+
+def _reply_id(reply: tuple) -> int:
+    return reply[1][0]     # (due, Frame): the frame's arbitration ID
+
+
 # --------------------------------------------------------------------------- the simulated arm
 
 class SimWam(ArmDynamics, SafetyModule):
@@ -133,6 +141,7 @@ class SimWam(ArmDynamics, SafetyModule):
             raise ValueError("the WAM needs pucks 1..7")
         self.safety = SimSafety(safety or SafetySpec())
         self._devices = [*self.pucks.values(), self.safety]   # the motor pucks, then the safety module
+        self._puck_list = list(self.pucks.values())        # pucks 1..7 in order
         self._booting = False      # some device has a boot_done_at pending (_timers looks only then)
         self._p_raw: Optional[list] = None   # raw counts while a position request is handled
         self.violations: list[Violation] = []
@@ -150,6 +159,7 @@ class SimWam(ArmDynamics, SafetyModule):
         self.position_requests = 0
         self.torque_frames = 0
         self._wire_free = self.t      # the simulated wire is busy until then (SimParams.bit_rate)
+        self._frame_times: dict[float, list] = {}   # bit rate -> each DLC's time on the wire [s]
     # ------------------------------------------------------------------ frames in
 
     def _violate(self, frame: pr.Frame, reason: str) -> None:
@@ -177,13 +187,15 @@ class SimWam(ArmDynamics, SafetyModule):
             # because the real pucks and safety module would act on it. A get is the same bytes every tick (the
             # position request): its verdict is kept
             data, arb = frame.data, frame.arbitration_id
-            key = (arb, data, is_extended, is_remote)
-            if len(data) == 1 and key in self._get_verdicts:
-                reason = self._get_verdicts[key]
+            if len(data) == 1:
+                key = (arb, data, is_extended, is_remote)
+                reason = self._get_verdicts.get(key, _UNSEEN)
+                if reason is _UNSEEN:
+                    reason = self._get_verdicts[key] = validate_host_frame(arb, data, self._rules(),
+                                                                           is_extended=is_extended,
+                                                                           is_remote=is_remote)
             else:
                 reason = validate_host_frame(arb, data, self._rules(), is_extended=is_extended, is_remote=is_remote)
-                if len(data) == 1:
-                    self._get_verdicts[key] = reason
             if reason:
                 shape = validate_host_frame(arb, data, HostFrameRules(torque_limit=None),
                                             is_extended=is_extended, is_remote=is_remote)
@@ -219,6 +231,7 @@ class SimWam(ArmDynamics, SafetyModule):
                 self._p_raw = self._all_raw_counts()
             try:
                 last_table, is_p = None, False     # P's number, looked up once per distinct table (all pucks share one)
+                now, raw, header = self.t, self._p_raw, self.params.position_header
                 for dev in targets:
                     if p_get and type(dev) is SimPuck and dev.powered and dev.boot_done_at is None and \
                             dev.stat == STAT_READY:
@@ -226,7 +239,13 @@ class SimWam(ArmDynamics, SafetyModule):
                         if table is not last_table:
                             last_table, is_p = table, table.get("P") == data[0]
                         if is_p:
-                            out.append((self.t, self._position_reply(dev)))   # _device_frame's answer, directly
+                            # _device_frame's answer, directly: _position_reply, written out (seven a tick)
+                            i = dev.node_id - 1
+                            sec = None
+                            if dev.role & ROLE_OPT_JOINT_ENCODER:
+                                jc = arm.JOINT_ENCODER_COUNTS[i]
+                                sec = int(round(self.q[i] * jc / arm.TWO_PI)) if jc else 0
+                            out.append((now, _position_reply_frame(dev.node_id, raw[i] + dev.offset, sec, header)))
                             continue
                     out.extend(self._device_frame(dev, frame, cid))
                 if p_get:
@@ -248,12 +267,20 @@ class SimWam(ArmDynamics, SafetyModule):
     def _schedule(self, out: list, host_end: float) -> list:
         """The replies' due times on a 1 Mbit/s bus (§9): the pucks answer ``turnaround`` after the request has
         been received, then the replies follow one another on the wire, lowest CAN ID first (arbitration)."""
-        if not out or not self.params.bit_rate:
+        rate = self.params.bit_rate
+        if not out or not rate:
             return out
         start = host_end + self.params.turnaround
+        # _on_wire(max(start, free), dlc) for each reply in turn, written out (seven a tick)
+        free = self._wire_free
+        times = self._frame_times.get(rate)
+        if times is None:
+            times = self._frame_times[rate] = [pr.frame_bits(dlc) / rate for dlc in range(9)]
         res = []
-        for _, fr in sorted(out, key=lambda x: x[1].arbitration_id):
-            res.append((self._on_wire(max(start, self._wire_free), len(fr.data)), fr))
+        for _, fr in (sorted(out, key=_reply_id) if len(out) > 1 else out):
+            free = (start if start > free else free) + times[len(fr.data)]
+            res.append((free, fr))
+        self._wire_free = free
         return res
 
     def _rules(self) -> HostFrameRules:
@@ -336,8 +363,9 @@ class SimWam(ArmDynamics, SafetyModule):
         t_prop, vals = pr.decode_packed_torques(frame.data)
         self.torque_frames += 1
         last_table, t_num = None, None
+        safety = self.safety
         for dev in targets:
-            if isinstance(dev, SimSafety):
+            if dev is safety:      # the one SimSafety on the bus
                 # §7.1: the module checks the commanded torques against TL1 (warning) and TL2 (fault)
                 worst = max(map(abs, vals))
                 if worst > dev.props["TL2"]:
@@ -345,7 +373,6 @@ class SimWam(ArmDynamics, SafetyModule):
                 elif worst > dev.props["TL1"] and dev.fields["TORQUE"] == PEN_SAFE:
                     dev.fields["TORQUE"] = PEN_WARNING
                 continue
-            assert isinstance(dev, SimPuck)
             if not dev.powered or dev.stat != STAT_READY or dev.boot_done_at is not None:
                 continue
             table = dev.table
