@@ -66,10 +66,16 @@ class JointPid:
         self.ref_dt = period
         if self._prev_now is not None:
             elapsed = now - self._prev_now
-            ts = min(MAX_LATE_PERIODS * period, max(0.5 * period, elapsed))
+            # min(late, max(lo, elapsed)), written out (every tick): max(a, b) is b only if b > a, min(a, b) is b
+            # only if b < a
+            late = MAX_LATE_PERIODS * period
+            lo = 0.5 * period
+            ts = elapsed if elapsed > lo else lo
+            ts = ts if ts < late else late
             # the reference's step: the time that really passed (an early tick after a late one moves it less),
             # so that it never moves faster than velocity_limits
-            self.ref_dt = min(MAX_LATE_PERIODS * period, max(0.0, elapsed))
+            dt = elapsed if elapsed > 0.0 else 0.0
+            self.ref_dt = dt if dt < late else late
         self._prev_now = now
         return ts
 

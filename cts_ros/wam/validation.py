@@ -83,7 +83,10 @@ def validate_host_frame(arbitration_id: int, data: bytes, rules: HostFrameRules 
             return str(e)
         if TORQUE_FIELD_MIN in vals:
             return "packed torque slot = -8192: libbarrett never sends it (§5)"
-        if rules.torque_limit is not None and max(map(abs, vals)) > rules.torque_limit:
+        lim = rules.torque_limit
+        # max(map(abs, vals)) > lim, written out: two frames a tick
+        if lim is not None and not (-lim <= vals[0] <= lim and -lim <= vals[1] <= lim and -lim <= vals[2] <= lim
+                                    and -lim <= vals[3] <= lim):
             return f"packed torque {vals} exceeds the limit {rules.torque_limit}"
         return None
     return f"DLC {n}: no host message has that length (§2.1, §5)"

@@ -384,3 +384,15 @@ def test_safety_tables_section_2_4():
         {"ZERO": 55, "PEN": 85, "SAFE": 86, "VL1": 90, "VL2": 91, "TL1": 92, "TL2": 93, "IFAULT": 100}
     assert new.name(48) == "TL2" and "P" not in new
     assert table_for_puck(2, ROLE_SAFETY, 200).number("TL2") == 48
+
+
+def test_to_message_is_a_plain_standard_data_frame():
+    # to_message calls can.Message positionally: every field as the keyword call gives it
+    import can
+
+    fr = pr.position_reply(3, -5)
+    got, want = pr.to_message(fr, 1.25), can.Message(arbitration_id=fr.arbitration_id, data=fr.data,
+                                                     is_extended_id=False, timestamp=1.25)
+    assert got.equals(want, timestamp_delta=None) and got.timestamp == 1.25
+    assert isinstance(got.data, bytearray) and got.dlc == 3 and got.is_rx and got.channel is None
+    assert not (got.is_extended_id or got.is_remote_frame or got.is_error_frame or got.is_fd)

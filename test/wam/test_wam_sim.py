@@ -497,3 +497,56 @@ def test_pen_round_trip_section_7_3():
     assert (v >> 3) & 7 == 2 and (v >> 9) & 7 == 4 and v & 7 == 1
     d = wamsim.decode_pen(v)
     assert d["button"] == "IDLE" and d["TORQUE"] == "WARNING" and d["HEARTBEAT"] == "FAULT" and d["VELOCITY"] == "SAFE"
+
+
+def _stepped_copy(model, **kw):
+    """A SimWam and a twin whose arm is moved by _step alone (the reference arithmetic of one integration step)."""
+    a, b = wamsim.SimWam(model, **kw), wamsim.SimWam(model, **kw)
+    return a, b
+
+
+def _step_to(sim, t):
+    dt = sim.params.sim_dt
+    inputs = None
+    while sim.t + dt <= t + 1e-12:
+        if inputs is None:
+            inputs = sim._motor_inputs()
+        sim._step(dt, inputs)
+        sim.t += dt
+        if sim._timers():
+            inputs = None
+
+
+@pytest.mark.parametrize("active", [False, True])
+def test_advance_to_is_bit_identical_to_single_steps(model, active):
+    # advance_to integrates its steps in one loop (the state kept in floats between them); it must give exactly
+    # what _step gives, step by step: braking idle pucks (not active), torques and the mechanical stops (active:
+    # J2 rests on its stop under gravity; J4 is pushed past its upper one)
+    a, b = _stepped_copy(model)
+    for s in (a, b):
+        for p in s.pucks.values():
+            p.stat = 2
+        if active:
+            s.safety.mode = 1
+            assert s.activate()
+            for i, p in enumerate(s.pucks.values()):
+                p.torque_cmd = (-1) ** i * 400 * (i + 1)
+        s.v = np.array([0.3, -0.2, 0.1, 0.5, -1.0, 0.7, 2.0])
+    t = 0.0
+    for k in range(40):
+        t += 0.002
+        a.advance_to(t)
+        _step_to(b, t)
+        assert a.t == b.t
+        assert a.q.tobytes() == b.q.tobytes() and a.v.tobytes() == b.v.tobytes(), k
+        assert a.applied_joint_torque.tobytes() == b.applied_joint_torque.tobytes()
+
+
+def test_raw_counts_round_as_numpy_does(model):
+    # the encoder counts in Python floats: round(motor · CTS / 2π) half to even, as np.rint on the same products
+    s = wamsim.SimWam(model)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        s.q = rng.uniform(-3, 3, 7)
+        want = np.rint((s.j2mp @ s.q) * s._cts() / arm.TWO_PI).astype(int).tolist()
+        assert s._all_raw_counts() == want

@@ -199,9 +199,14 @@ class SafetyModule:
             # heartbeat timeout takes the jump as made in one such interval, so motion while no program ran reads
             # as a burst of speed (LB low_level_wam-inl.h: "Prevent velocity faults on startup due to WAM motion
             # while no program was running" -- the reason libbarrett sends IFAULT at every connection)
-            dt = min(self.t - last[0], s.spec.heartbeat_timeout)
+            dt, hb = self.t - last[0], s.spec.heartbeat_timeout
+            dt = hb if hb < dt else dt       # min(dt, heartbeat_timeout)
             if dt > 1e-6:
-                self.cartesian_speed = max(math.dist(p, o) for p, o in zip(pts, last[1])) / dt
+                if len(pts) == 2:            # the elbow and the wrist: max over the two, written out
+                    d0, d1 = math.dist(pts[0], last[1][0]), math.dist(pts[1], last[1][1])
+                    self.cartesian_speed = (d1 if d1 > d0 else d0) / dt
+                else:
+                    self.cartesian_speed = max(math.dist(p, o) for p, o in zip(pts, last[1])) / dt
         self._last_points = (self.t, pts)
         vl2 = s.props["VL2"] / arm.VL_SCALE
         vl1 = s.props["VL1"] / arm.VL_SCALE

@@ -285,7 +285,8 @@ class SimWam(ArmDynamics, SafetyModule):
 
     def _rules(self) -> HostFrameRules:
         # the host's torques must stay within the safety module's TL2 (§7.1): above it the arm faults
-        limit = min(pr.MAX_PUCK_TORQUE, self.safety.props["TL2"])
+        tl2 = self.safety.props["TL2"]
+        limit = tl2 if tl2 < pr.MAX_PUCK_TORQUE else pr.MAX_PUCK_TORQUE     # min(MAX_PUCK_TORQUE, TL2)
         if self._rules_cache is None or self._rules_cache.torque_limit != limit:
             self._rules_cache = HostFrameRules(t_prop=None, torque_limit=limit)
         return self._rules_cache
@@ -367,7 +368,8 @@ class SimWam(ArmDynamics, SafetyModule):
         for dev in targets:
             if dev is safety:      # the one SimSafety on the bus
                 # §7.1: the module checks the commanded torques against TL1 (warning) and TL2 (fault)
-                worst = max(map(abs, vals))
+                a, b, c, d = vals
+                worst = max(-a if a < 0 else a, -b if b < 0 else b, -c if c < 0 else c, -d if d < 0 else d)
                 if worst > dev.props["TL2"]:
                     self._fault("TORQUE")
                 elif worst > dev.props["TL1"] and dev.fields["TORQUE"] == PEN_SAFE:
