@@ -64,6 +64,10 @@ class Frame(NamedTuple):
     data: bytes
 
 
+# Frame(a, b) without the namedtuple's Python-level __new__ (the same tuple): for the frames of every tick
+_frame = tuple.__new__
+
+
 @dataclass(frozen=True)
 class CanId:
     """Decoded 11-bit ID (§1.2)."""
@@ -345,7 +349,7 @@ def position_request(p_prop: int, group: int = GROUP_WAM) -> Frame:
 
 def position_reply(src: int, counts: int, secondary: Optional[int] = None, header: int = 0x80) -> Frame:
     """Returns puck ``src``'s packed position reply (§4; see :func:`encode_position` for the rest)."""
-    return Frame(position_reply_id(src), encode_position(counts, secondary, header))
+    return _frame(Frame, (position_reply_id(src), encode_position(counts, secondary, header)))
 
 
 # --------------------------------------------------------------------------- torques (§5)
@@ -455,8 +459,10 @@ def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Seque
             raise ValueError(f"PIDX of puck {i + 1} is {slot}, not 1..4")
         (lower if i < 4 else upper)[slot - 1] = int(v)
     lo_id, up_id = _GROUP_IDS.get(lower_group), _GROUP_IDS.get(upper_group)
-    return [Frame(host_to_group(lower_group) if lo_id is None else lo_id, encode_packed_torques(lower, t_prop)),
-            Frame(host_to_group(upper_group) if up_id is None else up_id, encode_packed_torques(upper, t_prop))]
+    return [_frame(Frame, (host_to_group(lower_group) if lo_id is None else lo_id,
+                           encode_packed_torques(lower, t_prop))),
+            _frame(Frame, (host_to_group(upper_group) if up_id is None else up_id,
+                           encode_packed_torques(upper, t_prop)))]
 
 
 # --------------------------------------------------------------------------- python-can helpers
@@ -484,7 +490,7 @@ def to_message(frame: Frame, timestamp: float = 0.0):
 
 def from_message(msg) -> Frame:
     """Returns the :class:`Frame` of a ``can.Message``."""
-    return Frame(int(msg.arbitration_id), bytes(msg.data))
+    return _frame(Frame, (int(msg.arbitration_id), bytes(msg.data)))
 
 
 def frame_bits(dlc: int, worst_case: bool = False) -> int:

@@ -148,10 +148,11 @@ class ArmDynamics:
                     elif qj < lo[j]:
                         vj = vl[j]
                         tau[j] -= k[j] * (qj - lo[j]) + d[j] * (0.0 if vj > 0.0 else vj)     # min(vj, 0.0)
-            a = aba(model, data, q, v, _array(tau)).tolist()
-            vl = [x + dt * y for x, y in zip(vl, a)]
-            ql = [x + dt * y for x, y in zip(ql, vl)]
-            self.v, self.q = v, q = _array(vl), _array(ql)
+            # semi-implicit Euler as _step's, in numpy here: four ufunc calls cost less than two lists made arrays
+            v = v + dt * aba(model, data, q, v, _array(tau))
+            q = q + dt * v
+            self.v, self.q = v, q
+            vl, ql = v.tolist(), q.tolist()
             if not isfinite(sum(vl) + sum(ql)):
                 raise FloatingPointError("the simulated arm diverged: reduce sim_dt")
             self.t += dt

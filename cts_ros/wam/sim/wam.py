@@ -230,14 +230,16 @@ class SimWam(ArmDynamics, SafetyModule):
                 # every puck's reading at this instant, once for the replies and the safety module's check
                 self._p_raw = self._all_raw_counts()
             try:
-                last_table, is_p = None, False     # P's number, looked up once per distinct table (all pucks share one)
+                # P's number, looked up once per firmware: a ready device answers from its (type, VERS)'s table, so
+                # the pair says when the table changes without Device.table's property call on every puck
+                last_kind, is_p = None, False
                 now, raw, header = self.t, self._p_raw, self.params.position_header
                 for dev in targets:
                     if p_get and type(dev) is SimPuck and dev.powered and dev.boot_done_at is None and \
                             dev.stat == STAT_READY:
-                        table = dev.table
-                        if table is not last_table:
-                            last_table, is_p = table, table.get("P") == data[0]
+                        kind = (dev.vers, dev.puck_type)
+                        if kind != last_kind:
+                            last_kind, is_p = kind, dev.table.get("P") == data[0]
                         if is_p:
                             # _device_frame's answer, directly: _position_reply, written out (seven a tick)
                             i = dev.node_id - 1
@@ -363,7 +365,7 @@ class SimWam(ArmDynamics, SafetyModule):
     def _packed_torque(self, frame: pr.Frame, targets: Iterable[Device]) -> None:
         t_prop, vals = pr.decode_packed_torques(frame.data)
         self.torque_frames += 1
-        last_table, t_num = None, None
+        last_kind, t_num = None, None
         safety = self.safety
         for dev in targets:
             if dev is safety:      # the one SimSafety on the bus
@@ -377,9 +379,9 @@ class SimWam(ArmDynamics, SafetyModule):
                 continue
             if not dev.powered or dev.stat != STAT_READY or dev.boot_done_at is not None:
                 continue
-            table = dev.table
-            if table is not last_table:           # T's number, looked up once per distinct table
-                last_table, t_num = table, table.get("T")
+            kind = (dev.vers, dev.puck_type)     # T's number, looked up once per firmware (a ready device's table)
+            if kind != last_kind:
+                last_kind, t_num = kind, dev.table.get("T")
             if t_prop != t_num:
                 self._violate(frame, f"packed torque header {frame.data[0]:#04x} does not name T of puck {dev.node_id}")
                 continue
