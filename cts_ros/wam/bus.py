@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from functools import partial
 from typing import Any, Callable, Optional
 
 import can
@@ -50,7 +51,7 @@ class SimBus(can.BusABC):
             raise ValueError("SimBus needs sim=SimWam(...): the simulated arm behind the bus")
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self.sim = sim
-        self.clock: Callable[[], float] = clock if clock is not None else (lambda: sim.t)
+        self.clock: Callable[[], float] = clock if clock is not None else partial(getattr, sim, "t")
         self.channel_info = f"simulated WAM ({channel})"
         self._due: list[tuple[float, int, can.Message]] = []   # replies not yet received: (due, order, message)
         self._order = itertools.count()

@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from operator import gt as _gt
 import time
 from dataclasses import dataclass
 from typing import Callable, Optional
@@ -424,7 +425,9 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
                 self._vlim_factor = cfg.velocity_fault_factor
                 self._vlim = (self._c['velocity_limits'] * cfg.velocity_fault_factor).tolist()
             vlim = self._vlim
-            for j, v in enumerate(self.v.tolist()):
+            vl = self.v.tolist()
+            # the loop below finds the first joint over its limit; the check in C first (no joint, nearly always)
+            for j, v in (enumerate(vl) if any(map(_gt, map(abs, vl), vlim)) else ()):
                 if abs(v) > vlim[j]:            # the first joint over its limit
                     why = f"joint {j + 1} velocity {v:.2f} rad/s over {vlim[j]:.2f}"
                     if cfg.listen_only:

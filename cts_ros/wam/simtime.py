@@ -9,6 +9,7 @@ how long it takes.
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Callable
 
 
@@ -32,6 +33,10 @@ class SimClock:
         self._wall0: float | None = None
         self._sim0 = self.t
         self.behind = 0          # advances that found the wall clock more than a step past their instant
+        if type(self).now is SimClock.now:
+            # now() is read ~20 times a tick (the driver's loop, the simulated bus): getattr(self, "t") as a C-level
+            # partial costs a fraction of a bound method's Python frame (a subclass's own now() is kept)
+            self.now = partial(getattr, self, "t")
 
     def now(self) -> float:
         """Returns the simulated time [s]."""

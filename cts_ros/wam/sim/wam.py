@@ -182,7 +182,13 @@ class SimWam(ArmDynamics, SafetyModule):
         with self.lock:
             if t is not None and t > self.t:     # advance_to(t) does nothing otherwise (the torque frames' case)
                 self.advance_to(t)
-            self.received.append((self.t, frame))
+            log_ = self.received
+            if type(log_) is FrameLog:    # FrameLog.append, written out (three frames a tick)
+                log_._t.append(self.t)
+                log_._id.append(frame.arbitration_id)
+                log_._data.append(frame.data)
+            else:
+                log_.append((self.t, frame))
             # shape errors: the frame is dropped; limit errors (torque over TL2): logged, and still delivered,
             # because the real pucks and safety module would act on it. A get is the same bytes every tick (the
             # position request): its verdict is kept
@@ -226,7 +232,8 @@ class SimWam(ArmDynamics, SafetyModule):
             # still while a host waits for a reply, so what queued before is time already gone by)
             host_end = self._on_wire(self.t, len(data), fresh=p_get)
             if p_get:
-                self._note_position_request()
+                self._last_position_request = self.t     # the heartbeat's last position request
+                self.position_requests += 1
                 # every puck's reading at this instant, once for the replies and the safety module's check
                 self._p_raw = self._all_raw_counts()
             try:
@@ -388,10 +395,6 @@ class SimWam(ArmDynamics, SafetyModule):
             slot = dev.props.get("PIDX", 0)
             if 1 <= slot <= 4:
                 dev.torque_cmd = vals[slot - 1]
-
-    def _note_position_request(self) -> None:
-        self._last_position_request = self.t
-        self.position_requests += 1
 
     # ------------------------------------------------------------------ frames out
     def _position_reply(self, p: SimPuck) -> pr.Frame:
