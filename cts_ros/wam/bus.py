@@ -68,8 +68,7 @@ class SimBus(can.BusABC):
         """
         if self._is_shutdown:
             raise can.CanOperationError("the simulated bus is shut down")
-        replies = self.sim.handle(pr.from_message(msg), self.clock(), is_extended=msg.is_extended_id,
-                                  is_remote=msg.is_remote_frame)
+        replies = self.sim.handle(pr.from_message(msg), self.clock(), msg.is_extended_id, msg.is_remote_frame)
         if replies:
             queue, order, to_message = self._due, self._order, pr.to_message   # seven replies a tick
             for due, frame in replies:
