@@ -15,8 +15,10 @@ Two ways to run the driver against a simulated WAM, measured in turn in one proc
 Reported per path: the CPU time of the ticking thread per tick, driver and simulation together (the mean over
 each turn, from one CPU-clock reading per turn; median and p99 over the ticks the driver samples, one in eight),
 the achieved tick rate, the bits on the wire per tick counted from the frames sent both ways (47 + 8·DLC bits
-per standard frame, bit stuffing not counted; fact sheet §9) against the 1 Mbit/s bus; and the ratio
-sim / virtual of the medians. ``--loop-priority N`` runs the ticking thread SCHED_FIFO at N (as libbarrett's
+per standard frame, bit stuffing not counted; fact sheet §9) against the 1 Mbit/s bus; and the ratios
+sim / virtual of the means, medians and p99s. For reference, one more turn of the same pacing loop with nothing
+in the tick gives the loop's own CPU per tick (its sleep and wake-up, part of both means), and the means' ratio
+without it. ``--loop-priority N`` runs the ticking thread SCHED_FIFO at N (as libbarrett's
 loop on a real arm); 0, the default, is normal scheduling, as a simulation runs.
 """
 from __future__ import annotations
@@ -132,6 +134,29 @@ def _turn(rig: _Rig, rate: float, duration: float) -> tuple[float, list[float], 
     return cpu_mean, list(rig.drv.tick_times[k0:]), stamps, host_bits
 
 
+class _Idle:
+    """No driver, no simulation: the pacing loop's own CPU per tick (its sleep, its wake-up), for reference."""
+
+    def tick(self) -> None:
+        pass
+
+
+def _idle_turn(rate: float, duration: float) -> float:
+    """One turn of the pacing loop with nothing in the tick: its CPU s per tick (the same loop as _turn's)."""
+    rig = _Idle()
+    loop = DeadlineLoop(1.0 / rate, clock=time.perf_counter, catch_up=math.inf)
+    t_end = loop.deadline + duration
+    n = 0
+    stamps = []
+    c0 = time.thread_time()
+    while loop.deadline < t_end:
+        loop.wait()
+        rig.tick()
+        stamps.append(time.perf_counter())
+        n += 1
+    return (time.thread_time() - c0) / max(1, n)
+
+
 def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0) -> dict:
     """Both paths, ``rounds`` turns of ``duration`` s each, interleaved: the figures (the --json object)."""
     model = load_robot("wam7").model
@@ -156,6 +181,7 @@ def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0)
                 a["wall"] += stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
                 # replies: seven 3-byte position replies per tick, the status replies ignored (< 1 %)
                 a["bits"] += host_bits + len(stamps) * 7 * pr.frame_bits(3)
+        loop_cpu = _idle_turn(rate, duration)
     finally:
         for rig in rigs.values():
             rig.close()
@@ -174,6 +200,12 @@ def bench(rate: float, duration: float, rounds: int = 2, loop_priority: int = 0)
                   "bits_per_tick": per_tick, "bus_load": per_tick * rate / 1e6}
     out["ratio_sim_vs_virtual"] = {k: out["sim"]["tick_cpu_us"][k] / out["virtual"]["tick_cpu_us"][k]
                                    for k in ("mean", "median", "p99")}
+    # for reference, not the target: the pacing loop's own CPU per tick (in both paths' means), and the means'
+    # ratio without it (driver + simulation alone)
+    out["loop_cpu_us"] = loop_cpu * 1e6
+    v, s = out["virtual"]["tick_cpu_us"]["mean"], out["sim"]["tick_cpu_us"]["mean"]
+    out["ratio_sim_vs_virtual_mean_net_of_loop"] = (s - out["loop_cpu_us"]) / (v - out["loop_cpu_us"]) \
+        if v > out["loop_cpu_us"] else float("nan")
     out["targets"] = {"ratio_sim_vs_virtual_mean": 0.5}
     return out
 
@@ -206,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{x['bits_per_tick']:.0f} bits/tick, {100 * x['bus_load']:.1f} % of 1 Mbit/s")
     q = r["ratio_sim_vs_virtual"]
     print(f"sim / virtual: mean {q['mean']:.2f}, median {q['median']:.2f}, p99 {q['p99']:.2f}   (target <= 0.5)")
+    print(f"pacing loop alone {r['loop_cpu_us']:.1f} us per tick (in both means); mean ratio without it "
+          f"{r['ratio_sim_vs_virtual_mean_net_of_loop']:.2f}")
     print(f"load average {r['load_average'][0]:.1f}, scheduling {r['scheduling']}")
     return 0
 
