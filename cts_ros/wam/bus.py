@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from functools import partial
 from typing import Any, Callable, Optional
 
 import can
@@ -50,7 +51,7 @@ class SimBus(can.BusABC):
             raise ValueError("SimBus needs sim=SimWam(...): the simulated arm behind the bus")
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self.sim = sim
-        self.clock: Callable[[], float] = clock if clock is not None else (lambda: sim.t)
+        self.clock: Callable[[], float] = clock if clock is not None else partial(getattr, sim, "t")
         self.channel_info = f"simulated WAM ({channel})"
         self._due: list[tuple[float, int, can.Message]] = []   # replies not yet received: (due, order, message)
         self._order = itertools.count()
@@ -67,12 +68,11 @@ class SimBus(can.BusABC):
         """
         if self._is_shutdown:
             raise can.CanOperationError("the simulated bus is shut down")
-        queue, order, to_message = self._due, self._order, pr.to_message   # seven replies a tick
-        for due, frame in self.sim.handle(pr.from_message(msg), self.clock(), is_extended=msg.is_extended_id,
-                                          is_remote=msg.is_remote_frame):
-            reply = to_message(frame)
-            reply.timestamp = due
-            _heappush(queue, (due, next(order), reply))
+        replies = self.sim.handle(pr.from_message(msg), self.clock(), msg.is_extended_id, msg.is_remote_frame)
+        if replies:
+            queue, order, to_message = self._due, self._order, pr.to_message   # seven replies a tick
+            for due, frame in replies:
+                _heappush(queue, (due, next(order), to_message(frame, due)))
 
     def deliver(self, msg: can.Message) -> None:
         """Fault injection: a frame the host receives now as if it came off the bus (e.g. an error frame).

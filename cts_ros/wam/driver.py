@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from operator import gt as _gt
 import time
 from dataclasses import dataclass
 from typing import Callable, Optional
@@ -168,7 +169,7 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
     def _send(self, frame: pr.Frame) -> None:
         """Send one frame."""
         try:
-            self.bus.send(pr.to_message(frame), timeout=0.01)
+            self.bus.send(pr.to_message(frame), 0.01)     # timeout, positional: any python-can bus takes it so
         except _can_errors() as e:
             self.bus_state = f"send error: {e}"
             raise
@@ -372,7 +373,7 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
                 if remaining < 0.0:
                     remaining = 0.0
             try:
-                msg = recv(timeout=remaining)
+                msg = recv(remaining)     # the timeout
             except Exception as e:  # noqa: BLE001 - python-can's CanError family, OSError
                 self.bus_state = f"receive error: {e}"
                 if self.running:
@@ -424,7 +425,9 @@ class WamDriver(Startup, Commands, Feedback, DriverDiagnostics):
                 self._vlim_factor = cfg.velocity_fault_factor
                 self._vlim = (self._c['velocity_limits'] * cfg.velocity_fault_factor).tolist()
             vlim = self._vlim
-            for j, v in enumerate(self.v.tolist()):
+            vl = self.v.tolist()
+            # the loop below finds the first joint over its limit; the check in C first (no joint, nearly always)
+            for j, v in (enumerate(vl) if any(map(_gt, map(abs, vl), vlim)) else ()):
                 if abs(v) > vlim[j]:            # the first joint over its limit
                     why = f"joint {j + 1} velocity {v:.2f} rad/s over {vlim[j]:.2f}"
                     if cfg.listen_only:

@@ -9,6 +9,7 @@ valid host frame looks like beyond decoding is :mod:`cts_ros.wam.validation`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import index as _index
 from typing import NamedTuple, Optional, Sequence
 
 from ..errors import ProtocolError
@@ -61,6 +62,10 @@ class Frame(NamedTuple):
 
     arbitration_id: int
     data: bytes
+
+
+# Frame(a, b) without the namedtuple's Python-level __new__ (the same tuple): for the frames of every tick
+_frame = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -275,10 +280,10 @@ def encode_22bit(counts: int, header: int = 0x80) -> bytes:
     Raises:
         ValueError: ``header`` uses bits below 6.
     """
-    if header & 0x3F:
+    if header & 0x3F or not 0 <= header <= 0xFF:
         raise ValueError("header may only use bits 7-6")
-    raw = counts & 0x3FFFFF
-    return bytes([header | (raw >> 16), (raw >> 8) & 0xFF, raw & 0xFF])
+    # header in byte 0's top bits, the 22-bit field below: three bytes big-endian (seven replies a tick)
+    return _index(header << 16 | counts & 0x3FFFFF).to_bytes(3, "big")
 
 
 def decode_22bit(b: bytes) -> int:
@@ -305,10 +310,9 @@ def encode_position(counts: int, secondary: Optional[int] = None, header: int = 
     Returns:
         The payload.
     """
-    out = encode_22bit(counts, header)
-    if secondary is not None:
-        out += encode_22bit(secondary, header)
-    return out
+    if secondary is None:
+        return encode_22bit(counts, header)
+    return encode_22bit(counts, header) + encode_22bit(secondary, header)
 
 
 def decode_position(data: bytes) -> tuple[int, Optional[int]]:
@@ -345,7 +349,7 @@ def position_request(p_prop: int, group: int = GROUP_WAM) -> Frame:
 
 def position_reply(src: int, counts: int, secondary: Optional[int] = None, header: int = 0x80) -> Frame:
     """Returns puck ``src``'s packed position reply (§4; see :func:`encode_position` for the rest)."""
-    return Frame(position_reply_id(src), encode_position(counts, secondary, header))
+    return _frame(Frame, (position_reply_id(src), encode_position(counts, secondary, header)))
 
 
 # --------------------------------------------------------------------------- torques (§5)
@@ -455,8 +459,10 @@ def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Seque
             raise ValueError(f"PIDX of puck {i + 1} is {slot}, not 1..4")
         (lower if i < 4 else upper)[slot - 1] = int(v)
     lo_id, up_id = _GROUP_IDS.get(lower_group), _GROUP_IDS.get(upper_group)
-    return [Frame(host_to_group(lower_group) if lo_id is None else lo_id, encode_packed_torques(lower, t_prop)),
-            Frame(host_to_group(upper_group) if up_id is None else up_id, encode_packed_torques(upper, t_prop))]
+    return [_frame(Frame, (host_to_group(lower_group) if lo_id is None else lo_id,
+                           encode_packed_torques(lower, t_prop))),
+            _frame(Frame, (host_to_group(upper_group) if up_id is None else up_id,
+                           encode_packed_torques(upper, t_prop)))]
 
 
 # --------------------------------------------------------------------------- python-can helpers
@@ -464,19 +470,27 @@ def torque_frames(puck_torques: Sequence[int], t_prop: int, pidx: Optional[Seque
 _Message = None   # can.Message, imported on first use: the codec itself does not need python-can
 
 
-def to_message(frame: Frame):
-    """Returns ``frame`` as a ``can.Message`` (standard ID, data frame)."""
+def to_message(frame: Frame, timestamp: float = 0.0):
+    """Returns ``frame`` as a ``can.Message`` (standard ID, data frame).
+
+    Args:
+        frame: the frame.
+        timestamp: the message's ``timestamp``.
+    """
     global _Message
     if _Message is None:
         import can
 
         _Message = can.Message
-    return _Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False)
+    data = bytearray(frame.data)
+    # python-can 4's positional order (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
+    # channel, dlc, data): half the cost of the keyword call, ten frames a tick; a bytearray is taken as it is
+    return _Message(timestamp, frame.arbitration_id, False, False, False, None, len(data), data)
 
 
 def from_message(msg) -> Frame:
     """Returns the :class:`Frame` of a ``can.Message``."""
-    return Frame(int(msg.arbitration_id), bytes(msg.data))
+    return _frame(Frame, (int(msg.arbitration_id), bytes(msg.data)))
 
 
 def frame_bits(dlc: int, worst_case: bool = False) -> int:

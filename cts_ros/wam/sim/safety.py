@@ -186,8 +186,9 @@ class SafetyModule:
         if not self._vel_frames:
             return
         # what the module overhears: counts, turned back into joint angles
-        raw = np.array(self._p_raw if self._p_raw is not None else self._all_raw_counts(), dtype=float)
-        q_seen = self._m2jp @ (arm.TWO_PI * raw / self._cts())
+        raw = self._p_raw if self._p_raw is not None else self._all_raw_counts()
+        two_pi = arm.TWO_PI    # 2π · counts / CTS per element in Python floats: the same products and quotients
+        q_seen = self._m2jp @ np.array([two_pi * r / c for r, c in zip(raw, self._cts_list())])
         self._pin.forwardKinematics(self.model, self.data, q_seen)
         oMi = self.data.oMi
         pts = [oMi[j].translation.tolist() for j in self._vel_frames]     # two points: plain floats
@@ -198,9 +199,14 @@ class SafetyModule:
             # heartbeat timeout takes the jump as made in one such interval, so motion while no program ran reads
             # as a burst of speed (LB low_level_wam-inl.h: "Prevent velocity faults on startup due to WAM motion
             # while no program was running" -- the reason libbarrett sends IFAULT at every connection)
-            dt = min(self.t - last[0], s.spec.heartbeat_timeout)
+            dt, hb = self.t - last[0], s.spec.heartbeat_timeout
+            dt = hb if hb < dt else dt       # min(dt, heartbeat_timeout)
             if dt > 1e-6:
-                self.cartesian_speed = max(math.dist(p, o) for p, o in zip(pts, last[1])) / dt
+                if len(pts) == 2:            # the elbow and the wrist: max over the two, written out
+                    d0, d1 = math.dist(pts[0], last[1][0]), math.dist(pts[1], last[1][1])
+                    self.cartesian_speed = (d1 if d1 > d0 else d0) / dt
+                else:
+                    self.cartesian_speed = max(math.dist(p, o) for p, o in zip(pts, last[1])) / dt
         self._last_points = (self.t, pts)
         vl2 = s.props["VL2"] / arm.VL_SCALE
         vl1 = s.props["VL1"] / arm.VL_SCALE

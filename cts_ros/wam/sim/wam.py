@@ -103,6 +103,14 @@ class Violation:
         return f"t={self.t:.4f} {self.frame.arbitration_id:03X}#{self.frame.data.hex().upper()}: {self.reason}"
 
 
+_UNSEEN = object()     # a get whose verdict is not kept yet
+_position_reply_frame = pr.position_reply
+
+
+def _reply_id(reply: tuple) -> int:
+    return reply[1][0]     # (due, Frame): the frame's arbitration ID
+
+
 # --------------------------------------------------------------------------- the simulated arm
 
 class SimWam(ArmDynamics, SafetyModule):
@@ -133,6 +141,7 @@ class SimWam(ArmDynamics, SafetyModule):
             raise ValueError("the WAM needs pucks 1..7")
         self.safety = SimSafety(safety or SafetySpec())
         self._devices = [*self.pucks.values(), self.safety]   # the motor pucks, then the safety module
+        self._puck_list = list(self.pucks.values())        # pucks 1..7 in order
         self._booting = False      # some device has a boot_done_at pending (_timers looks only then)
         self._p_raw: Optional[list] = None   # raw counts while a position request is handled
         self.violations: list[Violation] = []
@@ -150,6 +159,7 @@ class SimWam(ArmDynamics, SafetyModule):
         self.position_requests = 0
         self.torque_frames = 0
         self._wire_free = self.t      # the simulated wire is busy until then (SimParams.bit_rate)
+        self._frame_times: dict[float, list] = {}   # bit rate -> each DLC's time on the wire [s]
     # ------------------------------------------------------------------ frames in
 
     def _violate(self, frame: pr.Frame, reason: str) -> None:
@@ -172,18 +182,26 @@ class SimWam(ArmDynamics, SafetyModule):
         with self.lock:
             if t is not None and t > self.t:     # advance_to(t) does nothing otherwise (the torque frames' case)
                 self.advance_to(t)
-            self.received.append((self.t, frame))
+            log_ = self.received
+            if type(log_) is FrameLog:    # FrameLog.append, written out (three frames a tick)
+                log_._t.append(self.t)
+                log_._id.append(frame.arbitration_id)
+                log_._data.append(frame.data)
+            else:
+                log_.append((self.t, frame))
             # shape errors: the frame is dropped; limit errors (torque over TL2): logged, and still delivered,
             # because the real pucks and safety module would act on it. A get is the same bytes every tick (the
             # position request): its verdict is kept
             data, arb = frame.data, frame.arbitration_id
-            key = (arb, data, is_extended, is_remote)
-            if len(data) == 1 and key in self._get_verdicts:
-                reason = self._get_verdicts[key]
+            if len(data) == 1:
+                key = (arb, data, is_extended, is_remote)
+                reason = self._get_verdicts.get(key, _UNSEEN)
+                if reason is _UNSEEN:
+                    reason = self._get_verdicts[key] = validate_host_frame(arb, data, self._rules(),
+                                                                           is_extended=is_extended,
+                                                                           is_remote=is_remote)
             else:
                 reason = validate_host_frame(arb, data, self._rules(), is_extended=is_extended, is_remote=is_remote)
-                if len(data) == 1:
-                    self._get_verdicts[key] = reason
             if reason:
                 shape = validate_host_frame(arb, data, HostFrameRules(torque_limit=None),
                                             is_extended=is_extended, is_remote=is_remote)
@@ -214,19 +232,29 @@ class SimWam(ArmDynamics, SafetyModule):
             # still while a host waits for a reply, so what queued before is time already gone by)
             host_end = self._on_wire(self.t, len(data), fresh=p_get)
             if p_get:
-                self._note_position_request()
+                self._last_position_request = self.t     # the heartbeat's last position request
+                self.position_requests += 1
                 # every puck's reading at this instant, once for the replies and the safety module's check
                 self._p_raw = self._all_raw_counts()
             try:
-                last_table, is_p = None, False     # P's number, looked up once per distinct table (all pucks share one)
+                # P's number, looked up once per firmware: a ready device answers from its (type, VERS)'s table, so
+                # the pair says when the table changes without Device.table's property call on every puck
+                last_kind, is_p = None, False
+                now, raw, header = self.t, self._p_raw, self.params.position_header
                 for dev in targets:
                     if p_get and type(dev) is SimPuck and dev.powered and dev.boot_done_at is None and \
                             dev.stat == STAT_READY:
-                        table = dev.table
-                        if table is not last_table:
-                            last_table, is_p = table, table.get("P") == data[0]
+                        kind = (dev.vers, dev.puck_type)
+                        if kind != last_kind:
+                            last_kind, is_p = kind, dev.table.get("P") == data[0]
                         if is_p:
-                            out.append((self.t, self._position_reply(dev)))   # _device_frame's answer, directly
+                            # _device_frame's answer, directly: _position_reply, written out (seven a tick)
+                            i = dev.node_id - 1
+                            sec = None
+                            if dev.role & ROLE_OPT_JOINT_ENCODER:
+                                jc = arm.JOINT_ENCODER_COUNTS[i]
+                                sec = int(round(self.q[i] * jc / arm.TWO_PI)) if jc else 0
+                            out.append((now, _position_reply_frame(dev.node_id, raw[i] + dev.offset, sec, header)))
                             continue
                     out.extend(self._device_frame(dev, frame, cid))
                 if p_get:
@@ -248,17 +276,26 @@ class SimWam(ArmDynamics, SafetyModule):
     def _schedule(self, out: list, host_end: float) -> list:
         """The replies' due times on a 1 Mbit/s bus (§9): the pucks answer ``turnaround`` after the request has
         been received, then the replies follow one another on the wire, lowest CAN ID first (arbitration)."""
-        if not out or not self.params.bit_rate:
+        rate = self.params.bit_rate
+        if not out or not rate:
             return out
         start = host_end + self.params.turnaround
+        # _on_wire(max(start, free), dlc) for each reply in turn, written out (seven a tick)
+        free = self._wire_free
+        times = self._frame_times.get(rate)
+        if times is None:
+            times = self._frame_times[rate] = [pr.frame_bits(dlc) / rate for dlc in range(9)]
         res = []
-        for _, fr in sorted(out, key=lambda x: x[1].arbitration_id):
-            res.append((self._on_wire(max(start, self._wire_free), len(fr.data)), fr))
+        for _, fr in (sorted(out, key=_reply_id) if len(out) > 1 else out):
+            free = (start if start > free else free) + times[len(fr.data)]
+            res.append((free, fr))
+        self._wire_free = free
         return res
 
     def _rules(self) -> HostFrameRules:
         # the host's torques must stay within the safety module's TL2 (§7.1): above it the arm faults
-        limit = min(pr.MAX_PUCK_TORQUE, self.safety.props["TL2"])
+        tl2 = self.safety.props["TL2"]
+        limit = tl2 if tl2 < pr.MAX_PUCK_TORQUE else pr.MAX_PUCK_TORQUE     # min(MAX_PUCK_TORQUE, TL2)
         if self._rules_cache is None or self._rules_cache.torque_limit != limit:
             self._rules_cache = HostFrameRules(t_prop=None, torque_limit=limit)
         return self._rules_cache
@@ -335,32 +372,29 @@ class SimWam(ArmDynamics, SafetyModule):
     def _packed_torque(self, frame: pr.Frame, targets: Iterable[Device]) -> None:
         t_prop, vals = pr.decode_packed_torques(frame.data)
         self.torque_frames += 1
-        last_table, t_num = None, None
+        last_kind, t_num = None, None
+        safety = self.safety
         for dev in targets:
-            if isinstance(dev, SimSafety):
+            if dev is safety:      # the one SimSafety on the bus
                 # §7.1: the module checks the commanded torques against TL1 (warning) and TL2 (fault)
-                worst = max(map(abs, vals))
+                a, b, c, d = vals
+                worst = max(-a if a < 0 else a, -b if b < 0 else b, -c if c < 0 else c, -d if d < 0 else d)
                 if worst > dev.props["TL2"]:
                     self._fault("TORQUE")
                 elif worst > dev.props["TL1"] and dev.fields["TORQUE"] == PEN_SAFE:
                     dev.fields["TORQUE"] = PEN_WARNING
                 continue
-            assert isinstance(dev, SimPuck)
             if not dev.powered or dev.stat != STAT_READY or dev.boot_done_at is not None:
                 continue
-            table = dev.table
-            if table is not last_table:           # T's number, looked up once per distinct table
-                last_table, t_num = table, table.get("T")
+            kind = (dev.vers, dev.puck_type)     # T's number, looked up once per firmware (a ready device's table)
+            if kind != last_kind:
+                last_kind, t_num = kind, dev.table.get("T")
             if t_prop != t_num:
                 self._violate(frame, f"packed torque header {frame.data[0]:#04x} does not name T of puck {dev.node_id}")
                 continue
             slot = dev.props.get("PIDX", 0)
             if 1 <= slot <= 4:
                 dev.torque_cmd = vals[slot - 1]
-
-    def _note_position_request(self) -> None:
-        self._last_position_request = self.t
-        self.position_requests += 1
 
     # ------------------------------------------------------------------ frames out
     def _position_reply(self, p: SimPuck) -> pr.Frame:
