@@ -37,8 +37,9 @@ def _poses(path: Path) -> tuple[np.ndarray, list[np.ndarray]]:
     return np.array(ts)[order], [ps[i] for i in order]
 
 
-def _run(tmp_path: Path, *extra: str) -> tuple[int, str, dict, float]:
-    """Run the demo; (exit status, output, bag, the least clearance of the measured arm to the recorded pole)."""
+def _run(tmp_path: Path, *extra: str) -> tuple[int, str, dict, float, float]:
+    """Run the demo; (exit status, output, bag, the least clearance of the measured arm to the recorded pole, the
+    largest range of a measured joint once the pole moves: the player starts with the task, after the approach)."""
     from cts_ros.core.distance import DistanceField
     from cts_ros.core.scenario import load_scenario
 
@@ -62,13 +63,17 @@ def _run(tmp_path: Path, *extra: str) -> tuple[int, str, dict, float]:
     field = DistanceField(sc.robot, sc.obstacles)
     names = list(sc.robot.joint_names)
     hmin = np.inf
+    during = []
     for stamp, nm, pos in bag["joint_states"]:
         i = int(np.searchsorted(t_obs, stamp, side="right")) - 1
         if i < 0:
             continue
+        q = pos[[nm.index(n) for n in names]]
+        during.append(q)
         field.set_obstacle_poses(p_obs[i])
-        hmin = min(hmin, field.hstar(pos[[nm.index(n) for n in names]]))
-    return rc, text, bag, hmin
+        hmin = min(hmin, field.hstar(q))
+    swing = float(np.ptp(np.array(during), axis=0).max()) if during else 0.0
+    return rc, text, bag, hmin, swing
 
 
 @pytest.fixture(scope="module")
@@ -77,19 +82,22 @@ def hold_on(installed, tmp_path_factory):
 
 
 def test_full_stack_holding_arm_gets_out_of_the_poles_way(hold_on):
-    rc, text, bag, hmin = hold_on
+    rc, text, bag, hmin, swing = hold_on
     assert rc == 0 and "success:              yes" in text, text
     assert hmin > 0.05, f"min clearance {hmin}"  # offline cts_sim: 0.0999 m
     last = bag["controller"][-1]
     assert last["state"] == "done" and last["goal_reached"] is True
+    # the self motion shows in its periods and the elbow's swing: its periods are one tick each under the
+    # threshold stop, so ~/status sampled at 10 Hz may never catch the state self_motion (it missed on a run)
     assert int(last["self_motion_periods"]) > 10
-    assert any(d.get("state") == "self_motion" and d.get("phase") == "task" for d in bag["controller"])
+    assert swing > 0.1, f"largest joint range while the pole moved {swing} rad"
 
 
 def test_full_stack_without_hold_avoidance_the_pole_reaches_the_still_arm(installed, tmp_path):
-    rc, text, bag, hmin = _run(tmp_path)
+    rc, text, bag, hmin, swing = _run(tmp_path)
     assert rc != 0, text
     last = bag["controller"][-1]
     assert last["state"] == "no_solution" and "stop_clearance" in last["reason"], last
     assert hmin < 0.05  # what the test above asserts fails here
     assert int(last["self_motion_periods"]) == 0
+    assert swing < 0.01  # the still arm: what the test above asserts fails here
