@@ -62,6 +62,9 @@ def _run(tmp_path: Path, *extra: str) -> tuple[int, str, dict, float, float]:
     sc = load_scenario(SCENARIO)
     field = DistanceField(sc.robot, sc.obstacles)
     names = list(sc.robot.joint_names)
+    # the player publishes the pole at its first pose until the task starts (after the approach), then moves it
+    moved = [t for t, ps in zip(t_obs, p_obs) if np.max(np.abs(ps - p_obs[0])) > 1e-6]
+    t_move = moved[0] if moved else np.inf
     hmin = np.inf
     during = []
     for stamp, nm, pos in bag["joint_states"]:
@@ -69,7 +72,8 @@ def _run(tmp_path: Path, *extra: str) -> tuple[int, str, dict, float, float]:
         if i < 0:
             continue
         q = pos[[nm.index(n) for n in names]]
-        during.append(q)
+        if stamp >= t_move:
+            during.append(q)
         field.set_obstacle_poses(p_obs[i])
         hmin = min(hmin, field.hstar(q))
     swing = float(np.ptp(np.array(during), axis=0).max()) if during else 0.0
