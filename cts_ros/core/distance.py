@@ -417,26 +417,25 @@ class DistanceField:
         hstar = float(d[d.argmin()])
         if hstar - slack < h_threshold:
             return self._evaluate_from(q, d, best, gradient, fd_step)
+        J, tip = self._tip_jacobian()
+        return DistanceState(q, d, hstar - slack, -1, np.inf, None, None, J, tip, _NO_POINTS, _NO_POINTS, light=True)
+
+    def _tip_jacobian(self) -> tuple[np.ndarray, pin.SE3]:
+        """The task Jacobian and the tip pose from the kinematics in ``robot.data`` (after ``_distances``)."""
         r = self.robot
         model, data, tip_id = r.model, r.data, r.tip_id
         pin.updateFramePlacement(model, data, tip_id)
         J = pin.getFrameJacobian(model, data, tip_id, _LWA)
         if r.task != "pose":
             J = J[:3] if r.task == "position" else J[[0, 1, 5]]
-        return DistanceState(q, d, hstar - slack, -1, np.inf, None, None, J, data.oMf[tip_id].copy(), _NO_POINTS,
-                             _NO_POINTS, light=True)
+        return J, data.oMf[tip_id].copy()
 
     def _evaluate_from(self, q: np.ndarray, d: np.ndarray, best: list[int], gradient: str,
                        fd_step: float) -> DistanceState:
         """``evaluate`` after its ``_distances`` (the kinematics in ``robot.data`` are q's)."""
         r = self.robot
         n = self.n_links
-        model, data, tip_id = r.model, r.data, r.tip_id
-        pin.updateFramePlacement(model, data, tip_id)
-        J = pin.getFrameJacobian(model, data, tip_id, _LWA)
-        if r.task != "pose":
-            J = J[:3] if r.task == "position" else J[[0, 1, 5]]
-        tip = data.oMf[tip_id].copy()
+        J, tip = self._tip_jacobian()
         results = self._results
         if self._all_paired:
             # one flat gather (np.array on a list of 3-vectors is much cheaper than on a list of pairs); the two
