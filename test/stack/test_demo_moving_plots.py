@@ -104,13 +104,11 @@ def moving():
     return sc, at
 
 
-def test_a_moving_pole_reaches_clearance_summary_and_plots(moving, tmp_path, monkeypatch):
+def _spy_plots(monkeypatch) -> dict:
+    """Wrap the scene and clearance plots: each still draws, and what it was given for the moving obstacles lands
+    in the returned dict (``tracks``, ``obstacle_travel``)."""
     from cts_ros import plots
 
-    sc, at = moving
-    seconds = 3.0
-    # the pole's recorded poses: its scripted motion, 30 Hz
-    rec = _recording(sc, seconds, at)
     seen = {}
     for name, key in (("plot_snapshots", "tracks"), ("plot_distances", "obstacle_travel")):
         real = getattr(plots, name)
@@ -120,6 +118,15 @@ def test_a_moving_pole_reaches_clearance_summary_and_plots(moving, tmp_path, mon
             return _real(*a, **kw)
 
         monkeypatch.setattr(plots, name, keep)
+    return seen
+
+
+def test_a_moving_pole_reaches_clearance_summary_and_plots(moving, tmp_path, monkeypatch):
+    sc, at = moving
+    seconds = 3.0
+    # the pole's recorded poses: its scripted motion, 30 Hz
+    rec = _recording(sc, seconds, at)
+    seen = _spy_plots(monkeypatch)
     res = analysis.analyse(rec, sc, tmp_path)
     for f in ("distances.png", "snapshots.png", "joints.png", "indicators.png"):
         assert (tmp_path / f).stat().st_size > 0
@@ -153,20 +160,10 @@ def test_a_moving_pole_reaches_clearance_summary_and_plots(moving, tmp_path, mon
 
 
 def test_a_still_scenario_has_no_track_and_its_plots_get_none(tmp_path, monkeypatch):
-    from cts_ros import plots
-
     sc = load_scenario("wam_one_pole")
     first = np.array([o.position for o in sc.obstacles])
     rec = _recording(sc, 2.0, lambda t: first)  # what the demo itself publishes for a still scenario
-    seen = {}
-    for name, key in (("plot_snapshots", "tracks"), ("plot_distances", "obstacle_travel")):
-        real = getattr(plots, name)
-
-        def keep(*a, _real=real, _key=key, **kw):  # the real plot, and what it was given
-            seen[_key] = kw.get(_key)
-            return _real(*a, **kw)
-
-        monkeypatch.setattr(plots, name, keep)
+    seen = _spy_plots(monkeypatch)
     res = analysis.analyse(rec, sc, tmp_path)
     assert "obstacle_track" not in res
     assert seen == {"tracks": None, "obstacle_travel": None}
